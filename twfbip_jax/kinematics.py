@@ -1,0 +1,106 @@
+"""Positions and velocities of the robot's bodies, and its energies (MODEL.md).
+
+This is the one place where the physics is written down. Everything else (mass
+matrix, Coriolis and gravity terms) follows from `kinetic_energy` and
+`potential_energy` by automatic differentiation in `dynamics.py`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .coordinates import SIDES, modal_slice
+from .integrals import ModalIntegrals
+from .params import Params
+
+
+def heading_frame(phi):
+    """Forward `e_f = (cos phi, sin phi, 0)` and right `e_r = (sin phi, -cos phi, 0)`."""
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    zero = jnp.zeros_like(phi)
+    return jnp.stack([c, s, zero]), jnp.stack([s, -c, zero])
+
+
+def pivot_position(q, p: Params, j: int, offset: float = 1.0):
+    """Base j pivot (offset 1) or wheel j centre (offset 2), without the constant r_w."""
+    _, e_r = heading_frame(q[2])
+    return jnp.stack([q[0], q[1], 0.0 * q[0]]) + offset * SIDES[j] * p.a * e_r
+
+
+def beam_frame(q, n: int, j: int) -> Float[Array, "n1 3"]:
+    """Rows `R_k(q)` such that beam j's point at x is `pivot_j + sum_k Phi_k(x) R_k`.
+
+    With `Phi = (x, W_1..W_n)`: `R_0 = sin(theta) e_f + cos(theta) e_Z` carries the
+    rigid tilt and `R_i = q_i (cos(theta) e_f - sin(theta) e_Z)` the bending (eqs 1-2).
+    """
+    e_f, _ = heading_frame(q[2])
+    e_z = jnp.array([0.0, 0.0, 1.0])
+    theta = q[3 + j]
+    along = jnp.sin(theta) * e_f + jnp.cos(theta) * e_z
+    across = jnp.cos(theta) * e_f - jnp.sin(theta) * e_z
+    modal = q[modal_slice(j, n)]
+    return jnp.concatenate([along[None, :], modal[:, None] * across[None, :]], axis=0)
+
+
+def wheel_spin_rate(q, q_dot, p: Params, j: int):
+    """alpha_dot_j = (X_dot cos phi + Y_dot sin phi + 2 s_j a phi_dot) / r_w (eqs 8-9)."""
+    phi = q[2]
+    v_forward = q_dot[0] * jnp.cos(phi) + q_dot[1] * jnp.sin(phi)
+    return (v_forward + 2 * SIDES[j] * p.a * q_dot[2]) / p.r_w
+
+
+def kinetic_energy(q, q_dot, p: Params, I: ModalIntegrals) -> Float[Array, ""]:
+    """T of MODEL.md (eq 14): wheels, bases and beams of both sides."""
+    n = p.n_modes
+    phi_dot = q_dot[2]
+    T = 0.0
+    for j in range(2):
+        _, v_wheel = jax.jvp(lambda q_: pivot_position(q_, p, j, 2.0), (q,), (q_dot,))
+        pivot, v_pivot = jax.jvp(lambda q_: pivot_position(q_, p, j, 1.0), (q,), (q_dot,))
+        _, R_dot = jax.jvp(lambda q_: beam_frame(q_, n, j), (q,), (q_dot,))
+        alpha_dot = wheel_spin_rate(q, q_dot, p, j)
+        theta_dot = q_dot[3 + j]
+        # int mu |r_dot|^2 = m |v_pivot|^2 + 2 v_pivot . (first^T R_dot) + tr(R_dot^T second R_dot)
+        beam = (
+            I.mass * v_pivot @ v_pivot
+            + 2 * v_pivot @ (I.first @ R_dot)
+            + jnp.sum(R_dot * (I.second @ R_dot))
+        )
+        T = T + 0.5 * (
+            p.m_w * v_wheel @ v_wheel
+            + p.I_wy * alpha_dot**2
+            + p.I_wz * phi_dot**2
+            + p.m_b * v_pivot @ v_pivot
+            + p.I_by * theta_dot**2
+            + p.I_bz * phi_dot**2
+            + beam
+        )
+    return T
+
+
+def potential_energy(q, p: Params, I: ModalIntegrals, self_weight_stiffness: bool = False):
+    """U of MODEL.md (eq 16): bending strain energy and the beams' weight.
+
+    With `self_weight_stiffness`, adds the work of the beam's own weight through the
+    foreshortening of the bent beam, `-1/2 g cos(theta) int (int_x^L mu) (w')^2 dx`
+    (softening when upright; see docs/model.md for the sign).
+    """
+    n = p.n_modes
+    U = 0.0
+    for j in range(2):
+        theta = q[3 + j]
+        modal = q[modal_slice(j, n)]
+        # int mu z dx with z = x cos(theta) - w sin(theta); first = (int mu x, int mu W).
+        height = I.first[0] * jnp.cos(theta) - jnp.sin(theta) * (I.first[1:] @ modal)
+        U = U + 0.5 * modal @ I.stiffness @ modal + p.g * height
+        if self_weight_stiffness:
+            U = U - 0.5 * p.g * jnp.cos(theta) * modal @ I.geometric @ modal
+    return U
+
+
+def tip_deflection(q, p: Params, I: ModalIntegrals) -> Float[Array, "2"]:
+    """w_j(L): the bending deflection at the beam tips, in the tilted frame [m]."""
+    n = p.n_modes
+    return jnp.stack([I.tip @ q[modal_slice(j, n)] for j in range(2)])

@@ -1,0 +1,238 @@
+"""Physical parameters of the robot as one `equinox.Module` pytree.
+
+Every field is in SI units and carries its constraint (see `constraints.py`).
+`Params.paper()` gives MODEL.md's defaults: Table I of the paper plus the values
+MODEL.md marks *assumed*. Derived quantities (bending stiffness, mass per length,
+...) are functions of the fields, never stored, so they cannot drift from them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Any, Mapping
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .constraints import (
+    AbstractConstraint,
+    bounded_field,
+    non_negative_field,
+    positive_field,
+    real_field,
+)
+
+
+class ParameterError(ValueError):
+    """A parameter value, name or shape is not acceptable."""
+
+
+# The *assumed* d31 of MODEL.md (Macro Fiber Composite, P2 type, high field), used
+# only to build the default piezo gain `gamma`.
+D31_ASSUMED = 2.1e-10  # m/V
+
+
+class Params(eqx.Module):
+    """Parameters of the two-wheeled two-flexible-beam robot (SI units).
+
+    Beam (Table I): `L` beam length [m], `t_b` thickness [m], `b` width [m],
+    `E_b` Young's modulus [Pa], `rho_b` density [kg/m^3].
+    Piezo patch (Table I): `L_p` patch length from the clamp [m], `t_p` thickness [m],
+    `b_p` width [m], `E_p` Young's modulus [Pa], `rho_p` density [kg/m^3].
+    `zeta` modal damping ratios [-], shape `(2, n)`: beam j, mode i. Its shape sets `n`.
+    `gamma` piezo moment per volt [N m/V], shape `(2,)`, one per beam.
+    Base (assumed): `g` gravity [m/s^2], `r_w` wheel radius [m], `a` half spacing of
+    the bases (wheel at `2a` from the centre) [m], `m_w` wheel mass [kg], `m_b` base
+    mass [kg], `I_wy` wheel spin inertia [kg m^2], `I_wz` wheel yaw inertia [kg m^2],
+    `I_by` base tilt inertia [kg m^2], `I_bz` base yaw inertia [kg m^2].
+    Motors (assumed): `R_a` armature resistance [ohm], `K_t` torque constant [N m/A],
+    `K_B` back-EMF constant [V s/rad], `k_theta` gain of the paper's motor law [V/rad].
+    """
+
+    L: Float[Array, ""] = positive_field("m")
+    t_b: Float[Array, ""] = positive_field("m")
+    b: Float[Array, ""] = positive_field("m")
+    E_b: Float[Array, ""] = positive_field("Pa")
+    rho_b: Float[Array, ""] = positive_field("kg/m^3")
+    L_p: Float[Array, ""] = positive_field("m")
+    t_p: Float[Array, ""] = positive_field("m")
+    b_p: Float[Array, ""] = positive_field("m")
+    E_p: Float[Array, ""] = non_negative_field("Pa")
+    rho_p: Float[Array, ""] = non_negative_field("kg/m^3")
+    zeta: Float[Array, "2 n"] = bounded_field(0.0, 1.0, "-")
+    gamma: Float[Array, "2"] = real_field("N m/V")
+    g: Float[Array, ""] = non_negative_field("m/s^2")
+    r_w: Float[Array, ""] = positive_field("m")
+    a: Float[Array, ""] = positive_field("m")
+    m_w: Float[Array, ""] = positive_field("kg")
+    m_b: Float[Array, ""] = positive_field("kg")
+    I_wy: Float[Array, ""] = positive_field("kg m^2")
+    I_wz: Float[Array, ""] = non_negative_field("kg m^2")
+    I_by: Float[Array, ""] = positive_field("kg m^2")
+    I_bz: Float[Array, ""] = non_negative_field("kg m^2")
+    R_a: Float[Array, ""] = positive_field("ohm")
+    K_t: Float[Array, ""] = non_negative_field("N m/A")
+    K_B: Float[Array, ""] = non_negative_field("V s/rad")
+    k_theta: Float[Array, ""] = real_field("V/rad")
+
+    def __check_init__(self):
+        # Only concrete values can be checked; traced ones (inside jit/vmap/grad)
+        # come from values that were checked on the way in.
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(self)):
+            return
+        for f in dataclasses.fields(self):
+            value = np.asarray(getattr(self, f.name))
+            if not np.all(np.isfinite(value)):
+                raise ParameterError(f"parameter {f.name!r} must be finite, got {value.tolist()}")
+            constraint: AbstractConstraint = f.metadata["constraint"]
+            if not constraint.check(value):
+                raise ParameterError(
+                    f"parameter {f.name!r} must be {constraint.description} "
+                    f"[{f.metadata['unit']}], got {value.tolist()}"
+                )
+        if np.any(np.asarray(self.L_p) >= np.asarray(self.L)):
+            raise ParameterError(
+                f"parameter 'L_p' (patch length {float(np.max(self.L_p))} m) must be shorter "
+                f"than 'L' (beam length {float(np.min(self.L))} m)"
+            )
+
+    @property
+    def n_modes(self) -> int:
+        return self.zeta.shape[-1]
+
+    @classmethod
+    def paper(cls, n_modes: int = 2) -> "Params":
+        """MODEL.md's defaults (Table I + the marked assumptions) with `n_modes` modes."""
+        if not (isinstance(n_modes, int) and 1 <= n_modes <= 8):
+            raise ParameterError(f"n_modes must be an integer in 1..8, got {n_modes!r}")
+        t_b, t_p, b_p, E_p = 0.5e-3, 0.3e-3, 23e-3, 30.33e9
+        zbar = (t_b + t_p) / 2
+        gamma = E_p * D31_ASSUMED * b_p * zbar
+        zeta = np.full((2, n_modes), 0.015)
+        zeta[:, 0] = 0.0058
+        m_w, r_w = 0.05, 0.04
+        f = jnp.asarray
+        return cls(
+            L=f(271.46e-3), t_b=f(t_b), b=f(25.65e-3), E_b=f(70e9), rho_b=f(2700.0),
+            L_p=f(38e-3), t_p=f(t_p), b_p=f(b_p), E_p=f(E_p), rho_p=f(5440.0),
+            zeta=f(zeta), gamma=f(np.full(2, gamma)),
+            g=f(9.81), r_w=f(r_w), a=f(0.05), m_w=f(m_w), m_b=f(0.3),
+            I_wy=f(m_w * r_w**2 / 2), I_wz=f(m_w * r_w**2 / 4), I_by=f(1e-3), I_bz=f(1e-3),
+            R_a=f(5.0), K_t=f(0.02), K_B=f(0.02), k_theta=f(1e-2),
+        )
+
+    @staticmethod
+    def names() -> list[str]:
+        return [f.name for f in dataclasses.fields(Params)]
+
+    @staticmethod
+    def unit(name: str) -> str:
+        return {f.name: f.metadata["unit"] for f in dataclasses.fields(Params)}[name]
+
+    @staticmethod
+    def constraint(name: str) -> AbstractConstraint:
+        return {f.name: f.metadata["constraint"] for f in dataclasses.fields(Params)}[name]
+
+    def replace(self, **overrides: Any) -> "Params":
+        """A copy with fields replaced by name; names, shapes and values are checked.
+
+        `zeta` may be given with a new number of modes `n` (shape `(2, n)`); every
+        other field keeps its shape.
+        """
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for name, value in overrides.items():
+            if name not in values:
+                raise ParameterError(
+                    f"unknown parameter {name!r}; valid names: {', '.join(self.names())}"
+                )
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ParameterError(
+                    f"parameter {name!r} must be numeric, got {value!r}"
+                ) from None
+            expected = np.shape(values[name])
+            if name == "zeta":
+                ok = arr.ndim == 2 and arr.shape[0] == 2 and 1 <= arr.shape[1] <= 8
+                expected_txt = "(2, n) with n in 1..8"
+            else:
+                ok = arr.shape == expected
+                expected_txt = str(expected)
+            if not ok:
+                raise ParameterError(
+                    f"parameter {name!r} must have shape {expected_txt}, got {arr.shape}"
+                )
+            values[name] = jnp.asarray(arr)
+        return Params(**values)
+
+    def with_modes(self, n_modes: int) -> "Params":
+        """Change the number of modes: keeps the given ratios, pads with the last one."""
+        if not (isinstance(n_modes, int) and 1 <= n_modes <= 8):
+            raise ParameterError(f"number of modes must be an integer in 1..8, got {n_modes!r}")
+        z = np.asarray(self.zeta)
+        # MODEL.md: modes above the second default to a ratio of 0.015.
+        new = np.concatenate([z, np.full((2, max(0, n_modes - z.shape[1])), 0.015)], axis=1)
+        new = new[:, :n_modes]
+        return self.replace(zeta=new)
+
+    @classmethod
+    def from_overrides(
+        cls, overrides: Mapping[str, Any] | str | os.PathLike | None = None, n_modes: int = 2
+    ) -> "Params":
+        """Paper defaults with overrides from a dict or a JSON file of `{name: value}`."""
+        if overrides is None:
+            return cls.paper(n_modes)
+        if isinstance(overrides, (str, os.PathLike)):
+            try:
+                with open(overrides) as fh:
+                    overrides = json.load(fh)
+            except OSError as e:
+                raise ParameterError(f"cannot read parameter file {os.fspath(overrides)!r}: {e.strerror}") from None
+            except json.JSONDecodeError as e:
+                raise ParameterError(f"parameter file {os.fspath(overrides)!r} is not valid JSON: {e}") from None
+            if not isinstance(overrides, dict):
+                raise ParameterError("a parameter file must hold a JSON object {name: value}")
+        return cls.paper(n_modes).replace(**overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python values (lists for arrays), JSON-serialisable."""
+        return {name: np.asarray(getattr(self, name)).tolist() for name in self.names()}
+
+
+# --- derived quantities: functions of the fields, never stored ------------------
+
+def beam_EI(p: Params) -> Float[Array, ""]:
+    """Bending stiffness of the bare beam, E_b b t_b^3 / 12 [N m^2]."""
+    return p.E_b * p.b * p.t_b**3 / 12
+
+
+def patch_EI(p: Params) -> Float[Array, ""]:
+    """Bending stiffness the patch adds on [0, L_p]: E_p (b_p t_p^3/12 + b_p t_p zbar^2)."""
+    zbar = (p.t_b + p.t_p) / 2
+    return p.E_p * (p.b_p * p.t_p**3 / 12 + p.b_p * p.t_p * zbar**2)
+
+
+def beam_mu(p: Params) -> Float[Array, ""]:
+    """Mass per unit length of the bare beam, rho_b b t_b [kg/m]."""
+    return p.rho_b * p.b * p.t_b
+
+
+def patch_mu(p: Params) -> Float[Array, ""]:
+    """Mass per unit length the patch adds on [0, L_p], rho_p b_p t_p [kg/m]."""
+    return p.rho_p * p.b_p * p.t_p
+
+
+def patch_gamma(p: Params, d31: float = D31_ASSUMED) -> Float[Array, ""]:
+    """MODEL.md's patch moment per volt, Gamma = E_p |d31| b_p zbar [N m/V]."""
+    return p.E_p * abs(d31) * p.b_p * (p.t_b + p.t_p) / 2
+
+
+def uniform_cantilever_hz(p: Params, beta_L) -> Float[Array, "n"]:
+    """Analytic natural frequencies of the bare uniform clamped-free beam [Hz]."""
+    return jnp.asarray(beta_L) ** 2 / p.L**2 * jnp.sqrt(beam_EI(p) / beam_mu(p)) / (2 * math.pi)
