@@ -15,4 +15,6 @@ from .rigs import AbstractRig, Clamped, Planar, Robot, get_rig
 from .signals import AbstractSignal, LinearChirp, LogChirp, Sampled, Step, SumSignal, Zero
 from .simulate import SOLVERS, Simulation, SimulationError, initial_state, simulate, simulate_batch
 
+from .scenarios import SCENARIOS, Scenario, get_scenario
+
 __all__ = [name for name in dir() if not name.startswith("_")]
