@@ -18,3 +18,6 @@ from .simulate import SOLVERS, Simulation, SimulationError, initial_state, simul
 from .scenarios import SCENARIOS, Scenario, get_scenario
 
 __all__ = [name for name in dir() if not name.startswith("_")]
+from .linearize import linearize, modal_pencil, natural_frequencies, natural_frequencies_hz
+
+__all__ = [name for name in dir() if not name.startswith("_")]

@@ -33,6 +33,9 @@ SOLVERS = {
     "kvaerno5": diffrax.Kvaerno5,
     "kencarp4": diffrax.KenCarp4,
 }
+# "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
+# (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.
+ADJOINTS = {"recursive": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode}
 DEFAULT_SOLVER = "tsit5"  # measured: see BENCHMARKS.md (explicit wins at n = 2 and n = 8)
 DEFAULT_TILT_LIMIT = math.pi / 2  # rad: the beam lies on the ground
 
@@ -145,10 +148,11 @@ def _outputs(system: System, t, y_r, valid):
 
 
 @eqx.filter_jit
-def _solve(system: System, y0, ts, t0, t1, rtol, atol, dt0, tilt_limit, solver_name: str, max_steps: int, use_event: bool):
-    n = system.params.n_modes
+def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, atol, dt0, tilt_limit, solver_name: str, max_steps: int, use_event: bool, adjoint: str):
+    # Built inside the compiled function: the modal integrals are computed once per
+    # call (per parameter set under vmap), outside the time loop.
+    system = System.build(model, params, piezo, motor)
     E = jnp.asarray(system.embedding)
-    N = n_coordinates(n)
     solver = SOLVERS[solver_name]()
     event = None
     if use_event:
@@ -171,6 +175,7 @@ def _solve(system: System, y0, ts, t0, t1, rtol, atol, dt0, tilt_limit, solver_n
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         max_steps=max_steps,
         event=event,
+        adjoint=ADJOINTS[adjoint](),
         throw=False,
     )
     ys = sol.ys[:-1]
@@ -205,6 +210,7 @@ def simulate(
     motor_reaction: bool = False,
     self_weight_stiffness: bool = False,
     basis: str = "uniform",
+    adjoint: str = "recursive",
     check: bool = True,
 ) -> Simulation:
     """Simulate the robot from rest (or `y0`) to `t1`, sampled at `ts`.
@@ -221,17 +227,19 @@ def simulate(
         solver: one of `SOLVERS`; rtol, atol: tolerances of the PID step-size controller.
         tilt_limit: stop when `|theta_j|` reaches it [rad] (`fell`, `t_fall`); None: never.
         motor_reaction, self_weight_stiffness, basis: modelling options (docs/model.md).
+        adjoint: "recursive" for `jax.grad` (reverse mode), "forward" for `jax.jacfwd`/`jvp`.
         check: raise `SimulationError` when the solver fails. Under `jit`/`vmap`/`grad`
             tracing a Python exception is impossible; then failed samples are NaN
             and `valid` is False, which the caller must check.
     """
+    if adjoint not in ADJOINTS:
+        raise ValueError(f"unknown adjoint {adjoint!r}; expected one of {', '.join(ADJOINTS)}")
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; expected one of {', '.join(SOLVERS)}")
     model = Model(
         rig=get_rig(rig), basis=get_basis(basis),
         motor_reaction=bool(motor_reaction), self_weight_stiffness=bool(self_weight_stiffness),
     )
-    system = System.build(model, params, piezo, motor)
     n = params.n_modes
     E = model.rig.embedding(n)
     if y0 is None:
@@ -248,8 +256,8 @@ def simulate(
     f = lambda v: jnp.asarray(v, dtype=float)
     use_event = tilt_limit is not None and model.rig.name != "clamped"
     out, valid, fell, t_fall, n_steps, ok, code = _solve(
-        system, y0_r, ts, f(0.0), f(t1), f(rtol), f(atol), None if dt0 is None else f(dt0),
-        f(DEFAULT_TILT_LIMIT if tilt_limit is None else tilt_limit), solver, int(max_steps), use_event,
+        model, params, piezo, motor, y0_r, ts, f(0.0), f(t1), f(rtol), f(atol), None if dt0 is None else f(dt0),
+        f(DEFAULT_TILT_LIMIT if tilt_limit is None else tilt_limit), solver, int(max_steps), use_event, adjoint,
     )
     if check and not isinstance(ok, jax.core.Tracer) and not bool(np.all(np.asarray(ok))):
         codes = np.unique(np.asarray(code)[~np.asarray(ok)])
