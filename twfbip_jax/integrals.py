@@ -52,6 +52,7 @@ def _gauss_legendre(a, b, n: int):
     return a + half * (jnp.asarray(nodes) + 1), half * jnp.asarray(weights)
 
 
+@eqx.filter_jit
 def modal_integrals(params: Params, basis: AbstractBasis, n_quad: int = N_QUAD) -> ModalIntegrals:
     """The integrals of `ModalIntegrals` for `params.n_modes` modes of `basis`."""
     n = params.n_modes

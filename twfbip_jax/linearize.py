@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,6 +31,7 @@ def _model(rig, basis, motor_reaction, self_weight_stiffness) -> Model:
                  self_weight_stiffness=self_weight_stiffness)
 
 
+@eqx.filter_jit
 def linearize(
     params: Params, rig="robot", *, basis: str = "uniform", motor_reaction: bool = False,
     self_weight_stiffness: bool = False,
@@ -50,6 +52,7 @@ def linearize(
     return jax.jacfwd(f, argnums=0)(y0, u0), jax.jacfwd(f, argnums=1)(y0, u0)
 
 
+@eqx.filter_jit
 def modal_pencil(params: Params, rig="robot", *, basis="uniform", self_weight_stiffness=False):
     """`(M, K)` at upright rest on the constraint-admissible free coordinates."""
     model = _model(rig, basis, False, self_weight_stiffness)
@@ -63,7 +66,10 @@ def modal_pencil(params: Params, rig="robot", *, basis="uniform", self_weight_st
     K = jax.hessian(U)(zero)
     if model.rig.nonholonomic:
         # Velocities with A q_dot = 0 at rest (phi = 0): a null-space basis of A E.
-        A = np.asarray(E.T @ constraint_row(E @ zero))
+        # A(q) at phi = 0 is (0, -1, 0, ...): a constant, so numpy can take its null space.
+        A_full = np.zeros(E.shape[0])
+        A_full[1] = -1.0
+        A = np.asarray(system.embedding).T @ A_full
         _, _, vt = np.linalg.svd(A[None, :])
         Z = jnp.asarray(vt[1:].T)
         M, K = Z.T @ M @ Z, Z.T @ K @ Z

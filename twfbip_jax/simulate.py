@@ -178,12 +178,17 @@ def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, ato
         adjoint=ADJOINTS[adjoint](),
         throw=False,
     )
-    ys = sol.ys[:-1]
-    t_end = sol.ts[-1]
-    y_end = sol.ys[-1]
+    # With SaveAt(ts=ts, t1=True) diffrax stores the requested samples reached, then
+    # the final state, then inf padding: after an event the final state sits right
+    # after the last sample before it.
+    K = ts.shape[0]
+    n_saved = jnp.sum(jnp.isfinite(sol.ts)) - 1
+    t_end = sol.ts[n_saved]
+    y_end = sol.ys[n_saved]
+    ys = sol.ys[:K]
     fell = sol.result == diffrax.RESULTS.event_occurred
     ok = (sol.result == diffrax.RESULTS.successful) | fell
-    valid = ts <= jnp.where(fell, t_end, jnp.inf)
+    valid = jnp.arange(K) < n_saved
     # Replace unsaved samples by the last state before evaluating outputs, so that
     # neither the forward values nor the gradients see diffrax's inf padding.
     ys_safe = jnp.where(valid[:, None], ys, y_end[None, :])

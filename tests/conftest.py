@@ -1,0 +1,26 @@
+"""Shared fixtures. Float64 is switched on by importing twfbip_jax."""
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import pytest
+
+import twfbip_jax as tj
+
+
+@pytest.fixture(scope="session")
+def paper2():
+    return tj.Params.paper(2)
+
+
+@pytest.fixture(scope="session")
+def straight_run(paper2):
+    """The straight scenario, 2 s, tight tolerances (shared: one compile)."""
+    return tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=101, rtol=1e-10, atol=1e-12)
+
+
+@pytest.fixture(scope="session")
+def turn_run(paper2):
+    """The turn scenario with the same static structure as `straight_run`."""
+    return tj.simulate(paper2, tj.Step([1.0, 0.9]), tj.PaperLaw(), t1=2.0, n_samples=101, rtol=1e-10, atol=1e-12)

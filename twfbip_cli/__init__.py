@@ -1,0 +1,1 @@
+"""The `twfbip` command line: the application layer over twfbip_jax, sysid and experiments."""
