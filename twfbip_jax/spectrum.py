@@ -44,7 +44,7 @@ class Spectrum:
 
 @dataclasses.dataclass(frozen=True)
 class Peak:
-    """A spectral peak: interpolated frequency [Hz] and height, its bin, prominence (ratio >= 1)."""
+    """A spectral peak: interpolated frequency [Hz] and height, its bin, and prominence (height unit)."""
 
     freq_hz: float
     amplitude: float
@@ -169,15 +169,18 @@ def interpolate_peak(
 
 
 def _prominence(a: np.ndarray, k: int) -> float:
-    """Height of peak k over the higher of the lowest points between it and a taller bin on each side."""
+    """Height of peak k above the higher of the lowest points between it and a taller bin on each side.
+
+    A difference, not a ratio: a noise spectrum has dips towards zero, which would make
+    any ripple look prominent as a ratio, but barely change a difference.
+    """
     left = a[:k][::-1]
     higher = np.flatnonzero(left > a[k])
     left_min = left[: higher[0]].min() if higher.size else (left.min() if left.size else a[k])
     right = a[k + 1 :]
     higher = np.flatnonzero(right > a[k])
     right_min = right[: higher[0]].min() if higher.size else (right.min() if right.size else a[k])
-    base = max(left_min, right_min)
-    return float(a[k] / base) if base > 0 else math.inf
+    return float(a[k] - max(left_min, right_min))
 
 
 def find_peaks(
@@ -187,18 +190,19 @@ def find_peaks(
     f_min: float = 0.0,
     f_max: float = math.inf,
     n_peaks: int | None = None,
-    min_prominence: float = 2.0,
+    min_prominence: float = 1e-3,
     min_separation_hz: float = 0.0,
     method: str = "log-quadratic",
 ) -> list[Peak]:
     """The most prominent local maxima of a spectrum in `[f_min, f_max]`, by frequency.
 
     A candidate is a bin higher than its left neighbour and not lower than its right
-    one. Its prominence is its height over the higher of the two valleys that separate
-    it from taller bins (as a ratio, so it reads in dB as 20 log10); candidates below
-    `min_prominence` are dropped (window side lobes and sweep ripple). The rest are
-    taken by decreasing prominence, skipping any within `min_separation_hz` of one
-    already taken, up to `n_peaks`; each is then placed between bins (`interpolate_peak`).
+    one. Its prominence is its height above the higher of the two valleys that separate
+    it from taller bins (as scipy.signal.peak_prominences). Candidates whose prominence
+    is below `min_prominence` times the largest amplitude in the band are dropped
+    (noise, window side lobes, sweep ripple). The rest are taken by decreasing
+    prominence, skipping any within `min_separation_hz` of one already taken, up to
+    `n_peaks`; each is then placed between bins (`interpolate_peak`).
     """
     f = np.asarray(freq_hz, dtype=float)
     a = np.asarray(amplitude, dtype=float)
@@ -206,11 +210,15 @@ def find_peaks(
         raise ValueError(f"find_peaks: freq_hz and amplitude must be 1-D of the same length, got {f.shape} and {a.shape}")
     if n_peaks is not None and n_peaks < 1:
         raise ValueError(f"n_peaks must be at least 1, got {n_peaks}")
+    in_band = (f >= f_min) & (f <= f_max)
+    if not np.any(in_band):
+        return []
+    floor = min_prominence * float(a[in_band].max())
     k = np.arange(1, a.size - 1)
-    is_max = (a[k] > a[k - 1]) & (a[k] >= a[k + 1]) & (f[k] >= f_min) & (f[k] <= f_max)
+    is_max = (a[k] > a[k - 1]) & (a[k] >= a[k + 1]) & in_band[k]
     candidates = [(int(i), _prominence(a, int(i))) for i in k[is_max]]
-    candidates = [c for c in candidates if c[1] >= min_prominence]
-    candidates.sort(key=lambda c: (-c[1], -a[c[0]]))
+    candidates = [c for c in candidates if c[1] >= floor]
+    candidates.sort(key=lambda c: -c[1])
     taken: list[Peak] = []
     for i, prom in candidates:
         if n_peaks is not None and len(taken) >= n_peaks:
