@@ -9,7 +9,7 @@ from .basis import AbstractBasis, UniformBasis, get_basis, uniform_beta_L
 from .coordinates import coordinate_names, state_names
 from .dynamics import Model, System, accelerations, lagrangian, total_energy, vector_field
 from .integrals import ModalIntegrals, modal_integrals
-from .params import ParameterError, Params, beam_EI, beam_mu, patch_EI, patch_gamma, patch_mu, uniform_cantilever_hz
+from .params import ParameterError, Params, stack_params, beam_EI, beam_mu, patch_EI, patch_gamma, patch_mu, uniform_cantilever_hz
 from .policies import AbstractPolicy, GivenVoltages, LinearFeedback, NoMotor, PaperLaw
 from .rigs import AbstractRig, Clamped, Planar, Robot, get_rig
 from .signals import AbstractSignal, LinearChirp, LogChirp, Sampled, Step, SumSignal, Zero

@@ -236,3 +236,13 @@ def patch_gamma(p: Params, d31: float = D31_ASSUMED) -> Float[Array, ""]:
 def uniform_cantilever_hz(p: Params, beta_L) -> Float[Array, "n"]:
     """Analytic natural frequencies of the bare uniform clamped-free beam [Hz]."""
     return jnp.asarray(beta_L) ** 2 / p.L**2 * jnp.sqrt(beam_EI(p) / beam_mu(p)) / (2 * math.pi)
+
+
+def stack_params(params_list: "list[Params]") -> Params:
+    """One `Params` with a leading batch axis on every field, for `vmap`/`simulate_batch`."""
+    if not params_list:
+        raise ParameterError("stack_params needs at least one Params")
+    shapes = {np.shape(p.zeta) for p in params_list}
+    if len(shapes) != 1:
+        raise ParameterError(f"stack_params: all Params must have the same number of modes, got zeta shapes {sorted(shapes)}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *params_list)

@@ -275,8 +275,8 @@ def simulate(
 def simulate_batch(params: Params, piezo=None, motor=None, *, chunk_size: int = 256, **kwargs) -> Simulation:
     """`simulate` over a leading batch axis of `params` (and of `piezo`/`motor` if batched).
 
-    Every array leaf of `params` must have the batch axis; `piezo`/`motor` are batched
-    when their leaves have it too (pass `batched_inputs=True`). Chunks of `chunk_size`
+    Every array leaf of `params` must have the batch axis (`stack_params`); `piezo`/`motor`
+    are batched when their leaves have it too (pass `batched_inputs=True`). Chunks of `chunk_size`
     runs go through one compiled, vmapped solve (`jax.lax.map` with `batch_size`), which
     bounds memory.
     """
