@@ -1,0 +1,78 @@
+"""Which diffrax solver for the robot: explicit vs implicit, at n = 2 and n = 8.
+
+Straight scenario, 2 s, rtol 1e-8 / atol 1e-10. For each solver: compile time,
+steady wall time (best of 3), steps taken and the error of the tip deflection
+and tilt against a Dopri8 reference at rtol 1e-12. Also the FLOPs of one
+vector-field evaluation (XLA's cost analysis). Run: `python benchmarks/solvers.py`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import numpy as np
+
+import twfbip_jax as tj
+from twfbip_jax.dynamics import Model, System, vector_field
+
+
+def _time(fn, repeats=3):
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        jax.block_until_ready(out.q)
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def vector_field_flops(n: int) -> float:
+    p = tj.Params.paper(n)
+    system = System.build(Model(), p, tj.Step(1.0), tj.PaperLaw())
+    y = np.full(2 * (2 * n + 5), 1e-3)
+    compiled = jax.jit(vector_field).lower(0.0, y, system).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float(cost["flops"])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--modes", type=int, nargs="+", default=[2, 8])
+    ap.add_argument("--solvers", nargs="+", default=["tsit5", "dopri5", "dopri8", "kvaerno5"])
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    print(f"# {platform.processor() or platform.machine()}, {jax.devices()[0].platform}, jax {jax.__version__}")
+    rows = []
+    for n in a.modes:
+        p = tj.Params.paper(n)
+        kw = dict(t1=2.0, n_samples=201, max_steps=400_000)
+        ref = tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), solver="dopri8", rtol=1e-12, atol=1e-14, **kw)
+        scale_w = float(np.max(np.abs(ref.tip_deflection)))
+        scale_th = float(np.max(np.abs(ref.q[:, 3])))
+        print(f"n = {n}: vector field {vector_field_flops(n):.0f} FLOPs per evaluation")
+        for solver in a.solvers:
+            run = lambda: tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), solver=solver, rtol=1e-8, atol=1e-10, **kw)
+            t = time.perf_counter()
+            first = run()
+            jax.block_until_ready(first.q)
+            t_first = time.perf_counter() - t
+            steady, s = _time(run)
+            err_w = float(np.max(np.abs(np.asarray(s.tip_deflection - ref.tip_deflection)))) / scale_w
+            err_th = float(np.max(np.abs(np.asarray(s.q[:, 3] - ref.q[:, 3])))) / scale_th
+            row = dict(n=n, solver=solver, compile_s=t_first - steady, steady_s=steady, steps=int(s.n_steps),
+                       rel_err_tip=err_w, rel_err_theta=err_th)
+            rows.append(row)
+            print(f"  {solver:9s} compile {row['compile_s']:6.1f} s  steady {steady:7.3f} s  steps {row['steps']:6d}  "
+                  f"rel err tip {err_w:.1e}  theta {err_th:.1e}")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
