@@ -28,9 +28,11 @@ changes of `det M` on a fixed grid below that bound and refined by bisection, al
 `jax.numpy` with a fixed number of steps (jit/vmap-safe, parameters traced); their
 derivatives come from the implicit function theorem (`jax.custom_jvp`).
 
-The mode is the null vector of `M` (a column of its adjugate) and is normalised to
-the uniform basis's tip deflection, `W_i(L) = 2 (-1)^(i+1)`, so that without a patch
-this basis equals `UniformBasis` exactly.
+The mode is the null vector of `M`, normalised to the uniform basis's tip
+deflection, `W_i(L) = 2 (-1)^(i+1)`, so that without a patch this basis equals
+`UniformBasis` exactly. (A clamped-free mode with a motionless tip would defeat this
+normalisation; none occurs for a stiffer, heavier root segment in practice, and the
+tests check the modes over a wide range of patches.)
 """
 
 from __future__ import annotations
@@ -93,30 +95,23 @@ def _transfer_matrix(s, c):
     return jnp.concatenate([left, -right], axis=1)
 
 
-def _det3(a):
-    return (
-        a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
-        - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
-        + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0])
-    )
+# The six ways to split the columns into two pairs, with the sign of the permutation:
+# det M = sum sign * det(rows 0,1 / cols i,j) * det(rows 2,3 / the other two cols).
+_PAIRS = (((0, 1), (2, 3), 1.0), ((0, 2), (1, 3), -1.0), ((0, 3), (1, 2), 1.0),
+          ((1, 2), (0, 3), 1.0), ((1, 3), (0, 2), -1.0), ((2, 3), (0, 1), 1.0))
 
 
-def _adjugate4(m):
-    """adj(M), written as cofactors: a polynomial in M, smooth where M is singular."""
-    rows = []
-    for i in range(4):
-        row = []
-        for j in range(4):
-            minor = m[jnp.array([k for k in range(4) if k != j])][:, jnp.array([k for k in range(4) if k != i])]
-            row.append((-1.0) ** (i + j) * _det3(minor))
-        rows.append(jnp.stack(row))
-    return jnp.stack(rows)  # adj[i, j] = cofactor C[j, i]
+def _det4(m):
+    """Laplace expansion in 2x2 minors: a polynomial in M, smooth where M is singular."""
+    def minor(r, c):
+        return m[r[0], c[0]] * m[r[1], c[1]] - m[r[0], c[1]] * m[r[1], c[0]]
+
+    return sum(sign * minor((0, 1), top) * minor((2, 3), bottom) for top, bottom, sign in _PAIRS)
 
 
 def _characteristic(s, c):
-    """`det M(s)`, by expansion along the first row (smooth, no pivoting)."""
-    m = _transfer_matrix(s, c)
-    return m[0] @ _adjugate4(m)[:, 0]
+    """`det M(s)`: zero exactly at the eigenfrequencies."""
+    return _det4(_transfer_matrix(s, c))
 
 
 def _scan_upper_bound(n: int, c, L_p_over_L2):
@@ -186,16 +181,18 @@ def stepped_modes(params: Params, n: int) -> SteppedModes:
     b2 = s / (kappa * L_p + L2)
 
     def null_vector(s_i):
-        adj = _adjugate4(_transfer_matrix(s_i, c))
-        # adj(M) = v u^T at a root: take its largest column (a discrete choice, but
-        # every nonzero column gives the same normalised mode).
-        col = jnp.argmax(jnp.sum(adj**2, axis=0))
-        return adj[:, col]
+        # The tip coefficient c is the normalisation (W(L) = c), so set c = 1 and solve
+        # the four junction equations for (C, D, d) in the least-squares sense (they
+        # are consistent at a root): QR keeps it smooth and well conditioned.
+        m = _transfer_matrix(s_i, c)
+        A, rhs = m[:, jnp.array([0, 1, 3])], -m[:, 2]
+        Q, R = jnp.linalg.qr(A)
+        C, D, d = jax.scipy.linalg.solve_triangular(R, Q.T @ rhs)
+        return jnp.stack([C, D, jnp.ones_like(C), d])
 
     v = jax.vmap(null_vector)(s)
-    # W(L) = c P_2(0) + d Q_2(0) = c.
     tip_sign = jnp.where(jnp.arange(n) % 2 == 0, 2.0, -2.0)
-    coef = v * (tip_sign / v[:, 2])[:, None]
+    coef = v * tip_sign[:, None]
     return SteppedModes(b1=kappa * b2, b2=b2, coef=coef)
 
 
