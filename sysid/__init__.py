@@ -1,0 +1,1 @@
+"""System identification from test logs: measured logs in, parameters with uncertainty out."""

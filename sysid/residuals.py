@@ -1,0 +1,150 @@
+"""Residuals of a fit: simulated minus measured outputs, scaled, masked and stacked.
+
+Each output column is divided by its spread (standard deviation of its measured
+samples, pooled over all logs of the fit), so that metres, radians and amperes
+weigh alike and one log with a tiny response is not blown up. Missing samples
+(NaN in the log) contribute exactly zero, with zero derivative. Several
+experiments stack into one vector. A simulated sample that is not finite (the
+solver failed, or the simulated robot fell where the real one did not) gives the
+residual `FAILED_RESIDUAL`, so the optimiser sees a bad point and steps back.
+
+`Problem` is a pytree: the data, inputs and parameter values are runtime arrays,
+while the rig, options, output names and free-element names are static, so one
+compiled residual/Jacobian serves every log of the same shape and new noise.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from twfbip_jax.params import Params
+from twfbip_jax.simulate import simulate
+
+from .experiment import Experiment, SimOptions, simulated_outputs
+from .free import FreeParameters
+from .inputs import LogInput
+
+FAILED_RESIDUAL = 1e3  # in units of the output's spread
+
+
+def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
+    """Standard deviation of each output over all logs' measured samples (1 if flat)."""
+    pooled: dict[str, list[np.ndarray]] = {}
+    for exp in experiments:
+        for name, v in exp.log.outputs.items():
+            pooled.setdefault(name, []).append(v[np.isfinite(v)])
+    spreads = {}
+    for name, parts in pooled.items():
+        v = np.concatenate(parts)
+        s = float(np.std(v))
+        # A constant measured output (e.g. a current that stays at 0 A) cannot set a
+        # scale of its own: fall back to its size, then to 1 in its SI unit.
+        spreads[name] = s if s > 0 else (float(np.max(np.abs(v))) or 1.0)
+    return spreads
+
+
+class ExperimentData(eqx.Module):
+    """One experiment in runtime arrays: what its residual needs."""
+
+    rig: str = eqx.field(static=True)
+    outputs: tuple[str, ...] = eqx.field(static=True)
+    options: SimOptions = eqx.field(static=True)
+    params: Params
+    piezo: LogInput
+    motor: eqx.Module
+    ts: Float[Array, " K"]
+    y0: Float[Array, " S"]
+    state_matrix: Float[Array, "p S"]
+    measured: Float[Array, "K m"]
+    mask: Bool[Array, "K m"]
+    scale: Float[Array, " m"]
+
+    @classmethod
+    def build(cls, experiment: Experiment, free: FreeParameters, k: int, spreads: dict[str, float]) -> "ExperimentData":
+        log = experiment.log
+        names = log.output_names
+        measured = np.stack([log.outputs[n] for n in names], axis=1)
+        mask = np.isfinite(measured)
+        return cls(
+            rig=experiment.rig, outputs=names, options=experiment.options,
+            params=experiment.base_params(), piezo=experiment.piezo(), motor=experiment.motor(),
+            ts=jnp.asarray(experiment.times), y0=jnp.asarray(experiment.initial_state()),
+            state_matrix=jnp.asarray(free.state_matrix(experiment, k)),
+            # Missing samples hold 0 so that no NaN enters the arithmetic at all.
+            measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask),
+            scale=jnp.asarray([spreads[n] for n in names]),
+        )
+
+    def simulate_outputs(self, free: FreeParameters, values, adjoint: str) -> Float[Array, "K m"]:
+        o = self.options
+        params = free.params(self.params, values)
+        state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
+        y0 = self.y0 + self.state_matrix.T @ state_values
+        sim = simulate(
+            params, self.piezo, self.motor, rig=self.rig, t1=self.ts[-1], ts=self.ts, y0=y0,
+            solver=o.solver, rtol=o.rtol, atol=o.atol, max_steps=o.max_steps, tilt_limit=o.tilt_limit,
+            motor_reaction=o.motor_reaction, self_weight_stiffness=o.self_weight_stiffness,
+            basis=o.basis, adjoint=adjoint, check=False,
+        )
+        return simulated_outputs(sim, self.outputs)
+
+    def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:
+        r = (simulated - self.measured) / self.scale
+        r = jnp.where(jnp.isfinite(simulated), r, FAILED_RESIDUAL)
+        return jnp.where(self.mask, r, 0.0)
+
+
+class Problem(eqx.Module):
+    """A fit: the free parameters and the experiments they are shared by."""
+
+    free: FreeParameters
+    experiments: tuple[ExperimentData, ...]
+
+    @classmethod
+    def build(cls, experiments: Sequence[Experiment], free: FreeParameters) -> "Problem":
+        spreads = output_spreads(experiments)
+        data = tuple(ExperimentData.build(e, free, k, spreads) for k, e in enumerate(experiments))
+        return cls(free=free, experiments=data)
+
+    @property
+    def n_samples(self) -> int:
+        """Measured (unmasked) samples over all outputs and logs."""
+        return int(sum(np.sum(np.asarray(d.mask)) for d in self.experiments))
+
+    def simulate_outputs(self, z: Float[Array, " p"], adjoint: str = "forward") -> list[Float[Array, "K m"]]:
+        values = self.free.values(z)
+        return [d.simulate_outputs(self.free, values, adjoint) for d in self.experiments]
+
+    def residuals(self, z: Float[Array, " p"], adjoint: str = "forward") -> Float[Array, " M"]:
+        """The stacked residual vector; `adjoint` "forward" for Jacobians, "recursive" for gradients."""
+        sims = self.simulate_outputs(z, adjoint)
+        return jnp.concatenate([d.residuals(s).reshape(-1) for d, s in zip(self.experiments, sims)])
+
+
+def residuals_and_jacobian(
+    z: Float[Array, " p"], problem: Problem
+) -> tuple[Float[Array, " M"], Float[Array, "M p"], list[Float[Array, "K m"]]]:
+    """Residuals, their Jacobian in `z` (forward mode through the ODE solver) and the
+    simulated outputs, from one forward-mode pass."""
+
+    def f(zz):
+        sims = problem.simulate_outputs(zz, "forward")
+        r = jnp.concatenate([d.residuals(s).reshape(-1) for d, s in zip(problem.experiments, sims)])
+        return r, (r, sims)
+
+    J, (r, sims) = jax.jacfwd(f, has_aux=True)(z)
+    return r, J, sims
+
+
+residual_jacobian = eqx.filter_jit(residuals_and_jacobian)
+
+
+@eqx.filter_jit
+def residual_vector(z: Float[Array, " p"], problem: Problem) -> Float[Array, " M"]:
+    return problem.residuals(z, "forward")

@@ -1,0 +1,367 @@
+"""The result of a fit: estimates with their uncertainty, fit quality, identifiability.
+
+Uncertainties follow the Gauss-Newton approximation: with the Jacobian `J` of the
+scaled residuals in the physical parameters and the residual variance
+`s^2 = sum r^2 / (m - rank)`, the covariance is `s^2 (J^T J)^-1`; 95 % intervals are
+`estimate +- 1.96 stderr` (normal quantile: logs have thousands of samples).
+
+Identifiability is judged on `J` in relative coordinates (`d theta / theta`) with
+unit-norm columns, so units and sizes do not matter: a singular value below
+`RANK_TOL` (relative to the largest) means a direction the data cannot see at all,
+below `ILL_TOL` one they barely see. The parameters with weight on such directions
+are named, get no standard error or interval (null in JSON, NaN here), and the
+combinations of them that the data do determine are given as products of powers
+(for example `K_t/R_a`) with their own estimate and interval.
+
+Fit percent is MATLAB's `compare`: `100 (1 - ||y - y_hat|| / ||y - mean(y)||)`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Float
+
+from twfbip_jax.params import Params
+
+from .experiment import Experiment
+from .residuals import Problem
+from .solvers import SolverOutput
+
+Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
+RANK_TOL = 1e-7  # relative singular value: direction invisible to the data
+ILL_TOL = 1e-4  # relative singular value: direction barely determined (cond(J^T J) > 1e8)
+INVOLVED_TOL = 0.05  # weight of a parameter on a poorly determined direction that counts
+
+
+def fit_percent(measured: Float[np.ndarray, " K"], simulated: Float[np.ndarray, " K"]) -> float:
+    """MATLAB's normalised root-mean-square fit, in percent, over the finite samples."""
+    y, y_hat = np.asarray(measured, float), np.asarray(simulated, float)
+    ok = np.isfinite(y)
+    y, y_hat = y[ok], y_hat[ok]
+    if not np.all(np.isfinite(y_hat)):
+        return float("-inf")
+    spread = np.linalg.norm(y - y.mean())
+    if spread == 0:
+        return float("nan")
+    return float(100.0 * (1.0 - np.linalg.norm(y - y_hat) / spread))
+
+
+@dataclass(frozen=True)
+class Combination:
+    """An identifiable product of powers `prod theta_i^c_i` of unidentifiable parameters."""
+
+    exponents: dict[str, float]
+    estimate: float
+    stderr: float
+
+    @property
+    def expression(self) -> str:
+        def term(name, c):
+            a = abs(c)
+            return name if a == 1 else f"{name}^{_nice(a)}"
+
+        num = [term(n, c) for n, c in self.exponents.items() if c > 0]
+        den = [term(n, c) for n, c in self.exponents.items() if c < 0]
+        top = "*".join(num) if num else "1"
+        if not den:
+            return top
+        return f"{top}/{den[0]}" if len(den) == 1 else f"{top}/({'*'.join(den)})"
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        return (self.estimate - Z95 * self.stderr, self.estimate + Z95 * self.stderr)
+
+
+def _nice(x: float) -> str:
+    f = Fraction(x).limit_denominator(12)
+    return str(f.numerator) if f.denominator == 1 else f"({f.numerator}/{f.denominator})"
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """`status`: "ok", "ill_conditioned" or "rank_deficient"; `condition`: of the
+    column-normalised `J^T J`; `rank` of `J`; `unidentifiable`: the labels involved;
+    `combinations`: what the data determine among them; `note`: in words."""
+
+    status: str
+    condition: float
+    rank: int
+    unidentifiable: list[str] = field(default_factory=list)
+    combinations: list[Combination] = field(default_factory=list)
+    note: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """Everything a fit reports (see `to_json` for the file layout)."""
+
+    labels: list[str]
+    values: Float[np.ndarray, " p"]
+    stderr: Float[np.ndarray, " p"]
+    correlation: Float[np.ndarray, "p p"]
+    identifiability: Identifiability
+    cost: float
+    residual_variance: float
+    n_samples: int
+    iterations: int
+    converged: bool
+    message: str
+    solver: str
+    fit_percent: dict[str, float]
+    fit_percent_per_log: list[dict[str, float]]
+    params: list[Params]
+    initial_states: list[dict[str, float]]
+    problem: Problem
+    experiments: Sequence[Experiment]
+    simulated: list[Float[np.ndarray, "K m"]]
+    start_costs: list[float] = field(default_factory=list)
+
+    @property
+    def ci95(self) -> Float[np.ndarray, "p 2"]:
+        return np.stack([self.values - Z95 * self.stderr, self.values + Z95 * self.stderr], axis=1)
+
+    def estimate(self, label: str) -> float:
+        return float(self.values[self.labels.index(label)])
+
+    def standard_error(self, label: str) -> float:
+        return float(self.stderr[self.labels.index(label)])
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict: parameter entries in the shapes of `Params` (see docs/log_format.md)."""
+        elements = self.problem.free.elements
+        base = self.params[0]
+        estimates: dict[str, Any] = {}
+        stderr: dict[str, Any] = {}
+        ci95: dict[str, Any] = {}
+        free_mask: dict[str, Any] = {}
+        ci = self.ci95
+        n_logs = len(self.experiments)
+        for i, e in enumerate(elements):
+            if e.is_state:
+                key = e.name
+                if key not in estimates:
+                    estimates[key], stderr[key], ci95[key] = [None] * n_logs, [None] * n_logs, [None] * n_logs
+                    free_mask[key] = [False] * n_logs
+                estimates[key][e.experiment] = float(self.values[i])
+                stderr[key][e.experiment] = float(self.stderr[i])
+                ci95[key][e.experiment] = [float(ci[i, 0]), float(ci[i, 1])]
+                free_mask[key][e.experiment] = True
+                continue
+            key = e.name
+            if key not in estimates:
+                shape = np.shape(getattr(base, key))
+                estimates[key] = np.asarray(getattr(base, key), dtype=float).copy()
+                stderr[key] = np.full(shape, np.nan)
+                ci95[key] = np.full(shape + (2,), np.nan)
+                free_mask[key] = np.zeros(shape, bool)
+            estimates[key][e.index] = self.values[i]
+            stderr[key][e.index] = self.stderr[i]
+            ci95[key][e.index] = ci[i]
+            free_mask[key][e.index] = True
+        ident = self.identifiability
+        out = {
+            "logs": [exp.log.path for exp in self.experiments],
+            "rig": [exp.rig for exp in self.experiments] if n_logs > 1 else self.experiments[0].rig,
+            "free": list(self.labels),
+            "estimates": estimates,
+            "stderr": stderr,
+            "ci95": ci95,
+            "free_mask": free_mask,
+            "fit_percent": self.fit_percent,
+            "fit_percent_per_log": self.fit_percent_per_log,
+            "cost": self.cost,
+            "residual_variance": self.residual_variance,
+            "n_samples": self.n_samples,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "message": self.message,
+            "solver": self.solver,
+            "start_costs": self.start_costs,
+            "correlation": {"labels": list(self.labels), "matrix": self.correlation},
+            "identifiability": {
+                "status": ident.status,
+                "condition_number": ident.condition,
+                "rank": ident.rank,
+                "n_free": len(self.labels),
+                "unidentifiable": ident.unidentifiable,
+                "combinations": [
+                    {"expression": c.expression, "exponents": c.exponents, "estimate": c.estimate,
+                     "stderr": c.stderr, "ci95": list(c.ci95)}
+                    for c in ident.combinations
+                ],
+                "note": ident.note,
+            },
+            "params": self.params[0].to_dict() if n_logs == 1 else [p.to_dict() for p in self.params],
+            "initial_state": self.initial_states,
+        }
+        return _jsonable(out)
+
+    def write_json(self, path: str | os.PathLike) -> None:
+        """Write `to_json()` atomically (temp file in the same folder, then rename)."""
+        path = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")
+        try:
+            with open(tmp, "w") as fh:
+                json.dump(self.to_json(), fh, indent=2, allow_nan=False)
+                fh.write("\n")
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+
+
+def _jsonable(x):
+    """Plain JSON types; NaN and inf become null."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
+
+
+def _rref(C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Reduced row echelon form: combinations with one leading parameter each."""
+    C = C.copy()
+    rows, cols = C.shape
+    r = 0
+    for c in range(cols):
+        if r == rows:
+            break
+        piv = r + int(np.argmax(np.abs(C[r:, c])))
+        if abs(C[piv, c]) < tol:
+            continue
+        C[[r, piv]] = C[[piv, r]]
+        C[r] /= C[r, c]
+        for k in range(rows):
+            if k != r:
+                C[k] -= C[k, c] * C[r]
+        r += 1
+    return C[:r]
+
+
+def analyse(
+    J_z: Float[np.ndarray, "M p"], r: Float[np.ndarray, " M"], n_samples: int, values: Float[np.ndarray, " p"],
+    dvalues_dz: Float[np.ndarray, " p"], labels: Sequence[str],
+) -> tuple[Float[np.ndarray, " p"], Float[np.ndarray, "p p"], Identifiability, float]:
+    """Standard errors, correlation, identifiability and residual variance at an estimate."""
+    p = len(labels)
+    # Relative coordinates: d theta / theta (d theta itself for a value of zero).
+    rel = np.where(values != 0, values, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        J_rel = J_z / dvalues_dz[None, :] * rel[None, :]
+    J_rel = np.where(np.isfinite(J_rel), J_rel, 0.0)
+    norms = np.linalg.norm(J_rel, axis=0)
+    dead = norms == 0
+    Jn = J_rel / np.where(dead, 1.0, norms)[None, :]
+    Jn[:, dead] = 0.0
+    _, S, Vt = np.linalg.svd(Jn, full_matrices=False)
+    s_rel = S / S[0] if S[0] > 0 else np.zeros_like(S)
+    condition = float(1.0 / s_rel[-1] ** 2) if s_rel[-1] > 0 else float("inf")
+    weak = s_rel < ILL_TOL
+    rank = int(np.sum(s_rel >= RANK_TOL))
+    dof = max(n_samples - rank, 1)
+    variance = float(np.sum(r**2) / dof)
+    # Covariance in normalised coordinates from the well-determined directions only.
+    keep = ~weak
+    cov_n = (Vt[keep].T / S[keep] ** 2) @ Vt[keep] * variance
+    cov_rel = cov_n / np.outer(np.where(dead, 1.0, norms), np.where(dead, 1.0, norms))
+    involved = np.zeros(p, bool)
+    if weak.any():
+        # Weight of each parameter on the poorly determined directions, back in relative units.
+        N = (Vt[weak] / np.where(dead, 1.0, norms)[None, :]).T  # (p, k) directions of d theta/theta
+        N /= np.linalg.norm(N, axis=0, keepdims=True)
+        involved = np.max(np.abs(N), axis=1) > INVOLVED_TOL
+    involved |= dead
+    stderr = np.sqrt(np.maximum(np.diag(cov_rel), 0.0)) * np.abs(rel)
+    stderr[involved] = np.nan
+    sd = np.sqrt(np.maximum(np.diag(cov_rel), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = cov_rel / np.outer(sd, sd)
+    corr[involved, :] = np.nan
+    corr[:, involved] = np.nan
+    np.fill_diagonal(corr, np.where(involved, np.nan, 1.0))
+    if not weak.any() and not dead.any():
+        return stderr, corr, Identifiability("ok", condition, rank), variance
+    names = [labels[i] for i in np.flatnonzero(involved)]
+    status = "rank_deficient" if rank < p else "ill_conditioned"
+    combos: list[Combination] = []
+    idx = np.flatnonzero(involved & ~dead)
+    if weak.any() and idx.size:
+        Nsub = N[idx]
+        # Combinations c with c . n = 0 for every poorly determined direction n.
+        _, s2, vt2 = np.linalg.svd(Nsub.T, full_matrices=True)
+        n_null = idx.size - int(np.sum(s2 > 1e-6))
+        C = vt2[idx.size - n_null:] if n_null > 0 else np.zeros((0, idx.size))
+        C = _rref(C)
+        C = np.round(C * 12) / 12  # nice exponents; the directions are exact up to rounding
+        monomial = np.all(values[idx] > 0)
+        for c in C:
+            if not np.any(c) or not monomial:
+                continue
+            full = np.zeros(p)
+            full[idx] = c
+            g = float(np.prod(values[idx] ** c))
+            var_log = float(full @ cov_rel @ full)
+            combos.append(Combination({labels[i]: float(ci) for i, ci in zip(idx, c) if ci != 0}, g, abs(g) * math.sqrt(max(var_log, 0.0))))
+    words = "cannot be identified separately" if status == "rank_deficient" else "are poorly determined"
+    note = (
+        f"J^T J is {'rank-deficient' if status == 'rank_deficient' else 'badly conditioned'} "
+        f"(rank {rank} of {p}, condition number {condition:.3g}): {', '.join(names)} {words} from these logs"
+    )
+    if dead.any():
+        note += f"; {', '.join(labels[i] for i in np.flatnonzero(dead))} do not affect the measured outputs"
+    if combos:
+        note += "; the data determine only " + ", ".join(c.expression for c in combos)
+    note += ". No standard errors or intervals are given for these parameters; fix some of them (--set) or add outputs/logs that separate them."
+    return stderr, corr, Identifiability(status, condition, rank, names, combos, note), variance
+
+
+def summarize(problem: Problem, experiments: Sequence[Experiment], out: SolverOutput) -> FitResult:
+    """The `FitResult` at the solver's final point."""
+    free = problem.free
+    z = jnp.asarray(out.z)
+    values = np.asarray(free.values(z))
+    dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
+    n_samples = problem.n_samples
+    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels)
+    per_log, pooled_y, pooled_yhat = [], {}, {}
+    for data, sim in zip(problem.experiments, out.simulated):
+        meas = np.where(np.asarray(data.mask), np.asarray(data.measured), np.nan)
+        row = {}
+        for j, name in enumerate(data.outputs):
+            row[name] = fit_percent(meas[:, j], sim[:, j])
+            pooled_y.setdefault(name, []).append(meas[:, j])
+            pooled_yhat.setdefault(name, []).append(sim[:, j])
+        per_log.append(row)
+    pooled = {n: fit_percent(np.concatenate(pooled_y[n]), np.concatenate(pooled_yhat[n])) for n in pooled_y}
+    params = [jax.tree_util.tree_map(np.asarray, free.params(d.params, jnp.asarray(values))) for d in problem.experiments]
+    states = []
+    for k, exp in enumerate(experiments):
+        s = {e.state: float(values[i]) for i, e in enumerate(free.elements) if e.is_state and e.experiment == k}
+        states.append({**{name: float(v) for name, v in exp.y0.items()}, **s})
+    return FitResult(
+        labels=free.labels, values=values, stderr=stderr, correlation=corr, identifiability=ident,
+        cost=out.cost, residual_variance=variance, n_samples=n_samples, iterations=out.iterations,
+        converged=out.converged, message=out.message, solver=out.solver, fit_percent=pooled,
+        fit_percent_per_log=per_log, params=params, initial_states=states, problem=problem,
+        experiments=experiments, simulated=out.simulated, start_costs=out.start_costs,
+    )
