@@ -126,6 +126,26 @@ def test_spectral_ratio_of_a_whole_transient_is_the_frequency_response():
     assert not np.any(np.isinf(R.H))
 
 
+def test_remove_growth_uncovers_a_tone_on_a_diverging_trend():
+    K = 1600  # 3.2 s, as the robot's analysed sweep
+    t = np.arange(K) * DT
+    sigma = 3.25
+    vib = tone(43.3, 5e-6, K)
+    x = 1e-4 * np.exp(sigma * t) + 2e-3 + 1e-4 * t + vib
+    clean = sp.remove_growth(x, DT, [sigma])
+    np.testing.assert_allclose(clean, vib - vib.mean(), atol=2e-7)  # the fit takes a sliver of the tone
+    S = sp.amplitude_spectrum(clean, DT)
+    (p,) = sp.find_peaks(S.freq_hz, S.amplitude, f_min=1.0, f_max=50.0, n_peaks=1)
+    assert abs(p.freq_hz - 43.3) < 0.05 * S.resolution_hz
+    # Without it, an untapered record (as a spectral ratio uses) is swamped near the
+    # tone by the trend's leakage; with it, the tone is back to its amplitude.
+    k = np.argmin(np.abs(S.freq_hz - 43.3))
+    raw = sp.amplitude_spectrum(x, DT, window="rectangular", detrend="linear").amplitude
+    cleaned = sp.amplitude_spectrum(clean, DT, window="rectangular", detrend="none").amplitude
+    assert np.median(raw[k + 5 : k + 50]) > 3 * np.median(cleaned[k + 5 : k + 50])
+    assert np.median(raw[k + 5 : k + 50]) > 0.1 * 5e-6
+
+
 def test_bad_input_is_named():
     x = tone(5.0)
     x[10] = np.nan

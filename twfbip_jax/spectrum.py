@@ -14,6 +14,9 @@ numpy: it post-processes finished runs and is not differentiated.
   transient record (a sweep from rest that dies out within the record).
 - `h1_estimate`: `H1 = S_uy / S_uu` from Welch averages of overlapping windowed
   segments, with the coherence `|S_uy|^2 / (S_uu S_yy)`.
+- `remove_growth`: subtract a least-squares fit of `a + b t + sum c_r exp(r t)` for
+  known growth rates `r`, so that an unstable mode's slow divergence (the robot
+  tipping over) does not leak over the spectrum of the vibration riding on it.
 """
 
 from __future__ import annotations
@@ -316,6 +319,29 @@ def h1_estimate(
     )
 
 
+def remove_growth(x: Float[ArrayLike, "K *C"], dt: float, rates=()) -> np.ndarray:
+    """`x` minus its least-squares fit by `a + b t + sum_r c_r exp(r (t - t_end))`.
+
+    `rates` [1/s] are known exponential rates, e.g. the growth rate of an unstable
+    mode from the linearisation; each channel gets its own coefficients. Exponentials
+    are referred to the record's end so that the design matrix stays well scaled.
+    """
+    x = _series(x, "remove_growth")
+    dt = _check_dt(dt)
+    K = x.shape[0]
+    t = np.arange(K) * dt
+    columns = [np.ones(K), (t - t.mean()) / max(t[-1], dt)]
+    for r in rates:
+        r = float(r)
+        if not math.isfinite(r):
+            raise ValueError(f"remove_growth: rates must be finite, got {r}")
+        columns.append(np.exp(r * (t - t[-1])))
+    B = np.stack(columns, axis=1)
+    flat = x.reshape(K, -1)
+    coef, *_ = np.linalg.lstsq(B, flat, rcond=None)
+    return (flat - B @ coef).reshape(x.shape)
+
+
 def magnitude_peaks(response: FrequencyResponse, channel: int | None = None, **kwargs) -> list[Peak]:
     """`find_peaks` on `|H|` of one channel (NaN bins count as zero)."""
     H = response.H if channel is None else response.H[:, channel]
@@ -324,5 +350,5 @@ def magnitude_peaks(response: FrequencyResponse, channel: int | None = None, **k
 
 __all__ = [
     "WINDOWS", "Spectrum", "Peak", "FrequencyResponse", "amplitude_spectrum", "interpolate_peak",
-    "find_peaks", "spectral_ratio", "h1_estimate", "magnitude_peaks",
+    "find_peaks", "spectral_ratio", "h1_estimate", "remove_growth", "magnitude_peaks",
 ]

@@ -1,0 +1,160 @@
+"""The step-input runs of the robot (straight run and turn) and their headline numbers.
+
+Every robot run of `reproduce` (straight run, turn and the robot's sweep) shares
+one compiled solve: same rig, number of samples and input type. The input type
+is a step plus a chirp, the unused one at zero amplitude (`shared_robot_input`):
+a new signal type would be a new static structure, and a new compile.
+The open-loop robot is an inverted pendulum: from the tiny seed the step gives,
+the tilt grows like `exp(sigma t)` and the run stops when a tilt reaches
+`tilt_limit` (pi/2, the beam on the ground); samples after the fall are NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+import twfbip_jax as tj
+
+from .settings import Settings
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotRun:
+    """A scenario's record (NaN after a fall) and what it was run with."""
+
+    scenario: str
+    description: str
+    t1: float
+    t: np.ndarray
+    q: np.ndarray
+    q_dot: np.ndarray
+    tip_deflection: np.ndarray
+    piezo_voltage: np.ndarray
+    motor_voltage: np.ndarray
+    motor_torque: np.ndarray
+    lateral_force: np.ndarray
+    valid: np.ndarray
+    fell: bool
+    t_fall: float
+    n_steps: int
+    coordinate_names: tuple[str, ...]
+
+    def coordinate(self, name: str) -> np.ndarray:
+        return self.q[:, self.coordinate_names.index(name)]
+
+    @property
+    def t_end(self) -> float:
+        """Where the record ends: the fall, or the horizon."""
+        return self.t_fall if self.fell else self.t1
+
+
+def shared_robot_input(signal) -> tj.SumSignal:
+    """A `Step` or a `LinearChirp` as `Step + LinearChirp`, the other term at 0 V (same voltages)."""
+    if isinstance(signal, tj.Step):
+        return tj.SumSignal((signal, tj.LinearChirp(0.0, 1.0, 1.0, duration=1.0)))
+    if isinstance(signal, tj.LinearChirp):
+        return tj.SumSignal((tj.Step(0.0), signal))
+    raise TypeError(f"shared_robot_input: expected a Step or a LinearChirp, got {type(signal).__name__}")
+
+
+def run_scenario(params: tj.Params, name: str, settings: Settings) -> RobotRun:
+    sc = tj.get_scenario(name)
+    sim = tj.simulate(
+        params, shared_robot_input(sc.piezo(settings.run_t1)), sc.motor(), rig="robot", t1=settings.run_t1,
+        n_samples=settings.run_samples, **settings.solver_options(),
+    )
+    return RobotRun(
+        scenario=name, description=sc.description, t1=settings.run_t1, t=np.asarray(sim.t), q=np.asarray(sim.q),
+        q_dot=np.asarray(sim.q_dot), tip_deflection=np.asarray(sim.tip_deflection),
+        piezo_voltage=np.asarray(sim.piezo_voltage), motor_voltage=np.asarray(sim.motor_voltage),
+        motor_torque=np.asarray(sim.motor_torque), lateral_force=np.asarray(sim.lateral_force),
+        valid=np.asarray(sim.valid, dtype=bool), fell=bool(sim.fell), t_fall=float(sim.t_fall),
+        n_steps=int(sim.n_steps), coordinate_names=tuple(tj.coordinate_names(params.n_modes)),
+    )
+
+
+def _at(run: RobotRun, values: np.ndarray, t: float) -> float:
+    """Value at time t (linear interpolation over the valid samples); NaN after the fall."""
+    ok = run.valid
+    if not ok.any() or t > run.t[ok][-1] + 1e-12:
+        return math.nan
+    return float(np.interp(t, run.t[ok], values[ok]))
+
+
+def headline(run: RobotRun, settings: Settings) -> dict:
+    """The numbers the report gives for a step run, before the fall and at its end.
+
+    `final` values are those of the last sample before the fall (or at the horizon).
+    """
+    ok = run.valid
+    last = int(np.flatnonzero(ok)[-1])
+    early = settings.early_t
+    tilt = run.q[:, 3:5]
+    early_mask = ok & (run.t <= early)
+    d = {
+        "scenario": run.scenario,
+        "description": run.description,
+        "t1_s": run.t1,
+        "n_samples": int(run.t.size),
+        "n_steps": run.n_steps,
+        "fell": run.fell,
+        "t_fall_s": run.t_fall if run.fell else None,
+        "t_last_sample_s": float(run.t[last]),
+        "final_X_m": float(run.coordinate("X")[last]),
+        "final_Y_m": float(run.coordinate("Y")[last]),
+        "final_heading_rad": float(run.coordinate("phi")[last]),
+        "final_tilt_rad": [float(tilt[last, 0]), float(tilt[last, 1])],
+        "max_abs_tilt_rad": [float(np.max(np.abs(tilt[ok, j]))) for j in range(2)],
+        "max_abs_tip_deflection_m": [float(np.max(np.abs(run.tip_deflection[ok, j]))) for j in range(2)],
+        "max_abs_motor_voltage_V": float(np.max(np.abs(run.motor_voltage[ok]))),
+        "max_abs_Y_m": float(np.max(np.abs(run.coordinate("Y")[ok]))),
+        "max_abs_heading_rad": float(np.max(np.abs(run.coordinate("phi")[ok]))),
+        "early_t_s": early,
+        "early": {
+            "X_m": _at(run, run.coordinate("X"), early),
+            "Y_m": _at(run, run.coordinate("Y"), early),
+            "heading_rad": _at(run, run.coordinate("phi"), early),
+            "tilt_rad": [_at(run, tilt[:, j], early) for j in range(2)],
+            "max_abs_tilt_rad": [float(np.max(np.abs(tilt[early_mask, j]))) for j in range(2)],
+            "max_abs_tip_deflection_m": [float(np.max(np.abs(run.tip_deflection[early_mask, j]))) for j in range(2)],
+        },
+    }
+    d.update(fitted_growth(run))
+    return d
+
+
+def fitted_growth(run: RobotRun, window=(1.0, 2.5)) -> dict:
+    """Slope of log |theta_1| over `window` [s] (clipped to the record): the simulated growth rate.
+
+    The default window starts once the step's beam transient has decayed into the
+    growing mode and ends while the tilt is still small (about 0.05 rad), where the
+    linearised rate should hold.
+    """
+    ok = run.valid & (run.t >= window[0]) & (run.t <= min(window[1], run.t_end))
+    theta = np.abs(run.q[ok, 3])
+    if ok.sum() < 10 or np.any(theta <= 0):
+        return {"fitted_growth_rate_per_s": math.nan, "fit_window_s": list(window)}
+    slope = np.polyfit(run.t[ok], np.log(theta), 1)[0]
+    return {"fitted_growth_rate_per_s": float(slope), "fit_window_s": [float(run.t[ok][0]), float(run.t[ok][-1])]}
+
+
+def run_columns(run: RobotRun) -> dict[str, np.ndarray]:
+    """The raw series of a run as CSV columns (SI units in the names)."""
+    cols: dict[str, np.ndarray] = {"t_s": run.t}
+    for k, name in enumerate(run.coordinate_names):
+        unit = "rad" if name in ("phi", "theta1", "theta2") else ("m" if name in ("X", "Y") else "")
+        cols[f"{name}_{unit}" if unit else name] = run.q[:, k]
+    for k, name in enumerate(run.coordinate_names):
+        unit = "rad_per_s" if name in ("phi", "theta1", "theta2") else ("m_per_s" if name in ("X", "Y") else "per_s")
+        cols[f"{name}_dot_{unit}"] = run.q_dot[:, k]
+    cols.update({
+        "w1_tip_m": run.tip_deflection[:, 0], "w2_tip_m": run.tip_deflection[:, 1],
+        "V1_V": run.piezo_voltage[:, 0], "V2_V": run.piezo_voltage[:, 1],
+        "Va1_V": run.motor_voltage[:, 0], "Va2_V": run.motor_voltage[:, 1],
+        "tau1_Nm": run.motor_torque[:, 0], "tau2_Nm": run.motor_torque[:, 1],
+        "F_s_N": run.lateral_force, "valid": run.valid,
+    })
+    return cols

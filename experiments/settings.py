@@ -1,0 +1,56 @@
+"""What each scenario is run with: horizons, sampling, solver, number of modes.
+
+The paper gives no sweep duration, horizon or tolerances; the choices are here,
+in one place, and `report.md` prints them. `--quick` shortens the clamped-rig
+sweep (the longest record) and keeps everything else, so that the quick run
+still shows the fall and still resolves both beam modes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Run settings shared by the scenario scripts.
+
+    n_modes: assumed modes per beam. solver, rtol, atol: diffrax solver and PID
+    tolerances. sample_hz: output rate of the clamped-rig sweep (10 samples per period
+    at the 50 Hz top of the band). clamped_chirp_s, clamped_tail_s: chirp length on the
+    clamped rig and the free decay recorded after it (the spectrum resolution is
+    1 / (chirp + tail)). robot_chirp_s, robot_t1: the robot's chirp, shorter because
+    the open-loop robot falls within a few seconds, and the horizon of that run.
+    robot_tilt_analysed: the robot's sweep is analysed up to the first time a base
+    tilt reaches this [rad] (small angles, where the linearisation applies).
+    run_t1, run_samples: horizon and samples of the straight run and the turn
+    (and the sample count of every robot run).
+    early_t: the time at which the runs are also summarised before the fall [s].
+    """
+
+    n_modes: int = 2
+    quick: bool = False
+    solver: str = "tsit5"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    sample_hz: float = 500.0
+    clamped_chirp_s: float = 20.0
+    clamped_tail_s: float = 10.0
+    robot_chirp_s: float = 2.0
+    robot_t1: float = 5.0
+    robot_tilt_analysed: float = 0.1
+    run_t1: float = 4.0
+    run_samples: int = 4001
+    early_t: float = 2.0
+
+    @classmethod
+    def make(cls, n_modes: int = 2, quick: bool = False) -> "Settings":
+        if quick:
+            return cls(n_modes=n_modes, quick=True, clamped_chirp_s=8.0, clamped_tail_s=2.0)
+        return cls(n_modes=n_modes, quick=False)
+
+    def solver_options(self) -> dict:
+        return {"solver": self.solver, "rtol": self.rtol, "atol": self.atol}
+
+    def describe_solver(self) -> str:
+        return f"{self.solver}, rtol = {self.rtol:g}, atol = {self.atol:g}"

@@ -1,0 +1,139 @@
+"""Straight run (paper Figs 6-8): unit steps on both patches, the paper's motor law.
+
+The input is symmetric, so `Y` and `phi` stay zero to rounding. The step bends both
+beams forward; the robot, an open-loop inverted pendulum, then tips over
+forwards, and as the beams lean the bases roll backwards (the motor law's
+`0.01 V/rad` is far too weak to catch it). The figures cover the horizon and
+mark the fall.
+
+    python -m experiments.straight --out results [--modes N] [--quick]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import twfbip_jax as tj
+
+from . import output, plotting
+from .runs import RobotRun, headline, run_columns, run_scenario
+from .settings import Settings
+
+UM, MM = 1e6, 1e3
+
+
+def plot_tip_deflection(run: RobotRun, path: Path, early_t: float) -> Path:
+    fig, axes = plotting.figure(2, 1, height=6.5)
+    t, w = plotting.finite_until(run.t, run.valid, run.tip_deflection)
+    a = axes[0, 0]
+    plotting.beam_lines(a, t, MM * w)
+    a.set_xlim(0, run.t1)
+    a.set_ylabel("tip deflection $w_j(L, t)$ [mm]")
+    a.set_title("(a) whole run: the deflection grows as the beams tip over")
+    plotting.mark_fall(a, run.t_fall)
+    a.legend(loc="upper left")
+    b = axes[1, 0]
+    early = t <= early_t
+    plotting.beam_lines(b, t[early], UM * w[early])
+    b.set_xlim(0, early_t)
+    b.set_ylabel("tip deflection $w_j(L, t)$ [µm]")
+    b.set_xlabel("time t [s]")
+    b.set_title(f"(b) first {early_t:g} s: vibration after the step (note µm)")
+    b.legend(loc="lower right")
+    fig.suptitle("Fig 6 - straight run ($V_1 = V_2 = 1$ V steps): tip deflection of the beams")
+    return output.save_figure(fig, path)
+
+
+def plot_tilt(run: RobotRun, path: Path, growth_rate: float, early_t: float, title: str, fig_label: str) -> Path:
+    """Tilts: linear (to the fall) and |theta| on a log scale against the linearised growth."""
+    fig, axes = plotting.figure(2, 1, height=6.5, sharex=True)
+    t, tilt = plotting.finite_until(run.t, run.valid, run.q[:, 3:5])
+    a = axes[0, 0]
+    for j in range(2):
+        style = dict(plotting.BEAM_STYLE[j])
+        style["label"] = f"$\\theta_{j + 1}$, base {j + 1} ({'right' if j == 0 else 'left'})"
+        a.plot(t, tilt[:, j], linewidth=1.2, **style)
+    a.axhline(np.pi / 2, color="0.5", linewidth=0.8, linestyle="-.", label="tilt limit $\\pi/2$ (beam on the ground)")
+    a.set_xlim(0, run.t1)
+    a.set_ylabel("base tilt $\\theta_j$ [rad]")
+    a.set_title("(a) tilt angle (positive: beam leans forward)")
+    plotting.mark_fall(a, run.t_fall)
+    a.legend(loc="center left")
+    b = axes[1, 0]
+    positive = t > 0
+    for j in range(2):
+        style = dict(plotting.BEAM_STYLE[j])
+        style["label"] = f"$|\\theta_{j + 1}|$"
+        b.semilogy(t[positive], np.abs(tilt[positive, j]), linewidth=1.2, **style)
+    if np.isfinite(growth_rate) and growth_rate > 0:
+        # Anchor the reference line at early_t, where the growing mode dominates and
+        # the angle is still small (the linearisation's regime).
+        anchor = float(np.interp(early_t, t, np.abs(tilt[:, 0])))
+        ref = anchor * np.exp(growth_rate * (t - early_t))
+        b.semilogy(t, ref, color="k", linewidth=0.9, linestyle=":",
+                   label=f"$\\propto e^{{\\sigma t}}$, $\\sigma$ = {growth_rate:.3f} 1/s (linearised)")
+    b.set_ylabel("$|\\theta_j|$ [rad] (log scale)")
+    b.set_xlabel("time t [s]")
+    b.set_title("(b) the same on a log scale: exponential growth of the unstable tilt mode")
+    plotting.mark_fall(b, run.t_fall, text=False, label=False)
+    b.legend(loc="lower right")
+    fig.suptitle(f"{fig_label} - {title}: tilt of the bases")
+    return output.save_figure(fig, path)
+
+
+def plot_displacement_x(run: RobotRun, path: Path) -> Path:
+    fig, axes = plotting.figure(1, 1, height=4.2)
+    t, X = plotting.finite_until(run.t, run.valid, run.coordinate("X"))
+    a = axes[0, 0]
+    a.plot(t, MM * X, color="tab:green", linewidth=1.4, label="X (robot centre)")
+    a.set_xlim(0, run.t1)
+    a.set_xlabel("time t [s]")
+    a.set_ylabel("displacement X [mm]")
+    a.set_title("negative X: the bases roll backwards while the beams tip forwards")
+    plotting.mark_fall(a, run.t_fall)
+    a.legend(loc="lower left")
+    fig.suptitle("Fig 8 - straight run ($V_1 = V_2 = 1$ V steps): displacement in X")
+    return output.save_figure(fig, path)
+
+
+def growth_rate(params: tj.Params) -> float:
+    rates = tj.natural_frequencies(params, "robot")["growth_rate_per_s"]
+    return float(rates[0]) if len(rates) else float("nan")
+
+
+def run_straight(params: tj.Params, out_dir, settings: Settings, progress=None) -> dict:
+    """The straight run: Figs 6-8 and `straight.csv` in `out_dir`; returns its headline numbers."""
+    out = Path(out_dir)
+    if progress:
+        progress(f"straight run: {settings.run_t1:g} s horizon, {settings.run_samples} samples")
+    run = run_scenario(params, "straight", settings)
+    sigma = growth_rate(params)
+    files = [
+        plot_tip_deflection(run, out / "fig06_tip_deflection.png", settings.early_t),
+        plot_tilt(run, out / "fig07_tilt.png", sigma, settings.early_t,
+                  "straight run ($V_1 = V_2 = 1$ V steps)", "Fig 7"),
+        plot_displacement_x(run, out / "fig08_displacement_x.png"),
+        output.write_csv(out / "straight.csv", run_columns(run)),
+    ]
+    summary = headline(run, settings)
+    summary["growth_rate_per_s"] = sigma
+    summary["files"] = [p.name for p in files]
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .reproduce import params_for, parse_common, print_run
+
+    args = parse_common("python -m experiments.straight", __doc__.splitlines()[0], argv)
+    if isinstance(args, int):
+        return args
+    settings = Settings.make(args.modes, args.quick)
+    print_run(run_straight(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

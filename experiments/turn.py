@@ -1,0 +1,114 @@
+"""Turn (paper Figs 9-11): steps of 1 V on patch 1 and 0.9 V on patch 2, the paper's motor law.
+
+The unequal steps tilt the two bases differently, the motors (driven by the
+tilts) then turn the wheels at different speeds, and the robot yaws. Run with
+the straight run's horizon and sampling (one compiled solve for both); the
+robot falls within it, which the figures mark.
+
+    python -m experiments.turn --out results [--modes N] [--quick]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import twfbip_jax as tj
+
+from . import output, plotting
+from .runs import RobotRun, headline, run_columns, run_scenario
+from .settings import Settings
+from .straight import growth_rate, plot_tilt
+
+MM, UM, MRAD = 1e3, 1e6, 1e3
+TITLE = "turn ($V_1 = 1$ V, $V_2 = 0.9$ V steps)"
+
+
+def plot_tilt_turn(run: RobotRun, path: Path, sigma: float, early_t: float) -> Path:
+    return plot_tilt(run, path, sigma, early_t, TITLE, "Fig 9")
+
+
+def plot_heading(run: RobotRun, path: Path) -> Path:
+    fig, axes = plotting.figure(2, 1, height=6.0, sharex=True)
+    t, phi, tilt = plotting.finite_until(run.t, run.valid, run.coordinate("phi"), run.q[:, 3:5])
+    a = axes[0, 0]
+    a.plot(t, MRAD * phi, color="tab:purple", linewidth=1.4, label="heading $\\varphi$")
+    a.set_xlim(0, run.t1)
+    a.set_ylabel("heading $\\varphi$ [mrad]")
+    a.set_title("(a) rotation of the robot about the vertical axis (positive: to the left)")
+    plotting.mark_fall(a, run.t_fall)
+    a.legend(loc="upper left")
+    b = axes[1, 0]
+    b.plot(t, MRAD * (tilt[:, 0] - tilt[:, 1]), color="tab:brown", linewidth=1.2,
+           label="$\\theta_1 - \\theta_2$")
+    b.set_ylabel("$\\theta_1 - \\theta_2$ [mrad]")
+    b.set_xlabel("time t [s]")
+    b.set_title("(b) what drives it: the difference of the base tilts")
+    plotting.mark_fall(b, run.t_fall, text=False, label=False)
+    b.legend(loc="upper left")
+    fig.suptitle(f"Fig 10 - {TITLE}: heading")
+    return output.save_figure(fig, path)
+
+
+def plot_path(run: RobotRun, path: Path) -> Path:
+    fig, axes = plotting.figure(1, 1, height=5.0)
+    t, X, Y = plotting.finite_until(run.t, run.valid, run.coordinate("X"), run.coordinate("Y"))
+    a = axes[0, 0]
+    a.plot(MM * X, UM * Y, color="tab:green", linewidth=1.4, label="path of the robot centre")
+    a.plot(MM * X[0], UM * Y[0], "o", color="k", label="start, t = 0")
+    end = "fall" if run.fell else "end"
+    a.plot(MM * X[-1], UM * Y[-1], "s", color="tab:red", label=f"{end}, t = {t[-1]:.3f} s")
+    # Time marks along the path, every 0.25 s but skipping any that would crowd the
+    # last one (the robot barely moves until the tilt has grown).
+    span = np.array([np.ptp(MM * X) or 1.0, np.ptp(UM * Y) or 1.0])
+    last = np.array([MM * X[0], UM * Y[0]])
+    for tm in np.arange(0.25, t[-1], 0.25):
+        k = int(np.searchsorted(t, tm))
+        here = np.array([MM * X[k], UM * Y[k]])
+        if np.max(np.abs(here - last) / span) < 0.08:
+            continue
+        last = here
+        a.plot(*here, ".", color="0.3")
+        a.annotate(f"{tm:g} s", tuple(here), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    a.set_xlabel("X [mm]")
+    a.set_ylabel("Y [µm]")
+    a.set_title("X in mm, Y in µm: the axes are not to the same scale")
+    a.legend(loc="best")
+    fig.suptitle(f"Fig 11 - {TITLE}: path in the X-Y plane")
+    return output.save_figure(fig, path)
+
+
+def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> dict:
+    """The turn: Figs 9-11 and `turn.csv` in `out_dir`; returns its headline numbers."""
+    out = Path(out_dir)
+    if progress:
+        progress(f"turn: {settings.run_t1:g} s horizon, {settings.run_samples} samples")
+    run = run_scenario(params, "turn", settings)
+    sigma = growth_rate(params)
+    files = [
+        plot_tilt_turn(run, out / "fig09_tilt_turn.png", sigma, settings.early_t),
+        plot_heading(run, out / "fig10_heading.png"),
+        plot_path(run, out / "fig11_path_xy.png"),
+        output.write_csv(out / "turn.csv", run_columns(run)),
+    ]
+    summary = headline(run, settings)
+    summary["growth_rate_per_s"] = sigma
+    summary["files"] = [p.name for p in files]
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .reproduce import params_for, parse_common, print_run
+
+    args = parse_common("python -m experiments.turn", __doc__.splitlines()[0], argv)
+    if isinstance(args, int):
+        return args
+    settings = Settings.make(args.modes, args.quick)
+    print_run(run_turn(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

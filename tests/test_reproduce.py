@@ -1,0 +1,131 @@
+"""`twfbip reproduce --quick`: every file written, and the sweep's peaks at the linearised frequencies.
+
+One in-process run into a temporary folder, shared by every test (its compiles
+are the cost: about a minute on two cores).
+"""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from experiments import reproduce
+
+FIGURES = [
+    "fig04_sweep_input.png", "fig05_spectrum.png", "fig06_tip_deflection.png", "fig07_tilt.png",
+    "fig08_displacement_x.png", "fig09_tilt_turn.png", "fig10_heading.png", "fig11_path_xy.png",
+]
+DATA = [
+    "sweep_clamped.csv", "sweep_robot.csv", "spectrum_clamped.csv", "spectrum_robot.csv",
+    "straight.csv", "turn.csv", "report.md", "summary.json",
+]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    rc = reproduce.main(["--quick", "--out", str(out)])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    report = (out / "report.md").read_text()
+    return out, summary, report
+
+
+@pytest.fixture(scope="module")
+def linearised():
+    p = tj.Params.paper(2)
+    return {
+        "clamped": np.unique(np.round(tj.natural_frequencies(p, "clamped")["freq_hz"], 9)),
+        "robot_in_phase": tj.natural_frequencies(p, "planar")["freq_hz"],
+    }
+
+
+def test_every_file_is_there_and_not_empty(quick_run):
+    out, _, _ = quick_run
+    for name in FIGURES:
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert len(data) > 20_000, name  # a real plot, not a blank canvas
+    for name in DATA:
+        assert (out / name).stat().st_size > 500, name
+    # Atomic writes leave no temporary files behind.
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    report = (out / "report.md").read_text()
+    for name in FIGURES:
+        assert f"]({name})" in report  # every figure linked
+
+
+def test_clamped_frf_peaks_are_the_linearised_frequencies(quick_run, linearised):
+    _, summary, report = quick_run
+    cl = summary["sweep"]["clamped"]
+    resolution = cl["resolution_hz"]
+    assert resolution == pytest.approx(1.0 / cl["t1_s"], rel=1e-3)
+    for beam in range(2):
+        peaks = cl["frf_peaks_hz"][beam]
+        assert len(peaks) == len(linearised["clamped"]) == 2
+        for f_lin in linearised["clamped"]:
+            nearest = min(peaks, key=lambda f: abs(f - f_lin))
+            assert abs(nearest - f_lin) <= resolution, (beam, f_lin, nearest, resolution)
+            # The report states the same peak, in its clamped-rig table.
+            assert f"{nearest:.3f}" in report.split("**Robot**")[0]
+    assert "within" in report and "outside" not in report.split("**Robot**")[0]
+
+
+def test_robot_peaks_are_its_in_phase_frequencies(quick_run, linearised):
+    _, summary, report = quick_run
+    rb = summary["sweep"]["robot"]
+    resolution = rb["resolution_hz"]
+    for kind in ("fft_peaks_hz", "frf_peaks_hz"):
+        for beam in range(2):
+            for f_lin in linearised["robot_in_phase"]:
+                nearest = min(rb[kind][beam], key=lambda f: abs(f - f_lin))
+                assert abs(nearest - f_lin) <= resolution, (kind, beam, f_lin, nearest)
+    # Analysed only while the tilt is small, and that is said.
+    assert rb["max_abs_tilt_analysed_rad"] <= 0.1 + 1e-12
+    assert f"analysed 0-{rb['analysed_until_s']:.3f} s" in report
+
+
+def _read_csv(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) if r[k] != "" else math.nan for r in rows]) for k in rows[0]}
+
+
+def test_runs_fall_and_the_numbers_match_the_series(quick_run):
+    out, summary, report = quick_run
+    sigma = tj.natural_frequencies(tj.Params.paper(2), "robot")["growth_rate_per_s"][0]
+    for name in ("straight", "turn"):
+        d = summary[name]
+        series = _read_csv(out / f"{name}.csv")
+        t, X, valid = series["t_s"], series["X_m"], series["valid"] > 0
+        # The open-loop robot falls within the 4 s horizon, and the CSV stops there.
+        assert d["fell"] and 0 < d["t_fall_s"] < d["t1_s"]
+        assert t[valid][-1] <= d["t_fall_s"] < t[~valid][0]
+        assert np.all(np.isnan(X[~valid]))
+        assert d["final_X_m"] == pytest.approx(X[valid][-1], rel=1e-12)
+        assert abs(series["theta1_rad"][valid][-1]) == pytest.approx(math.pi / 2, abs=0.02)
+        assert f"yes, at t = {d['t_fall_s']:.3f} s" in report
+        # Before the fall the tilt grows at the linearised rate of the unstable mode.
+        assert d["fitted_growth_rate_per_s"] == pytest.approx(sigma, rel=0.03)
+    st, tu = summary["straight"], summary["turn"]
+    assert st["max_abs_heading_rad"] < 1e-9 and st["max_abs_Y_m"] < 1e-12  # symmetric input
+    assert abs(tu["final_heading_rad"]) > 1e-5  # unequal steps turn the robot
+    assert tu["early"]["tilt_rad"][0] > tu["early"]["tilt_rad"][1]
+
+
+def test_bad_arguments_exit_2_with_one_line(capsys, tmp_path):
+    assert reproduce.main(["--modes", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--modes" in err[0] and "1..8" in err[0]
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    assert reproduce.main(["--out", str(afile)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a folder" in err[0]
+    assert reproduce.main(["--frobnicate"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert reproduce.main(["--help"]) == 0
+    assert "--quick" in capsys.readouterr().out
