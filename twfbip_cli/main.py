@@ -155,7 +155,7 @@ def cmd_simulate(argv: list[str]) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="parameter override, JSON value")
     ap.add_argument("--params", default=None, metavar="FILE.json", help="parameter overrides from a JSON object")
     ap.add_argument("--init", action="append", default=[], metavar="COORD=VALUE", help="initial coordinate or rate")
-    ap.add_argument("--solver", default="tsit5")
+    ap.add_argument("--solver", default="dopri8", help="diffrax solver (default dopri8, see BENCHMARKS.md)")
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-10)
     ap.add_argument("--max-steps", type=int, default=200_000)

@@ -36,7 +36,7 @@ SOLVERS = {
 # "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
 # (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.
 ADJOINTS = {"recursive": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode}
-DEFAULT_SOLVER = "tsit5"  # measured: see BENCHMARKS.md (explicit wins at n = 2 and n = 8)
+DEFAULT_SOLVER = "dopri8"  # measured: fewest steps and least time at n = 2 and n = 8 (BENCHMARKS.md)
 DEFAULT_TILT_LIMIT = math.pi / 2  # rad: the beam lies on the ground
 
 
