@@ -325,7 +325,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "",
     ]
     if convergence_md:
-        md += ["## Convergence in the number of modes", "", convergence_md.strip(), ""]
+        md += ["## Convergence study (experiments.convergence)", "", convergence_md.strip(), ""]
     md += [
         "## Files",
         "",

@@ -84,9 +84,9 @@ def params_for(settings: Settings):
 def print_run(summary: dict) -> None:
     """The headline numbers of a step run, one line each."""
     fall = f"falls at t = {summary['t_fall_s']:.3f} s" if summary["fell"] else f"no fall up to {summary['t1_s']:g} s"
-    print(f"{summary['scenario']}: {fall}; final X = {summary['final_X_m'] * 1e3:.3f} mm, "
-          f"max |theta| = {max(summary['max_abs_tilt_rad']):.4f} rad, "
-          f"heading = {summary['final_heading_rad'] * 1e3:.4f} mrad")
+    print(f"{summary['scenario']}: {fall}; final X = {summary['final_X_m'] * 1e3:.4g} mm, "
+          f"max |theta| = {max(summary['max_abs_tilt_rad']):.5f} rad, "
+          f"heading after the run = {summary['final_heading_rad'] * 1e3:.4g} mrad")
 
 
 class Progress:
@@ -207,7 +207,12 @@ def _json_safe(value):
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `twfbip reproduce` (argv excludes the subcommand) and `python -m experiments.reproduce`."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = parse_common("twfbip reproduce", __doc__.splitlines()[0].split(": ", 1)[-1], argv)
+    args = parse_common(
+        "twfbip reproduce",
+        "Reproduce the paper's section IV: the sweep, the straight run and the turn, as Figs 4-11, "
+        "their CSV series, report.md and summary.json in the output folder.",
+        argv,
+    )
     if isinstance(args, int):
         return args
     settings = Settings.make(args.modes, args.quick)

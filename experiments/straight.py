@@ -43,7 +43,8 @@ def plot_tip_deflection(run: RobotRun, path: Path, early_t: float) -> Path:
     b.set_xlabel("time t [s]")
     b.set_title(f"(b) first {early_t:g} s: vibration after the step (note µm)")
     b.legend(loc="lower right")
-    fig.suptitle("Fig 6 - straight run ($V_1 = V_2 = 1$ V steps): tip deflection of the beams")
+    fig.suptitle("Fig 6 - straight run ($V_1 = V_2 = 1$ V steps): tip deflection of the beams\n"
+                 "(symmetric input: the two beams move alike and their curves overlap)")
     return output.save_figure(fig, path)
 
 
@@ -80,7 +81,9 @@ def plot_tilt(run: RobotRun, path: Path, growth_rate: float, early_t: float, tit
     b.set_title("(b) the same on a log scale: exponential growth of the unstable tilt mode")
     plotting.mark_fall(b, run.t_fall, text=False, label=False)
     b.legend(loc="lower right")
-    fig.suptitle(f"{fig_label} - {title}: tilt of the bases")
+    same = bool(np.allclose(tilt[:, 0], tilt[:, 1], rtol=1e-9, atol=1e-12))
+    fig.suptitle(f"{fig_label} - {title}: tilt of the bases"
+                 + ("\n(symmetric input: the two bases tilt alike and their curves overlap)" if same else ""))
     return output.save_figure(fig, path)
 
 

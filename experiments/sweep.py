@@ -19,7 +19,6 @@ frequencies of the linearisation and of the analytic uniform cantilever.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
