@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from twfbip_jax.simulate import DEFAULT_SOLVER
+
 
 @dataclasses.dataclass(frozen=True)
 class Settings:
@@ -30,7 +32,7 @@ class Settings:
 
     n_modes: int = 2
     quick: bool = False
-    solver: str = "tsit5"
+    solver: str = DEFAULT_SOLVER  # the core's measured default (BENCHMARKS.md)
     rtol: float = 1e-8
     atol: float = 1e-10
     sample_hz: float = 500.0
