@@ -148,7 +148,7 @@ def _outputs(system: System, t, y_r, valid):
 
 
 @eqx.filter_jit
-def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, atol, dt0, tilt_limit, solver_name: str, max_steps: int, use_event: bool, adjoint: str):
+def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, atol, dt0, tilt_limit, solver_name: str, max_steps: int, use_event: bool, adjoint: str, locate_fall: bool):
     # Built inside the compiled function: the modal integrals are computed once per
     # call (per parameter set under vmap), outside the time loop.
     system = System.build(model, params, piezo, motor)
@@ -162,7 +162,9 @@ def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, ato
 
         import optimistix as optx
 
-        event = diffrax.Event(fallen, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
+        # Without a root finder the run stops at the end of the step that crossed the limit.
+        root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if locate_fall else None
+        event = diffrax.Event(fallen, root_finder=root_finder)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         solver,
@@ -216,6 +218,7 @@ def simulate(
     self_weight_stiffness: bool = False,
     basis: str = "uniform",
     adjoint: str = "recursive",
+    locate_fall: bool = True,
     check: bool = True,
 ) -> Simulation:
     """Simulate the robot from rest (or `y0`) to `t1`, sampled at `ts`.
@@ -231,6 +234,8 @@ def simulate(
             a dict of named coordinates/rates; default rest.
         solver: one of `SOLVERS`; rtol, atol: tolerances of the PID step-size controller.
         tilt_limit: stop when `|theta_j|` reaches it [rad] (`fell`, `t_fall`); None: never.
+        locate_fall: find the fall time by root finding; False stops at the end of the
+            step that crossed the limit (cheaper; needed inside `shard_map`).
         motor_reaction, self_weight_stiffness, basis: modelling options (docs/model.md).
         adjoint: "recursive" for `jax.grad` (reverse mode), "forward" for `jax.jacfwd`/`jvp`.
         check: raise `SimulationError` when the solver fails. Under `jit`/`vmap`/`grad`
@@ -262,7 +267,7 @@ def simulate(
     use_event = tilt_limit is not None and model.rig.name != "clamped"
     out, valid, fell, t_fall, n_steps, ok, code = _solve(
         model, params, piezo, motor, y0_r, ts, f(0.0), f(t1), f(rtol), f(atol), None if dt0 is None else f(dt0),
-        f(DEFAULT_TILT_LIMIT if tilt_limit is None else tilt_limit), solver, int(max_steps), use_event, adjoint,
+        f(DEFAULT_TILT_LIMIT if tilt_limit is None else tilt_limit), solver, int(max_steps), use_event, adjoint, bool(locate_fall),
     )
     if check and not isinstance(ok, jax.core.Tracer) and not bool(np.all(np.asarray(ok))):
         codes = np.unique(np.asarray(code)[~np.asarray(ok)])
