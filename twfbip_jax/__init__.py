@@ -12,6 +12,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from .basis import AbstractBasis, UniformBasis, get_basis, uniform_beta_L
+from .control import balancing_controller, lqr_gain
 from .coordinates import coordinate_names, state_names
 from .dynamics import Model, System, accelerations, lagrangian, total_energy, vector_field
 from .ensemble import sample_params, simulate_ensemble
