@@ -192,8 +192,8 @@ def _runs_prose(st: dict, tu: dict) -> str:
         f"at the tip in the first {e:g} s) and they ring at the first beam mode. The open-loop robot is an inverted "
         f"pendulum: its upright state has an unstable tilt mode (linearised growth rate {sigma:.3f} 1/s, the tilt "
         f"multiplying by e every {1 / sigma:.3f} s; a straight-line fit of log |θ1| over "
-        f"{st['fit_window_s'][0]:g}-{st['fit_window_s'][1]:g} s of the simulated straight run gives {fitted:.3f} 1/s, "
-        "the slope drawn in Fig 7b).",
+        f"{st['fit_window_s'][0]:g}-{st['fit_window_s'][1]:g} s of the simulated straight run gives {fitted:.3f} 1/s; "
+        "Fig 7b draws the linearised slope over the simulated |θ|).",
     ]
     if st["fell"]:
         parts.append(f"The small lean the step gives grows until the robot falls at t = {st['t_fall_s']:.3f} s.")
