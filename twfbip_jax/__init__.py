@@ -33,6 +33,7 @@ from .policies import AbstractPolicy, GivenVoltages, LinearFeedback, NoMotor, Pa
 from .rigs import AbstractRig, Clamped, Planar, Robot, get_rig
 from .scenarios import SCENARIOS, Scenario, get_scenario
 from .signals import AbstractSignal, LinearChirp, LogChirp, Sampled, Step, SumSignal, Zero
+from . import spectrum
 from .simulate import SOLVERS, Simulation, SimulationError, initial_state, simulate, simulate_batch
 
 __all__ = [name for name in dir() if not name.startswith("_")]
