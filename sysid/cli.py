@@ -91,7 +91,8 @@ def _check_output_path(path: str | None, option: str, extensions: Sequence[str] 
         raise UsageError(f"{option} {path}: unsupported format; expected one of {', '.join(extensions)}")
 
 
-def _print_summary(result, file=sys.stdout) -> None:
+def _print_summary(result, file=None) -> None:
+    file = sys.stdout if file is None else file
     print(f"{'parameter':<16} {'estimate':>13} {'stderr':>11} {'95 % interval':>29}", file=file)
     for label, v, s, (lo, hi) in zip(result.labels, result.values, result.stderr, result.ci95):
         if np.isfinite(s):

@@ -153,7 +153,7 @@ class FitResult:
                     free_mask[key] = [False] * n_logs
                 estimates[key][e.experiment] = float(self.values[i])
                 stderr[key][e.experiment] = float(self.stderr[i])
-                ci95[key][e.experiment] = [float(ci[i, 0]), float(ci[i, 1])]
+                ci95[key][e.experiment] = ci[i]
                 free_mask[key][e.experiment] = True
                 continue
             key = e.name
@@ -203,6 +203,7 @@ class FitResult:
             "params": self.params[0].to_dict() if n_logs == 1 else [p.to_dict() for p in self.params],
             "initial_state": self.initial_states,
         }
+        out["ci95"] = {k: _intervals(v) for k, v in ci95.items()}
         return _jsonable(out)
 
     def write_json(self, path: str | os.PathLike) -> None:
@@ -218,6 +219,18 @@ class FitResult:
         finally:
             if os.path.exists(tmp):
                 os.remove(tmp)
+
+
+def _intervals(x):
+    """Nested lists of `[lo, hi]` pairs; null (not `[null, null]`) where no interval exists."""
+    if x is None:
+        return None
+    if isinstance(x, list):  # one entry per log (initial states)
+        return [_intervals(v) for v in x]
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 1:
+        return [float(a[0]), float(a[1])] if np.all(np.isfinite(a)) else None
+    return [_intervals(v) for v in a]
 
 
 def _jsonable(x):
@@ -293,9 +306,10 @@ def analyse(
     involved |= dead
     stderr = np.sqrt(np.maximum(np.diag(cov_rel), 0.0)) * np.abs(rel)
     stderr[involved] = np.nan
-    sd = np.sqrt(np.maximum(np.diag(cov_rel), 0.0))
+    cov_theta = cov_rel * np.outer(rel, rel)  # signed: a negative value flips its correlations
+    sd = np.sqrt(np.maximum(np.diag(cov_theta), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
-        corr = cov_rel / np.outer(sd, sd)
+        corr = cov_theta / np.outer(sd, sd)
     corr[involved, :] = np.nan
     corr[:, involved] = np.nan
     np.fill_diagonal(corr, np.where(involved, np.nan, 1.0))

@@ -98,7 +98,7 @@ def _distance(J, r, cost, n_samples):
     return jnp.sqrt(quad / jnp.maximum(variance, 1e-300))
 
 
-def _lm_core(z0, problem: Problem, max_steps: int, tol: float):
+def _lm_core(z0, problem: Problem, max_steps, tol):
     """Levenberg-Marquardt with Marquardt's diagonal scaling and Nielsen's damping update.
 
     Every trial point costs one forward-mode pass that gives residuals and Jacobian
@@ -135,15 +135,21 @@ def _lm_core(z0, problem: Problem, max_steps: int, tol: float):
         step = -jnp.linalg.solve(A + lam * jnp.diag(d), g)
         z_new = z + step
         r_new, J_new, cost_new = evaluate(z_new)
+        dist_new = _distance(J_new, r_new, cost_new, n_samples)
         predicted = -(g @ step + 0.5 * step @ A @ step)
         rho = (cost - cost_new) / jnp.maximum(predicted, 1e-300)
-        accept = jnp.isfinite(cost_new) & (rho > 1e-4)
+        # Near the optimum the predicted decrease falls below the cost's jitter and
+        # rho is noise; a step that shortens the Gauss-Newton step while raising the
+        # cost by less than what one standard error would (s^2 / 2) is taken too.
+        variance = 2 * cost / jnp.maximum(n_samples - z.shape[0], 1)
+        closer = (dist_new < dist) & (cost_new < cost + 0.5 * variance)
+        accept = jnp.isfinite(cost_new) & ((rho > 1e-4) | closer)
         lam_new = jnp.where(accept, lam * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), lam * nu)
         lam_new = jnp.clip(lam_new, LAMBDA_MIN, LAMBDA_MAX)
         nu_new = jnp.where(accept, 2.0, 2 * nu)
         pick = lambda a, b: jnp.where(accept, a, b)
         z, r, J, cost = pick(z_new, z), pick(r_new, r), pick(J_new, J), pick(cost_new, cost)
-        dist = jnp.where(accept, _distance(J, r, cost, n_samples), dist)
+        dist = jnp.where(accept, dist_new, dist)
         it = it + 1
         jax.debug.callback(_report, it, cost, dist)
         status = jnp.where(
@@ -162,7 +168,7 @@ _lm_batch = eqx.filter_jit(eqx.filter_vmap(_lm_core, in_axes=(0, None, None, Non
 
 
 def levenberg_marquardt(
-    problem: Problem, z0: Float[np.ndarray, "S p"], *, max_steps: int = 100, tol: float = 0.05,
+    problem: Problem, z0: Float[np.ndarray, "S p"], *, max_steps: int = 100, tol: float = 0.1,
     progress: bool = False,
 ) -> SolverOutput:
     """Levenberg-Marquardt from each row of `z0` (one row: a single start).
@@ -171,7 +177,8 @@ def levenberg_marquardt(
     standard errors (the estimate is that close to the optimum of the local model).
     """
     z0 = jnp.atleast_2d(jnp.asarray(z0, dtype=float))
-    args = (problem, int(max_steps), float(tol))
+    # Runtime arrays, not Python numbers: another limit or tolerance does not recompile.
+    args = (problem, jnp.asarray(max_steps), jnp.asarray(tol, dtype=float))
     if z0.shape[0] == 1:
         if progress:
             _BAR.append(tqdm(total=max_steps, desc="fit (Levenberg-Marquardt)", unit="step", leave=False))

@@ -1,0 +1,243 @@
+"""System identification on synthetic logs made by the project's own simulator.
+
+Known parameters away from the paper defaults, 1.5 % noise, fits started from the
+defaults: the clamped rig recovers all damping ratios and piezo gains, the robot
+the identifiable motor combination, with `K_t, R_a` flagged as not separable; the
+reported standard errors agree with the scatter over repeated noise draws; the CLI
+writes its JSON and plot. Compiled functions are shared through module fixtures
+(one Levenberg-Marquardt compile per rig).
+"""
+
+from __future__ import annotations
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from sysid.cli import main
+from sysid.experiment import Experiment, SimOptions
+from sysid.free import build_free
+from sysid.logs import Log, write_log
+from sysid.residuals import Problem
+from sysid.result import analyse, fit_percent, summarize
+from sysid.solvers import levenberg_marquardt
+
+NOISE = 0.015  # of each output's standard deviation
+TIGHT = SimOptions(rtol=1e-9, atol=1e-13)  # the "real" system: far tighter than the fit's
+
+
+def synthetic(path, t, piezo, motor, outputs, rig, truth, seed, missing=0.0):
+    """Simulate `truth` through the same input interpolation the fit uses; add noise."""
+    blank = Log(path, t, piezo, motor, {name: np.zeros_like(t) for name in outputs})
+    sim = Experiment(blank, rig=rig, options=TIGHT).simulate(truth, check=True)
+    from sysid.experiment import simulated_outputs
+
+    clean = np.asarray(simulated_outputs(sim, tuple(outputs)))
+    rng = np.random.default_rng(seed)
+    sigma = NOISE * clean.std(axis=0)
+    measured = clean + rng.normal(size=clean.shape) * sigma
+    if missing:
+        measured[rng.random(clean.shape) < missing] = np.nan
+    log = Log(path, t, piezo, motor, {name: measured[:, j] for j, name in enumerate(outputs)})
+    return log, clean, sigma
+
+
+def within(result, label, true_value, n_se=3.0, rel=0.10):
+    est, se = result.estimate(label), result.standard_error(label)
+    assert np.isfinite(se) and se > 0, (label, se)
+    assert abs(est - true_value) < n_se * se, f"{label}: {est} vs truth {true_value}, stderr {se}"
+    assert abs(est / true_value - 1) < rel, f"{label}: {est} vs truth {true_value}"
+
+
+# --- clamped rig: zeta (all four) and gamma (both) ------------------------------------------
+
+CLAMPED_T, CLAMPED_FS = 1.0, 300.0
+
+
+@pytest.fixture(scope="module")
+def clamped():
+    p0 = tj.Params.paper(2)
+    truth = p0.replace(
+        zeta=np.asarray(p0.zeta) * np.array([[1.4, 1.3], [1.5, 1.35]]),
+        gamma=np.asarray(p0.gamma) * np.array([0.8, 0.85]),
+    )
+    t = np.arange(int(CLAMPED_T * CLAMPED_FS) + 1) / CLAMPED_FS
+    # A 2-60 Hz chirp passes both clamped modes (7.0 and 42.9 Hz at the defaults).
+    chirp = np.asarray(jax.vmap(tj.LinearChirp(1.0, 2.0, 60.0, CLAMPED_T))(jnp.asarray(t)))
+    piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
+    log, clean, sigma = synthetic("clamped.csv", t, piezo, None, ("w1_tip", "w2_tip"), "clamped", truth, 1, missing=0.03)
+    exp = Experiment(log, rig="clamped")
+    free = build_free("zeta,gamma", [exp])
+    problem = Problem.build([exp], free)
+    out = levenberg_marquardt(problem, np.zeros((1, len(free))))
+    result = summarize(problem, [exp], out)
+    true_values = np.concatenate([np.asarray(truth.zeta).ravel(), np.asarray(truth.gamma)])
+    return dict(truth=true_values, result=result, problem=problem, out=out, clean=clean, sigma=sigma, log=log)
+
+
+def test_clamped_recovers_damping_and_piezo_gain(clamped):
+    result = clamped["result"]
+    assert result.converged, result.message
+    assert result.labels == ["zeta[0,0]", "zeta[0,1]", "zeta[1,0]", "zeta[1,1]", "gamma[0]", "gamma[1]"]
+    assert result.identifiability.status == "ok"
+    for label, true_value in zip(result.labels, clamped["truth"]):
+        within(result, label, true_value)
+    # The defaults are 30-50 % off for zeta, 15-20 % for gamma: the fit moved them.
+    defaults = tj.Params.paper(2)
+    start = np.concatenate([np.asarray(defaults.zeta).ravel(), np.asarray(defaults.gamma)])
+    assert np.all(np.abs(result.values - clamped["truth"]) < 0.2 * np.abs(start - clamped["truth"]))
+    assert all(v > 95 for v in result.fit_percent.values()), result.fit_percent
+    # Residual variance: the noise in units of each output's spread (1.5 %).
+    assert result.residual_variance == pytest.approx(NOISE**2, rel=0.2)
+    assert result.iterations <= 20
+
+
+def test_clamped_stderr_agrees_with_monte_carlo(clamped):
+    """New noise on the same true response, refitted with the same compiled solver."""
+    problem, result = clamped["problem"], clamped["result"]
+    data = problem.experiments[0]
+    mask = np.asarray(data.mask)
+    rng = np.random.default_rng(12345)
+    estimates = []
+    for _ in range(12):
+        noisy = clamped["clean"] + rng.normal(size=clamped["clean"].shape) * clamped["sigma"]
+        measured = jnp.asarray(np.where(mask, noisy, 0.0))
+        draw = eqx.tree_at(lambda p: p.experiments[0].measured, problem, measured)
+        out = levenberg_marquardt(draw, clamped["out"].z[None])
+        assert out.converged, out.message
+        estimates.append(np.asarray(draw.free.values(jnp.asarray(out.z))))
+    estimates = np.array(estimates)
+    spread = estimates.std(axis=0, ddof=1)
+    ratio = spread / result.stderr
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), dict(zip(result.labels, ratio))
+    # No bias beyond the Monte Carlo's own uncertainty.
+    bias = (estimates.mean(axis=0) - clamped["truth"]) / (result.stderr / np.sqrt(len(estimates)))
+    assert np.all(np.abs(bias) < 4.0), dict(zip(result.labels, bias))
+
+
+def test_cli_round_trip_writes_result_and_plot(clamped, tmp_path, capsys):
+    log = clamped["log"]
+    path = str(tmp_path / "clamped.csv")
+    write_log(path, log.t, log.outputs, piezo=log.piezo)
+    out_json, out_png = tmp_path / "result.json", tmp_path / "fit.png"
+    rc = main([path, "--rig", "clamped", "--free", "zeta,gamma", "--out", str(out_json), "--plot", str(out_png), "--quiet"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "zeta[1,1]" in captured.out
+    data = json.loads(out_json.read_text())
+    for key in ("estimates", "stderr", "ci95", "fit_percent", "cost", "iterations", "converged", "message"):
+        assert key in data
+    assert data["converged"] is True
+    assert np.shape(data["estimates"]["zeta"]) == (2, 2) and np.shape(data["estimates"]["gamma"]) == (2,)
+    assert np.shape(data["stderr"]["zeta"]) == (2, 2) and np.shape(data["ci95"]["zeta"]) == (2, 2, 2)
+    assert data["free_mask"]["zeta"] == [[True, True], [True, True]]
+    assert set(data["fit_percent"]) == {"w1_tip", "w2_tip"}
+    # Same data, same compiled solver: the API's numbers.
+    np.testing.assert_allclose(np.ravel(data["estimates"]["zeta"]), clamped["result"].values[:4], rtol=1e-9)
+    np.testing.assert_allclose(np.ravel(data["stderr"]["gamma"]), clamped["result"].stderr[4:], rtol=1e-6)
+    lo, hi = np.asarray(data["ci95"]["gamma"]).T
+    assert np.all(lo < data["estimates"]["gamma"]) and np.all(np.asarray(data["estimates"]["gamma"]) < hi)
+    assert data["params"]["K_t"] == pytest.approx(0.02)  # fixed parameters are reported as used
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_cli_failed_fit_writes_nothing(clamped, tmp_path, capsys):
+    log = clamped["log"]
+    path = str(tmp_path / "clamped.csv")
+    write_log(path, log.t, log.outputs, piezo=log.piezo)
+    out_json = tmp_path / "result.json"
+    rc = main([path, "--rig", "clamped", "--free", "zeta,gamma", "--max-steps", "1", "--out", str(out_json), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "did not converge" in err and "max_steps = 1" in err
+    assert not out_json.exists()
+
+
+# --- robot: motor constants -----------------------------------------------------------------
+
+ROBOT_T, ROBOT_FS = 1.0, 200.0
+ROBOT_TRUTH = dict(K_t=0.026, R_a=4.0, K_B=0.024)  # defaults 0.02, 5, 0.02
+
+
+@pytest.fixture(scope="module")
+def robot():
+    truth = tj.Params.paper(2).replace(**ROBOT_TRUTH)
+    t = np.arange(int(ROBOT_T * ROBOT_FS) + 1) / ROBOT_FS
+    motor = np.stack([1.5 * (t >= 0.1) + 0.5 * np.sin(2 * np.pi * 3 * t), 1.0 * (t >= 0.1) - 0.5 * np.sin(2 * np.pi * 2 * t)], axis=1)
+    piezo = np.stack([np.where(t >= 0.05, 1.0, 0.0), np.where(t >= 0.05, 0.8, 0.0)], axis=1)
+    log, _, _ = synthetic("robot.csv", t, piezo, motor, ("X", "phi", "theta1", "theta2"), "robot", truth, 2)
+    exp = Experiment(log, rig="robot")
+    free = build_free("K_t,K_B,R_a", [exp])
+    problem = Problem.build([exp], free)
+    out = levenberg_marquardt(problem, np.zeros((1, len(free))))
+    return summarize(problem, [exp], out)
+
+
+def test_robot_rank_deficiency_of_K_t_with_R_a(robot):
+    """Without a current output, the motion sees K_t/R_a and K_t K_B/R_a only."""
+    assert robot.converged, robot.message
+    ident = robot.identifiability
+    assert ident.status == "rank_deficient"
+    assert ident.rank == 2
+    assert sorted(ident.unidentifiable) == ["K_t", "R_a"]
+    assert "K_t" in ident.note and "R_a" in ident.note and "K_t/R_a" in ident.note
+    assert np.isnan(robot.standard_error("K_t")) and np.isnan(robot.standard_error("R_a"))
+    data = robot.to_json()
+    assert data["stderr"]["K_t"] is None and data["ci95"]["R_a"] is None
+    assert data["identifiability"]["combinations"][0]["expression"] == "K_t/R_a"
+
+
+def test_robot_recovers_identifiable_motor_combinations(robot):
+    (combo,) = robot.identifiability.combinations
+    assert combo.exponents == {"K_t": 1.0, "R_a": -1.0}
+    true_ratio = ROBOT_TRUTH["K_t"] / ROBOT_TRUTH["R_a"]
+    assert abs(combo.estimate - true_ratio) < 3 * combo.stderr, (combo.estimate, combo.stderr)
+    assert abs(combo.estimate / true_ratio - 1) < 0.10
+    # K_B is separate from the null direction: with K_t/R_a it gives K_t K_B/R_a.
+    within(robot, "K_B", ROBOT_TRUTH["K_B"])
+    assert all(v > 95 for v in robot.fit_percent.values()), robot.fit_percent
+
+
+# --- the statistics, without a simulation -----------------------------------------------------
+
+def test_analyse_matches_gauss_newton_covariance():
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(200, 3))
+    r = rng.normal(size=200) * 0.1
+    values = np.array([2.0, -0.5, 3.0])
+    dz = np.array([1.0, 1.0, 2.0])  # d value / d z
+    stderr, corr, ident, variance = analyse(J, r, 200, values, dz, ["a", "b", "c"])
+    J_theta = J / dz
+    cov = np.sum(r**2) / (200 - 3) * np.linalg.inv(J_theta.T @ J_theta)
+    np.testing.assert_allclose(stderr, np.sqrt(np.diag(cov)), rtol=1e-10)
+    np.testing.assert_allclose(corr, cov / np.outer(np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov))), atol=1e-12)
+    assert ident.status == "ok" and ident.rank == 3
+
+
+def test_analyse_names_the_parameters_of_a_null_direction():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(2, 300))
+    # Log-parametrised K_t, R_a (d value/dz = value) entering only as K_t/R_a; K_B apart.
+    values = np.array([0.02, 5.0, 0.03])
+    J = np.stack([a, -a, b], axis=1)
+    stderr, corr, ident, _ = analyse(J, rng.normal(size=300) * 0.01, 300, values, values, ["K_t", "R_a", "K_B"])
+    assert ident.status == "rank_deficient" and ident.rank == 2
+    assert ident.unidentifiable == ["K_t", "R_a"]
+    assert np.isnan(stderr[:2]).all() and np.isfinite(stderr[2])
+    (combo,) = ident.combinations
+    assert combo.expression == "K_t/R_a" and combo.estimate == pytest.approx(0.004)
+
+
+def test_fit_percent_is_matlab_compare():
+    y = np.array([1.0, 2.0, 3.0, np.nan, 5.0])
+    assert fit_percent(y, y) == pytest.approx(100.0)
+    assert fit_percent(y, np.full(5, np.nanmean(y))) == pytest.approx(0.0)
+    y_hat = y + np.array([0.1, -0.1, 0.1, 0.0, -0.1])
+    expected = 100 * (1 - np.sqrt(4 * 0.01) / np.linalg.norm(y[[0, 1, 2, 4]] - np.nanmean(y)))
+    assert fit_percent(y, y_hat) == pytest.approx(expected)
