@@ -235,7 +235,7 @@ def _write_text(path, text: str) -> None:
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit status 2, no usage dump
-        print(f"experiments.convergence: error: {message}", file=sys.stderr)
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
 
