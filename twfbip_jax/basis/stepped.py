@@ -166,7 +166,6 @@ class SteppedModes(eqx.Module):
     coef: Float[Array, "n 4"]  # (C, D, c, d), normalised to W(L) = 2 (-1)^(i+1)
 
 
-
 def stepped_modes(params: Params, n: int) -> SteppedModes:
     """Wavenumbers and normalised coefficients of the first `n` stepped-beam modes."""
     EI1 = beam_EI(params) + patch_EI(params)
@@ -196,8 +195,11 @@ def stepped_modes(params: Params, n: int) -> SteppedModes:
     return SteppedModes(b1=kappa * b2, b2=b2, coef=coef)
 
 
-def stepped_shapes(params: Params, modes: SteppedModes, x) -> tuple:
-    """`(W, W', W'')` of the modes at `x`."""
+def stepped_shapes(
+    params: Params, modes: SteppedModes, x: Float[Array, ""]
+) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"]]:
+    """`(W, W', W'')` of the modes at `x` in [0, L] (`W''` of the segment `x` is in;
+    at `x = L_p` exactly, segment 1's)."""
     L_p, L = params.L_p, params.L
     b1, b2, coef = modes.b1, modes.b2, modes.coef
 
