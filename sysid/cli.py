@@ -20,6 +20,16 @@ from typing import Sequence
 
 import numpy as np
 
+from twfbip_jax.params import ParameterError
+
+from .experiment import Experiment, ExperimentError, SimOptions
+from .free import FreeParameterError, build_free
+from .logs import LogError, load_log
+from .plots import plot_fit
+from .residuals import FAILED_RESIDUAL, Problem
+from .result import summarize
+from .solvers import run_solver, start_points
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 
@@ -109,15 +119,6 @@ def _print_summary(result, file=None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # Imported here so that `--help` and input errors answer without loading JAX.
-    from twfbip_jax.params import ParameterError
-
-    from .experiment import Experiment, ExperimentError, SimOptions
-    from .free import FreeParameterError, build_free
-    from .logs import LogError, load_log
-    from .residuals import FAILED_RESIDUAL, Problem
-    from .solvers import run_solver, start_points
-
     say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     if args.starts < 1:
         raise UsageError(f"--starts {args.starts}: expected a number of starts >= 1")
@@ -169,16 +170,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written "
               "(try --max-steps, --init closer to the solution, or --starts)", file=sys.stderr)
         return EXIT_FAILED
-    from .result import summarize
-
     result = summarize(problem, experiments, out)
     _print_summary(result)
     if args.out:
         result.write_json(args.out)
         say(f"wrote {args.out}")
     if args.plot:
-        from .plots import plot_fit
-
         plot_fit(result, args.plot)
         say(f"wrote {args.plot}")
     return EXIT_OK

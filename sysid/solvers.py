@@ -79,17 +79,20 @@ LM_MESSAGES = {
     FAILED: "the simulation fails at the initial guess (non-finite outputs): check the inputs, --set values and --init",
 }
 LAMBDA_MIN, LAMBDA_MAX = 1e-10, 1e12
+MAX_STEP = 3.0  # largest change of one z per iteration (a factor e^3 for log-parametrised values)
+DEAD_COLUMN = 1e-8  # relative column norm of J below which a value is taken not to act at all
 
 
 def _distance(J, r, cost, n_samples):
     """Gauss-Newton step length in standard errors: sqrt(g^T (J^T J)^+ g) / s, g = J^T r.
 
     Computed on unit-norm columns (the value does not depend on the scaling, the
-    rank cut does not depend on units); directions the data do not see are left out.
+    rank cut does not depend on units); directions the data do not see, and values
+    the outputs do not depend on, are left out.
     """
     col = jnp.sqrt(jnp.sum(J**2, axis=0))
-    col = jnp.where(col > 0, col, 1.0)
-    Jn = J / col
+    alive = col > DEAD_COLUMN * jnp.max(col)
+    Jn = jnp.where(alive, J / jnp.where(alive, col, 1.0), 0.0)
     lam, Q = jnp.linalg.eigh(Jn.T @ Jn)
     keep = lam > 1e-14 * jnp.max(lam)
     proj = Q.T @ (Jn.T @ r)
@@ -133,6 +136,9 @@ def _lm_core(z0, problem: Problem, max_steps, tol):
         d = jnp.diag(A)
         d = jnp.maximum(d, 1e-12 * jnp.max(d))
         step = -jnp.linalg.solve(A + lam * jnp.diag(d), g)
+        # A value the outputs barely depend on (a damping ratio before anything
+        # moves) would get an unbounded step and saturate its transform for good.
+        step = step * jnp.minimum(1.0, MAX_STEP / jnp.max(jnp.abs(step)))
         z_new = z + step
         r_new, J_new, cost_new = evaluate(z_new)
         dist_new = _distance(J_new, r_new, cost_new, n_samples)
@@ -210,59 +216,84 @@ def _cost(z, problem: Problem):
     return 0.5 * jnp.sum(r**2)
 
 
-def _adam_chunk_core(z, opt_state, best, problem: Problem, learning_rate: float, n_steps: int):
-    optimizer = optax.adam(learning_rate)
+def _adam_chunk_core(z, opt_state, t, problem: Problem, learning_rate, total_steps, n_steps: int):
+    # Adam with unit rate, scaled by an exponential decay to 1 % of `learning_rate`
+    # over `total_steps`: the iterate settles instead of hovering at the rate's scale.
+    optimizer = optax.adam(1.0)
 
     def body(carry, _):
-        z, state, (best_z, best_c) = carry
+        z, state, t, z_sum = carry
         c, g = jax.value_and_grad(_cost)(z, problem)
-        # Keep the best point seen: Adam does not settle exactly on the minimum.
-        better = c < best_c
-        best = (jnp.where(better, z, best_z), jnp.where(better, c, best_c))
         g = jnp.where(jnp.isfinite(g), g, 0.0)
         updates, state = optimizer.update(g, state, z)
-        return (optax.apply_updates(z, updates), state, best), c
+        rate = learning_rate * 0.01 ** (t / total_steps)
+        z = z + rate * updates
+        return (z, state, t + 1, z_sum + z), c
 
-    (z, opt_state, best), costs = jax.lax.scan(body, (z, opt_state, best), None, length=n_steps)
-    return z, opt_state, best, costs
+    (z, opt_state, t, z_sum), costs = jax.lax.scan(body, (z, opt_state, t, jnp.zeros_like(z)), None, length=n_steps)
+    # The chunk's mean iterate (Polyak averaging) is the estimate: the cost itself
+    # jitters with the ODE steps and cannot pick the best iterate.
+    return z, opt_state, t, z_sum / n_steps, costs
 
 
-_adam_batch = eqx.filter_jit(eqx.filter_vmap(_adam_chunk_core, in_axes=(0, 0, 0, None, None, None)))
+_adam_batch = eqx.filter_jit(eqx.filter_vmap(_adam_chunk_core, in_axes=(0, 0, 0, None, None, None, None)))
 
 
 def adam(
-    problem: Problem, z0: Float[np.ndarray, "S p"], *, learning_rate: float = 1e-2, max_steps: int = 2000,
-    rtol: float = 1e-6, chunk: int = 50, progress: bool = False,
+    problem: Problem, z0: Float[np.ndarray, "S p"], *, learning_rate: float = 0.02, max_steps: int = 1000,
+    atol: float = 1e-4, chunk: int = 50, tol: float = 0.1, progress: bool = False,
 ) -> SolverOutput:
-    """Adam from each row of `z0`; stops when a chunk of `chunk` steps lowers the best
-    cost by less than `rtol` (relative), or after `max_steps`."""
+    """Adam from each row of `z0`, gradients by reverse mode through the ODE solver.
+
+    Runs in chunks of `chunk` steps; stops when the mean iterate of a chunk moves by
+    less than `atol` (rms, in `z`) from the previous chunk's, or after `max_steps`.
+    As for Levenberg-Marquardt, converged means the Gauss-Newton step from the
+    final point (computed once, for the uncertainties) is below `tol` standard errors.
+    """
     z = jnp.atleast_2d(jnp.asarray(z0, dtype=float))
     S = z.shape[0]
-    state = jax.vmap(optax.adam(learning_rate).init)(z)
-    best = (z, jnp.full(S, jnp.inf))
-    steps, done = 0, np.zeros(S, bool)
-    previous = np.full(S, np.inf)
-    bar = tqdm(total=max_steps, desc="fit (Adam)", unit="step", leave=False, disable=not progress)
+    state = jax.vmap(optax.adam(1.0).init)(z)
+    t = jnp.zeros(S)
+    n_chunks = max(1, -(-int(max_steps) // chunk))
+    total = jnp.asarray(float(n_chunks * chunk))
+    previous = None
+    moved = np.full(S, np.inf)
+    bar = tqdm(total=n_chunks * chunk, desc="fit (Adam)", unit="step", leave=False, disable=not progress)
     try:
-        while steps < max_steps and not done.all():
-            n = min(chunk, max_steps - steps)
-            z, state, best, _ = _adam_batch(z, state, best, problem, float(learning_rate), int(n))
-            steps += n
-            current = np.asarray(best[1])
-            done = np.isfinite(current) & (previous - current <= rtol * np.abs(current))
-            previous = current
-            bar.update(n)
-            bar.set_postfix_str(f"cost {np.min(current):.6g}")
+        for _ in range(n_chunks):
+            z, state, t, mean, costs = _adam_batch(z, state, t, problem, jnp.asarray(learning_rate), total, int(chunk))
+            mean = np.asarray(mean)
+            if previous is not None:
+                moved = np.sqrt(np.mean((mean - previous) ** 2, axis=1))
+            previous = mean
+            bar.update(chunk)
+            bar.set_postfix_str(f"cost {float(np.min(np.asarray(costs)[:, -1])):.6g}")
+            if np.all(moved < atol):
+                break
     finally:
         bar.close()
-    messages = [
-        (True, f"converged (best cost fell by less than {rtol:g} relative over {chunk} steps)") if d
-        else (False, f"max_steps = {max_steps} reached before the cost settled")
-        for d in done
-    ]
-    z_best = np.asarray(best[0])
-    at = lambda k: residual_jacobian(jnp.asarray(z_best[k]), problem)
-    return _pick("adam", z_best, np.asarray(best[1]), np.full(S, steps), messages, at)
+    steps = int(np.asarray(t)[0])
+    m = problem.n_samples
+    evaluated = [jax.tree_util.tree_map(np.asarray, residual_jacobian(jnp.asarray(previous[k]), problem)) for k in range(S)]
+    cost = np.array([0.5 * float(np.sum(e[0] ** 2)) for e in evaluated])
+    messages = []
+    for k in range(S):
+        d = gauss_newton_distance(evaluated[k][0], evaluated[k][1], m)
+        settled = moved[k] < atol
+        if settled and d < tol:
+            messages.append((True, f"converged: the mean iterate settled and the Gauss-Newton step is {d:.2g} standard errors"))
+        elif settled:
+            messages.append((False, f"Adam settled {d:.3g} standard errors from the Gauss-Newton optimum (limit {tol:g}); "
+                                    "use the Levenberg-Marquardt solver or more steps"))
+        else:
+            messages.append((False, f"max_steps = {steps} reached before the iterate settled (Gauss-Newton step {d:.3g} standard errors)"))
+    return _pick("adam", previous, cost, np.full(S, steps), messages, lambda k: evaluated[k])
+
+
+def gauss_newton_distance(r: Float[np.ndarray, " M"], J: Float[np.ndarray, "M p"], n_samples: int) -> float:
+    """`_distance` in numpy: the Gauss-Newton step from (r, J) in standard errors."""
+    cost = 0.5 * float(np.sum(r**2))
+    return float(_distance(jnp.asarray(J), jnp.asarray(r), jnp.asarray(cost), n_samples))
 
 
 def _best_index(cost, ok) -> int:
