@@ -66,12 +66,15 @@ def modal_integrals(params: Params, basis: AbstractBasis, n_quad: int = N_QUAD) 
     # Weight of the beam above x per unit g: int_x^L mu ds.
     mu_above = beam_mu(params) * (params.L - x) + patch_mu(params) * jnp.maximum(params.L_p - x, 0.0)
 
-    W, dW, ddW = jax.vmap(lambda xi: basis.shapes(params, n, xi))(x)  # (Q, n) each
+    # One vmap over the nodes and the two points needed (L_p, L): a basis whose shapes
+    # need a root solve (the stepped one) traces it once, not three times.
+    points = jnp.concatenate([x, jnp.stack([params.L_p, params.L])])
+    W_all, dW_all, ddW_all = jax.vmap(lambda xi: basis.shapes(params, n, xi))(points)
+    W, dW, ddW = W_all[:-2], dW_all[:-2], ddW_all[:-2]  # (Q, n) each
+    dW_Lp, W_L = dW_all[-2], W_all[-1]
     Phi = jnp.concatenate([x[:, None], W], axis=1)  # (Q, n+1)
 
     wmu = w * mu
-    W_Lp, dW_Lp, _ = basis.shapes(params, n, params.L_p)
-    W_L, _, _ = basis.shapes(params, n, params.L)
     return ModalIntegrals(
         mass=jnp.sum(wmu),
         first=Phi.T @ wmu,
