@@ -52,6 +52,8 @@ def parse_common(prog: str, description: str, argv: list[str] | None):
     parser = _Parser(prog=prog, description=description)
     parser.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT}/)")
     parser.add_argument("--modes", type=_modes, default=2, help="assumed modes per beam, 1..8 (default 2, as the paper)")
+    parser.add_argument("--basis", choices=["uniform", "stepped"], default="uniform",
+                        help="modal basis: the paper's uniform-beam modes (default) or the exact stepped-beam modes")
     parser.add_argument("--quick", action="store_true", help="short clamped-rig sweep: the whole run in under two minutes")
     try:
         args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
@@ -215,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if isinstance(args, int):
         return args
-    settings = Settings.make(args.modes, args.quick)
+    settings = Settings.make(args.modes, args.quick, args.basis)
     command = "twfbip reproduce" + ("" if not argv else " " + shlex.join(argv))
     import twfbip_jax as tj
 

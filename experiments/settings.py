@@ -32,6 +32,7 @@ class Settings:
 
     n_modes: int = 2
     quick: bool = False
+    basis: str = "uniform"  # the paper's; "stepped" for the exact two-segment modes
     solver: str = DEFAULT_SOLVER  # the core's measured default (BENCHMARKS.md)
     rtol: float = 1e-8
     atol: float = 1e-10
@@ -46,13 +47,13 @@ class Settings:
     early_t: float = 2.0
 
     @classmethod
-    def make(cls, n_modes: int = 2, quick: bool = False) -> "Settings":
+    def make(cls, n_modes: int = 2, quick: bool = False, basis: str = "uniform") -> "Settings":
         if quick:
-            return cls(n_modes=n_modes, quick=True, clamped_chirp_s=8.0, clamped_tail_s=2.0)
-        return cls(n_modes=n_modes, quick=False)
+            return cls(n_modes=n_modes, quick=True, basis=basis, clamped_chirp_s=8.0, clamped_tail_s=2.0)
+        return cls(n_modes=n_modes, quick=False, basis=basis)
 
     def solver_options(self) -> dict:
-        return {"solver": self.solver, "rtol": self.rtol, "atol": self.atol}
+        return {"solver": self.solver, "rtol": self.rtol, "atol": self.atol, "basis": self.basis}
 
     def describe_solver(self) -> str:
-        return f"{self.solver}, rtol = {self.rtol:g}, atol = {self.atol:g}"
+        return f"{self.solver}, rtol = {self.rtol:g}, atol = {self.atol:g}, {self.basis} modal basis"

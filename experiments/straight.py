@@ -102,8 +102,8 @@ def plot_displacement_x(run: RobotRun, path: Path) -> Path:
     return output.save_figure(fig, path)
 
 
-def growth_rate(params: tj.Params) -> float:
-    rates = tj.natural_frequencies(params, "robot")["growth_rate_per_s"]
+def growth_rate(params: tj.Params, basis: str = "uniform") -> float:
+    rates = tj.natural_frequencies(params, "robot", basis=basis)["growth_rate_per_s"]
     return float(rates[0]) if len(rates) else float("nan")
 
 
@@ -113,7 +113,7 @@ def run_straight(params: tj.Params, out_dir, settings: Settings, progress=None) 
     if progress:
         progress(f"straight run: {settings.run_t1:g} s horizon, {settings.run_samples} samples")
     run = run_scenario(params, "straight", settings)
-    sigma = growth_rate(params)
+    sigma = growth_rate(params, settings.basis)
     files = [
         plot_tip_deflection(run, out / "fig06_tip_deflection.png", settings.early_t),
         plot_tilt(run, out / "fig07_tilt.png", sigma, settings.early_t,
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_common("python -m experiments.straight", __doc__.splitlines()[0], argv)
     if isinstance(args, int):
         return args
-    settings = Settings.make(args.modes, args.quick)
+    settings = Settings.make(args.modes, args.quick, args.basis)
     print_run(run_straight(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True)))
     return 0
 

@@ -72,16 +72,16 @@ def _distinct(freqs: np.ndarray, rel: float = 1e-6) -> np.ndarray:
     return np.asarray(out)
 
 
-def linearised_frequencies(params: tj.Params) -> dict:
+def linearised_frequencies(params: tj.Params, basis: str = "uniform") -> dict:
     """Natural frequencies three ways' reference: linearisation on each rig, analytic cantilever.
 
     `robot_in_phase` are the robot's modes in which both sides move alike (those of
     the planar rig, which ties them); equal voltages on both patches excite only these.
     """
     n = params.n_modes
-    clamped = tj.natural_frequencies(params, "clamped")
-    robot = tj.natural_frequencies(params, "robot")
-    planar = tj.natural_frequencies(params, "planar")
+    clamped = tj.natural_frequencies(params, "clamped", basis=basis)
+    robot = tj.natural_frequencies(params, "robot", basis=basis)
+    planar = tj.natural_frequencies(params, "planar", basis=basis)
     in_phase = np.asarray(planar["freq_hz"])
     robot_hz = np.asarray(robot["freq_hz"])
     anti = np.asarray([f for f in robot_hz if np.min(np.abs(in_phase - f)) > 1e-6 * f])
@@ -358,7 +358,7 @@ def run_sweep(params: tj.Params, out_dir, settings: Settings, progress=None) -> 
     out = Path(out_dir)
     say = progress or (lambda msg: None)
     say("linearisation: natural frequencies on the clamped rig, the robot and the planar rig")
-    lin = linearised_frequencies(params)
+    lin = linearised_frequencies(params, settings.basis)
     say(f"sweep, clamped rig: {settings.clamped_chirp_s:g} s chirp + {settings.clamped_tail_s:g} s decay")
     clamped = run_rig(params, "clamped", settings, n_peaks=len(_in_band(lin["clamped_modes_hz"])))
     say(f"sweep, robot: {settings.robot_chirp_s:g} s chirp, horizon {settings.robot_t1:g} s")
@@ -378,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_common("python -m experiments.sweep", __doc__.splitlines()[0], argv)
     if isinstance(args, int):
         return args
-    settings = Settings.make(args.modes, args.quick)
+    settings = Settings.make(args.modes, args.quick, args.basis)
     summary = run_sweep(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True))
     for rig in ("clamped", "robot"):
         print(f"{rig}: FRF peaks beam 1 {', '.join(f'{f:.3f}' for f in summary[rig]['frf_peaks_hz'][0])} Hz")

@@ -86,7 +86,7 @@ def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> d
     if progress:
         progress(f"turn: {settings.run_t1:g} s horizon, {settings.run_samples} samples")
     run = run_scenario(params, "turn", settings)
-    sigma = growth_rate(params)
+    sigma = growth_rate(params, settings.basis)
     files = [
         plot_tilt_turn(run, out / "fig09_tilt_turn.png", sigma, settings.early_t),
         plot_heading(run, out / "fig10_heading.png"),
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_common("python -m experiments.turn", __doc__.splitlines()[0], argv)
     if isinstance(args, int):
         return args
-    settings = Settings.make(args.modes, args.quick)
+    settings = Settings.make(args.modes, args.quick, args.basis)
     print_run(run_turn(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True)))
     return 0
 
