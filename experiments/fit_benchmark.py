@@ -25,7 +25,7 @@ import twfbip_jax as tj
 from sysid.experiment import Experiment, SimOptions, simulated_outputs
 from sysid.free import build_free
 from sysid.logs import Log
-from sysid.residuals import Problem, residual_jacobian
+from sysid.residuals import Problem, residual_jacobian, residual_vector
 from sysid.result import summarize
 from sysid.solvers import levenberg_marquardt
 
@@ -51,22 +51,15 @@ def make_log(duration: float, rate: float, seed: int) -> tuple[Log, np.ndarray]:
 
 
 def scipy_baseline(problem: Problem, z0: np.ndarray) -> dict:
-    """`scipy.optimize.least_squares` (trust-region reflective) on the same compiled residuals/Jacobian."""
+    """`scipy.optimize.least_squares` (trust-region reflective) on the same compiled
+    residuals (`residual_vector`) and forward-mode Jacobian (`residual_jacobian`)."""
     from scipy.optimize import least_squares
 
-    cache: dict = {}
-
-    def evaluate(z):
-        key = z.tobytes()
-        if key not in cache:
-            cache.clear()
-            r, J, _ = residual_jacobian(jnp.asarray(z), problem)
-            cache[key] = (np.asarray(r), np.asarray(J))
-        return cache[key]
-
-    evaluate(z0)  # compile outside the timing
+    fun = lambda z: np.asarray(residual_vector(jnp.asarray(z), problem))
+    jac = lambda z: np.asarray(residual_jacobian(jnp.asarray(z), problem)[1])
+    fun(z0), jac(z0)  # compile outside the timing
     started = time.perf_counter()
-    sol = least_squares(lambda z: evaluate(z)[0], z0, jac=lambda z: evaluate(z)[1], method="trf", x_scale="jac")
+    sol = least_squares(fun, z0, jac=jac, method="trf", x_scale="jac")
     return dict(wall_s=time.perf_counter() - started, nfev=int(sol.nfev), njev=int(sol.njev or 0),
                 status=int(sol.status), message=str(sol.message), z=sol.x, cost=float(sol.cost))
 

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
+from twfbip_jax.constraints import NonNegative, Positive
 from twfbip_jax.params import Params
 
 from .experiment import Experiment
@@ -57,14 +58,28 @@ def fit_percent(measured: Float[np.ndarray, " K"], simulated: Float[np.ndarray, 
 
 @dataclass(frozen=True)
 class Combination:
-    """An identifiable product of powers `prod theta_i^c_i` of unidentifiable parameters."""
+    """A combination of unidentifiable parameters that the data do determine.
+
+    `kind` "product": `prod theta_i^c_i` (all involved values log-parametrised, as
+    `K_t/R_a`); "sum": `sum c_i theta_i` otherwise (as `gamma[0] + gamma[1]`). Both
+    are local statements, from the linearisation at the estimate.
+    """
 
     exponents: dict[str, float]
     estimate: float
     stderr: float
+    kind: str = "product"
 
     @property
     def expression(self) -> str:
+        if self.kind == "sum":
+            terms = []
+            for k, (name, c) in enumerate(self.exponents.items()):
+                sign = "-" if c < 0 else ("+" if k else "")
+                coef = "" if math.isclose(abs(c), 1.0, rel_tol=1e-6) else f"{abs(c):.4g}*"
+                terms.append(f"{sign} {coef}{name}".strip() if k else f"{sign}{coef}{name}")
+            return " ".join(terms)
+
         def term(name, c):
             a = abs(c)
             return name if a == 1 else f"{name}^{_nice(a)}"
@@ -194,7 +209,7 @@ class FitResult:
                 "n_free": len(self.labels),
                 "unidentifiable": ident.unidentifiable,
                 "combinations": [
-                    {"expression": c.expression, "exponents": c.exponents, "estimate": c.estimate,
+                    {"expression": c.expression, "kind": c.kind, "exponents": c.exponents, "estimate": c.estimate,
                      "stderr": c.stderr, "ci95": list(c.ci95)}
                     for c in ident.combinations
                 ],
@@ -273,9 +288,13 @@ def _rref(C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 def analyse(
     J_z: Float[np.ndarray, "M p"], r: Float[np.ndarray, " M"], n_samples: int, values: Float[np.ndarray, " p"],
-    dvalues_dz: Float[np.ndarray, " p"], labels: Sequence[str],
+    dvalues_dz: Float[np.ndarray, " p"], labels: Sequence[str], log_space: Sequence[bool] | None = None,
 ) -> tuple[Float[np.ndarray, " p"], Float[np.ndarray, "p p"], Identifiability, float]:
-    """Standard errors, correlation, identifiability and residual variance at an estimate."""
+    """Standard errors, correlation, identifiability and residual variance at an estimate.
+
+    `log_space[i]`: parameter i is fitted in log space (combinations of such
+    parameters are given as products of powers); default: every positive value.
+    """
     p = len(labels)
     # Relative coordinates: d theta / theta (d theta itself for a value of zero).
     rel = np.where(values != 0, values, 1.0)
@@ -326,16 +345,28 @@ def analyse(
         n_null = idx.size - int(np.sum(s2 > 1e-6))
         C = vt2[idx.size - n_null:] if n_null > 0 else np.zeros((0, idx.size))
         C = _rref(C)
-        C = np.round(C * 12) / 12  # nice exponents; the directions are exact up to rounding
-        monomial = np.all(values[idx] > 0)
+        logs = np.asarray(values > 0 if log_space is None else log_space, bool)
+        monomial = bool(np.all(logs[idx]) and np.all(values[idx] > 0))
+        if not monomial:
+            # Linear combinations sum c_i theta_i: coefficients in absolute units.
+            C = C / rel[idx][None, :]
+            C = _rref(C)
+        C = np.round(C * 12) / 12 if monomial else C  # nice exponents; exact up to rounding
         for c in C:
-            if not np.any(c) or not monomial:
+            if not np.any(c):
                 continue
             full = np.zeros(p)
             full[idx] = c
-            g = float(np.prod(values[idx] ** c))
-            var_log = float(full @ cov_rel @ full)
-            combos.append(Combination({labels[i]: float(ci) for i, ci in zip(idx, c) if ci != 0}, g, abs(g) * math.sqrt(max(var_log, 0.0))))
+            named = {labels[i]: float(ci) for i, ci in zip(idx, c) if ci != 0}
+            if monomial:
+                g = float(np.prod(values[idx] ** c))
+                se = abs(g) * math.sqrt(max(float(full @ cov_rel @ full), 0.0))
+                combos.append(Combination(named, g, se, "product"))
+            else:
+                cov_theta_full = cov_rel * np.outer(rel, rel)
+                g = float(full @ values)
+                se = math.sqrt(max(float(full @ cov_theta_full @ full), 0.0))
+                combos.append(Combination(named, g, se, "sum"))
     words = "cannot be identified separately" if status == "rank_deficient" else "are poorly determined"
     note = (
         f"J^T J is {'rank-deficient' if status == 'rank_deficient' else 'badly conditioned'} "
@@ -356,7 +387,8 @@ def summarize(problem: Problem, experiments: Sequence[Experiment], out: SolverOu
     values = np.asarray(free.values(z))
     dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
     n_samples = problem.n_samples
-    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels)
+    log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
+    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels, log_space)
     per_log, pooled_y, pooled_yhat = [], {}, {}
     for data, sim in zip(problem.experiments, out.simulated):
         meas = np.where(np.asarray(data.mask), np.asarray(data.measured), np.nan)

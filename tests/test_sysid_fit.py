@@ -241,3 +241,18 @@ def test_fit_percent_is_matlab_compare():
     y_hat = y + np.array([0.1, -0.1, 0.1, 0.0, -0.1])
     expected = 100 * (1 - np.sqrt(4 * 0.01) / np.linalg.norm(y[[0, 1, 2, 4]] - np.nanmean(y)))
     assert fit_percent(y, y_hat) == pytest.approx(expected)
+
+
+def test_analyse_gives_sums_for_values_not_in_log_space():
+    """Two piezo gains driven by one voltage (planar rig): only their sum is seen."""
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(size=(2, 300))
+    values = np.array([6e-5, 5e-5, 0.01])
+    scale = np.array([6e-5, 5e-5, 0.01])  # Real constraint: z in units of the start value
+    # d r / d theta_j equal for both gains: d r / d z_j = a * scale_j.
+    J = np.stack([a * scale[0], a * scale[1], b], axis=1)
+    _, _, ident, _ = analyse(J, rng.normal(size=300) * 0.01, 300, values, scale, ["gamma[0]", "gamma[1]", "k_theta"],
+                             log_space=[False, False, True])
+    (combo,) = ident.combinations
+    assert combo.kind == "sum" and combo.expression == "gamma[0] + gamma[1]"
+    assert combo.estimate == pytest.approx(1.1e-4)
