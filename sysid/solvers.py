@@ -6,7 +6,8 @@ adjoint): with a handful of parameters and thousands of residuals, forward mode
 costs one tangent per parameter and no backward pass. It is written here, in JAX
 (one compiled `while_loop`), rather than taken from optimistix, because its
 termination must be statistical (see `_lm_core`): optimistix's test on the change
-of every residual never passes on an adaptive ODE solve. Adam (optax)
+of the residuals waits out the jitter of an adaptive ODE solve (measured on the
+clamped six-parameter fit: 42 iterations where 4 reach the optimum). Adam (optax)
 minimises the sum of squares with reverse-mode gradients, for problems with many
 free elements where a dense Jacobian is too dear. Multi-start runs several initial
 guesses as one `vmap`ped batch through the same compiled solver and keeps the best.
