@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from typing import Sequence
@@ -29,6 +30,8 @@ from .plots import plot_fit
 from .residuals import FAILED_RESIDUAL, Problem
 from .result import summarize
 from .solvers import run_solver, start_points
+
+_STATE_NAME = re.compile(r"(X|Y|phi|theta[12]|q[12]_[1-8])(_dot)?")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 PLOT_FORMATS = (".png", ".pdf", ".svg")
@@ -55,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of free parameters: fields (zeta,gamma), elements (zeta[0,1]) or initial states (y0.theta1)")
     p.add_argument("--modes", type=int, default=None, metavar="N", help="number of beam modes (default 2, or zeta's from --set)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="fix a parameter (JSON value)")
-    p.add_argument("--init", action="append", default=[], metavar="NAME=VALUE", help="initial guess of a free parameter (JSON value)")
+    p.add_argument("--init", action="append", default=[], metavar="NAME=VALUE",
+                   help="initial guess of a free parameter (JSON value); on a coordinate or rate (theta1, phi_dot) "
+                        "the fixed initial state, as --y0")
     p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE", help="fixed initial state, e.g. theta1=0.05 (default rest)")
     p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically)")
     p.add_argument("--plot", metavar="fit.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
@@ -131,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
     sets = _assignments(args.set, "--set")
     inits = _assignments(args.init, "--init")
     y0 = _assignments(args.y0, "--y0")
+    # As in `twfbip simulate`, `--init` on a coordinate or rate sets the initial state;
+    # on a parameter it sets the initial guess. The two sets of names do not overlap.
+    for name in [k for k in inits if _STATE_NAME.fullmatch(k)]:
+        y0[name] = inits.pop(name)
     for name, value in y0.items():
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
