@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interp", choices=("pchip", "linear"), default="pchip", help="interpolation of the logged inputs")
     p.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance of the ODE solver (default 1e-6)")
     p.add_argument("--atol", type=float, default=1e-10, help="absolute tolerance of the ODE solver (default 1e-10)")
+    p.add_argument("--basis", choices=("uniform", "stepped"), default="uniform",
+                   help="modal basis (stepped recommended for identification: docs/model.md)")
+    p.add_argument("--self-weight", action="store_true", help="geometric stiffness of the beam's own weight")
+    p.add_argument("--motor-reaction", action="store_true", help="motor stator torque on the base (MODEL.md option)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -150,7 +154,9 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--set zeta has {shape[1]} modes but --modes is {n_modes}")
         n_modes = shape[1] if len(shape) == 2 else n_modes
     try:
-        options = SimOptions(rtol=args.rtol, atol=args.atol, interpolation=args.interp, motor_policy=args.policy)
+        options = SimOptions(rtol=args.rtol, atol=args.atol, interpolation=args.interp, motor_policy=args.policy,
+                             basis=args.basis, self_weight_stiffness=args.self_weight,
+                             motor_reaction=args.motor_reaction)
         logs = [load_log(path) for path in args.logs]
         experiments = [
             Experiment(log, rig=args.rig, n_modes=n_modes or 2, overrides=sets, y0=y0, options=options) for log in logs
