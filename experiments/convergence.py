@@ -15,13 +15,11 @@ writes `DIR/convergence.md`, `DIR/convergence.json` and `DIR/convergence.png`;
 from __future__ import annotations
 
 import argparse
-import contextlib
 import functools
 import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import jax
@@ -35,6 +33,7 @@ from twfbip_jax.linearize import natural_frequencies
 from twfbip_jax.params import Params
 
 from .fe_beam import FEBeam, fe_frequencies_hz, fe_tip_per_moment
+from .output import atomic_path, write_text
 
 BASES = ("uniform", "stepped")
 N_FREQ = 3  # frequencies tabulated per beam
@@ -207,30 +206,13 @@ def plot(data: dict, path: str | os.PathLike) -> None:
     ax_g.grid(True, alpha=0.3)
     for ax in (ax_f, ax_g):
         ax.set_xticks(n)
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, format="png")
     plt.close(fig)
 
 
-@contextlib.contextmanager
-def _atomic(path):
-    """A temporary file beside `path` that replaces it on success."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _write_text(path, text: str) -> None:
-    with _atomic(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
+    write_text(path, text)
 
 
 class _Parser(argparse.ArgumentParser):

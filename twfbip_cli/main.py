@@ -72,15 +72,10 @@ def build_params(modes: int | None, sets: dict, param_file: str | None = None):
 
     if modes is not None and not 1 <= modes <= 8:
         raise UsageError(f"--modes must be in 1..8, got {modes}")
-    overrides = {}
-    if param_file:
-        try:
-            with open(param_file) as fh:
-                overrides = json.load(fh)
-        except OSError as e:
-            raise UsageError(f"--params {param_file}: {e.strerror}") from None
-        except json.JSONDecodeError as e:
-            raise UsageError(f"--params {param_file}: not valid JSON ({e})") from None
+    try:
+        overrides = tj.read_overrides(param_file) if param_file else {}
+    except tj.ParameterError as e:
+        raise UsageError(f"--params: {e}") from None
     overrides.update(sets)
     n = modes
     if "zeta" in overrides:

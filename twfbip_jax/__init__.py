@@ -26,6 +26,7 @@ from .params import (
     patch_EI,
     patch_gamma,
     patch_mu,
+    read_overrides,
     stack_params,
     uniform_cantilever_hz,
 )

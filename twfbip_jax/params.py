@@ -189,20 +189,26 @@ class Params(eqx.Module):
         if overrides is None:
             return cls.paper(n_modes)
         if isinstance(overrides, (str, os.PathLike)):
-            try:
-                with open(overrides) as fh:
-                    overrides = json.load(fh)
-            except OSError as e:
-                raise ParameterError(f"cannot read parameter file {os.fspath(overrides)!r}: {e.strerror}") from None
-            except json.JSONDecodeError as e:
-                raise ParameterError(f"parameter file {os.fspath(overrides)!r} is not valid JSON: {e}") from None
-            if not isinstance(overrides, dict):
-                raise ParameterError("a parameter file must hold a JSON object {name: value}")
+            overrides = read_overrides(overrides)
         return cls.paper(n_modes).replace(**overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python values (lists for arrays), JSON-serialisable."""
         return {name: np.asarray(getattr(self, name)).tolist() for name in self.names()}
+
+
+def read_overrides(path: str | os.PathLike) -> dict[str, Any]:
+    """`{name: value}` from a JSON parameter file; errors name the file."""
+    try:
+        with open(path) as fh:
+            overrides = json.load(fh)
+    except OSError as e:
+        raise ParameterError(f"cannot read parameter file {os.fspath(path)!r}: {e.strerror}") from None
+    except json.JSONDecodeError as e:
+        raise ParameterError(f"parameter file {os.fspath(path)!r} is not valid JSON: {e}") from None
+    if not isinstance(overrides, dict):
+        raise ParameterError(f"parameter file {os.fspath(path)!r} must hold a JSON object {{name: value}}")
+    return overrides
 
 
 # --- derived quantities: functions of the fields, never stored ------------------

@@ -52,12 +52,8 @@ class Step(AbstractSignal):
         return jnp.where(t >= self.t0, self.amplitude, 0.0)
 
 
-class LinearChirp(AbstractSignal):
-    """`amplitude sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 T)))`, `tau = t - t0` in [0, T].
-
-    Instantaneous frequency rises linearly from f0 to f1 [Hz] over `duration` T [s];
-    zero outside.
-    """
+class _AbstractChirp(AbstractSignal):
+    """A sweep from `f0` to `f1` [Hz] over `duration` T [s] starting at `t0`; zero outside."""
 
     amplitude: Float[Array, "2"]
     f0: Float[Array, ""]
@@ -69,32 +65,29 @@ class LinearChirp(AbstractSignal):
         self.amplitude = _pair(amplitude)
         self.f0, self.f1, self.duration, self.t0 = (jnp.asarray(v, dtype=float) for v in (f0, f1, duration, t0))
 
+    @abc.abstractmethod
+    def phase(self, tau):
+        """Phase [rad] at `tau = t - t0` in [0, T]."""
+
     def __call__(self, t):
         tau = t - self.t0
-        phase = 2 * jnp.pi * (self.f0 * tau + (self.f1 - self.f0) * tau**2 / (2 * self.duration))
         on = (tau >= 0) & (tau <= self.duration)
-        return jnp.where(on, self.amplitude * jnp.sin(phase), 0.0)
+        return jnp.where(on, self.amplitude * jnp.sin(self.phase(tau)), 0.0)
 
 
-class LogChirp(AbstractSignal):
-    """Exponential sweep: frequency `f0 (f1/f0)^(tau/T)`, `tau = t - t0` in [0, T]."""
+class LinearChirp(_AbstractChirp):
+    """`amplitude sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 T)))`: frequency rising linearly."""
 
-    amplitude: Float[Array, "2"]
-    f0: Float[Array, ""]
-    f1: Float[Array, ""]
-    duration: Float[Array, ""]
-    t0: Float[Array, ""]
+    def phase(self, tau):
+        return 2 * jnp.pi * (self.f0 * tau + (self.f1 - self.f0) * tau**2 / (2 * self.duration))
 
-    def __init__(self, amplitude, f0, f1, duration, t0=0.0):
-        self.amplitude = _pair(amplitude)
-        self.f0, self.f1, self.duration, self.t0 = (jnp.asarray(v, dtype=float) for v in (f0, f1, duration, t0))
 
-    def __call__(self, t):
-        tau = t - self.t0
+class LogChirp(_AbstractChirp):
+    """Exponential sweep: frequency `f0 (f1/f0)^(tau/T)`."""
+
+    def phase(self, tau):
         k = jnp.log(self.f1 / self.f0) / self.duration
-        phase = 2 * jnp.pi * self.f0 * jnp.expm1(k * tau) / k
-        on = (tau >= 0) & (tau <= self.duration)
-        return jnp.where(on, self.amplitude * jnp.sin(phase), 0.0)
+        return 2 * jnp.pi * self.f0 * jnp.expm1(k * tau) / k
 
 
 class Sampled(AbstractSignal):
