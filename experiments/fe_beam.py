@@ -1,6 +1,6 @@
 """A small finite-element Euler-Bernoulli beam: the independent check of the modal model.
 
-Numpy/scipy only, no code shared with `twfbip_jax` (section properties are computed
+Numpy only, no code shared with `twfbip_jax` (section properties are computed
 here from the raw Table I fields). Two-segment clamped-free beam, Hermite cubic
 elements with DOFs `(w, h w')` per node (rotations scaled by the element size to keep
 the matrices balanced), a node at `L_p`, consistent mass, and optionally the geometric
@@ -16,7 +16,6 @@ import dataclasses
 import math
 
 import numpy as np
-import scipy.linalg
 
 _GAUSS_POINTS, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(6)  # exact to degree 11
 
@@ -95,7 +94,12 @@ def _rayleigh(beam: FEBeam, nodes, h_ref, u, g_axial) -> float:
 def fe_frequencies_hz(beam: FEBeam, count: int = 4, n_elements: int = 300, g_axial: float = 0.0) -> np.ndarray:
     """First `count` clamped-free frequencies [Hz]; `g_axial` is gravity along the upright beam."""
     K, M, nodes, h_ref = _assemble(beam, n_elements, g_axial)
-    lam, vecs = scipy.linalg.eigh(K, M, subset_by_index=[0, count - 1])
+    # Generalised symmetric eigenproblem by Cholesky (numpy only: experiments run
+    # without the test extras); the Rayleigh quotient below then refines each value.
+    C = np.linalg.cholesky(M)
+    Cinv = np.linalg.inv(C)
+    _, y = np.linalg.eigh(Cinv @ K @ Cinv.T)
+    vecs = Cinv.T @ y[:, :count]
     lam = np.array([_rayleigh(beam, nodes, h_ref, vecs[:, k], g_axial) for k in range(count)])
     return np.sqrt(np.where(lam > 0, lam, np.nan)) / (2 * math.pi)
 
@@ -109,4 +113,4 @@ def fe_tip_per_moment(beam: FEBeam, n_elements: int = 20) -> float:
     i = int(np.argmin(np.abs(nodes - beam.L_p)))
     F = np.zeros(K.shape[0])
     F[2 * i - 1] = 1.0 / h_ref  # the work conjugate of the scaled rotation h_ref w'
-    return float(scipy.linalg.solve(K, F, assume_a="pos")[-2])
+    return float(np.linalg.solve(K, F)[-2])
