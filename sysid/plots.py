@@ -42,6 +42,14 @@ def plot_fit(result: FitResult, path: str | os.PathLike) -> None:
         simulated = result.simulated[k][:, j]
         pct = result.fit_percent_per_log[k][name]
         unit = UNITS[name]
+        # Tip deflections are tens of micrometres: plot them in um, not as 1e-5 m.
+        if unit == "m" and np.nanmax(np.abs(measured)) < 1e-3:
+            scale, unit = 1e6, "\u00b5m"
+        elif unit == "m" and np.nanmax(np.abs(measured)) < 1.0:
+            scale, unit = 1e3, "mm"
+        else:
+            scale = 1.0
+        measured, simulated = measured * scale, simulated * scale
         ax, ax_r = ax_row
         ax.plot(t, measured, ".", ms=2, color="0.45", label="measured")
         ax.plot(t, simulated, "-", lw=1.2, color="C0", label=f"simulated (fit {pct:.1f} %)")
