@@ -226,3 +226,15 @@ def test_modes_under_jit_and_vmap_with_traced_parameters():
         fe = frequencies_hz(beam, 200, 8)
         f = np.asarray(b2[i]) ** 2 * math.sqrt(beam.EI2 / beam.mu2) / (2 * math.pi)
         np.testing.assert_allclose(f, fe, rtol=1e-6)
+
+
+def test_experiments_fe_beam_agrees_with_test_reference(paper_fe):
+    """The convergence study's own FE beam (numpy only, used by `twfbip reproduce`) gives
+    the test reference's numbers: two independent codes, checked against each other."""
+    from experiments.fe_beam import FEBeam, fe_frequencies_hz, fe_tip_per_moment
+
+    p = Params.paper(2)
+    beam = FEBeam.from_params(p)
+    np.testing.assert_allclose(fe_frequencies_hz(beam, 4), paper_fe["freq"][:4], rtol=1e-7)
+    np.testing.assert_allclose(fe_frequencies_hz(beam, 4, g_axial=9.81), paper_fe["freq_weight"], rtol=1e-7)
+    np.testing.assert_allclose(fe_tip_per_moment(beam), paper_fe["tip"], rtol=1e-9)
