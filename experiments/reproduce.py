@@ -106,6 +106,21 @@ class Progress:
         return time.perf_counter() - self.start
 
 
+def scenario_main(prog: str, description: str, run, argv: list[str] | None, report=None) -> int:
+    """The `main` of one scenario script: parse `--out --modes --quick --basis`, run, print.
+
+    `run(params, out_dir, settings, progress)` returns the scenario's summary; `report`
+    prints it (default `print_run`).
+    """
+    args = parse_common(prog, description, argv)
+    if isinstance(args, int):
+        return args
+    settings = Settings.make(args.modes, args.quick, args.basis)
+    summary = run(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True))
+    (report or print_run)(summary)
+    return 0
+
+
 def convergence_available() -> bool:
     """Whether the optional convergence study (issue 5) is installed beside this module."""
     return importlib.util.find_spec("experiments.convergence") is not None

@@ -128,14 +128,9 @@ def run_straight(params: tj.Params, out_dir, settings: Settings, progress=None) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .reproduce import params_for, parse_common, print_run
+    from .reproduce import scenario_main
 
-    args = parse_common("python -m experiments.straight", __doc__.splitlines()[0], argv)
-    if isinstance(args, int):
-        return args
-    settings = Settings.make(args.modes, args.quick, args.basis)
-    print_run(run_straight(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True)))
-    return 0
+    return scenario_main("python -m experiments.straight", __doc__.splitlines()[0], run_straight, argv)
 
 
 if __name__ == "__main__":

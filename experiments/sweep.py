@@ -373,16 +373,13 @@ def run_sweep(params: tj.Params, out_dir, settings: Settings, progress=None) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .reproduce import parse_common, params_for
+    from .reproduce import scenario_main
 
-    args = parse_common("python -m experiments.sweep", __doc__.splitlines()[0], argv)
-    if isinstance(args, int):
-        return args
-    settings = Settings.make(args.modes, args.quick, args.basis)
-    summary = run_sweep(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True))
-    for rig in ("clamped", "robot"):
-        print(f"{rig}: FRF peaks beam 1 {', '.join(f'{f:.3f}' for f in summary[rig]['frf_peaks_hz'][0])} Hz")
-    return 0
+    def report(summary):
+        for rig in ("clamped", "robot"):
+            print(f"{rig}: FRF peaks beam 1 {', '.join(f'{f:.3f}' for f in summary[rig]['frf_peaks_hz'][0])} Hz")
+
+    return scenario_main("python -m experiments.sweep", __doc__.splitlines()[0], run_sweep, argv, report)
 
 
 if __name__ == "__main__":

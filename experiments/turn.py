@@ -100,14 +100,9 @@ def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> d
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .reproduce import params_for, parse_common, print_run
+    from .reproduce import scenario_main
 
-    args = parse_common("python -m experiments.turn", __doc__.splitlines()[0], argv)
-    if isinstance(args, int):
-        return args
-    settings = Settings.make(args.modes, args.quick, args.basis)
-    print_run(run_turn(params_for(settings), args.out, settings, progress=lambda m: print(m, flush=True)))
-    return 0
+    return scenario_main("python -m experiments.turn", __doc__.splitlines()[0], run_turn, argv)
 
 
 if __name__ == "__main__":
