@@ -54,3 +54,17 @@ def test_gradients_match_finite_differences(paper2):
     # Central differences of an adaptive solve carry ~2e-5 relative noise (the step
     # sequence changes with the parameters), measured by varying h; autodiff does not.
     np.testing.assert_allclose(np.asarray(g_flat), fd, rtol=1e-4)
+
+
+def test_vmap_over_inputs_equals_loop(paper2):
+    """A batch of piezo signals (step amplitudes per beam) through one compiled solve."""
+    amplitudes = np.array([[1.0, 0.5], [-0.3, 2.0], [0.0, 1.0]])
+    kw = dict(rig="clamped", t1=0.3, n_samples=16)
+    vm = jax.vmap(lambda a: tj.simulate(paper2, tj.Step(a), None, check=False, **kw).tip_deflection)(jnp.asarray(amplitudes))
+    for i, a in enumerate(amplitudes):
+        ref = tj.simulate(paper2, tj.Step(a), None, **kw).tip_deflection
+        np.testing.assert_allclose(vm[i], ref, rtol=1e-9, atol=1e-18)
+    # Linear in the voltage on the clamped rig: beam 2 of run 1 is 4x beam 2 of run 0, to
+    # the solver's tolerance (atol 1e-10 m on deflections of ~1e-5 m: different step sequences).
+    scale = float(np.max(np.abs(np.asarray(vm[1][:, 1]))))
+    np.testing.assert_allclose(vm[1][:, 1], 4 * vm[0][:, 1], rtol=0, atol=1e-4 * scale)
