@@ -17,6 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from .coordinates import coordinate_names, n_coordinates
@@ -159,8 +160,6 @@ def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, ato
         def fallen(t, y, args, **kwargs):
             q = E @ y[: y.shape[0] // 2]
             return tilt_limit - jnp.max(jnp.abs(q[3:5]))
-
-        import optimistix as optx
 
         # Without a root finder the run stops at the end of the step that crossed the limit.
         root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if locate_fall else None
