@@ -276,25 +276,23 @@ def simulate(
     return Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
 
 
-def simulate_batch(params: Params, piezo=None, motor=None, *, chunk_size: int = 256, **kwargs) -> Simulation:
+def simulate_batch(
+    params: Params, piezo=None, motor=None, *, chunk_size: int = 256, batched_inputs: bool = False,
+    check: bool = True, **kwargs,
+) -> Simulation:
     """`simulate` over a leading batch axis of `params` (and of `piezo`/`motor` if batched).
 
-    Every array leaf of `params` must have the batch axis (`stack_params`); `piezo`/`motor`
-    are batched when their leaves have it too (pass `batched_inputs=True`). Chunks of `chunk_size`
-    runs go through one compiled, vmapped solve (`jax.lax.map` with `batch_size`), which
-    bounds memory.
+    Every array leaf of `params` must have the batch axis (`stack_params`); with
+    `batched_inputs=True` the leaves of `piezo` and `motor` have it too. Chunks of
+    `chunk_size` runs go through one compiled, vmapped solve (`jax.lax.map` with
+    `batch_size`), which bounds memory. Other keywords go to `simulate`.
     """
-    batched_inputs = kwargs.pop("batched_inputs", False)
-    check = kwargs.pop("check", True)
-
-    def one(args):
-        p, s, m = args
-        return simulate(p, s, m, check=False, **kwargs)
-
-    xs = (params, piezo if batched_inputs else None, motor if batched_inputs else None)
-    if not batched_inputs:
-        fixed_piezo, fixed_motor = piezo, motor
-        one = lambda args: simulate(args[0], fixed_piezo, fixed_motor, check=False, **kwargs)
+    if batched_inputs:
+        xs = (params, piezo, motor)
+        one = lambda args: simulate(*args, check=False, **kwargs)
+    else:
+        xs = params
+        one = lambda p: simulate(p, piezo, motor, check=False, **kwargs)
     result = jax.lax.map(one, xs, batch_size=chunk_size)
     if check:
         n_bad = int(np.sum(~np.asarray(result.valid).all(axis=-1) & ~np.asarray(result.fell)))
