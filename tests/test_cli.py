@@ -82,6 +82,7 @@ def test_simulate_reports_fall(capsys):
         (["modes", "--rig", "table"], ["--rig", "table"]),
         (["modes", "--modes", "0"], ["--modes"]),
         (["launch"], ["unknown command", "launch"]),
+        ([], ["expected a command"]),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(argv, words, capsys):

@@ -259,9 +259,12 @@ def cmd_modes(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] in ("-h", "--help"):
+    if argv and argv[0] in ("-h", "--help"):
         sys.stdout.write(USAGE)
-        return 0 if argv else 2
+        return 0
+    if not argv:
+        print("twfbip: expected a command: simulate, modes, fit or reproduce (twfbip --help)", file=sys.stderr)
+        return 2
     command, rest = argv[0], argv[1:]
     try:
         if command == "simulate":
