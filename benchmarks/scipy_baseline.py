@@ -25,7 +25,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import twfbip_jax as tj
-from twfbip_jax.dynamics import Model, System, vector_field
+from twfbip_jax.dynamics import System, vector_field
+from twfbip_jax.model import Model
 
 RTOL, ATOL, T1 = 1e-8, 1e-10, 2.0
 
@@ -61,7 +62,8 @@ def main():
     print("## one straight run, n = 2, 2 s")
     results = {}
     for solver in ("dopri8", "tsit5"):
-        run = lambda: tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), t1=T1, ts=ts, solver=solver, rtol=RTOL, atol=ATOL)
+        run = lambda: tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), t1=T1, ts=ts,
+                                  options=tj.SolverOptions.from_names(solver, rtol=RTOL, atol=ATOL))
         run()
         t, s = best_of(run)
         results[solver] = s
@@ -83,8 +85,8 @@ def main():
                                K_t=float(p.K_t) * rng.uniform(0.8, 1.2)))
     batch = tj.stack_params(draws)
     for solver in ("dopri8", "tsit5"):
-        vm = jax.jit(jax.vmap(lambda q: tj.simulate(q, tj.Step(1.0), tj.PaperLaw(), t1=T1, ts=ts, solver=solver,
-                                                    rtol=RTOL, atol=ATOL, check=False).q))
+        vm = jax.jit(jax.vmap(lambda q: tj.simulate(q, tj.Step(1.0), tj.PaperLaw(), t1=T1, ts=ts, check=False,
+                                                    options=tj.SolverOptions.from_names(solver, rtol=RTOL, atol=ATOL)).q))
         t = time.perf_counter(); vm(batch).block_until_ready(); t_compile = time.perf_counter() - t
         t, _ = best_of(lambda: vm(batch))
         print(f"diffrax {solver:7s} vmap: {t:7.3f} s ({B / t:7.1f} runs/s; compile {t_compile:.0f} s)")

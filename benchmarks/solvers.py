@@ -17,7 +17,8 @@ import jax
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.dynamics import Model, System, vector_field
+from twfbip_jax.dynamics import System, vector_field
+from twfbip_jax.model import Model
 
 
 def _time(fn, repeats=3):
@@ -50,13 +51,14 @@ def main():
     rows = []
     for n in a.modes:
         p = tj.Params.paper(n)
-        kw = dict(t1=2.0, n_samples=201, max_steps=400_000)
-        ref = tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), solver="dopri8", rtol=1e-12, atol=1e-14, **kw)
+        kw = dict(t1=2.0, n_samples=201)
+        options = lambda name, rtol, atol: tj.SolverOptions.from_names(name, rtol=rtol, atol=atol, max_steps=400_000)
+        ref = tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), options=options("dopri8", 1e-12, 1e-14), **kw)
         scale_w = float(np.max(np.abs(ref.tip_deflection)))
         scale_th = float(np.max(np.abs(ref.q[:, 3])))
         print(f"n = {n}: vector field {vector_field_flops(n):.0f} FLOPs per evaluation")
         for solver in a.solvers:
-            run = lambda: tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), solver=solver, rtol=1e-8, atol=1e-10, **kw)
+            run = lambda: tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), options=options(solver, 1e-8, 1e-10), **kw)
             t = time.perf_counter()
             first = run()
             jax.block_until_ready(first.q)

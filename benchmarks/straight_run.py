@@ -26,5 +26,5 @@ for n in (2, 8):
         steady = min(steady, time.perf_counter() - t)
     print(f"n = {n}: first call {first:.1f} s (compile {first - steady:.1f} s), steady {steady * 1e3:.0f} ms, "
           f"{int(sim.n_steps)} steps, fell {bool(sim.fell)}")
-f = tj.natural_frequencies(tj.Params.paper(2), "clamped")["freq_hz"]
+f = tj.natural_frequencies(tj.Params.paper(2), tj.Model(rig=tj.Clamped()))["freq_hz"]
 print(f"clamped rig, n = 2, gravity and patch at defaults: {f[0]:.4f} Hz, {f[2]:.4f} Hz (each twice: two beams)")

@@ -13,18 +13,15 @@ the first two modes' band. It is then fitted by least squares (Levenberg-Marquar
 The log has no noise: the fitted changes are pure model-form bias. Starting point: the
 true values.
 
-    python -m experiments.basis_bias --out DIR
+    twfbip study basis-bias --out DIR
 
 writes `DIR/basis_bias.md` and `DIR/basis_bias.json`.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -32,11 +29,16 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+import diffrax
+
+from twfbip_jax.model import Model
+from twfbip_jax.options import SolverOptions
 from twfbip_jax.params import Params
 from twfbip_jax.signals import LinearChirp
 from twfbip_jax.simulate import simulate
 
-from .convergence import _Parser, _positive_int, _write_text
+# Forward mode: the fit's Jacobian has few columns and many rows.
+FORWARD = SolverOptions(adjoint=diffrax.ForwardMode())
 
 FITS = {  # name: (basis, modulus free)
     "uniform": ("uniform", False),
@@ -49,8 +51,8 @@ def make_log(params: Params, n_true: int, t1: float, rate_hz: float, f1_hz: floa
     """`(ts, tips (K, 2), chirp)` from the stepped-basis model with `n_true` modes."""
     chirp = LinearChirp(1.0, 1.0, f1_hz, duration=t1)
     ts = jnp.linspace(0.0, t1, int(round(t1 * rate_hz)) + 1)
-    sim = simulate(params.with_modes(n_true), chirp, rig="clamped", t1=t1, ts=ts, basis="stepped",
-                   max_steps=1_000_000)
+    sim = simulate(params.with_modes(n_true), chirp, model=Model.from_names("clamped", "stepped"),
+                   options=SolverOptions(max_steps=1_000_000), t1=t1, ts=ts)
     return ts, np.asarray(sim.tip_deflection), chirp
 
 
@@ -69,8 +71,8 @@ def fit(ts, tips, chirp, truth: Params, basis: str, free_modulus: bool, t1: floa
     target = jnp.asarray(tips)
 
     def residuals(z, _):
-        sim = simulate(_model_params(z, base, free_modulus), chirp, rig="clamped", t1=t1, ts=ts, basis=basis,
-                       adjoint="forward", check=False, max_steps=200_000)
+        sim = simulate(_model_params(z, base, free_modulus), chirp, model=Model.from_names("clamped", basis),
+                       options=FORWARD, t1=t1, ts=ts, check=False)
         return ((sim.tip_deflection - target) / scale).ravel()
 
     z0 = jnp.concatenate([jnp.log(base.zeta.ravel()), jnp.ones(2)] + ([jnp.zeros(1)] if free_modulus else []))
@@ -147,27 +149,3 @@ def run(n_true: int = 6, t1: float = 6.0, rate_hz: float = 400.0, f1_hz: float =
             print(f"  {name}: {r['steps']} steps, {r['seconds']:.0f} s, NRMSE {r['nrmse_fitted']:.4f}",
                   file=sys.stderr, flush=True)
     return markdown(data), data
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="python -m experiments.basis_bias", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--n-true", type=_positive_int(3, 8), default=6, help="modes of the log's model (3..8)")
-    parser.add_argument("--max-steps", type=_positive_int(1, 10000), default=200,
-                        help="Levenberg-Marquardt steps per fit (1..10000)")
-    parser.add_argument("--fits", default=",".join(FITS), help=f"comma-separated subset of {', '.join(FITS)}")
-    args = parser.parse_args(argv)
-    fits = [f.strip() for f in args.fits.split(",") if f.strip()]
-    bad = [f for f in fits if f not in FITS]
-    if bad or not fits:
-        parser.error(f"--fits: unknown fit(s) {', '.join(bad) or '(none)'}; expected some of {', '.join(FITS)}")
-    text, data = run(n_true=args.n_true, fits=tuple(fits), max_steps=args.max_steps)
-    out = Path(args.out)
-    _write_text(out / "basis_bias.md", text)
-    _write_text(out / "basis_bias.json", json.dumps(data, indent=2) + "\n")
-    print(text)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

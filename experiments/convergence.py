@@ -6,7 +6,7 @@ and the static tip gain per volt of the patch (`K q = gamma W'(L_p)`, tip `W(L) 
 against the finite-element beam of `experiments/fe_beam.py`. Also the frequency shift
 that the self-weight stiffness brings to the upright beam (model and FE).
 
-    python -m experiments.convergence --out DIR
+    twfbip study convergence --out DIR
 
 writes `DIR/convergence.md`, `DIR/convergence.json` and `DIR/convergence.png`;
 `convergence_table()` gives the markdown and the data for the reproduce report.
@@ -14,42 +14,38 @@ writes `DIR/convergence.md`, `DIR/convergence.json` and `DIR/convergence.png`;
 
 from __future__ import annotations
 
-import argparse
 import functools
-import json
 import math
 import os
 import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from twfbip_jax.basis import get_basis
 from twfbip_jax.integrals import modal_integrals
 from twfbip_jax.linearize import natural_frequencies
+from twfbip_jax.model import BASES, Model
 from twfbip_jax.params import Params
 
 from .fe_beam import FEBeam, fe_frequencies_hz, fe_tip_per_moment
-from .output import atomic_path, write_text
+from .output import atomic_path
 
-BASES = ("uniform", "stepped")
 N_FREQ = 3  # frequencies tabulated per beam
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
 def _static_tip_per_volt(params: Params, basis: str):
     """Tip deflection per patch volt [m/V] of beam 1 at static equilibrium, clamped rig."""
-    I = modal_integrals(params, get_basis(basis))
+    I = modal_integrals(params, BASES[basis]())
     q = jnp.linalg.solve(I.stiffness, params.gamma[0] * I.slope_at_patch)
     return I.tip @ q
 
 
 def _beam_frequencies(params: Params, basis: str, self_weight: bool = False) -> np.ndarray:
     """One beam's frequencies [Hz] on the clamped rig (which has two equal beams)."""
-    f = natural_frequencies(params, "clamped", basis=basis, self_weight_stiffness=self_weight)["freq_hz"]
+    f = natural_frequencies(params, Model.from_names("clamped", basis, self_weight_stiffness=self_weight))["freq_hz"]
     return np.asarray(f[0::2])
 
 
@@ -209,52 +205,3 @@ def plot(data: dict, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, format="png")
     plt.close(fig)
-
-
-def _write_text(path, text: str) -> None:
-    write_text(path, text)
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit status 2, no usage dump
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _positive_int(lo: int, hi: int):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"expected an integer in {lo}..{hi}, got {v}")
-        return v
-    return parse
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="python -m experiments.convergence", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--n-max", type=_positive_int(1, 8), default=8, help="largest number of modes (1..8)")
-    parser.add_argument("--elements", type=_positive_int(20, 2000), default=300, help="FE elements (20..2000)")
-    parser.add_argument("--self-weight-n", type=_positive_int(3, 8), default=4,
-                        help="modes for the self-weight shift (3..8)")
-    parser.add_argument("--params", default=None, help="JSON file of parameter overrides {name: value}")
-    args = parser.parse_args(argv)
-    try:
-        params = Params.from_overrides(args.params) if args.params else None
-    except ValueError as e:
-        parser.error(str(e))
-    text, data = convergence_table(params, args.n_max, args.elements, args.self_weight_n)
-    out = Path(args.out)
-    _write_text(out / "convergence.md", text)
-    _write_text(out / "convergence.json", json.dumps(data, indent=2) + "\n")
-    plot(data, out / "convergence.png")
-    print(text)
-    print(f"wrote {out / 'convergence.md'}, {out / 'convergence.json'}, {out / 'convergence.png'}", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -6,14 +6,11 @@ fit of `zeta` (four) and `gamma` (two) from the defaults, timed with the compile
 and again without it (same compiled solver, same start). Optionally the same
 residuals and Jacobian handed to `scipy.optimize.least_squares` as a baseline.
 
-    python -m experiments.fit_benchmark [--duration 4] [--rate 1000] [--scipy] [--json out.json]
+    twfbip study fit-benchmark [--duration 4] [--rate 1000] [--scipy] [--json out.json]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import sys
 import time
 
@@ -22,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment, SimOptions, simulated_outputs
+from sysid.experiment import Experiment, simulated_outputs
 from sysid.free import build_free
 from sysid.logs import Log
 from sysid.residuals import Problem, residual_jacobian, residual_vector
@@ -32,6 +29,7 @@ from sysid.solvers import levenberg_marquardt
 ZETA_FACTORS = np.array([[1.4, 1.3], [1.5, 1.35]])
 GAMMA_FACTORS = np.array([0.8, 0.85])
 NOISE = 0.015
+CLAMPED = tj.Model(rig=tj.Clamped())
 
 
 def make_log(duration: float, rate: float, seed: int) -> tuple[Log, np.ndarray]:
@@ -42,7 +40,8 @@ def make_log(duration: float, rate: float, seed: int) -> tuple[Log, np.ndarray]:
     piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
     outputs = ("w1_tip", "w2_tip")
     blank = Log("synthetic.csv", t, piezo, None, {n: np.zeros_like(t) for n in outputs})
-    sim = Experiment(blank, rig="clamped", options=SimOptions(rtol=1e-9, atol=1e-13)).simulate(truth, check=True)
+    tight = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13, max_steps=100_000)
+    sim = Experiment(blank, model=CLAMPED, options=tight).simulate(truth, check=True)
     clean = np.asarray(simulated_outputs(sim, outputs))
     rng = np.random.default_rng(seed)
     measured = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
@@ -64,18 +63,11 @@ def scipy_baseline(problem: Problem, z0: np.ndarray) -> dict:
                 status=int(sol.status), message=str(sol.message), z=sol.x, cost=float(sol.cost))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=4.0, help="log length [s]")
-    ap.add_argument("--rate", type=float, default=1000.0, help="sample rate [Hz]")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares on the same residuals")
-    ap.add_argument("--json", help="write the numbers here (atomically)")
-    args = ap.parse_args(argv)
-
-    print(f"making a {args.duration:g} s, {args.rate:g} Hz clamped log ...", file=sys.stderr, flush=True)
-    log, truth = make_log(args.duration, args.rate, args.seed)
-    exp = Experiment(log, rig="clamped")
+def run(duration: float = 4.0, rate: float = 1000.0, seed: int = 1, scipy: bool = False) -> dict:
+    """Make the log, fit it twice (with and without the compile), optionally against scipy; the numbers."""
+    print(f"making a {duration:g} s, {rate:g} Hz clamped log ...", file=sys.stderr, flush=True)
+    log, truth = make_log(duration, rate, seed)
+    exp = Experiment(log, model=CLAMPED)
     free = build_free("zeta,gamma", [exp])
     problem = Problem.build([exp], free)
     z0 = np.zeros((1, len(free)))
@@ -94,37 +86,34 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(dict(label=label, truth=float(true), estimate=float(est), stderr=float(se),
                          rel_error=float(est / true - 1), error_in_stderr=float((est - true) / se)))
     report = dict(
-        duration_s=args.duration, rate_hz=args.rate, samples=len(log), noise=NOISE,
+        duration_s=duration, rate_hz=rate, samples=len(log), noise=NOISE,
         wall_s_with_compile=with_compile, wall_s_without_compile=without_compile,
         iterations=out2.iterations, converged=out2.converged, message=out2.message,
         fit_percent=result.fit_percent, parameters=rows, device=str(jax.devices()[0]),
     )
-    if args.scipy:
+    if scipy:
         print("scipy.optimize.least_squares ...", file=sys.stderr, flush=True)
         base = scipy_baseline(problem, z0[0])
         values = np.asarray(free.values(jnp.asarray(base.pop("z"))))
         base["max_abs_difference_in_stderr"] = float(np.max(np.abs(values - result.values) / result.stderr))
         report["scipy_trf"] = base
+    return report
 
-    print(f"{report['samples']} samples; LM: {with_compile:.1f} s with compile, {without_compile:.1f} s without, "
-          f"{out2.iterations} iterations, {out2.message}")
-    print(f"{'parameter':<10} {'truth':>12} {'estimate':>12} {'stderr':>10} {'rel err':>9} {'err/se':>7}")
-    for r in rows:
-        print(f"{r['label']:<10} {r['truth']:12.5g} {r['estimate']:12.5g} {r['stderr']:10.3g} "
-              f"{100 * r['rel_error']:8.3f}% {r['error_in_stderr']:7.2f}")
-    print("fit percent: " + ", ".join(f"{k} {v:.2f} %" for k, v in result.fit_percent.items()))
-    if args.scipy:
+
+def format_report(report: dict) -> str:
+    """The benchmark's numbers as the lines a person reads."""
+    lines = [
+        f"{report['samples']} samples; LM: {report['wall_s_with_compile']:.1f} s with compile, "
+        f"{report['wall_s_without_compile']:.1f} s without, {report['iterations']} iterations, {report['message']}",
+        f"{'parameter':<10} {'truth':>12} {'estimate':>12} {'stderr':>10} {'rel err':>9} {'err/se':>7}",
+    ]
+    for r in report["parameters"]:
+        lines.append(f"{r['label']:<10} {r['truth']:12.5g} {r['estimate']:12.5g} {r['stderr']:10.3g} "
+                     f"{100 * r['rel_error']:8.3f}% {r['error_in_stderr']:7.2f}")
+    lines.append("fit percent: " + ", ".join(f"{k} {v:.2f} %" for k, v in report["fit_percent"].items()))
+    if "scipy_trf" in report:
         b = report["scipy_trf"]
-        print(f"scipy least_squares (trf, compiled residuals/Jacobian): {b['wall_s']:.1f} s, {b['nfev']} residual and "
-              f"{b['njev']} Jacobian evaluations, status {b['status']}; estimates within "
-              f"{b['max_abs_difference_in_stderr']:.2g} stderr of LM's")
-    if args.json:
-        tmp = f"{args.json}.tmp{os.getpid()}"
-        with open(tmp, "w") as fh:
-            json.dump(report, fh, indent=2)
-        os.replace(tmp, args.json)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        lines.append(f"scipy least_squares (trf, compiled residuals/Jacobian): {b['wall_s']:.1f} s, {b['nfev']} residual "
+                     f"and {b['njev']} Jacobian evaluations, status {b['status']}; estimates within "
+                     f"{b['max_abs_difference_in_stderr']:.2g} stderr of LM's")
+    return "\n".join(lines)

@@ -1,51 +1,17 @@
-"""Result files written atomically: a reader never sees a half-written file.
-
-Every writer goes to a temporary file in the destination folder, then
-`os.replace`s it onto the final name (atomic on one file system).
-"""
+"""The experiments' CSV series and figures, written atomically (`twfbip_jax.files`)."""
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import json
 import os
-import tempfile
 from pathlib import Path
-from typing import Iterator, Mapping
+from typing import Mapping
 
 import numpy as np
 
+from twfbip_jax.files import atomic_path, write_json, write_text
 
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[str]:
-    """Yield a temporary path beside `path`; on success it replaces `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
-    os.close(fd)
-    # mkstemp makes the file private (0600); results are for everyone to read.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def write_text(path: str | os.PathLike, text: str) -> Path:
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-    return Path(path)
-
-
-def write_json(path: str | os.PathLike, data) -> Path:
-    return write_text(path, json.dumps(data, indent=2, allow_nan=True) + "\n")
+__all__ = ["atomic_path", "save_figure", "write_csv", "write_json", "write_text"]
 
 
 def write_csv(path: str | os.PathLike, columns: Mapping[str, np.ndarray]) -> Path:

@@ -63,8 +63,8 @@ def shared_robot_input(signal) -> tj.SumSignal:
 def run_scenario(params: tj.Params, name: str, settings: Settings) -> RobotRun:
     sc = tj.get_scenario(name)
     sim = tj.simulate(
-        params, shared_robot_input(sc.piezo(settings.run_t1)), sc.motor(), rig="robot", t1=settings.run_t1,
-        n_samples=settings.run_samples, **settings.solver_options(),
+        params, shared_robot_input(sc.piezo(settings.run_t1)), sc.motor(), model=settings.model("robot"),
+        options=settings.options(), t1=settings.run_t1, n_samples=settings.run_samples,
     )
     return RobotRun(
         scenario=name, description=sc.description, t1=settings.run_t1, t=np.asarray(sim.t), q=np.asarray(sim.q),

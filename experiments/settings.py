@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from twfbip_jax.simulate import DEFAULT_SOLVER
+from twfbip_jax.model import Model
+from twfbip_jax.options import DEFAULT_SOLVER, SolverOptions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,8 +53,12 @@ class Settings:
             return cls(n_modes=n_modes, quick=True, basis=basis, clamped_chirp_s=8.0, clamped_tail_s=2.0)
         return cls(n_modes=n_modes, quick=False, basis=basis)
 
-    def solver_options(self) -> dict:
-        return {"solver": self.solver, "rtol": self.rtol, "atol": self.atol, "basis": self.basis}
+    def options(self) -> SolverOptions:
+        """The solver settings of every run (names resolved here, once)."""
+        return SolverOptions.from_names(self.solver, rtol=self.rtol, atol=self.atol)
+
+    def model(self, rig: str) -> Model:
+        return Model.from_names(rig, self.basis)
 
     def describe_solver(self) -> str:
         return f"{self.solver}, rtol = {self.rtol:g}, atol = {self.atol:g}, {self.basis} modal basis"

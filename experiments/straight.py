@@ -5,13 +5,10 @@ beams forward; the robot, an open-loop inverted pendulum, then tips over
 forwards, and as the beams lean the bases roll backwards (the motor law's
 `0.01 V/rad` is far too weak to catch it). The figures cover the horizon and
 mark the fall.
-
-    python -m experiments.straight --out results [--modes N] [--quick]
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +100,7 @@ def plot_displacement_x(run: RobotRun, path: Path) -> Path:
 
 
 def growth_rate(params: tj.Params, basis: str = "uniform") -> float:
-    rates = tj.natural_frequencies(params, "robot", basis=basis)["growth_rate_per_s"]
+    rates = tj.natural_frequencies(params, tj.Model.from_names("robot", basis))["growth_rate_per_s"]
     return float(rates[0]) if len(rates) else float("nan")
 
 
@@ -125,13 +122,3 @@ def run_straight(params: tj.Params, out_dir, settings: Settings, progress=None) 
     summary["growth_rate_per_s"] = sigma
     summary["files"] = [p.name for p in files]
     return summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    from .reproduce import scenario_main
-
-    return scenario_main("python -m experiments.straight", __doc__.splitlines()[0], run_straight, argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

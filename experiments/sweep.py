@@ -13,15 +13,12 @@ For each rig: the amplitude spectrum (Hann window) of the tip deflections (and
 of the base tilts on the robot), its most prominent peaks, and the frequency
 response `W_tip / V` as output over input spectrum, compared with the natural
 frequencies of the linearisation and of the analytic uniform cantilever.
-
-    python -m experiments.sweep --out results [--modes N] [--quick]
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -79,9 +76,9 @@ def linearised_frequencies(params: tj.Params, basis: str = "uniform") -> dict:
     the planar rig, which ties them); equal voltages on both patches excite only these.
     """
     n = params.n_modes
-    clamped = tj.natural_frequencies(params, "clamped", basis=basis)
-    robot = tj.natural_frequencies(params, "robot", basis=basis)
-    planar = tj.natural_frequencies(params, "planar", basis=basis)
+    clamped, robot, planar = (
+        tj.natural_frequencies(params, tj.Model.from_names(rig, basis)) for rig in ("clamped", "robot", "planar")
+    )
     in_phase = np.asarray(planar["freq_hz"])
     robot_hz = np.asarray(robot["freq_hz"])
     anti = np.asarray([f for f in robot_hz if np.min(np.abs(in_phase - f)) > 1e-6 * f])
@@ -125,7 +122,8 @@ def run_rig(params: tj.Params, rig: str, settings: Settings, n_peaks: int, growt
         chirp_s, t1 = settings.robot_chirp_s, settings.robot_t1
         K = settings.run_samples
         piezo = shared_robot_input(SCENARIO.piezo(chirp_s))
-    sim = tj.simulate(params, piezo, SCENARIO.motor(), rig=rig, t1=t1, n_samples=K, **settings.solver_options())
+    sim = tj.simulate(params, piezo, SCENARIO.motor(), model=settings.model(rig), options=settings.options(),
+                      t1=t1, n_samples=K)
     t = np.asarray(sim.t)
     dt = float(t[1] - t[0])
     valid = np.asarray(sim.valid, dtype=bool)
@@ -370,17 +368,3 @@ def run_sweep(params: tj.Params, out_dir, settings: Settings, progress=None) -> 
     summary = summarise(clamped, robot, lin)
     summary["files"] = [p.name for p in files]
     return summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    from .reproduce import scenario_main
-
-    def report(summary):
-        for rig in ("clamped", "robot"):
-            print(f"{rig}: FRF peaks beam 1 {', '.join(f'{f:.3f}' for f in summary[rig]['frf_peaks_hz'][0])} Hz")
-
-    return scenario_main("python -m experiments.sweep", __doc__.splitlines()[0], run_sweep, argv, report)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -4,13 +4,10 @@ The unequal steps tilt the two bases differently, the motors (driven by the
 tilts) then turn the wheels at different speeds, and the robot yaws. Run with
 the straight run's horizon and sampling (one compiled solve for both); the
 robot falls within it, which the figures mark.
-
-    python -m experiments.turn --out results [--modes N] [--quick]
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -97,13 +94,3 @@ def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> d
     summary["growth_rate_per_s"] = sigma
     summary["files"] = [p.name for p in files]
     return summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    from .reproduce import scenario_main
-
-    return scenario_main("python -m experiments.turn", __doc__.splitlines()[0], run_turn, argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -30,7 +30,9 @@ from twfbip_jax.constraints import AbstractConstraint, Bounded, NonNegative, Pos
 from twfbip_jax.coordinates import state_names
 from twfbip_jax.params import Params
 
-from .experiment import Experiment, ExperimentError, state_direction
+from twfbip_jax.state import StateError, state_direction
+
+from .experiment import Experiment
 
 STATE_PREFIX = "y0."
 # Step scale of initial-state elements: rigid coordinates and rates in SI units,
@@ -193,11 +195,6 @@ class FreeParameters(eqx.Module):
         u = self.u0 + self.scale * z
         return jnp.stack([e.constraint.from_unconstrained(u[i]) for i, e in enumerate(self.elements)])
 
-    def to_z(self, values: Float[np.ndarray, " p"]) -> Float[np.ndarray, " p"]:
-        """Inverse of `values` (for starting points given as physical values)."""
-        u = np.array([_as_unconstrained(e, float(v)) for e, v in zip(self.elements, values)])
-        return (u - np.asarray(self.u0)) / np.asarray(self.scale)
-
     def params(self, base: Params, values: Float[Array, " p"]) -> Params:
         """`base` with the free parameter elements set to `values`."""
         fields: dict[str, Any] = {}
@@ -213,11 +210,11 @@ class FreeParameters(eqx.Module):
 
     def state_matrix(self, experiment: Experiment, k: int) -> Float[np.ndarray, "p S"]:
         """Rows: the full-state change per unit of each free element, for log `k`."""
-        n = experiment.base_params().n_modes
+        n = experiment.params.n_modes
         D = np.zeros((len(self.elements), 2 * (2 * n + 5)))
         for i, e in enumerate(self.elements):
             if e.is_state and e.experiment == k:
-                D[i] = state_direction(experiment.rig, n, e.state)
+                D[i] = state_direction(experiment.model.rig, n, e.state)
         return D
 
 
@@ -228,24 +225,24 @@ def build_free(
 ) -> FreeParameters:
     """Free elements from a `--free` list, starting from the first experiment's values,
     overridden by `init` (`{token: value}`, the CLI's `--init`)."""
-    params = experiments[0].base_params()
+    params = experiments[0].params
     elements = parse_free(spec, params, len(experiments))
     for e in elements:
         if e.is_state:
             exp = experiments[e.experiment]
             try:
-                state_direction(exp.rig, exp.base_params().n_modes, e.state)
-            except ExperimentError as err:
+                state_direction(exp.model.rig, exp.params.n_modes, e.state)
+            except StateError as err:
                 raise FreeParameterError(f"free initial state {e.label}: {err}") from None
         else:
             for k, exp in enumerate(experiments[1:], start=1):
-                if np.shape(getattr(exp.base_params(), e.name)) != np.shape(getattr(params, e.name)):
+                if np.shape(getattr(exp.params, e.name)) != np.shape(getattr(params, e.name)):
                     raise FreeParameterError(f"free parameter {e.label}: log {k} has another shape of {e.name!r}")
     start = {}
     for e in elements:
         if e.is_state:
             y = experiments[e.experiment].initial_state()
-            d = state_direction(experiments[e.experiment].rig, params.n_modes, e.state)
+            d = state_direction(experiments[e.experiment].model.rig, params.n_modes, e.state)
             start[e] = float(y[np.flatnonzero(d)[0]])
         else:
             start[e] = float(np.asarray(getattr(params, e.name))[e.index])

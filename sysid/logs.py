@@ -18,12 +18,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from jaxtyping import Float
 
+from twfbip_jax.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
+
 TIME_COLUMN = "t"
-PIEZO_COLUMNS = ("V1", "V2")
-MOTOR_COLUMNS = ("Va1", "Va2")
-INPUT_COLUMNS = PIEZO_COLUMNS + MOTOR_COLUMNS
-# Output columns and what they measure (units in docs/log_format.md).
-OUTPUT_COLUMNS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
+INPUT_COLUMNS = INPUT_CHANNELS
+PIEZO_COLUMNS, MOTOR_COLUMNS = INPUT_COLUMNS[:2], INPUT_COLUMNS[2:]
+# Output columns, their units and how they are simulated: `twfbip_jax.outputs`.
+OUTPUT_COLUMNS = MEASURED_OUTPUTS
 KNOWN_COLUMNS = (TIME_COLUMN,) + INPUT_COLUMNS + OUTPUT_COLUMNS
 MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
 
@@ -81,6 +82,12 @@ def _parse_cell(text: str, path: str, row: int, column: str, required: bool) -> 
     return value
 
 
+def _short(text: str, length: int = 40) -> str:
+    """A header cell as a message quotes it: at most `length` characters (a binary file's
+    "column name" can be kilobytes of NUL bytes)."""
+    return repr(text) if len(text) <= length else repr(text[:length]) + f"... ({len(text)} characters)"
+
+
 def _check_header(header: list[str], path: str) -> list[str]:
     names = [h.strip() for h in header]
     if not any(names):
@@ -91,14 +98,14 @@ def _check_header(header: list[str], path: str) -> list[str]:
             raise LogError(f"{path}: row 1, column {k}: empty column name")
         if name not in KNOWN_COLUMNS:
             raise LogError(
-                f"{path}: row 1, column {k}: unknown column {name!r}; expected {TIME_COLUMN}, "
+                f"{path}: row 1, column {k}: unknown column {_short(name)}; expected {TIME_COLUMN}, "
                 f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
             )
         if name in seen:
-            raise LogError(f"{path}: row 1, column {k}: column {name!r} appears twice")
+            raise LogError(f"{path}: row 1, column {k}: column {_short(name)} appears twice")
         seen.add(name)
     if TIME_COLUMN not in seen:
-        raise LogError(f"{path}: row 1: no column {TIME_COLUMN!r} (time in seconds); header is {', '.join(names)}")
+        raise LogError(f"{path}: row 1: no column {TIME_COLUMN!r} (time in seconds); header is {_short(', '.join(names), 120)}")
     if not any(name in seen for name in OUTPUT_COLUMNS):
         raise LogError(
             f"{path}: row 1: no output column; expected at least one of {', '.join(OUTPUT_COLUMNS)}"
@@ -121,7 +128,7 @@ def load_log(path: str | os.PathLike) -> Log:
     except OSError as e:
         raise LogError(f"{path}: cannot read: {e.strerror}") from None
     except csv.Error as e:
-        raise LogError(f"{path}: not a valid CSV file: {e}") from None
+        raise LogError(f"{path}: not a valid CSV file: {_short(str(e), 80)}") from None
     # Blank lines carry no samples; keep the file's line numbers for messages.
     numbered = [(k, r) for k, r in enumerate(rows, start=1) if any(c.strip() for c in r)]
     if not numbered:
@@ -151,6 +158,16 @@ def load_log(path: str | os.PathLike) -> Log:
     for name in OUTPUT_COLUMNS:
         if name in col and not np.any(np.isfinite(col[name])):
             raise LogError(f"{path}: column {name!r}: no values (every cell empty or NaN); drop the column or fill it")
+    for name in names:
+        limit = LIMITS.get(name, np.inf)
+        beyond = np.flatnonzero(np.abs(np.nan_to_num(col[name])) > limit)
+        if beyond.size:
+            i = int(beyond[0])
+            unit = output_table(1)[name].unit
+            raise LogError(
+                f"{path}: row {data[i][0]}, column {name!r}: {col[name][i]:g} {unit} is outside the physical range of "
+                f"the rig (|{name}| <= {limit:g} {unit}); check the column's unit (SI, docs/log_format.md)"
+            )
     piezo = np.stack([col.get(c, np.zeros_like(t)) for c in PIEZO_COLUMNS], axis=1)
     if any(c in col for c in MOTOR_COLUMNS):
         missing = [c for c in MOTOR_COLUMNS if c not in col]

@@ -15,22 +15,29 @@ compiled residual/Jacobian serves every log of the same shape and new noise.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from twfbip_jax.model import Model
+from twfbip_jax.options import SolverOptions
+from twfbip_jax.outputs import output_columns
 from twfbip_jax.params import Params
 from twfbip_jax.simulate import simulate
 
-from .experiment import Experiment, SimOptions, simulated_outputs
+from .experiment import Experiment, ExperimentError
 from .free import FreeParameters
 from .inputs import LogInput
 
 FAILED_RESIDUAL = 1e3  # in units of the output's spread
+# Forward mode for the Jacobian (few parameters, many residuals), reverse for gradients.
+ADJOINTS = {"forward": diffrax.ForwardMode(), "recursive": diffrax.RecursiveCheckpointAdjoint()}
 
 
 def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
@@ -52,9 +59,9 @@ def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
 class ExperimentData(eqx.Module):
     """One experiment in runtime arrays: what its residual needs."""
 
-    rig: str = eqx.field(static=True)
+    model: Model = eqx.field(static=True)
     outputs: tuple[str, ...] = eqx.field(static=True)
-    options: SimOptions = eqx.field(static=True)
+    options: SolverOptions = eqx.field(static=True)
     params: Params
     piezo: LogInput
     motor: eqx.Module
@@ -72,8 +79,8 @@ class ExperimentData(eqx.Module):
         measured = np.stack([log.outputs[n] for n in names], axis=1)
         mask = np.isfinite(measured)
         return cls(
-            rig=experiment.rig, outputs=names, options=experiment.options,
-            params=experiment.base_params(), piezo=experiment.piezo(), motor=experiment.motor(),
+            model=experiment.model, outputs=names, options=experiment.options,
+            params=experiment.params, piezo=experiment.piezo(), motor=experiment.motor_policy(),
             ts=jnp.asarray(experiment.times), y0=jnp.asarray(experiment.initial_state()),
             state_matrix=jnp.asarray(free.state_matrix(experiment, k)),
             # Missing samples hold 0 so that no NaN enters the arithmetic at all.
@@ -82,17 +89,12 @@ class ExperimentData(eqx.Module):
         )
 
     def simulate_outputs(self, free: FreeParameters, values, adjoint: str) -> Float[Array, "K m"]:
-        o = self.options
         params = free.params(self.params, values)
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
-        sim = simulate(
-            params, self.piezo, self.motor, rig=self.rig, t1=self.ts[-1], ts=self.ts, y0=y0,
-            solver=o.solver, rtol=o.rtol, atol=o.atol, max_steps=o.max_steps, tilt_limit=o.tilt_limit,
-            motor_reaction=o.motor_reaction, self_weight_stiffness=o.self_weight_stiffness,
-            basis=o.basis, adjoint=adjoint, check=False,
-        )
-        return simulated_outputs(sim, self.outputs)
+        options = dataclasses.replace(self.options, adjoint=ADJOINTS[adjoint])
+        sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0, check=False)
+        return output_columns(sim, self.outputs)
 
     def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:
         r = (simulated - self.measured) / self.scale
@@ -108,6 +110,15 @@ class Problem(eqx.Module):
 
     @classmethod
     def build(cls, experiments: Sequence[Experiment], free: FreeParameters) -> "Problem":
+        informative = [
+            name for exp in experiments for name, v in exp.log.outputs.items() if np.ptp(v[np.isfinite(v)]) > 0
+        ]
+        if not informative:
+            names = sorted({name for exp in experiments for name in exp.log.outputs})
+            raise ExperimentError(
+                f"every output column ({', '.join(names)}) is constant over all logs: the data hold no "
+                "information to fit; check the logs"
+            )
         spreads = output_spreads(experiments)
         data = tuple(ExperimentData.build(e, free, k, spreads) for k, e in enumerate(experiments))
         return cls(free=free, experiments=data)

@@ -11,6 +11,9 @@ import pytest
 
 import twfbip_jax as tj
 
+# Tight tolerances shared by the reference runs (one compiled solve for all of them).
+TIGHT = tj.SolverOptions(rtol=1e-10, atol=1e-12)
+
 
 @pytest.fixture(scope="session")
 def paper2():
@@ -20,10 +23,10 @@ def paper2():
 @pytest.fixture(scope="session")
 def straight_run(paper2):
     """The straight scenario, 2 s, tight tolerances (shared: one compile)."""
-    return tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=101, rtol=1e-10, atol=1e-12)
+    return tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=101, options=TIGHT)
 
 
 @pytest.fixture(scope="session")
 def turn_run(paper2):
     """The turn scenario with the same static structure as `straight_run`."""
-    return tj.simulate(paper2, tj.Step([1.0, 0.9]), tj.PaperLaw(), t1=2.0, n_samples=101, rtol=1e-10, atol=1e-12)
+    return tj.simulate(paper2, tj.Step([1.0, 0.9]), tj.PaperLaw(), t1=2.0, n_samples=101, options=TIGHT)

@@ -7,7 +7,7 @@ import numpy as np
 
 import twfbip_jax as tj
 
-KW = dict(t1=2.0, n_samples=101, rtol=1e-10, atol=1e-12)  # same static structure as conftest's runs
+KW = dict(t1=2.0, n_samples=101, options=tj.SolverOptions(rtol=1e-10, atol=1e-12))  # same static structure as conftest's runs
 
 
 def test_vmap_and_batch_equal_python_loop(paper2):
@@ -30,7 +30,7 @@ def test_vmap_and_batch_equal_python_loop(paper2):
 def test_gradients_match_finite_differences(paper2):
     """d(loss)/d(zeta, gamma, K_t) by reverse mode through diffrax vs central differences."""
     piezo, motor = tj.Step([1.0, 0.8]), tj.PaperLaw()
-    kw = dict(t1=1.0, n_samples=21, rtol=1e-11, atol=1e-13)
+    kw = dict(t1=1.0, n_samples=21, options=tj.SolverOptions(rtol=1e-11, atol=1e-13))
 
     def loss(theta):
         zeta, gamma, K_t = theta
@@ -59,7 +59,7 @@ def test_gradients_match_finite_differences(paper2):
 def test_vmap_over_inputs_equals_loop(paper2):
     """A batch of piezo signals (step amplitudes per beam) through one compiled solve."""
     amplitudes = np.array([[1.0, 0.5], [-0.3, 2.0], [0.0, 1.0]])
-    kw = dict(rig="clamped", t1=0.3, n_samples=16)
+    kw = dict(model=tj.Model(rig=tj.Clamped()), t1=0.3, n_samples=16)
     vm = jax.vmap(lambda a: tj.simulate(paper2, tj.Step(a), None, check=False, **kw).tip_deflection)(jnp.asarray(amplitudes))
     for i, a in enumerate(amplitudes):
         ref = tj.simulate(paper2, tj.Step(a), None, **kw).tip_deflection

@@ -101,7 +101,7 @@ def test_modes_json_and_text(capsys):
     res = json.loads(capsys.readouterr().out)
     f = np.array(res["freq_hz"])
     assert np.all(np.diff(f) >= 0) and f.size == 4
-    np.testing.assert_allclose(f, tj.natural_frequencies(tj.Params.paper(2), "clamped")["freq_hz"], rtol=1e-12)
+    np.testing.assert_allclose(f, tj.natural_frequencies(tj.Params.paper(2), tj.Model(rig=tj.Clamped()))["freq_hz"], rtol=1e-12)
     assert main(["modes", "--rig", "robot", "--no-gravity", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["growth_rate_per_s"] == [] and res["gravity"] is False

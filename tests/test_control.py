@@ -3,6 +3,7 @@
 import numpy as np
 
 import twfbip_jax as tj
+from conftest import TIGHT
 from twfbip_jax.control import balancing_controller, lqr_gain
 
 
@@ -14,7 +15,7 @@ def test_lqr_gain_double_integrator():
 
 def test_balancing_controller_stabilises(paper2):
     controller = balancing_controller(paper2)
-    A, B = tj.linearize(paper2, "robot")
+    A, B = tj.linearize(paper2, tj.Model())
     closed = np.asarray(A) - np.asarray(B)[:, 2:] @ np.asarray(controller.gain)
     eig = np.linalg.eigvals(closed)
     # All modes decay but the lateral position Y (a neutral integrator nothing can move).
@@ -26,5 +27,5 @@ def test_balancing_controller_stabilises(paper2):
     assert np.max(np.abs(theta[-1])) < 5e-3 and np.max(np.abs(theta)) <= 0.05
     # Open loop the same start falls within the horizon (static structure of the
     # conftest straight run, so no new compile).
-    opened = tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=5.0, n_samples=101, y0=y0, rtol=1e-10, atol=1e-12)
+    opened = tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=5.0, n_samples=101, y0=y0, options=TIGHT)
     assert bool(opened.fell)

@@ -19,7 +19,8 @@ def test_energy_conserved_undamped_unforced(n):
     y0 = {"theta1": 0.05, "theta2": -0.03, "q1_1": 2e-3, "q2_2": -1e-4, "phi_dot": 0.5, "X_dot": 0.1,
           "theta1_dot": 0.2}
     # No tilt limit: the beams fall through the full nonlinear range and must still conserve energy.
-    s = tj.simulate(p, None, tj.NoMotor(), t1=2.0, n_samples=81, y0=y0, rtol=1e-11, atol=1e-13, tilt_limit=None)
+    s = tj.simulate(p, None, tj.NoMotor(), t1=2.0, n_samples=81, y0=y0,
+                    options=tj.SolverOptions(rtol=1e-11, atol=1e-13, tilt_limit=None))
     E = np.asarray(s.energy)
     assert np.all(np.isfinite(E))
     assert np.ptp(np.asarray(s.q[:, 3])) > 0.5, "the test should exercise large tilts"
@@ -32,7 +33,8 @@ def test_energy_conserved_undamped_unforced(n):
 
 def test_damping_dissipates():
     p = tj.Params.paper(2).replace(K_t=0.0, g=0.0)
-    s = tj.simulate(p, None, tj.NoMotor(), t1=1.0, n_samples=21, y0={"q1_1": 2e-3}, rtol=1e-10, atol=1e-12)
+    s = tj.simulate(p, None, tj.NoMotor(), t1=1.0, n_samples=21, y0={"q1_1": 2e-3},
+                    options=tj.SolverOptions(rtol=1e-10, atol=1e-12))
     E = np.asarray(s.energy)
     assert np.all(np.diff(E) <= 1e-15) and E[-1] < E[0] * 0.9
 
@@ -65,8 +67,8 @@ def test_turn_direction(turn_run):
 
 
 def test_planar_equals_robot_with_equal_inputs(paper2, straight_run):
-    planar = tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), rig="planar", t1=2.0, n_samples=101,
-                         rtol=1e-10, atol=1e-12)
+    planar = tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), model=tj.Model(rig=tj.Planar()), t1=2.0,
+                         n_samples=101, options=tj.SolverOptions(rtol=1e-10, atol=1e-12))
     robot = straight_run
     for field in ("q", "tip_deflection"):
         a, b = np.asarray(getattr(planar, field)), np.asarray(getattr(robot, field))
@@ -75,7 +77,7 @@ def test_planar_equals_robot_with_equal_inputs(paper2, straight_run):
 
 
 def test_clamped_rig_locks_base(paper2):
-    s = tj.simulate(paper2, tj.Step([1.0, 0.5]), None, rig="clamped", t1=0.5, n_samples=11)
+    s = tj.simulate(paper2, tj.Step([1.0, 0.5]), None, model=tj.Model(rig=tj.Clamped()), t1=0.5, n_samples=11)
     q = np.asarray(s.q)
     assert np.all(q[:, :5] == 0)
     # Static gain check: the two beams respond in proportion to their voltages.
@@ -84,7 +86,7 @@ def test_clamped_rig_locks_base(paper2):
 
 def test_fall_event_is_reported(paper2):
     s = tj.simulate(paper2, None, tj.NoMotor(), t1=3.0, n_samples=31, y0={"theta1": 0.2, "theta2": 0.2},
-                    tilt_limit=0.6)
+                    options=tj.SolverOptions(tilt_limit=0.6))
     assert bool(s.fell)
     t_fall = float(s.t_fall)
     assert 0 < t_fall < 3.0
@@ -97,26 +99,26 @@ def test_fall_event_is_reported(paper2):
 
 def test_solver_failure_raises(paper2):
     with pytest.raises(tj.SimulationError, match="max_steps"):
-        tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=11, max_steps=16)
+        tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=11, options=tj.SolverOptions(max_steps=16))
 
 
 def test_inconsistent_initial_state_rejected(paper2):
     with pytest.raises(ValueError, match="no-slip"):
         tj.simulate(paper2, y0={"Y_dot": 0.1}, t1=0.1, n_samples=3)
     with pytest.raises(ValueError, match="clamped"):
-        tj.simulate(paper2, rig="clamped", y0={"theta1": 0.1}, t1=0.1, n_samples=3)
+        tj.simulate(paper2, model=tj.Model(rig=tj.Clamped()), y0={"theta1": 0.1}, t1=0.1, n_samples=3)
     with pytest.raises(ValueError, match="unknown initial coordinate"):
         tj.initial_state(2, {"theta3": 0.1})
 
 
 def test_linearisation_matches_modes(paper2):
     """The unstable eigenvalue of A equals the growth rate from the modal pencil."""
-    A, B = tj.linearize(paper2.replace(zeta=np.zeros((2, 2)), K_t=0.0), "robot")
+    A, B = tj.linearize(paper2.replace(zeta=np.zeros((2, 2)), K_t=0.0))
     eig = np.linalg.eigvals(np.asarray(A))
-    growth = tj.natural_frequencies(paper2, "robot")["growth_rate_per_s"]
+    growth = tj.natural_frequencies(paper2, tj.Model())["growth_rate_per_s"]
     np.testing.assert_allclose(np.sort(eig.real)[-2:], np.sort(growth), rtol=1e-8)
     # Piezo inputs enter only the modal accelerations.
     assert B.shape == (A.shape[0], 4)
-    A_c, _ = tj.linearize(paper2.replace(zeta=np.zeros((2, 2))), "clamped")
+    A_c, _ = tj.linearize(paper2.replace(zeta=np.zeros((2, 2))), tj.Model(rig=tj.Clamped()))
     f = np.sort(np.abs(np.linalg.eigvals(np.asarray(A_c)).imag))[::2] / (2 * math.pi)
-    np.testing.assert_allclose(f, tj.natural_frequencies(paper2, "clamped")["freq_hz"], rtol=1e-9)
+    np.testing.assert_allclose(f, tj.natural_frequencies(paper2, tj.Model(rig=tj.Clamped()))["freq_hz"], rtol=1e-9)

@@ -49,13 +49,13 @@ def test_modes_orthonormal_on_bare_beam():
 def test_analytic_cantilever_frequencies():
     """Clamped rig, no gravity, no patch: (beta_i L)^2 / L^2 sqrt(EI / rho A), i = 1..4."""
     p = tj.Params.paper(4).replace(g=0.0, E_p=0.0, rho_p=0.0)
-    f = tj.natural_frequencies(p, "clamped")["freq_hz"]
+    f = tj.natural_frequencies(p, tj.Model(rig=tj.Clamped()))["freq_hz"]
     analytic = np.asarray(tj.uniform_cantilever_hz(p, tj.uniform_beta_L(4)))
     np.testing.assert_allclose(f[0::2], analytic, rtol=1e-6)
     np.testing.assert_allclose(f[1::2], analytic, rtol=1e-6)  # beam 2 is the same beam
 
 
 def test_patch_stiffens_first_mode(paper2):
-    bare = tj.natural_frequencies(paper2.replace(E_p=0.0, rho_p=0.0), "clamped")["freq_hz"][0]
-    with_patch = tj.natural_frequencies(paper2, "clamped")["freq_hz"][0]
+    bare = tj.natural_frequencies(paper2.replace(E_p=0.0, rho_p=0.0), tj.Model(rig=tj.Clamped()))["freq_hz"][0]
+    with_patch = tj.natural_frequencies(paper2, tj.Model(rig=tj.Clamped()))["freq_hz"][0]
     assert with_patch > bare * 1.1

@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from experiments import reproduce
+from twfbip_cli.main import main as twfbip
+
+
+def reproduce_main(argv):
+    """`twfbip reproduce ARGV`."""
+    return twfbip(["reproduce", *argv])
 
 FIGURES = [
     "fig04_sweep_input.png", "fig05_spectrum.png", "fig06_tip_deflection.png", "fig07_tilt.png",
@@ -27,7 +32,7 @@ DATA = [
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    rc = reproduce.main(["--quick", "--out", str(out)])
+    rc = reproduce_main(["--quick", "--out", str(out)])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     report = (out / "report.md").read_text()
@@ -38,8 +43,8 @@ def quick_run(tmp_path_factory):
 def linearised():
     p = tj.Params.paper(2)
     return {
-        "clamped": np.unique(np.round(tj.natural_frequencies(p, "clamped")["freq_hz"], 9)),
-        "robot_in_phase": tj.natural_frequencies(p, "planar")["freq_hz"],
+        "clamped": np.unique(np.round(tj.natural_frequencies(p, tj.Model(rig=tj.Clamped()))["freq_hz"], 9)),
+        "robot_in_phase": tj.natural_frequencies(p, tj.Model(rig=tj.Planar()))["freq_hz"],
     }
 
 
@@ -96,7 +101,7 @@ def _read_csv(path):
 
 def test_runs_fall_and_the_numbers_match_the_series(quick_run):
     out, summary, report = quick_run
-    sigma = tj.natural_frequencies(tj.Params.paper(2), "robot")["growth_rate_per_s"][0]
+    sigma = tj.natural_frequencies(tj.Params.paper(2), tj.Model(rig=tj.Robot()))["growth_rate_per_s"][0]
     for name in ("straight", "turn"):
         d = summary[name]
         series = _read_csv(out / f"{name}.csv")
@@ -117,15 +122,15 @@ def test_runs_fall_and_the_numbers_match_the_series(quick_run):
 
 
 def test_bad_arguments_exit_2_with_one_line(capsys, tmp_path):
-    assert reproduce.main(["--modes", "0"]) == 2
+    assert reproduce_main(["--modes", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--modes" in err[0] and "1..8" in err[0]
     afile = tmp_path / "file"
     afile.write_text("x")
-    assert reproduce.main(["--out", str(afile)]) == 2
+    assert reproduce_main(["--out", str(afile)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a folder" in err[0]
-    assert reproduce.main(["--frobnicate"]) == 2
+    assert reproduce_main(["--frobnicate"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
-    assert reproduce.main(["--help"]) == 0
+    assert reproduce_main(["--help"]) == 0
     assert "--quick" in capsys.readouterr().out

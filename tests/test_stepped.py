@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from twfbip_jax.basis import get_basis
+import twfbip_jax as tj
 from twfbip_jax.basis.stepped import stepped_modes
 from twfbip_jax.integrals import modal_integrals
 from twfbip_jax.linearize import modal_pencil, natural_frequencies, natural_frequencies_hz
@@ -61,7 +61,7 @@ def test_fe_reference_is_converged(paper_fe):
 
 @pytest.mark.parametrize("n", [2, 4])
 def test_stepped_frequencies_match_fe(paper_fe, n):
-    f = one_beam(natural_frequencies(Params.paper(n), "clamped", basis="stepped")["freq_hz"])
+    f = one_beam(natural_frequencies(Params.paper(n), tj.Model(rig=tj.Clamped(), basis=tj.SteppedBasis()))["freq_hz"])
     assert f.shape == (n,)
     np.testing.assert_allclose(f, paper_fe["freq"][:n], rtol=1e-6)
 
@@ -73,14 +73,14 @@ def test_stepped_roots_give_the_ritz_frequencies(paper_fe):
     modes = stepped_modes(p, 8)
     beam = fe_beam(p)
     from_roots = np.asarray(modes.b2) ** 2 * math.sqrt(beam.EI2 / beam.mu2) / (2 * math.pi)
-    f = one_beam(natural_frequencies(p, "clamped", basis="stepped")["freq_hz"])
+    f = one_beam(natural_frequencies(p, tj.Model(rig=tj.Clamped(), basis=tj.SteppedBasis()))["freq_hz"])
     np.testing.assert_allclose(f, from_roots, rtol=1e-10)
     np.testing.assert_allclose(f, paper_fe["freq"], rtol=1e-7)
 
 
 def test_uniform_frequencies_approach_fe_from_above(paper_fe):
     first_three = np.array([
-        one_beam(natural_frequencies(Params.paper(n), "clamped")["freq_hz"])[:3].tolist() + [np.nan] * (3 - min(n, 3))
+        one_beam(natural_frequencies(Params.paper(n), tj.Model(rig=tj.Clamped()))["freq_hz"])[:3].tolist() + [np.nan] * (3 - min(n, 3))
         for n in range(1, 9)
     ])
     fe = paper_fe["freq"][:3]
@@ -93,8 +93,8 @@ def test_uniform_frequencies_approach_fe_from_above(paper_fe):
 def test_stepped_equals_uniform_without_patch():
     p = Params.paper(8).replace(E_p=0.0, rho_p=0.0)
     xs = jnp.linspace(0.0, float(p.L), 41)
-    a = jax.vmap(lambda x: get_basis("stepped").shapes(p, 8, x))(xs)
-    b = jax.vmap(lambda x: get_basis("uniform").shapes(p, 8, x))(xs)
+    a = jax.vmap(lambda x: tj.SteppedBasis().shapes(p, 8, x))(xs)
+    b = jax.vmap(lambda x: tj.UniformBasis().shapes(p, 8, x))(xs)
     for k in range(3):
         scale = np.max(np.abs(np.asarray(b[k])), axis=0)
         assert np.max(np.abs(np.asarray(a[k] - b[k])) / scale) < 1e-11
@@ -102,7 +102,7 @@ def test_stepped_equals_uniform_without_patch():
 
 def test_boundary_and_junction_conditions():
     p = Params.paper(8)
-    basis = get_basis("stepped")
+    basis = tj.SteppedBasis()
     beam = fe_beam(p)
     L, L_p = float(p.L), float(p.L_p)
     shapes = jax.jit(lambda x: basis.shapes(p, 8, x))
@@ -128,7 +128,7 @@ def test_boundary_and_junction_conditions():
 
 def test_stepped_modes_are_orthogonal():
     p = Params.paper(8)
-    I = modal_integrals(p, get_basis("stepped"))
+    I = modal_integrals(p, tj.SteppedBasis())
     for A in (np.asarray(I.stiffness), np.asarray(I.modal_mass)):
         d = np.sqrt(np.diag(A))
         off = A / np.outer(d, d) - np.eye(8)
@@ -137,7 +137,7 @@ def test_stepped_modes_are_orthogonal():
 
 def test_self_weight_shift_matches_fe(paper_fe):
     p = Params.paper(4)
-    f = one_beam(natural_frequencies(p, "clamped", basis="stepped", self_weight_stiffness=True)["freq_hz"])
+    f = one_beam(natural_frequencies(p, tj.Model(rig=tj.Clamped(), basis=tj.SteppedBasis(), self_weight_stiffness=True))["freq_hz"])
     np.testing.assert_allclose(f, paper_fe["freq_weight"], rtol=1e-6)
     assert np.all(f < paper_fe["freq"][:4])  # the upright beam's weight softens it
 
@@ -151,7 +151,7 @@ def test_greenhill_critical_load(basis):
     L = float(p.L)
 
     def lowest_eigenvalue(g):
-        M, K = modal_pencil(p.replace(g=g), "clamped", basis=basis, self_weight_stiffness=True)
+        M, K = modal_pencil(p.replace(g=g), tj.Model(rig=tj.Clamped(), basis=tj.BASES[basis](), self_weight_stiffness=True))
         return scipy.linalg.eigh(np.asarray(K), np.asarray(M), eigvals_only=True)[0]
 
     # Bisection on g for the first clamped-rig frequency to vanish.
@@ -164,7 +164,7 @@ def test_greenhill_critical_load(basis):
     assert load == pytest.approx(7.837, rel=0.01)
     assert load >= 7.837 * (1 - 1e-4)  # Ritz: from above
     # Just past it, the upright beam has a growing mode instead of its first frequency.
-    past = natural_frequencies(p.replace(g=1.02 * hi), "clamped", basis=basis, self_weight_stiffness=True)
+    past = natural_frequencies(p.replace(g=1.02 * hi), tj.Model(rig=tj.Clamped(), basis=tj.BASES[basis](), self_weight_stiffness=True))
     assert len(past["growth_rate_per_s"]) == 2
 
 
@@ -174,7 +174,7 @@ def test_static_tip_per_volt(paper_fe):
 
     @functools.partial(jax.jit, static_argnums=(1, 2))
     def modal_tip(p, n, basis):
-        I = modal_integrals(p, get_basis(basis))
+        I = modal_integrals(p, tj.BASES[basis]())
         q = jnp.linalg.solve(I.stiffness, gamma * I.slope_at_patch)
         return I.tip @ q
 
@@ -190,7 +190,7 @@ def test_frequency_gradient_matches_finite_differences():
 
     def freqs(x):
         q = eqx.tree_at(lambda P: (P.E_b, P.L_p), p, (x[0], x[1]))
-        return natural_frequencies_hz(q, "clamped", basis="stepped")[::2]
+        return natural_frequencies_hz(q, tj.Model(rig=tj.Clamped(), basis=tj.SteppedBasis()))[::2]
 
     J = np.asarray(jax.jacfwd(freqs)(x0))
     freqs_jit = jax.jit(freqs)

@@ -19,8 +19,7 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from sysid.cli import main
-from sysid.experiment import Experiment, SimOptions
+from sysid.experiment import Experiment
 from sysid.free import build_free
 from sysid.logs import Log, write_log
 from sysid.residuals import Problem
@@ -28,13 +27,22 @@ from sysid.result import analyse, fit_percent, summarize
 from sysid.solvers import levenberg_marquardt
 
 NOISE = 0.015  # of each output's standard deviation
-TIGHT = SimOptions(rtol=1e-9, atol=1e-13)  # the "real" system: far tighter than the fit's
+# The "real" system: far tighter than the fit's tolerances.
+TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13, max_steps=100_000)
+RIGS = {"clamped": tj.Model(rig=tj.Clamped()), "robot": tj.Model(), "planar": tj.Model(rig=tj.Planar())}
+
+
+def main(argv):
+    """`twfbip fit ARGV`."""
+    from twfbip_cli.main import main as twfbip
+
+    return twfbip(["fit", *argv])
 
 
 def synthetic(path, t, piezo, motor, outputs, rig, truth, seed, missing=0.0):
     """Simulate `truth` through the same input interpolation the fit uses; add noise."""
     blank = Log(path, t, piezo, motor, {name: np.zeros_like(t) for name in outputs})
-    sim = Experiment(blank, rig=rig, options=TIGHT).simulate(truth, check=True)
+    sim = Experiment(blank, model=RIGS[rig], options=TIGHT).simulate(truth, check=True)
     from sysid.experiment import simulated_outputs
 
     clean = np.asarray(simulated_outputs(sim, tuple(outputs)))
@@ -71,7 +79,7 @@ def clamped():
     chirp = np.asarray(jax.vmap(tj.LinearChirp(1.0, 2.0, 60.0, CLAMPED_T))(jnp.asarray(t)))
     piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
     log, clean, sigma = synthetic("clamped.csv", t, piezo, None, ("w1_tip", "w2_tip"), "clamped", truth, 1, missing=0.03)
-    exp = Experiment(log, rig="clamped")
+    exp = Experiment(log, model=RIGS["clamped"])
     free = build_free("zeta,gamma", [exp])
     problem = Problem.build([exp], free)
     out = levenberg_marquardt(problem, np.zeros((1, len(free))))
@@ -172,7 +180,7 @@ def robot():
     motor = np.stack([1.5 * (t >= 0.1) + 0.5 * np.sin(2 * np.pi * 3 * t), 1.0 * (t >= 0.1) - 0.5 * np.sin(2 * np.pi * 2 * t)], axis=1)
     piezo = np.stack([np.where(t >= 0.05, 1.0, 0.0), np.where(t >= 0.05, 0.8, 0.0)], axis=1)
     log, _, _ = synthetic("robot.csv", t, piezo, motor, ("X", "phi", "theta1", "theta2"), "robot", truth, 2)
-    exp = Experiment(log, rig="robot")
+    exp = Experiment(log, model=RIGS["robot"])
     free = build_free("K_t,K_B,R_a", [exp])
     problem = Problem.build([exp], free)
     out = levenberg_marquardt(problem, np.zeros((1, len(free))))

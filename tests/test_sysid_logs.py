@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from sysid.cli import main
+from twfbip_cli.main import main as twfbip
 from sysid.free import FreeParameterError, parse_free, split_names
 from sysid.logs import LogError, load_log, write_log
 
@@ -23,6 +23,11 @@ def write(tmp_path, text, name="log.csv"):
     path = tmp_path / name
     path.write_text(text)
     return str(path)
+
+
+def main(argv):
+    """`twfbip fit ARGV`."""
+    return twfbip(["fit", *argv])
 
 
 def run_fit(capsys, *argv):

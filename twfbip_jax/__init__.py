@@ -1,9 +1,11 @@
 """twfbip-jax: a differentiable, batched simulator of the two-wheeled two-flexible-beam robot.
 
 Physics: `kinematics` (positions, energies), `forces`, `basis` (modes), `integrals`.
-Numerics: `dynamics` (equations of motion by autodiff), `simulate` (diffrax),
-`ensemble` (batches over devices), `linearize`, `spectrum`. Inputs: `signals`,
-`policies`, `scenarios`; structure: `params`, `rigs`, `coordinates`.
+Structure: `params`, `constraints`, `coordinates`, `rigs`, `model`, `state`, `outputs`.
+Numerics: `dynamics` (equations of motion by autodiff), `options`, `simulate`
+(diffrax), `ensemble` (batches over devices), `linearize`, `spectrum`.
+Inputs: `signals`, `policies`, `scenarios`, `control`. Files: `files`.
+docs/architecture.md maps the layers.
 """
 
 import jax as _jax
@@ -11,30 +13,80 @@ import jax as _jax
 # Beam deflections are tens of micrometres on metres of travel: float32 loses them.
 _jax.config.update("jax_enable_x64", True)
 
-from .basis import AbstractBasis, UniformBasis, get_basis, uniform_beta_L
-from .control import balancing_controller, lqr_gain
-from .coordinates import coordinate_names, state_names
-from .dynamics import Model, System, accelerations, lagrangian, total_energy, vector_field
-from .ensemble import sample_params, simulate_ensemble
-from .integrals import ModalIntegrals, modal_integrals
-from .linearize import linearize, modal_pencil, natural_frequencies, natural_frequencies_hz
-from .params import (
-    ParameterError,
-    Params,
-    beam_EI,
-    beam_mu,
-    patch_EI,
-    patch_gamma,
-    patch_mu,
-    read_overrides,
-    stack_params,
-    uniform_cantilever_hz,
+from . import spectrum as spectrum
+from .basis import (
+    AbstractBasis as AbstractBasis,
+    SteppedBasis as SteppedBasis,
+    UniformBasis as UniformBasis,
+    uniform_beta_L as uniform_beta_L,
 )
-from .policies import AbstractPolicy, GivenVoltages, LinearFeedback, NoMotor, PaperLaw
-from .rigs import AbstractRig, Clamped, Planar, Robot, get_rig
-from .scenarios import SCENARIOS, Scenario, get_scenario
-from .signals import AbstractSignal, LinearChirp, LogChirp, Sampled, Step, SumSignal, Zero
-from . import spectrum
-from .simulate import SOLVERS, Simulation, SimulationError, initial_state, simulate, simulate_batch
-
-__all__ = [name for name in dir() if not name.startswith("_")]
+from .control import balancing_controller as balancing_controller, lqr_gain as lqr_gain
+from .coordinates import coordinate_names as coordinate_names, state_names as state_names
+from .dynamics import (
+    System as System,
+    accelerations as accelerations,
+    lagrangian as lagrangian,
+    total_energy as total_energy,
+    vector_field as vector_field,
+)
+from .ensemble import sample_params as sample_params, simulate_ensemble as simulate_ensemble
+from .integrals import ModalIntegrals as ModalIntegrals, modal_integrals as modal_integrals
+from .linearize import (
+    linearize as linearize,
+    modal_pencil as modal_pencil,
+    natural_frequencies as natural_frequencies,
+    natural_frequencies_hz as natural_frequencies_hz,
+)
+from .model import BASES as BASES, RIGS as RIGS, Model as Model, ModelError as ModelError
+from .options import (
+    ADJOINTS as ADJOINTS,
+    DEFAULT_SOLVER as DEFAULT_SOLVER,
+    SOLVERS as SOLVERS,
+    OptionsError as OptionsError,
+    SolverOptions as SolverOptions,
+)
+from .outputs import (
+    INPUT_CHANNELS as INPUT_CHANNELS,
+    MEASURED_OUTPUTS as MEASURED_OUTPUTS,
+    Output as Output,
+    output_columns as output_columns,
+    output_table as output_table,
+)
+from .params import (
+    MAX_MODES as MAX_MODES,
+    ParameterError as ParameterError,
+    Params as Params,
+    beam_EI as beam_EI,
+    beam_mu as beam_mu,
+    patch_EI as patch_EI,
+    patch_mu as patch_mu,
+    read_overrides as read_overrides,
+    stack_params as stack_params,
+    uniform_cantilever_hz as uniform_cantilever_hz,
+)
+from .policies import (
+    AbstractPolicy as AbstractPolicy,
+    GivenVoltages as GivenVoltages,
+    LinearFeedback as LinearFeedback,
+    NoMotor as NoMotor,
+    PaperLaw as PaperLaw,
+)
+from .rigs import AbstractRig as AbstractRig, Clamped as Clamped, Planar as Planar, Robot as Robot
+from .scenarios import SCENARIOS as SCENARIOS, Scenario as Scenario, get_scenario as get_scenario
+from .signals import (
+    AbstractSignal as AbstractSignal,
+    LinearChirp as LinearChirp,
+    Sampled as Sampled,
+    Step as Step,
+    SumSignal as SumSignal,
+    Zero as Zero,
+)
+from .simulate import (
+    Simulation as Simulation,
+    SimulationError as SimulationError,
+    SolveStatus as SolveStatus,
+    initial_state as initial_state,
+    simulate as simulate,
+    simulate_batch as simulate_batch,
+)
+from .state import StateError as StateError, full_state as full_state, reduce_state as reduce_state

@@ -23,8 +23,12 @@ class AbstractConstraint(abc.ABC):
     description: str
 
     @abc.abstractmethod
+    def admits(self, value):
+        """Elementwise: which elements of `value` are admissible (numpy or traced jax arrays)."""
+
     def check(self, value: np.ndarray) -> bool:
-        """True when every element of `value` is admissible."""
+        """True when every element of a concrete `value` is admissible."""
+        return bool(np.all(self.admits(np.asarray(value))))
 
     @abc.abstractmethod
     def to_unconstrained(self, value):
@@ -39,8 +43,8 @@ class AbstractConstraint(abc.ABC):
 class Real(AbstractConstraint):
     description: str = "a finite real number"
 
-    def check(self, value):
-        return True
+    def admits(self, value):
+        return value == value  # finite values are checked separately; NaN is not admitted
 
     def to_unconstrained(self, value):
         return value
@@ -55,8 +59,8 @@ class Positive(AbstractConstraint):
 
     description: str = "> 0"
 
-    def check(self, value):
-        return bool(np.all(value > 0))
+    def admits(self, value):
+        return value > 0
 
     def to_unconstrained(self, value):
         return jnp.log(value)
@@ -72,8 +76,8 @@ class NonNegative(AbstractConstraint):
 
     description: str = ">= 0"
 
-    def check(self, value):
-        return bool(np.all(value >= 0))
+    def admits(self, value):
+        return value >= 0
 
     def to_unconstrained(self, value):
         return jnp.log(value)
@@ -94,8 +98,8 @@ class Bounded(AbstractConstraint):
         if not self.description:
             object.__setattr__(self, "description", f"in [{self.lower}, {self.upper})")
 
-    def check(self, value):
-        return bool(np.all((value >= self.lower) & (value < self.upper)))
+    def admits(self, value):
+        return (value >= self.lower) & (value < self.upper)
 
     def to_unconstrained(self, value):
         u = (value - self.lower) / (self.upper - self.lower)

@@ -17,6 +17,7 @@ from jaxtyping import Array, Float
 
 from .coordinates import coordinate_names, n_coordinates
 from .linearize import linearize
+from .model import Model
 from .params import Params
 from .policies import LinearFeedback
 
@@ -55,7 +56,7 @@ def balancing_controller(
     """
     n = params.n_modes
     N = n_coordinates(n)
-    A, B = linearize(params, "robot", motor_reaction=motor_reaction)
+    A, B = linearize(params, Model(motor_reaction=motor_reaction))
     A, B = np.asarray(A), np.asarray(B)[:, 2:]  # motor voltages only
     keep = [k for k in range(2 * N) if k != 1]  # drop Y (uncontrollable integrator)
     A_k, B_k = A[np.ix_(keep, keep)], B[keep]

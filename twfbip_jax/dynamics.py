@@ -7,7 +7,7 @@ KKT system, with a Baumgarte term that pulls any numerical drift of
 `A q_dot` back to zero (it vanishes on exact trajectories).
 
 State layout of `vector_field`: `y = (q_r, q_r_dot)`, where `q_r` are the rig's
-free coordinates (`rig.free_names(n)`); the full coordinates are `q = E q_r`.
+free coordinates (`rig.free_names(n)`, `state.reduce_state`); the full coordinates are `q = E q_r`.
 """
 
 from __future__ import annotations
@@ -18,25 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .basis import AbstractBasis, UniformBasis
 from .forces import generalized_forces
 from .integrals import ModalIntegrals, modal_integrals
 from .kinematics import kinetic_energy, potential_energy
+from .model import Model
 from .params import Params
 from .policies import AbstractPolicy, NoMotor
-from .rigs import AbstractRig, Robot
 from .signals import AbstractSignal, Zero
 
 BAUMGARTE_RATE = 20.0  # 1/s: decay rate imposed on constraint drift
-
-
-class Model(eqx.Module):
-    """The static structure of a simulation: rig, basis and modelling options."""
-
-    rig: AbstractRig = eqx.field(static=True, default_factory=Robot)
-    basis: AbstractBasis = eqx.field(static=True, default_factory=UniformBasis)
-    motor_reaction: bool = eqx.field(static=True, default=False)
-    self_weight_stiffness: bool = eqx.field(static=True, default=False)
 
 
 class System(eqx.Module):

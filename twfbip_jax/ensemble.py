@@ -11,6 +11,7 @@ JAX starts) gives K host devices.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -18,8 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
+from .model import Model
+from .options import SolverOptions
 from .params import Params
-from .simulate import Simulation, SimulationError, simulate
+from .policies import NoMotor
+from .signals import Zero
+from .simulate import DEFAULT_MODEL, DEFAULT_OPTIONS, Simulation, SimulationError, simulate
 
 
 def sample_params(
@@ -51,14 +56,15 @@ def sample_params(
 
 
 @functools.lru_cache(maxsize=None)
-def _sharded_runner(n_devices: int, kwargs_items):
+def _sharded_runner(n_devices: int, model: Model, options: SolverOptions, t1, n_samples: int):
     mesh = jax.make_mesh((n_devices,), ("draws",), devices=jax.devices()[:n_devices])
-    kwargs = dict(kwargs_items)
+    # The event's root finder does not trace inside shard_map (equinox closure
+    # conversion); the fall is then reported at the end of the crossing step.
+    options = dataclasses.replace(options, locate_fall=False)
 
     def run_shard(params, piezo, motor):
-        # The event's root finder does not trace inside shard_map (equinox closure
-        # conversion); the fall is then reported at the end of the crossing step.
-        return jax.vmap(lambda p: simulate(p, piezo, motor, check=False, locate_fall=False, **kwargs))(params)
+        one = lambda p: simulate(p, piezo, motor, model=model, options=options, t1=t1, n_samples=n_samples, check=False)
+        return jax.vmap(one)(params)
 
     spec = PartitionSpec("draws")
     sharded = jax.shard_map(
@@ -72,21 +78,21 @@ def simulate_ensemble(
     piezo=None,
     motor=None,
     *,
+    model: Model = DEFAULT_MODEL,
+    options: SolverOptions = DEFAULT_OPTIONS,
+    t1: float = 2.0,
+    n_samples: int = 201,
     chunk_size: int = 64,
     n_devices: int | None = None,
     progress: bool = True,
-    **kwargs,
 ) -> Simulation:
     """Run every draw of a stacked `params` (`sample_params`, `stack_params`).
 
     `chunk_size` runs per device per compiled call bounds memory; `n_devices` defaults to
-    all devices. Other keywords go to `simulate` (`t1`, `n_samples`, `rig`, ...).
+    all devices. `model`, `options`, `t1` and `n_samples` are those of `simulate`.
     Runs that fail in the solver raise `SimulationError`; runs that fall are kept, with
     `fell` set.
     """
-    from .signals import Zero
-    from .policies import NoMotor
-
     piezo = Zero() if piezo is None else piezo
     motor = NoMotor() if motor is None else motor
     n_total = int(np.shape(params.L)[0])
@@ -94,7 +100,7 @@ def simulate_ensemble(
     if not 1 <= n_devices <= len(jax.devices()):
         raise ValueError(f"n_devices must be in 1..{len(jax.devices())}, got {n_devices}")
     per_call = chunk_size * n_devices
-    mesh, runner = _sharded_runner(n_devices, tuple(sorted(kwargs.items())))
+    mesh, runner = _sharded_runner(n_devices, model, options, float(t1), int(n_samples))
     pieces = []
     starts = range(0, n_total, per_call)
     if progress:

@@ -17,30 +17,23 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .basis import get_basis
-from .dynamics import Model, System, constraint_row, vector_field
+from .dynamics import System, vector_field
 from .kinematics import kinetic_energy, potential_energy
+from .model import Model
 from .params import Params
 from .policies import GivenVoltages
-from .rigs import get_rig
+from .rigs import Clamped
 from .signals import Step
 
-
-def _model(rig, basis, motor_reaction, self_weight_stiffness) -> Model:
-    return Model(rig=get_rig(rig), basis=get_basis(basis), motor_reaction=motor_reaction,
-                 self_weight_stiffness=self_weight_stiffness)
+CLAMPED = Model(rig=Clamped())
 
 
 @eqx.filter_jit
-def linearize(
-    params: Params, rig="robot", *, basis: str = "uniform", motor_reaction: bool = False,
-    self_weight_stiffness: bool = False,
-) -> tuple[Float[Array, "S S"], Float[Array, "S 4"]]:
+def linearize(params: Params, model: Model = Model()) -> tuple[Float[Array, "S S"], Float[Array, "S 4"]]:
     """`(A, B)` of `dy/dt = A y + B u` about `y = 0`, `u = (V1, V2, Va1, Va2) = 0`.
 
-    `y` is the rig's state `(q_r, q_r_dot)` (`rig.free_names(n)`, then rates).
+    `y` is the rig's state `(q_r, q_r_dot)` (`model.rig.free_names(n)`, then rates).
     """
-    model = _model(rig, basis, motor_reaction, self_weight_stiffness)
     k = model.rig.embedding(params.n_modes).shape[1]
 
     def f(y, u):
@@ -53,15 +46,14 @@ def linearize(
 
 
 @eqx.filter_jit
-def modal_pencil(params: Params, rig="robot", *, basis="uniform", self_weight_stiffness=False):
+def modal_pencil(params: Params, model: Model = Model()):
     """`(M, K)` at upright rest on the constraint-admissible free coordinates."""
-    model = _model(rig, basis, False, self_weight_stiffness)
     system = System.build(model, params)
     E = jnp.asarray(system.embedding)
     k = E.shape[1]
     zero = jnp.zeros(k)
     T = lambda qd: kinetic_energy(E @ zero, E @ qd, params, system.integrals)
-    U = lambda qr: potential_energy(E @ qr, params, system.integrals, self_weight_stiffness)
+    U = lambda qr: potential_energy(E @ qr, params, system.integrals, model.self_weight_stiffness)
     M = jax.hessian(T)(zero)
     K = jax.hessian(U)(zero)
     if model.rig.nonholonomic:
@@ -76,20 +68,22 @@ def modal_pencil(params: Params, rig="robot", *, basis="uniform", self_weight_st
     return M, K
 
 
-def natural_frequencies(
-    params: Params, rig="clamped", *, basis="uniform", self_weight_stiffness=False, rel_tol: float = 1e-9,
-) -> dict:
+def _omega_squared(params: Params, model: Model) -> Float[Array, " m"]:
+    """Eigenvalues `omega^2` of the pencil `(K, M)`, ascending (negative: unstable)."""
+    M, K = modal_pencil(params, model)
+    Lc = jnp.linalg.cholesky(M)
+    Linv = jax.scipy.linalg.solve_triangular(Lc, jnp.eye(M.shape[0]), lower=True)
+    return jnp.linalg.eigvalsh(Linv @ K @ Linv.T)
+
+
+def natural_frequencies(params: Params, model: Model = CLAMPED, *, rel_tol: float = 1e-9) -> dict:
     """Undamped modes about upright rest.
 
     Returns `freq_hz` (oscillatory modes, ascending), `growth_rate_per_s` (unstable
     modes: the falling inverted pendulum, `exp(rate t)`), and `n_rigid` (zero
     eigenvalues: free travel and heading).
     """
-    M, K = modal_pencil(params, rig, basis=basis, self_weight_stiffness=self_weight_stiffness)
-    Lc = jnp.linalg.cholesky(M)
-    Linv = jax.scipy.linalg.solve_triangular(Lc, jnp.eye(M.shape[0]), lower=True)
-    lam = jnp.linalg.eigvalsh(Linv @ K @ Linv.T)  # omega^2
-    lam_np = np.asarray(lam)
+    lam_np = np.asarray(_omega_squared(params, model))
     scale = max(np.max(np.abs(lam_np)), 1e-300)
     pos = lam_np > rel_tol * scale
     neg = lam_np < -rel_tol * scale
@@ -100,10 +94,6 @@ def natural_frequencies(
     }
 
 
-def natural_frequencies_hz(params: Params, rig="clamped", **kwargs) -> Float[Array, " m"]:
+def natural_frequencies_hz(params: Params, model: Model = CLAMPED) -> Float[Array, " m"]:
     """Differentiable `sqrt(eig(K, M)) / 2 pi` of all modes (NaN for unstable ones)."""
-    M, K = modal_pencil(params, rig, **kwargs)
-    Lc = jnp.linalg.cholesky(M)
-    Linv = jax.scipy.linalg.solve_triangular(Lc, jnp.eye(M.shape[0]), lower=True)
-    lam = jnp.linalg.eigvalsh(Linv @ K @ Linv.T)
-    return jnp.sqrt(lam) / (2 * jnp.pi)
+    return jnp.sqrt(_omega_squared(params, model)) / (2 * jnp.pi)

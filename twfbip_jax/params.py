@@ -18,7 +18,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .constraints import (
     AbstractConstraint,
@@ -36,6 +36,24 @@ class ParameterError(ValueError):
 # The *assumed* d31 of MODEL.md (Macro Fiber Composite, P2 type, high field), used
 # only to build the default piezo gain `gamma`.
 D31_ASSUMED = 2.1e-10  # m/V
+# The stepped basis and the tabulated beta_i L go to 8 modes; more than 8 uniform
+# modes resolve nothing a 1 kHz log could see (docs/basis.md).
+MAX_MODES = 8
+
+
+def check_n_modes(n_modes, what: str = "number of modes") -> int:
+    """`n_modes` as an int in 1..MAX_MODES, or `ParameterError` naming `what`."""
+    if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) or not 1 <= n_modes <= MAX_MODES:
+        raise ParameterError(f"{what} must be an integer in 1..{MAX_MODES}, got {n_modes!r}")
+    return int(n_modes)
+
+
+def _has_bool(value) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool(v) for v in value)
+    return isinstance(value, np.ndarray) and value.dtype == bool
 
 
 class Params(eqx.Module):
@@ -82,8 +100,15 @@ class Params(eqx.Module):
     k_theta: Float[Array, ""] = real_field("V/rad")
 
     def __check_init__(self):
-        # Only concrete values can be checked; traced ones (inside jit/vmap/grad)
-        # come from values that were checked on the way in.
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise `ParameterError` naming the first field out of its constraint.
+
+        Only concrete values can be checked; traced ones (inside jit/vmap/grad) come
+        from values that were checked on the way in. `simulate` calls this too, for
+        parameters built past the constructor (`equinox.tree_at`).
+        """
         if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(self)):
             return
         for f in dataclasses.fields(self):
@@ -102,6 +127,18 @@ class Params(eqx.Module):
                 f"than 'L' (beam length {float(np.min(self.L))} m)"
             )
 
+    def admissible(self) -> Bool[Array, ""]:
+        """Whether every field is finite and within its constraint, as a (traceable) array.
+
+        The traced counterpart of `validate`: under `vmap` it marks the invalid
+        elements of a batch, which `simulate` then does not integrate.
+        """
+        ok = jnp.asarray(True)
+        for f in dataclasses.fields(self):
+            value = jnp.asarray(getattr(self, f.name))
+            ok = ok & jnp.all(jnp.isfinite(value) & f.metadata["constraint"].admits(value))
+        return ok & jnp.all(jnp.asarray(self.L_p) < jnp.asarray(self.L))
+
     @property
     def n_modes(self) -> int:
         return self.zeta.shape[-1]
@@ -109,8 +146,7 @@ class Params(eqx.Module):
     @classmethod
     def paper(cls, n_modes: int = 2) -> "Params":
         """MODEL.md's defaults (Table I + the marked assumptions) with `n_modes` modes."""
-        if not (isinstance(n_modes, int) and 1 <= n_modes <= 8):
-            raise ParameterError(f"n_modes must be an integer in 1..8, got {n_modes!r}")
+        check_n_modes(n_modes, "n_modes")
         t_b, t_p, b_p, E_p = 0.5e-3, 0.3e-3, 23e-3, 30.33e9
         zbar = (t_b + t_p) / 2
         gamma = E_p * D31_ASSUMED * b_p * zbar
@@ -151,6 +187,8 @@ class Params(eqx.Module):
                 raise ParameterError(
                     f"unknown parameter {name!r}; valid names: {', '.join(self.names())}"
                 )
+            if _has_bool(value):  # True would pass as 1.0: a JSON true is not a number
+                raise ParameterError(f"parameter {name!r} must be numeric, got {value!r}")
             try:
                 arr = np.asarray(value, dtype=float)
             except (TypeError, ValueError):
@@ -159,8 +197,8 @@ class Params(eqx.Module):
                 ) from None
             expected = np.shape(values[name])
             if name == "zeta":
-                ok = arr.ndim == 2 and arr.shape[0] == 2 and 1 <= arr.shape[1] <= 8
-                expected_txt = "(2, n) with n in 1..8"
+                ok = arr.ndim == 2 and arr.shape[0] == 2 and 1 <= arr.shape[1] <= MAX_MODES
+                expected_txt = f"(2, n) with n in 1..{MAX_MODES}"
             else:
                 ok = arr.shape == expected
                 expected_txt = str(expected)
@@ -173,8 +211,7 @@ class Params(eqx.Module):
 
     def with_modes(self, n_modes: int) -> "Params":
         """Change the number of modes: keeps the given ratios, pads with the last one."""
-        if not (isinstance(n_modes, int) and 1 <= n_modes <= 8):
-            raise ParameterError(f"number of modes must be an integer in 1..8, got {n_modes!r}")
+        check_n_modes(n_modes)
         z = np.asarray(self.zeta)
         # MODEL.md: modes above the second default to a ratio of 0.015.
         new = np.concatenate([z, np.full((2, max(0, n_modes - z.shape[1])), 0.015)], axis=1)
@@ -183,14 +220,28 @@ class Params(eqx.Module):
 
     @classmethod
     def from_overrides(
-        cls, overrides: Mapping[str, Any] | str | os.PathLike | None = None, n_modes: int = 2
+        cls, overrides: Mapping[str, Any] | str | os.PathLike | None = None, n_modes: int | None = None
     ) -> "Params":
-        """Paper defaults with overrides from a dict or a JSON file of `{name: value}`."""
-        if overrides is None:
-            return cls.paper(n_modes)
+        """Paper defaults with overrides from a dict or a JSON file of `{name: value}`.
+
+        The number of modes is `n_modes`, or the width of an overriding `zeta`
+        (`(2, n)`), or 2; a `zeta` that disagrees with `n_modes` is an error.
+        """
         if isinstance(overrides, (str, os.PathLike)):
             overrides = read_overrides(overrides)
-        return cls.paper(n_modes).replace(**overrides)
+        overrides = dict(overrides or {})
+        n = None if n_modes is None else check_n_modes(n_modes)
+        if "zeta" in overrides:
+            shape = np.shape(overrides["zeta"]) if not _has_bool(overrides["zeta"]) else ()
+            if len(shape) != 2 or shape[0] != 2:
+                raise ParameterError(
+                    f"parameter 'zeta' must have shape (2, n) with n in 1..{MAX_MODES}, got {shape} "
+                    "(e.g. [[0.01,0.02],[0.01,0.02]])"
+                )
+            if n is not None and shape[1] != n:
+                raise ParameterError(f"parameter 'zeta' has {shape[1]} modes per beam but the number of modes is {n}")
+            n = check_n_modes(shape[1], "zeta's number of modes")
+        return cls.paper(2 if n is None else n).replace(**overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python values (lists for arrays), JSON-serialisable."""
@@ -232,11 +283,6 @@ def beam_mu(p: Params) -> Float[Array, ""]:
 def patch_mu(p: Params) -> Float[Array, ""]:
     """Mass per unit length the patch adds on [0, L_p], rho_p b_p t_p [kg/m]."""
     return p.rho_p * p.b_p * p.t_p
-
-
-def patch_gamma(p: Params, d31: float = D31_ASSUMED) -> Float[Array, ""]:
-    """MODEL.md's patch moment per volt, Gamma = E_p |d31| b_p zbar [N m/V]."""
-    return p.E_p * abs(d31) * p.b_p * (p.t_b + p.t_p) / 2
 
 
 def uniform_cantilever_hz(p: Params, beta_L) -> Float[Array, "n"]:

@@ -25,6 +25,11 @@ class AbstractRig(eqx.Module):
     name: eqx.AbstractClassVar[str]
     #: True when the no-slip constraint of the wheels is active.
     nonholonomic: eqx.AbstractClassVar[bool]
+    #: True when the bases can tilt, so that the run can stop at a fall.
+    can_fall: eqx.AbstractClassVar[bool]
+    #: Outputs (`outputs.OUTPUTS` names) that are identically zero on this rig: a log
+    #: column of them carries no information and is a mistake (wrong rig or column).
+    zero_outputs: eqx.AbstractClassVar[tuple[str, ...]]
 
     @abc.abstractmethod
     def embedding(self, n: int) -> np.ndarray:
@@ -46,6 +51,8 @@ class Robot(AbstractRig):
 
     name: ClassVar[str] = "robot"
     nonholonomic: ClassVar[bool] = True
+    can_fall: ClassVar[bool] = True
+    zero_outputs: ClassVar[tuple[str, ...]] = ()
 
     def embedding(self, n):
         return np.eye(n_coordinates(n))
@@ -56,6 +63,8 @@ class Clamped(AbstractRig):
 
     name: ClassVar[str] = "clamped"
     nonholonomic: ClassVar[bool] = False
+    can_fall: ClassVar[bool] = False
+    zero_outputs: ClassVar[tuple[str, ...]] = ("X", "Y", "phi", "theta1", "theta2", "Fs")
 
     def embedding(self, n):
         return np.eye(n_coordinates(n))[:, 5:]
@@ -71,6 +80,8 @@ class Planar(AbstractRig):
 
     name: ClassVar[str] = "planar"
     nonholonomic: ClassVar[bool] = False
+    can_fall: ClassVar[bool] = True
+    zero_outputs: ClassVar[tuple[str, ...]] = ("Y", "phi", "Fs")
 
     def embedding(self, n):
         N = n_coordinates(n)
@@ -86,15 +97,3 @@ class Planar(AbstractRig):
 
     def tie_inputs(self, v):
         return jnp.stack([v[0], v[0]])
-
-
-RIGS = {"robot": Robot, "clamped": Clamped, "planar": Planar}
-
-
-def get_rig(rig: str | AbstractRig) -> AbstractRig:
-    if isinstance(rig, AbstractRig):
-        return rig
-    try:
-        return RIGS[rig]()
-    except KeyError:
-        raise ValueError(f"unknown rig {rig!r}; expected one of {', '.join(RIGS)}") from None

@@ -82,14 +82,6 @@ class LinearChirp(_AbstractChirp):
         return 2 * jnp.pi * (self.f0 * tau + (self.f1 - self.f0) * tau**2 / (2 * self.duration))
 
 
-class LogChirp(_AbstractChirp):
-    """Exponential sweep: frequency `f0 (f1/f0)^(tau/T)`."""
-
-    def phase(self, tau):
-        k = jnp.log(self.f1 / self.f0) / self.duration
-        return 2 * jnp.pi * self.f0 * jnp.expm1(k * tau) / k
-
-
 class Sampled(AbstractSignal):
     """Linear interpolation of logged samples; held at the end values outside the log.
 

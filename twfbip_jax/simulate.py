@@ -1,14 +1,17 @@
 """Time integration with diffrax, and the physical outputs of a run.
 
-`simulate` is a pure function of arrays: parameters, inputs, initial state,
-output times and tolerances are runtime values, so new values never recompile;
-only the structure (rig, basis, options, solver, number of modes and of output
-samples, `max_steps`) is static. It composes with `jax.vmap`, `jax.grad` and
-`jax.jacfwd`. `simulate_batch` runs a leading batch axis in chunks.
+`simulate(params, piezo, motor, *, model, options, ...)` is a pure function of
+arrays: parameters, inputs, initial state, output times and tolerances are
+runtime values, so new values never recompile; only the structure (`Model`, the
+solver and adjoint of `SolverOptions`, `max_steps`, the number of modes and of
+output samples) is static. It composes with `jax.vmap`, `jax.grad` and
+`jax.jacfwd`. `simulate_batch` runs a leading batch axis in chunks, compiled
+once per structure and shape.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from typing import Mapping
 
@@ -20,29 +23,36 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from .coordinates import coordinate_names, n_coordinates
-from .dynamics import Model, System, accelerations, constraint_row, total_energy, vector_field
+from .coordinates import coordinate_names
+from .dynamics import System, accelerations, constraint_row, total_energy, vector_field
 from .kinematics import tip_deflection
+from .model import Model
+from .options import DEFAULT_TILT_LIMIT, SolverOptions
+from .outputs import output_columns
 from .params import Params
-from .rigs import get_rig
-from .basis import get_basis
-
-SOLVERS = {
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "dopri8": diffrax.Dopri8,
-    "kvaerno5": diffrax.Kvaerno5,
-    "kencarp4": diffrax.KenCarp4,
-}
-# "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
-# (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.
-ADJOINTS = {"recursive": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode}
-DEFAULT_SOLVER = "dopri8"  # measured: fewest steps and least time at n = 2 and n = 8 (BENCHMARKS.md)
-DEFAULT_TILT_LIMIT = math.pi / 2  # rad: the beam lies on the ground
-
+from .state import full_state, reduce_state
 
 class SimulationError(RuntimeError):
     """The ODE solver failed (too many steps, step size collapse, non-finite state)."""
+
+
+class SolveStatus(enum.IntEnum):
+    """How one solve ended (our codes: diffrax's own are private)."""
+
+    SUCCESSFUL = 0
+    FELL = 1  # a base tilt reached the tilt limit: a terminating event, not a failure
+    MAX_STEPS = 2
+    FAILED = 3  # step size collapsed or the state became non-finite
+    INVALID_PARAMS = 4  # a parameter outside its constraint (under vmap): not integrated
+
+
+def _status(result) -> Int[Array, ""]:
+    R = diffrax.RESULTS
+    return jnp.select(
+        [result == R.successful, result == R.event_occurred, result == R.max_steps_reached],
+        [SolveStatus.SUCCESSFUL, SolveStatus.FELL, SolveStatus.MAX_STEPS],
+        SolveStatus.FAILED,
+    )
 
 
 class Simulation(eqx.Module):
@@ -85,48 +95,14 @@ class Simulation(eqx.Module):
         arr = self.q_dot if name.endswith("_dot") else self.q
         return arr[..., names.index(base)]
 
-
-def initial_state(n: int, values: Mapping[str, float] | None = None) -> Float[Array, " S"]:
-    """Full state `(q, q_dot)` of length `2(2n+5)`, zero but for the named entries."""
-    names = coordinate_names(n)
-    names = names + [f"{c}_dot" for c in names]
-    y = np.zeros(len(names))
-    for name, value in (values or {}).items():
-        if name not in names:
-            raise ValueError(
-                f"unknown initial coordinate {name!r}; valid: {', '.join(names[: len(names) // 2])} "
-                "(rates add _dot)"
-            )
-        y[names.index(name)] = float(value)
-    return jnp.asarray(y)
+    def output(self, name: str) -> Float[Array, " K"]:
+        """One column by its name in `outputs.output_table` (`w1_tip`, `Fs`, `i2`, ...)."""
+        return output_columns(self, (name,))[..., 0]
 
 
-def _reduce_state(y0_full, E: np.ndarray, model: Model, n: int):
-    """Rig state from a full state; concrete inputs are checked for consistency."""
-    N = n_coordinates(n)
-    E_pinv = np.linalg.pinv(E)
-    q0, qd0 = y0_full[:N], y0_full[N:]
-    y0 = jnp.concatenate([E_pinv @ q0, E_pinv @ qd0])
-    if not isinstance(y0_full, jax.core.Tracer):
-        y_np = np.asarray(y0_full)
-        back = np.concatenate([E @ (E_pinv @ y_np[:N]), E @ (E_pinv @ y_np[N:])])
-        bad = np.flatnonzero(np.abs(back - y_np) > 1e-12 * (1 + np.abs(y_np)))
-        if bad.size:
-            names = coordinate_names(n)
-            names = names + [f"{c}_dot" for c in names]
-            raise ValueError(
-                f"initial state not allowed on the {model.rig.name!r} rig: "
-                f"{', '.join(names[i] for i in bad)} must be "
-                + ("zero (locked)" if model.rig.name == "clamped" else "zero or tied to side 1")
-            )
-        if model.rig.nonholonomic:
-            slip = float(np.asarray(constraint_row(jnp.asarray(y_np[:N])) @ y_np[N:]))
-            if abs(slip) > 1e-12:
-                raise ValueError(
-                    f"initial velocity violates the no-slip constraint: sin(phi) X_dot - cos(phi) Y_dot = {slip:g}, "
-                    "expected 0 (set X_dot and Y_dot along the heading)"
-                )
-    return y0
+def initial_state(n: int, values: Mapping[str, float] | None = None, model: Model | None = None) -> Float[Array, " S"]:
+    """Full state `(q, q_dot)` of length `2(2n+5)`, zero but for the named entries (`state.full_state`)."""
+    return jnp.asarray(full_state((model or DEFAULT_MODEL).rig, n, values))
 
 
 def _outputs(system: System, t, y_r, valid):
@@ -148,35 +124,47 @@ def _outputs(system: System, t, y_r, valid):
     return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, nan), out)
 
 
+OUTPUT_CHUNK = 32  # samples per step of the output evaluation (bounds its temporaries)
+DEFAULT_MODEL = Model()
+DEFAULT_OPTIONS = SolverOptions()
+
+
 @eqx.filter_jit
-def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, atol, dt0, tilt_limit, solver_name: str, max_steps: int, use_event: bool, adjoint: str, locate_fall: bool):
+def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances):
     # Built inside the compiled function: the modal integrals are computed once per
     # call (per parameter set under vmap), outside the time loop.
+    rtol, atol, dt0, tilt_limit = tolerances
+    # Parameters that reached here unchecked (traced under vmap, or set past the
+    # constructor) and are out of range would run to the step limit: integrate the
+    # paper's values in their place and mark the run invalid.
+    admissible = params.admissible()
+    params = jax.tree_util.tree_map(
+        lambda value, safe: jnp.where(admissible, value, safe), params, Params.paper(params.n_modes)
+    )
     system = System.build(model, params, piezo, motor)
     E = jnp.asarray(system.embedding)
-    solver = SOLVERS[solver_name]()
     event = None
-    if use_event:
+    if options.tilt_limit is not None and model.rig.can_fall:
         def fallen(t, y, args, **kwargs):
             q = E @ y[: y.shape[0] // 2]
             return tilt_limit - jnp.max(jnp.abs(q[3:5]))
 
         # Without a root finder the run stops at the end of the step that crossed the limit.
-        root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if locate_fall else None
+        root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
         event = diffrax.Event(fallen, root_finder=root_finder)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
-        solver,
-        t0=t0,
+        options.solver,
+        t0=jnp.zeros_like(t1),
         t1=t1,
         dt0=dt0,
         y0=y0,
         args=system,
         saveat=diffrax.SaveAt(ts=ts, t1=True),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        max_steps=max_steps,
+        max_steps=options.max_steps,
         event=event,
-        adjoint=ADJOINTS[adjoint](),
+        adjoint=options.adjoint,
         throw=False,
     )
     # With SaveAt(ts=ts, t1=True) diffrax stores the requested samples reached, then
@@ -187,14 +175,63 @@ def _solve(model: Model, params: Params, piezo, motor, y0, ts, t0, t1, rtol, ato
     t_end = sol.ts[n_saved]
     y_end = sol.ys[n_saved]
     ys = sol.ys[:K]
-    fell = sol.result == diffrax.RESULTS.event_occurred
-    ok = (sol.result == diffrax.RESULTS.successful) | fell
-    valid = jnp.arange(K) < n_saved
+    status = jnp.where(admissible, _status(sol.result), SolveStatus.INVALID_PARAMS)
+    fell = status == SolveStatus.FELL
+    valid = (jnp.arange(K) < n_saved) & admissible
     # Replace unsaved samples by the last state before evaluating outputs, so that
     # neither the forward values nor the gradients see diffrax's inf padding.
     ys_safe = jnp.where(valid[:, None], ys, y_end[None, :])
-    out = jax.vmap(lambda t, y, v: _outputs(system, t, y, v))(ts, ys_safe, valid)
-    return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], ok, sol.result._value
+    # In chunks of samples: evaluating the outputs needs the accelerations (autodiff
+    # temporaries of ~25 kB per sample at n = 2), which must not scale with K.
+    out = jax.lax.map(lambda a: _outputs(system, *a), (ts, ys_safe, valid), batch_size=min(K, OUTPUT_CHUNK))
+    return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], status
+
+
+def _sample_times(t1, ts, n_samples: int):
+    """`(t1, ts)` as float arrays; concrete values are checked."""
+    if ts is None:
+        t1 = 2.0 if t1 is None else t1
+        if not isinstance(t1, jax.core.Tracer):
+            t1_f = float(t1)
+            if not (math.isfinite(t1_f) and t1_f > 0):
+                raise ValueError(f"t1 must be a finite end time > 0 s, got {t1!r}")
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
+            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
+        t1 = jnp.asarray(t1, dtype=float)
+        return t1, jnp.linspace(0.0, t1, n_samples)
+    ts = jnp.asarray(ts, dtype=float)
+    if ts.ndim != 1 or ts.shape[0] < 1:
+        raise ValueError(f"ts must be a 1-D array of sample times, got shape {ts.shape}")
+    t1 = ts[-1] if t1 is None else jnp.asarray(t1, dtype=float)
+    if not isinstance(ts, jax.core.Tracer) and not isinstance(t1, jax.core.Tracer):
+        ts_np, t1_f = np.asarray(ts), float(t1)
+        if not (np.all(np.isfinite(ts_np)) and math.isfinite(t1_f)):
+            raise ValueError("ts and t1 must be finite")
+        if not (t1_f > 0 and ts_np[0] >= 0 and np.all(np.diff(ts_np) >= 0) and ts_np[-1] <= t1_f * (1 + 1e-12)):
+            raise ValueError(
+                f"ts must be non-decreasing within [0, t1] with t1 > 0; got ts in [{ts_np.min():g}, {ts_np.max():g}] s, "
+                f"t1 = {t1_f:g} s"
+            )
+    return t1, ts
+
+
+def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_samples, y0):
+    """Checked runtime arguments of `_solve`: reduced initial state, times, tolerances."""
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a twfbip_jax.Model, got {type(model).__name__}")
+    if not isinstance(options, SolverOptions):
+        raise TypeError(f"options must be a twfbip_jax.SolverOptions, got {type(options).__name__}")
+    params.validate()
+    n = params.n_modes
+    if y0 is None or isinstance(y0, Mapping):
+        y0 = full_state(model.rig, n, y0)
+    y0_r = reduce_state(model.rig, n, y0)
+    t1, ts = _sample_times(t1, ts, n_samples)
+    f = lambda v: jnp.asarray(v, dtype=float)
+    # The tilt limit is a runtime value; with no limit the event is not built at all.
+    tilt = DEFAULT_TILT_LIMIT if options.tilt_limit is None else options.tilt_limit
+    tolerances = (f(options.rtol), f(options.atol), None if options.dt0 is None else f(options.dt0), f(tilt))
+    return y0_r, t1, ts, tolerances
 
 
 def simulate(
@@ -202,100 +239,88 @@ def simulate(
     piezo=None,
     motor=None,
     *,
-    rig="robot",
-    t1: float = 2.0,
+    model: Model = DEFAULT_MODEL,
+    options: SolverOptions = DEFAULT_OPTIONS,
+    t1: float | None = None,
     ts=None,
     n_samples: int = 201,
     y0=None,
-    solver: str = DEFAULT_SOLVER,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    dt0: float | None = None,
-    max_steps: int = 200_000,
-    tilt_limit: float | None = DEFAULT_TILT_LIMIT,
-    motor_reaction: bool = False,
-    self_weight_stiffness: bool = False,
-    basis: str = "uniform",
-    adjoint: str = "recursive",
-    locate_fall: bool = True,
     check: bool = True,
 ) -> Simulation:
     """Simulate the robot from rest (or `y0`) to `t1`, sampled at `ts`.
 
     Args:
-        params: the physical parameters (`Params.paper()` for MODEL.md's).
+        params: the physical parameters (`Params.paper()` for docs/model.md's defaults).
         piezo: piezo voltage signal (`signals.py`); None for 0 V.
         motor: motor voltage policy (`policies.py`); None for unpowered motors.
-        rig: "robot", "clamped" or "planar" (`rigs.py`).
-        t1: end time [s]; ts: output times in [0, t1] (default `n_samples` evenly
-            spaced from 0 to t1 inclusive).
+        model: rig, basis and modelling switches (`Model`; default the robot, uniform basis).
+        options: solver, tolerances, step limit, fall event, adjoint (`SolverOptions`).
+        t1: end time [s] (default 2 s, or the last of `ts`); ts: output times in
+            [0, t1] (default `n_samples` evenly spaced from 0 to t1 inclusive).
         y0: full initial state `(q, q_dot)` of length `2(2n+5)` (`initial_state`), or
-            a dict of named coordinates/rates; default rest.
-        solver: one of `SOLVERS`; rtol, atol: tolerances of the PID step-size controller.
-        tilt_limit: stop when `|theta_j|` reaches it [rad] (`fell`, `t_fall`); None: never.
-        locate_fall: find the fall time by root finding; False stops at the end of the
-            step that crossed the limit (cheaper; needed inside `shard_map`).
-        motor_reaction, self_weight_stiffness, basis: modelling options (docs/model.md).
-        adjoint: "recursive" for `jax.grad` (reverse mode), "forward" for `jax.jacfwd`/`jvp`.
+            a dict of named coordinates/rates (`state.full_state`); default rest.
         check: raise `SimulationError` when the solver fails. Under `jit`/`vmap`/`grad`
             tracing a Python exception is impossible; then failed samples are NaN
             and `valid` is False, which the caller must check.
     """
-    if adjoint not in ADJOINTS:
-        raise ValueError(f"unknown adjoint {adjoint!r}; expected one of {', '.join(ADJOINTS)}")
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; expected one of {', '.join(SOLVERS)}")
-    model = Model(
-        rig=get_rig(rig), basis=get_basis(basis),
-        motor_reaction=bool(motor_reaction), self_weight_stiffness=bool(self_weight_stiffness),
-    )
-    n = params.n_modes
-    E = model.rig.embedding(n)
-    if y0 is None:
-        y0 = initial_state(n)
-    elif isinstance(y0, Mapping):
-        y0 = initial_state(n, y0)
-    y0 = jnp.asarray(y0, dtype=float)
-    if y0.shape != (2 * n_coordinates(n),):
-        raise ValueError(f"y0 must have shape ({2 * n_coordinates(n)},) = 2(2n+5) for n = {n}, got {y0.shape}")
-    y0_r = _reduce_state(y0, E, model, n)
-    if ts is None:
-        ts = jnp.linspace(0.0, t1, n_samples)
-    ts = jnp.asarray(ts, dtype=float)
-    f = lambda v: jnp.asarray(v, dtype=float)
-    use_event = tilt_limit is not None and model.rig.name != "clamped"
-    out, valid, fell, t_fall, n_steps, ok, code = _solve(
-        model, params, piezo, motor, y0_r, ts, f(0.0), f(t1), f(rtol), f(atol), None if dt0 is None else f(dt0),
-        f(DEFAULT_TILT_LIMIT if tilt_limit is None else tilt_limit), solver, int(max_steps), use_event, adjoint, bool(locate_fall),
-    )
-    if check and not isinstance(ok, jax.core.Tracer) and not bool(np.all(np.asarray(ok))):
-        codes = np.unique(np.asarray(code)[~np.asarray(ok)])
-        reasons = {int(diffrax.RESULTS.max_steps_reached._value): f"max_steps = {max_steps} reached (raise max_steps, loosen rtol/atol, or use an implicit solver)"}
-        msg = "; ".join(reasons.get(int(c), f"diffrax result code {int(c)} (step size collapsed or state became non-finite)") for c in codes)
-        raise SimulationError(f"simulation failed ({solver}, rtol={rtol}, atol={atol}): {msg}")
+    y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
+    out, valid, fell, t_fall, n_steps, status = _solve(model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
+    if check and not isinstance(status, jax.core.Tracer):
+        codes = np.unique(np.asarray(status))
+        failed = [SolveStatus(int(c)) for c in codes if c not in (SolveStatus.SUCCESSFUL, SolveStatus.FELL)]
+        if failed:
+            reasons = {
+                SolveStatus.MAX_STEPS: f"max_steps = {options.max_steps} reached (raise max_steps, loosen rtol/atol, "
+                                       "or use an implicit solver)",
+                SolveStatus.FAILED: "step size collapsed or the state became non-finite",
+                SolveStatus.INVALID_PARAMS: "a parameter is outside its constraint (Params.validate names it)",
+            }
+            msg = "; ".join(reasons[c] for c in failed)
+            raise SimulationError(f"simulation failed ({options.describe()}): {msg}")
     return Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
 
 
+@eqx.filter_jit
+def _batch(params, piezo, motor, model, options, ts, t1, y0_r, tolerances, chunk_size: int, batched_inputs: bool):
+    if batched_inputs:
+        xs = (params, piezo, motor)
+        one = lambda args: _solve(model, options, args[0], args[1], args[2], y0_r, ts, t1, tolerances)
+    else:
+        xs = params
+        one = lambda p: _solve(model, options, p, piezo, motor, y0_r, ts, t1, tolerances)
+    return jax.lax.map(one, xs, batch_size=chunk_size)
+
+
 def simulate_batch(
-    params: Params, piezo=None, motor=None, *, chunk_size: int = 256, batched_inputs: bool = False,
-    check: bool = True, **kwargs,
+    params: Params,
+    piezo=None,
+    motor=None,
+    *,
+    model: Model = DEFAULT_MODEL,
+    options: SolverOptions = DEFAULT_OPTIONS,
+    t1: float | None = None,
+    ts=None,
+    n_samples: int = 201,
+    y0=None,
+    chunk_size: int = 256,
+    batched_inputs: bool = False,
+    check: bool = True,
 ) -> Simulation:
     """`simulate` over a leading batch axis of `params` (and of `piezo`/`motor` if batched).
 
     Every array leaf of `params` must have the batch axis (`stack_params`); with
     `batched_inputs=True` the leaves of `piezo` and `motor` have it too. Chunks of
-    `chunk_size` runs go through one compiled, vmapped solve (`jax.lax.map` with
-    `batch_size`), which bounds memory. Other keywords go to `simulate`.
+    `chunk_size` runs go through one vmapped solve (`jax.lax.map` with `batch_size`),
+    which bounds memory; the whole is compiled once per structure and shape.
     """
-    if batched_inputs:
-        xs = (params, piezo, motor)
-        one = lambda args: simulate(*args, check=False, **kwargs)
-    else:
-        xs = params
-        one = lambda p: simulate(p, piezo, motor, check=False, **kwargs)
-    result = jax.lax.map(one, xs, batch_size=chunk_size)
+    y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
+    out, valid, fell, t_fall, n_steps, status = _batch(
+        params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs)
+    )
+    ts_b = jnp.broadcast_to(ts, valid.shape)
+    result = Simulation(t=ts_b, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
     if check:
-        n_bad = int(np.sum(~np.asarray(result.valid).all(axis=-1) & ~np.asarray(result.fell)))
-        if n_bad:
-            raise SimulationError(f"{n_bad} of {np.asarray(result.valid).shape[0]} runs failed in the solver")
+        bad = ~np.isin(np.asarray(status), (SolveStatus.SUCCESSFUL, SolveStatus.FELL))
+        if bad.any():
+            raise SimulationError(f"{int(bad.sum())} of {bad.size} runs failed in the solver (first: run {int(np.argmax(bad))})")
     return result

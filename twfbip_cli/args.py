@@ -1,0 +1,185 @@
+"""The command-line toolkit shared by every `twfbip` subcommand.
+
+One parser class that turns argparse's errors into `UsageError` (one line, exit
+status 2), `NAME=VALUE` parsing, the option groups every simulating command
+shares (model, solver, parameters) resolved into the core's objects (`Model`,
+`SolverOptions`, `Params.from_overrides`), and the choice lists taken from the
+core's registries, so a new rig, basis or solver appears everywhere at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Sequence
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """A bad command-line argument: one line on standard error, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that raises `UsageError` instead of printing the usage and exiting."""
+
+    def error(self, message):
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def assignments(items: Sequence[str], option: str, *, json_values: bool = True) -> dict[str, object]:
+    """`NAME=VALUE` items into a dict; values parsed as JSON (or as finite floats)."""
+    out: dict[str, object] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise UsageError(f"{option} {item!r}: expected NAME=VALUE")
+        if name in out:
+            raise UsageError(f"{option} {name}: given twice")
+        if json_values:
+            try:
+                value = json.loads(text)
+            except json.JSONDecodeError:
+                raise UsageError(
+                    f"{option} {name}: value {text!r} is not valid JSON (a number, or a nested list like "
+                    "[[0.01,0.02],[0.01,0.02]])"
+                ) from None
+            if isinstance(value, bool) or value is None or isinstance(value, (str, dict)):
+                raise UsageError(f"{option} {name}: expected a number or a nested list of numbers, got {text!r}")
+        else:
+            try:
+                value = float(text)
+            except ValueError:
+                raise UsageError(f"{option} {name}: value must be a number, got {text!r}") from None
+            if not math.isfinite(value):
+                raise UsageError(f"{option} {name}: value must be finite, got {text!r}")
+        out[name] = value
+    return out
+
+
+def modes_type(text: str) -> int:
+    """argparse type of `--modes`: an integer in 1..MAX_MODES."""
+    from twfbip_jax.params import MAX_MODES
+
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer number of modes in 1..{MAX_MODES}, got {text!r}") from None
+    if not 1 <= n <= MAX_MODES:
+        raise argparse.ArgumentTypeError(f"expected an integer number of modes in 1..{MAX_MODES}, got {n}")
+    return n
+
+
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def int_at_least(lo: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
+def tilt_limit_type(text: str) -> float | None:
+    if text.lower() == "none":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of radians or 'none', got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite angle > 0 rad or 'none', got {text!r}")
+    return v
+
+
+def add_model_options(p: argparse.ArgumentParser, *, rig_default: str | None = "robot", rig_required: bool = False) -> None:
+    """`--rig --basis --modes --motor-reaction --self-weight`."""
+    from twfbip_jax.model import BASES, RIGS
+
+    if rig_required:
+        p.add_argument("--rig", required=True, choices=list(RIGS), help="the rig: " + ", ".join(RIGS))
+    else:
+        p.add_argument("--rig", default=rig_default, choices=list(RIGS), help=f"the rig (default {rig_default})")
+    p.add_argument("--basis", default="uniform", choices=list(BASES),
+                   help="modal basis: the paper's uniform-beam modes (default) or the exact stepped-beam modes")
+    p.add_argument("--modes", type=modes_type, default=None, metavar="N",
+                   help="bending modes per beam, 1..8 (default 2, or the width of --set zeta)")
+    p.add_argument("--motor-reaction", action="store_true",
+                   help="the motor stator's reaction torque acts on the base (docs/model.md)")
+    p.add_argument("--self-weight", action="store_true", help="geometric stiffness of the beam's own weight (docs/basis.md)")
+
+
+def add_parameter_options(p: argparse.ArgumentParser, *, params_file: bool = True) -> None:
+    """`--set NAME=VALUE` (repeatable) and `--params FILE.json`."""
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="fix a parameter, JSON value (--set K_t=0.03, --set 'zeta=[[0.01,0.02],[0.01,0.02]]')")
+    if params_file:
+        p.add_argument("--params", default=None, metavar="FILE.json", help="parameter overrides from a JSON object {name: value}")
+
+
+def add_tolerance_options(p: argparse.ArgumentParser, *, rtol: float, atol: float) -> None:
+    """`--rtol --atol` of the ODE solver with the given defaults."""
+    p.add_argument("--rtol", type=positive_float, default=rtol, help=f"relative tolerance of the ODE solver (default {rtol:g})")
+    p.add_argument("--atol", type=positive_float, default=atol, help=f"absolute tolerance of the ODE solver (default {atol:g})")
+
+
+def add_solver_options(p: argparse.ArgumentParser, *, solver: str, rtol: float, atol: float, max_steps: int) -> None:
+    """`--solver --rtol --atol --max-steps --tilt-limit` of a simulation, with the given defaults."""
+    from twfbip_jax.options import SOLVERS
+
+    p.add_argument("--solver", default=solver, choices=list(SOLVERS), help=f"diffrax ODE solver (default {solver}; BENCHMARKS.md)")
+    add_tolerance_options(p, rtol=rtol, atol=atol)
+    p.add_argument("--max-steps", type=int_at_least(1), default=max_steps, metavar="N",
+                   help=f"step limit of one ODE solve (default {max_steps})")
+    p.add_argument("--tilt-limit", type=tilt_limit_type, default=math.pi / 2, metavar="RAD",
+                   help="stop when |theta_j| reaches it [rad] (default pi/2); 'none' never stops")
+
+
+def model_from_args(a: argparse.Namespace):
+    from twfbip_jax.model import Model
+
+    return Model.from_names(a.rig, a.basis, motor_reaction=a.motor_reaction, self_weight_stiffness=a.self_weight)
+
+
+def options_from_args(a: argparse.Namespace):
+    """`SolverOptions` from `add_solver_options`' arguments."""
+    from twfbip_jax.options import OptionsError, SolverOptions
+
+    try:
+        return SolverOptions.from_names(a.solver, rtol=a.rtol, atol=a.atol, max_steps=a.max_steps, tilt_limit=a.tilt_limit)
+    except OptionsError as e:
+        raise UsageError(str(e)) from None
+
+
+def params_from_args(a: argparse.Namespace, extra: dict | None = None):
+    """Paper defaults, then `--params FILE`, then `--set`, with `--modes` (`Params.from_overrides`)."""
+    from twfbip_jax.params import ParameterError, Params, read_overrides
+
+    try:
+        overrides = read_overrides(a.params) if getattr(a, "params", None) else {}
+    except ParameterError as e:
+        raise UsageError(f"--params: {e}") from None
+    overrides.update(assignments(a.set, "--set"))
+    overrides.update(extra or {})
+    zeta = overrides.get("zeta")
+    if a.modes is not None and isinstance(zeta, list) and zeta and isinstance(zeta[0], list) and len(zeta[0]) != a.modes:
+        raise UsageError(f"--set zeta has {len(zeta[0])} modes per beam but --modes is {a.modes}")
+    try:
+        return Params.from_overrides(overrides, n_modes=a.modes)
+    except ParameterError as e:
+        raise UsageError(str(e)) from None

@@ -1,0 +1,143 @@
+"""`twfbip simulate`: run a scenario and write its CSV (columns: `twfbip_jax.outputs`)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import os
+import sys
+from typing import TextIO
+
+import numpy as np
+
+from .args import (
+    EXIT_FAILED,
+    EXIT_OK,
+    Parser,
+    UsageError,
+    add_model_options,
+    add_parameter_options,
+    add_solver_options,
+    assignments,
+    int_at_least,
+    model_from_args,
+    options_from_args,
+    params_from_args,
+    positive_float,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from twfbip_jax.scenarios import SCENARIOS
+
+    p = Parser(prog="twfbip simulate", description="Simulate a scenario and write its CSV (SI units).")
+    p.add_argument("--scenario", required=True, choices=list(SCENARIOS),
+                   help="; ".join(f"{k}: {v.description}" for k, v in SCENARIOS.items()))
+    add_model_options(p)
+    p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")
+    p.add_argument("--samples", type=int_at_least(2), default=201, metavar="K",
+                   help="output rows, evenly spaced on [0, t1] (default 201)")
+    add_parameter_options(p)
+    p.add_argument("--init", action="append", default=[], metavar="COORD=VALUE",
+                   help="initial coordinate or rate (theta1=0.05, phi_dot=0.2); modal coordinates are scaled so that "
+                        "beam j's tip deflection is sum_i W_i(L) qj_i with W_i(L) = +-2 (docs/model.md)")
+    add_solver_options(p, solver="dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
+    p.add_argument("--out", default=None, metavar="FILE.csv", help="output CSV (default: standard output)")
+    return p
+
+
+def _cell(v: float) -> str:
+    # -0.0 reads as a sign the data do not have; NaN never reaches here (rows before a fall).
+    return repr(float(v) + 0.0)
+
+
+def write_simulation_csv(fh: TextIO, sim, n: int, rows=None) -> None:
+    """The CSV of a `Simulation` into `fh`: every column of `output_table(n)`, in its order.
+
+    Times are written with 15 significant digits, so a grid time reads as the grid
+    formula gives it (3.525, not 3.5250000000000004); every other value round-trips.
+    Rows are written as they are formatted, so the text never sits whole in memory.
+    """
+    from twfbip_jax.outputs import output_table
+
+    table = output_table(n)
+    data = np.stack([np.asarray(row.compute(sim)) for row in table.values()], axis=1)
+    data = data[slice(None) if rows is None else rows]
+    w = csv.writer(fh, lineterminator="\n")
+    w.writerow(table.keys())
+    for r in data:
+        w.writerow([f"{float(r[0]):.15g}"] + [_cell(v) for v in r[1:]])
+
+
+def simulation_csv(sim, n: int, rows=None) -> str:
+    """`write_simulation_csv` into a string."""
+    buf = io.StringIO()
+    write_simulation_csv(buf, sim, n, rows)
+    return buf.getvalue()
+
+
+def _check_memory(n: int, samples: int) -> None:
+    from twfbip_jax.outputs import output_bytes
+
+    need = output_bytes(n, samples)
+    have = _available_bytes()
+    if have is not None and need > 0.8 * have:
+        raise UsageError(
+            f"--samples {samples}: the outputs need about {need / 2**30:.1f} GiB, more than the "
+            f"{have / 2**30:.1f} GiB of memory available; use fewer samples (or a shorter --t1)"
+        )
+
+
+def _available_bytes() -> int | None:
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not on this platform: no estimate
+        return None
+
+
+def main(argv: list[str]) -> int:
+    a = build_parser().parse_args(argv)
+
+    import twfbip_jax as tj
+    from twfbip_jax.files import OutputPathError, atomic_path, check_writable
+
+    if a.out is not None:
+        try:
+            check_writable(a.out, "--out")
+        except OutputPathError as e:
+            raise UsageError(str(e)) from None
+    scenario = tj.SCENARIOS[a.scenario]
+    t1 = scenario.default_t1 if a.t1 is None else a.t1
+    model = model_from_args(a)
+    options = options_from_args(a)
+    params = params_from_args(a)
+    n = params.n_modes
+    _check_memory(n, a.samples)
+    try:
+        y0 = tj.full_state(model.rig, n, assignments(a.init, "--init", json_values=False))
+    except tj.StateError as e:
+        raise UsageError(f"--init: {e}") from None
+    try:
+        sim = tj.simulate(params, scenario.piezo(t1), scenario.motor(), model=model, options=options,
+                          t1=t1, n_samples=a.samples, y0=y0)
+    except tj.SimulationError as e:
+        print(f"twfbip simulate: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    valid = np.asarray(sim.valid)
+    if bool(sim.fell):
+        print(
+            f"twfbip simulate: the robot fell (|theta| reached {a.tilt_limit:g} rad) at t = {float(sim.t_fall):.4f} s; "
+            f"writing the {int(valid.sum())} of {valid.size} rows before the fall (--tilt-limit none to go on)",
+            file=sys.stderr,
+        )
+    if a.out is None:
+        write_simulation_csv(sys.stdout, sim, n, rows=valid)
+        return EXIT_OK
+    try:
+        with atomic_path(a.out) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
+            write_simulation_csv(fh, sim, n, rows=valid)
+    except OSError as e:
+        print(f"twfbip simulate: could not write {a.out}: {e.strerror or e}; nothing written", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK

@@ -1,0 +1,132 @@
+"""Result files written atomically, with ordinary permissions; strict JSON.
+
+Every layer (the CLI, `sysid`, `experiments`) writes through `atomic_path`: a
+temporary file in the destination folder, then `os.replace` onto the final name
+(atomic on one file system), so a reader never sees a half-written file and an
+old result survives any failure. `check_writable` tries the folder before the
+work starts, so that a long run does not end in a write error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+
+class OutputPathError(ValueError):
+    """A result cannot be written where asked; the message names the path and why."""
+
+
+def _umask() -> int:
+    # os.umask can only be read by setting it; set it straight back.
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[str]:
+    """Yield a temporary path beside `path`; on success it replaces `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    os.close(fd)
+    # mkstemp makes the file private (0600); results are for everyone the umask allows.
+    os.chmod(tmp, 0o666 & ~_umask())
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+    return Path(path)
+
+
+def json_safe(value: Any) -> Any:
+    """Plain JSON values: NaN and infinities as null, arrays as lists, numpy scalars as Python ones."""
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: str | os.PathLike, data: Any) -> Path:
+    """Strict JSON (NaN as null), indented, written atomically."""
+    return write_text(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
+
+
+def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False) -> None:
+    """Raise `OutputPathError` unless `path` can be written: tried now, before the work.
+
+    `folder=False`: `path` is a file whose folder exists and takes a new file;
+    `folder=True`: `path` is a folder (created if missing) that takes new files.
+    """
+    path = Path(path)
+    if folder:
+        if path.exists() and not path.is_dir():
+            raise OutputPathError(f"{option} {path}: exists and is not a folder")
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputPathError(f"{option} {path}: cannot create the folder: {e.strerror}") from None
+        target = path
+    else:
+        if path.is_dir():
+            raise OutputPathError(f"{option} {path}: is a folder, expected a file name")
+        target = path.parent if str(path.parent) else Path(".")
+        if not target.is_dir():
+            raise OutputPathError(f"{option} {path}: folder {target} does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".twfbip-write-test-", dir=target)
+    except OSError as e:
+        raise OutputPathError(f"{option} {path}: cannot write in {target}: {e.strerror}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def write_with_fallback(write: Callable[[str], Any], path: str | os.PathLike, who: str) -> bool:
+    """`write(path)`; if that fails after the work is done, write into the temporary folder instead.
+
+    Returns True when `path` was written. On a failure one line on standard error
+    says why and where the result went (a file in the system's temporary folder),
+    or that it was not written at all.
+    """
+    try:
+        write(os.fspath(path))
+        return True
+    except OSError as e:
+        reason = e.strerror or str(e)
+    fd, fallback = tempfile.mkstemp(prefix="twfbip-", suffix=f"-{Path(path).name}")
+    os.close(fd)
+    try:
+        write(fallback)
+        print(f"{who}: could not write {path} ({reason}); the result is in {fallback} instead", file=sys.stderr)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(fallback)
+        print(f"{who}: could not write {path} ({reason}); the result was not written", file=sys.stderr)
+    return False
