@@ -8,6 +8,7 @@ vertical band edge with its time written on it.
 from __future__ import annotations
 
 import math
+import re
 
 import matplotlib
 
@@ -73,3 +74,30 @@ def finite_until(t: np.ndarray, valid: np.ndarray, *series: np.ndarray):
     """The samples before a fall (`valid`), so that lines end at the fall instead of at a NaN gap."""
     keep = np.asarray(valid, dtype=bool)
     return (np.asarray(t)[keep],) + tuple(np.asarray(s)[keep] for s in series)
+
+
+def has_unit(label: str) -> bool:
+    """A label names its unit in brackets or parentheses: `time t [s]`, `X (mm)`, `ratio [-]`."""
+    # Parentheses only around a short word without spaces, so that "(log scale)" is no unit.
+    return bool(re.search(r"\[[^\]]+\]|\([^()\s]{1,10}\)", label))
+
+
+def label_problems(fig) -> list[str]:
+    """Axes of `fig` without an x or y label with a unit (text-only panels skipped).
+
+    A twin axis (same place, shared x) needs only its y label: the x label is its
+    partner's.
+    """
+    problems = []
+    visible = [ax for ax in fig.axes if ax.axison]
+    for i, ax in enumerate(visible):
+        name = ax.get_title() or f"axes {i}"
+        twin = any(other is not ax and ax.get_shared_x_axes().joined(ax, other)
+                   and other.get_position().bounds == ax.get_position().bounds for other in visible)
+        labels = {"y": ax.get_ylabel()} if twin and not ax.get_xlabel() else {"x": ax.get_xlabel(), "y": ax.get_ylabel()}
+        for axis, label in labels.items():
+            if not label:
+                problems.append(f"{name!r}: no {axis} label")
+            elif not has_unit(label):
+                problems.append(f"{name!r}: {axis} label {label!r} has no unit")
+    return problems

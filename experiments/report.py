@@ -23,6 +23,16 @@ FIGURES = [
 ]
 
 
+# Where modal coordinates appear (straight.csv, turn.csv) a reader needs their scale.
+MODAL_NOTE = (
+    "**Modal coordinates.** A beam's deflection is `w_j(x, t) = Σ_i W_i(x) q_ji(t)`, and the mode shapes are "
+    "normalised at the tip to `W_i(L) = 2 (-1)^(i+1)` (+2, −2, +2, ...: the classical clamped-free form "
+    "`cosh βx − cos βx − σ (sinh βx − sin βx)`, unscaled; the stepped basis is scaled to the same tip values). So "
+    "`q_ji` is in metres and the tip deflection is `w_j(L) = 2 (q_j1 − q_j2 + q_j3 − ...)`: `q1_1 = 1e-3` alone "
+    "gives `w1_tip = 2e-3` m. See `docs/model.md`, *Modes*."
+)
+
+
 def _hz(f) -> str:
     return "—" if f is None or not math.isfinite(f) else f"{f:.3f}"
 
@@ -55,7 +65,7 @@ def _match_for(matches: list[dict], f_ref: float):
 
 
 def _peak_cell(match_lists: list[list[dict]], f_ref: float) -> tuple[str, list]:
-    """`beam 1 / beam 2` peak frequencies nearest `f_ref`, and the matches."""
+    """`beam 1 / beam 2` peak frequencies nearest `f_ref` (one number where they agree), and the matches."""
     found = [_match_for(ml, f_ref) for ml in match_lists]
     if any(m is None for m in found):
         return "— (outside the band)", found
@@ -66,8 +76,53 @@ def _offset_cell(found, resolution: float) -> str:
     if any(m is None for m in found):
         return "—"
     worst = max(abs(m["offset_hz"]) for m in found)
-    verdict = "within" if worst <= resolution else "outside"
+    verdict = "within" if worst <= resolution else "**outside**"
     return f"{worst:.3f} ({verdict} {resolution:.3f})"
+
+
+def _beams(rows: list[list[str]], column: int) -> str:
+    """A peak column's header names both beams only where some row gives two numbers."""
+    return "beam 1 / beam 2" if any(" / " in r[column] for r in rows) else "both beams alike"
+
+
+def _table(head: list[str], rows: list[list[str]], peak_columns: dict[int, str]) -> list[str]:
+    """A markdown table; `peak_columns` {index: what} get a header naming the beams."""
+    head = [f"{peak_columns[i]}, {_beams(rows, i)} [Hz]" if i in peak_columns else h for i, h in enumerate(head)]
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _miss_sentence(summary: dict) -> str:
+    """Every peak outside the resolution, said (the table only marks it)."""
+    misses = summary["derived"]["peak_misses"]
+    if not misses:
+        return "Every peak found lies within the record's resolution of its linearised frequency."
+    seen, parts = set(), []
+    for m in misses:
+        key = (m["rig"], m["kind"], m["reference_hz"])
+        if key in seen:  # the two beams alike: one sentence
+            continue
+        seen.add(key)
+        beams = sorted(x["beam"] for x in misses if (x["rig"], x["kind"], x["reference_hz"]) == key)
+        parts.append(
+            f"on the {m['rig']} rig the {m['kind'].upper()} peak of beam{'s' if len(beams) > 1 else ''} "
+            f"{' and '.join(map(str, beams))} near {m['reference_hz']:.3f} Hz is at {m['peak_hz']:.3f} Hz, "
+            f"{abs(m['offset_hz']):.3f} Hz {'below' if m['offset_hz'] < 0 else 'above'} the linearised frequency, "
+            f"more than the {m['resolution_hz']:.3f} Hz resolution")
+    frf_ok = not any(m["kind"] == "frf" for m in misses)
+    why = (" The FFT of the response carries the chirp's own spectral ripple, which pulls the peak of a lightly "
+           "damped mode off its resonance; the FRF divides it out" + (", and every FRF peak is within the resolution."
+                                                                        if frf_ok else "."))
+    return "Outside the resolution: " + "; ".join(parts) + "." + (why if any(m["kind"] == "fft" for m in misses) else "")
+
+
+def _rates_text(modes: list[dict]) -> str:
+    """Growth rates with both times a reader may want, each named."""
+    def listed(key: str, fmt: str) -> str:
+        return ", ".join(format(m[key], fmt) for m in modes)
+
+    return (f"growth rates σ = {listed('growth_rate_per_s', '.4f')} 1/s (time constant 1/σ = "
+            f"{listed('time_constant_s', '.3f')} s: the tilt multiplies by e; time to double ln 2/σ = "
+            f"{listed('doubling_time_s', '.3f')} s)")
 
 
 def frequency_tables(summary: dict) -> str:
@@ -78,45 +133,48 @@ def frequency_tables(summary: dict) -> str:
     uni = lin["uniform_cantilever_hz"]
     n = len(uni)
     band = f"{sw['band_hz'][0]:g}-{sw['band_hz'][1]:g} Hz"
-    lines = [
-        f"**Clamped rig** (bases locked; record {cl['t1_s']:g} s, FFT resolution {cl['resolution_hz']:.4f} Hz)",
-        "",
-        "| mode | analytic uniform cantilever (bare beam) [Hz] | linearised [Hz] | FFT peak of tip deflection, "
-        "beam 1 / beam 2 [Hz] | FRF peak, beam 1 / beam 2 [Hz] | worst FRF peak − linearised (resolution) [Hz] |",
-        "|---|---|---|---|---|---|",
-    ]
+    rows = []
     clamped_hz = lin["clamped_hz"]
     for i in range(n):
         pair = clamped_hz[2 * i : 2 * i + 2]
         f_ref = min(lin["clamped_modes_hz"], key=lambda f: abs(f - pair[0]))
-        fft, _ = _peak_cell(cl["fft_match"], f_ref)
+        fft, fft_found = _peak_cell(cl["fft_match"], f_ref)
         frf, found = _peak_cell(cl["frf_match"], f_ref)
-        lines.append(f"| {i + 1} | {_hz(uni[i])} | {_pair(*pair)} | {fft} | {frf} | {_offset_cell(found, cl['resolution_hz'])} |")
+        rows.append([str(i + 1), _hz(uni[i]), _pair(*pair), fft, _offset_cell(fft_found, cl["resolution_hz"]), frf,
+                     _offset_cell(found, cl["resolution_hz"])])
+    lines = [
+        f"**Clamped rig** (bases locked; record {cl['t1_s']:g} s, FFT resolution {cl['resolution_hz']:.4f} Hz)",
+        "",
+        *_table(["mode", "analytic uniform cantilever (bare beam) [Hz]", "linearised [Hz]", "",
+                 "\|FFT peak − linearised\| (resolution) [Hz]", "",
+                 "\|FRF peak − linearised\| (resolution) [Hz]"],
+                rows, {3: "FFT peak of tip deflection", 5: "FRF peak"}),
+    ]
+    rows = []
+    inph, anti = lin["robot_in_phase_hz"], lin["robot_anti_phase_hz"]
+    for i in range(n):
+        f_in = inph[i] if i < len(inph) else math.nan
+        f_anti = anti[i] if i < len(anti) else math.nan
+        fft, fft_found = _peak_cell(rb["fft_match"], f_in)
+        frf, found = _peak_cell(rb["frf_match"], f_in)
+        rows.append([str(i + 1), _hz(uni[i]), _hz(f_in), _hz(f_anti), fft, _offset_cell(fft_found, rb["resolution_hz"]),
+                     frf, _offset_cell(found, rb["resolution_hz"])])
     lines += [
         "",
         f"**Robot** (upright, paper's motor law; analysed 0-{rb['analysed_until_s']:.3f} s, "
         f"FFT resolution {rb['resolution_hz']:.4f} Hz)",
         "",
-        "| mode | analytic uniform cantilever (bare beam) [Hz] | linearised, in phase [Hz] | linearised, anti-phase [Hz] "
-        "| FFT peak of tip deflection, beam 1 / beam 2 [Hz] | FRF peak, beam 1 / beam 2 [Hz] "
-        "| worst FRF peak − in-phase (resolution) [Hz] |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    inph, anti = lin["robot_in_phase_hz"], lin["robot_anti_phase_hz"]
-    for i in range(n):
-        f_in = inph[i] if i < len(inph) else math.nan
-        f_anti = anti[i] if i < len(anti) else math.nan
-        fft, _ = _peak_cell(rb["fft_match"], f_in)
-        frf, found = _peak_cell(rb["frf_match"], f_in)
-        lines.append(f"| {i + 1} | {_hz(uni[i])} | {_hz(f_in)} | {_hz(f_anti)} | {fft} | {frf} | "
-                     f"{_offset_cell(found, rb['resolution_hz'])} |")
-    growth = lin["robot_growth_rate_per_s"]
-    lines += [
+        *_table(["mode", "analytic uniform cantilever (bare beam) [Hz]", "linearised, in phase [Hz]",
+                 "linearised, anti-phase [Hz]", "", "\|FFT peak − in-phase\| (resolution) [Hz]", "",
+                 "\|FRF peak − in-phase\| (resolution) [Hz]"],
+                rows, {4: "FFT peak of tip deflection", 6: "FRF peak"}),
         "",
-        f"Robot, unstable modes (the inverted pendulum falling): growth rates "
-        f"{', '.join(f'{g:.4f}' for g in growth)} 1/s (time constants "
-        f"{', '.join(f'{1 / g:.3f}' for g in growth)} s); {lin['robot_n_rigid']} rigid-body modes (free travel and heading). "
-        f"Peaks are searched in the sweep band {band}.",
+        f"Where the beams' peaks differ the cell gives beam 1 / beam 2 and the offset is the worse one. "
+        f"Peaks are searched in the sweep band {band}. {_miss_sentence(summary)}",
+        "",
+        f"Robot, unstable modes (the inverted pendulum falling): "
+        f"{_rates_text(summary['derived']['robot_unstable_modes'])}; "
+        f"{lin['robot_n_rigid']} rigid-body modes (free travel and heading).",
     ]
     return "\n".join(lines)
 
@@ -174,24 +232,37 @@ def headline_lines(summary: dict) -> list[str]:
 
 
 def _zeta_shift(summary: dict) -> str:
-    zeta = summary["params"]["zeta"][0]
-    return " and ".join(f"{100 * (1 - math.sqrt(1 - 2 * z * z)):.2g} % (mode {i + 1})" for i, z in enumerate(zeta[:2]))
+    shifts = summary["derived"]["displacement_peak_shift_percent"]
+    return " and ".join(f"{x:.2g} % (mode {i + 1})" for i, x in enumerate(shifts))
 
 
-def _split_hz(lin: dict) -> float:
-    inph, anti = lin["robot_in_phase_hz"], lin["robot_anti_phase_hz"]
-    return max((abs(a - b) for a, b in zip(inph, anti)), default=math.nan)
+def _heading_prose(tu: dict) -> str:
+    """The turn's heading as Fig 10 draws it: which way first, where it turns back, where it ends."""
+    e, h = tu["early_t_s"], tu["heading"]
+    th1, th2 = tu["early"]["tilt_rad"]
+    fin1, fin2 = tu["final_tilt_rad"]
+    text = (f"In the turn the weaker step on beam 2 leaves θ1 {'>' if th1 > th2 else '<'} θ2 "
+            f"(at t = {e:g} s: {th1:.5f} vs {th2:.5f} rad; θ1 − θ2 = {(fin1 - fin2) * 1e3:.4g} mrad at the last sample, "
+            f"Fig 10b). The heading (Fig 10a, φ > 0 to the left) goes to the {h['extreme_side']} first: its largest "
+            f"excursion is {_mrad(h['extreme_rad'])} at t = {h['extreme_t_s']:.3f} s")
+    if h["reversal_t_s"] is not None:
+        text += (f"; then it turns back, crosses zero at t = {h['reversal_t_s']:.3f} s and ends at "
+                 f"{_mrad(h['final_rad'])}, to the {h['final_side']}, at the last sample (t = {h['final_t_s']:.3f} s")
+    else:
+        text += f", and it ends at {_mrad(h['final_rad'])}, to the {h['final_side']} (t = {h['final_t_s']:.3f} s"
+    return text + (", the fall)." if tu["fell"] else ", the horizon).")
 
 
-def _runs_prose(st: dict, tu: dict) -> str:
+def _runs_prose(summary: dict) -> str:
     """What the step runs show, worded from their numbers."""
+    st, tu = summary["straight"], summary["turn"]
     e = st["early_t_s"]
-    sigma, fitted = st["growth_rate_per_s"], st["fitted_growth_rate_per_s"]
+    fitted = st["fitted_growth_rate_per_s"]
     parts = [
         f"What the runs show. The step bends the beams forward (up to {_um(max(st['early']['max_abs_tip_deflection_m']))} "
         f"at the tip in the first {e:g} s) and they ring at the first beam mode. The open-loop robot is an inverted "
-        f"pendulum: its upright state has an unstable tilt mode (linearised growth rate {sigma:.3f} 1/s, the tilt "
-        f"multiplying by e every {1 / sigma:.3f} s; a straight-line fit of log |θ1| over "
+        f"pendulum: its upright state has an unstable tilt mode (linearised "
+        f"{_rates_text([summary['derived']['straight_unstable_mode']])}; a straight-line fit of log |θ1| over "
         f"{st['fit_window_s'][0]:g}-{st['fit_window_s'][1]:g} s of the simulated straight run gives {fitted:.3f} 1/s; "
         "Fig 7b draws the linearised slope over the simulated |θ|).",
     ]
@@ -201,20 +272,14 @@ def _runs_prose(st: dict, tu: dict) -> str:
         parts.append(f"It has not fallen by the {st['t1_s']:g} s horizon.")
     direction = "backwards (X < 0)" if st["final_X_m"] < 0 else "forwards (X > 0)"
     parts.append(
-        f"The paper's motor law, 0.01 V per radian of tilt, gives at most {st['max_abs_motor_voltage_V']:.4f} V, "
-        f"and the bases roll {direction} as the beams tip forwards."
+        f"The paper's motor law, {summary['params']['k_theta']:g} V per radian of tilt, gives at most "
+        f"{st['max_abs_motor_voltage_V']:.4f} V, and the bases roll {direction} as the beams tip forwards."
     )
     parts.append(
         f"In the straight run the input is symmetric: |Y| stays below {_mm(st['max_abs_Y_m'])} and |φ| below "
         f"{_mrad(st['max_abs_heading_rad'])} (rounding)."
     )
-    th1, th2 = tu["early"]["tilt_rad"]
-    side = "left" if tu["final_heading_rad"] > 0 else "right"
-    parts.append(
-        f"In the turn the weaker step on beam 2 leaves θ1 {'>' if th1 > th2 else '<'} θ2 "
-        f"(at t = {e:g} s: {th1:.5f} vs {th2:.5f} rad), the tilt-driven motors turn the wheels at different rates, "
-        f"and the heading reaches {_mrad(tu['final_heading_rad'])} (to the {side}) by the end of the run."
-    )
+    parts.append(_heading_prose(tu))
     return " ".join(parts)
 
 
@@ -222,6 +287,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
     s = summary["settings"]
     sw, st, tu = summary["sweep"], summary["straight"], summary["turn"]
     cl, rb = sw["clamped"], sw["robot"]
+    d = summary["derived"]
     solver = f"{s['solver']}, rtol = {s['rtol']:g}, atol = {s['atol']:g}"
     band = f"{sw['band_hz'][0]:g}-{sw['band_hz'][1]:g} Hz"
     fall_robot_sweep = (f"falls at t = {rb['t_fall_s']:.3f} s" if rb["fell"]
@@ -230,7 +296,8 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "# The paper's section IV, reproduced",
         "",
         f"Written by `{summary['command']}` (twfbip-jax {summary['version']}) in {summary['timing_s']['total_s']:.1f} s. "
-        f"Parameters: the paper's Table I with MODEL.md's assumed values (`Params.paper({s['n_modes']})`), "
+        f"Parameters: the paper's Table I with the assumed values that the project's model page, `docs/model.md`, "
+        f"documents (`Params.paper({s['n_modes']})`), "
         f"n = {s['n_modes']} assumed modes per beam (uniform clamped-free basis, as the paper)"
         + (", **quick mode** (short clamped-rig sweep)." if s["quick"] else "."),
         "",
@@ -239,7 +306,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "| scenario | rig | input | horizon | output samples | solver |",
         "|---|---|---|---|---|---|",
         f"| sweep (Figs 4-5) | clamped (bases locked) | linear chirp {band}, {sw['amplitude_V']:g} V on both patches, "
-        f"{cl['chirp_s']:g} s, then 0 V | {cl['t1_s']:g} s ({cl['chirp_s']:g} s chirp + {cl['t1_s'] - cl['chirp_s']:g} s free decay) "
+        f"{cl['chirp_s']:g} s, then 0 V | {cl['t1_s']:g} s ({cl['chirp_s']:g} s chirp + {d['clamped_tail_s']:g} s free decay) "
         f"| {cl['sample_hz']:g} Hz | {solver} |",
         f"| sweep (Figs 4-5) | robot, paper's motor law | linear chirp {band}, {sw['amplitude_V']:g} V on both patches, "
         f"{rb['chirp_s']:g} s, then 0 V | {rb['t1_s']:g} s, analysed 0-{rb['analysed_until_s']:.3f} s "
@@ -250,7 +317,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         f"(stops at the fall) | {tu['n_samples']} | {solver} |",
         "",
         "All runs start at rest, upright and undeformed. The paper's motor law is its eq 46, "
-        "`V_aj = 0.01 max(θ_j, 0)` V. A run stops when a base tilt reaches π/2 (the beam on the ground).",
+        f"`V_aj = {summary['params']['k_theta']:g} max(θ_j, 0)` V. A run stops when a base tilt reaches π/2 (the beam on the ground).",
         "",
         "## Natural frequencies, three ways",
         "",
@@ -259,7 +326,8 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "How each column is found:",
         "",
         "- *analytic uniform cantilever*: `β_i² / L² · sqrt(E_b I_b / (ρ_b A_b)) / 2π` of the bare beam "
-        "(no patch). The patch stiffens the root 38 mm of the beam, which raises every mode above these values.",
+        f"(no patch). The patch stiffens the root {summary['params']['L_p'] * 1e3:g} mm of the beam, which raises "
+        "every mode above these values.",
         "- *linearised*: undamped modes of the model about upright rest (`natural_frequencies`), on each rig. "
         "On the robot, the *in-phase* modes (both sides alike: the planar rig's) are the ones equal voltages on both "
         "patches excite; the *anti-phase* ones stay silent in this symmetric sweep.",
@@ -285,7 +353,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         f"only while both tilts stay below {s['robot_tilt_analysed']:g} rad (0-{rb['analysed_until_s']:.3f} s, "
         f"largest tilt there {_rad(rb.get('max_abs_tilt_analysed_rad', math.nan))}); the robot {fall_robot_sweep}. "
         f"That short record gives a coarse {rb['resolution_hz']:.3f} Hz resolution, which cannot separate the in-phase "
-        f"and anti-phase modes (they differ by at most {_split_hz(sw['linearised']):.3f} Hz), and its chirp is "
+        f"and anti-phase modes (they differ by at most {summary['derived']['in_anti_phase_split_hz']:.3f} Hz), and its chirp is "
         f"{rb['chirp_s']:g} s instead of {cl['chirp_s']:g} s so that the whole band is swept before the tilt grows. "
         "The base tilts respond at the beam frequencies too (Fig 5f): the beams' vibration rocks the bases.",
         "",
@@ -305,7 +373,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "",
         f"![Fig 11]({FIGURES[7][0]})",
         "",
-        _runs_prose(st, tu),
+        _runs_prose(summary),
         "",
         "## Horizons: what was chosen and why",
         "",
@@ -314,11 +382,12 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "",
         f"- Clamped sweep: the scenario's {cl['chirp_s']:g} s chirp"
         + (" (quick mode: shortened)" if s["quick"] else " (the `sweep` scenario's default)")
-        + f", then {cl['t1_s'] - cl['chirp_s']:g} s at 0 V so that the ringing after the sweep is in the record: "
-        f"resolution {cl['resolution_hz']:.4f} Hz, with {cl['sample_hz']:g} samples per second ({cl['sample_hz'] / sw['band_hz'][1]:g} per period at the top of the band).",
+        + f", then {d['clamped_tail_s']:g} s at 0 V so that the ringing after the sweep is in the record: "
+        f"resolution {cl['resolution_hz']:.4f} Hz, with {cl['sample_hz']:g} samples per second ({d['clamped_samples_per_period_at_top']:g} per period at the top of the band).",
         f"- Robot sweep: a {rb['chirp_s']:g} s chirp, the whole band before the tilt grows; horizon {rb['t1_s']:g} s "
         f"({rb['n_samples']} samples, as the other robot runs, so that all robot runs share one compiled solve); "
-        f"analysed up to |θ| = {s['robot_tilt_analysed']:g} rad, where sin θ ≈ θ within 0.2 %.",
+        f"analysed up to |θ| = {s['robot_tilt_analysed']:g} rad, where sin θ ≈ θ within "
+        f"{d['small_angle_error_percent']:.2g} %.",
         f"- Straight run and turn: {st['t1_s']:g} s, which covers the scenario's default 2 s (small angles: the "
         "numbers at t = 2 s above) and the fall that follows; the runs stop at the fall, marked on Figs 6-11. "
         "Both share one compiled solve.",
@@ -334,10 +403,15 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         *[f"| [{name}]({name}) | {what} |" for name, what in FIGURES],
         "| [sweep_clamped.csv](sweep_clamped.csv), [sweep_robot.csv](sweep_robot.csv) | sweep series: t, V, tip deflections (robot: tilts, valid, analysed) |",
         "| [spectrum_clamped.csv](spectrum_clamped.csv), [spectrum_robot.csv](spectrum_robot.csv) | amplitude spectra and FRF (magnitude, phase) |",
-        "| [straight.csv](straight.csv), [turn.csv](turn.csv) | all coordinates and rates, tip deflections, voltages, torques, F_s; empty after the fall |",
+        *[f"| [{Path(name).with_suffix('.csv')}]({Path(name).with_suffix('.csv')}) | the numbers {what.split(':')[0]} "
+          "plots, in its units (column names end in the unit: `t_s`, `phi_mrad`) |" for name, what in FIGURES],
+        "| [straight.csv](straight.csv), [turn.csv](turn.csv) | all coordinates and rates, tip deflections, voltages, "
+        "torques, F_s; empty after the fall. `qj_i` are the modal coordinates of beam j [m] |",
         *(["| [convergence.png](convergence.png) | convergence in the number of modes (experiments.convergence) |"]
           if summary.get("convergence") is not None else []),
         "| [summary.json](summary.json) | every number of this report, machine-readable |",
+        "",
+        MODAL_NOTE,
         "",
         f"Wall time: sweep {summary['timing_s']['sweep_s']:.1f} s, straight run {summary['timing_s']['straight_s']:.1f} s, "
         f"turn {summary['timing_s']['turn_s']:.1f} s (compiles included).",

@@ -154,7 +154,7 @@ def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") ->
     """Run every scenario into `out_dir`; returns the summary also written to `summary.json`."""
     import twfbip_jax as tj
 
-    from . import output, report
+    from . import derived, output, report
     from .straight import run_straight
     from .sweep import run_sweep
     from .turn import run_turn
@@ -195,6 +195,7 @@ def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") ->
         "timing_s": timing,
         "convergence": convergence_data,
     }
+    summary["derived"] = derived.derive(summary)
     summary["timing_s"]["total_s"] = progress.elapsed()
     report.write_report(out / "report.md", summary, convergence_md)
     output.write_json(out / "summary.json", _json_safe(summary))

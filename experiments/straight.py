@@ -32,6 +32,7 @@ def plot_tip_deflection(run: RobotRun, path: Path, early_t: float) -> Path:
     plotting.beam_lines(a, t, MM * w)
     a.set_xlim(0, run.t1)
     a.set_ylabel("tip deflection $w_j(L, t)$ [mm]")
+    a.set_xlabel("time t [s]")
     a.set_title("(a) whole run: the deflection grows as the beams tip over")
     plotting.mark_fall(a, run.t_fall)
     a.legend(loc="upper left")
@@ -45,13 +46,17 @@ def plot_tip_deflection(run: RobotRun, path: Path, early_t: float) -> Path:
     b.legend(loc="lower right")
     fig.suptitle("Fig 6 - straight run ($V_1 = V_2 = 1$ V steps): tip deflection of the beams\n"
                  "(symmetric input: the two beams move alike and their curves overlap)")
-    return output.save_figure(fig, path)
+    data = {"t_s": t, "w1_tip_mm": MM * w[:, 0], "w2_tip_mm": MM * w[:, 1],
+            "early_t_s": t[early], "early_w1_tip_um": UM * w[early, 0], "early_w2_tip_um": UM * w[early, 1],
+            **fall_column(run)}
+    return output.save_figure(fig, path, data)
 
 
 def plot_tilt(run: RobotRun, path: Path, growth_rate: float, early_t: float, title: str, fig_label: str) -> Path:
     """Tilts: linear (to the fall) and |theta| on a log scale against the linearised growth."""
-    fig, axes = plotting.figure(2, 1, height=6.5, sharex=True)
+    fig, axes = plotting.figure(2, 1, height=6.5)
     t, tilt = plotting.finite_until(run.t, run.valid, run.q[:, 3:5])
+    data = {"t_s": t, "theta1_rad": tilt[:, 0], "theta2_rad": tilt[:, 1]}
     a = axes[0, 0]
     for j in range(2):
         style = dict(plotting.BEAM_STYLE[j])
@@ -60,6 +65,7 @@ def plot_tilt(run: RobotRun, path: Path, growth_rate: float, early_t: float, tit
     a.axhline(np.pi / 2, color="0.5", linewidth=0.8, linestyle="-.", label="tilt limit $\\pi/2$ (beam on the ground)")
     a.set_xlim(0, run.t1)
     a.set_ylabel("base tilt $\\theta_j$ [rad]")
+    a.set_xlabel("time t [s]")
     a.set_title("(a) tilt angle (positive: beam leans forward)")
     plotting.mark_fall(a, run.t_fall)
     a.legend(loc="center left")
@@ -76,6 +82,8 @@ def plot_tilt(run: RobotRun, path: Path, growth_rate: float, early_t: float, tit
         ref = anchor * np.exp(growth_rate * (t - early_t))
         b.semilogy(t, ref, color="k", linewidth=0.9, linestyle=":",
                    label=f"$\\propto e^{{\\sigma t}}$, $\\sigma$ = {growth_rate:.3f} 1/s (linearised)")
+        data["linearised_growth_rad"] = ref
+    b.set_xlim(0, run.t1)
     b.set_ylabel("$|\\theta_j|$ [rad] (log scale)")
     b.set_xlabel("time t [s]")
     b.set_title("(b) the same on a log scale: exponential growth of the unstable tilt mode")
@@ -84,7 +92,7 @@ def plot_tilt(run: RobotRun, path: Path, growth_rate: float, early_t: float, tit
     same = bool(np.allclose(tilt[:, 0], tilt[:, 1], rtol=1e-9, atol=1e-12))
     fig.suptitle(f"{fig_label} - {title}: tilt of the bases"
                  + ("\n(symmetric input: the two bases tilt alike and their curves overlap)" if same else ""))
-    return output.save_figure(fig, path)
+    return output.save_figure(fig, path, {**data, **fall_column(run)})
 
 
 def plot_displacement_x(run: RobotRun, path: Path) -> Path:
@@ -99,7 +107,12 @@ def plot_displacement_x(run: RobotRun, path: Path) -> Path:
     plotting.mark_fall(a, run.t_fall)
     a.legend(loc="lower left")
     fig.suptitle("Fig 8 - straight run ($V_1 = V_2 = 1$ V steps): displacement in X")
-    return output.save_figure(fig, path)
+    return output.save_figure(fig, path, {"t_s": t, "X_mm": MM * X, **fall_column(run)})
+
+
+def fall_column(run: RobotRun) -> dict:
+    """The fall marker of a figure, as its one-row CSV column (none without a fall)."""
+    return {"t_fall_s": [run.t_fall]} if run.fell else {}
 
 
 def growth_rate(params: tj.Params, basis: str = "uniform") -> float:

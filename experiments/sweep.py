@@ -180,50 +180,70 @@ def _chirp_frequency(t, chirp_s):
 
 
 def plot_input(clamped: RigSweep, robot: RigSweep, path: Path) -> Path:
-    fig, axes = plotting.figure(2, 1, height=6.0)
+    fig, axes = plotting.figure(2, 1, height=6.4)
+    data = {}
+    handles = {}
     for ax, run, name in ((axes[0, 0], clamped, "clamped rig"), (axes[1, 0], robot, "robot")):
         t, V = plotting.finite_until(run.t, run.valid, run.piezo_voltage)
+        f_inst = _chirp_frequency(t, run.chirp_s)
         ax.plot(t, V[:, 0], color="tab:blue", linewidth=0.4, label="$V_1 = V_2$ (both patches)")
         ax.set_ylabel("piezo voltage [V]")
-        ax.set_ylim(-1.3 * AMPLITUDE_V, 2.4 * AMPLITUDE_V)  # room above the signal for the legend
+        ax.set_ylim(-1.3 * AMPLITUDE_V, 1.3 * AMPLITUDE_V)
         ax.set_xlim(0, run.t1)
+        ax.set_xlabel("time t [s]")
         twin = ax.twinx()
-        twin.plot(run.t, _chirp_frequency(run.t, run.chirp_s), color="k", linewidth=1.2, linestyle="--",
-                  label="instantaneous frequency")
+        twin.plot(t, f_inst, color="k", linewidth=1.2, linestyle="--", label="instantaneous frequency")
         twin.set_ylabel("frequency [Hz]")
         twin.set_ylim(0, 1.1 * F1_HZ)
         twin.grid(False)
-        title = f"{name}: {run.chirp_s:g} s chirp, then {run.t1 - run.chirp_s:g} s at 0 V"
+        title = f"({'ab'[run.rig == 'robot']}) {name}: {run.chirp_s:g} s chirp, then {run.t1 - run.chirp_s:g} s at 0 V"
+        prefix = run.rig + "_"
+        data.update({prefix + "t_s": t, prefix + "V1_V": V[:, 0], prefix + "frequency_Hz": f_inst})
         if run.rig == "robot":
             tilt = float(np.max(np.abs(run.tilt[run.t <= run.analysed_until])))
             ax.axvline(run.analysed_until, color="tab:green", linewidth=1.2,
-                       label=f"analysed up to {run.analysed_until:.2f} s ($|\\theta| \\leq$ {tilt:.2g} rad)")
-            plotting.mark_fall(ax, run.t_fall, text_y=0.04)
-            if not run.fell:
+                       label=f"robot analysed up to {run.analysed_until:.2f} s ($|\\theta| \\leq$ {tilt:.2g} rad)")
+            plotting.mark_fall(ax, run.t_fall, text_y=0.1)
+            data.update({"robot_analysed_until_s": [run.analysed_until], "robot_max_abs_tilt_analysed_rad": [tilt]})
+            if run.fell:
+                data["robot_t_fall_s"] = [run.t_fall]
+            else:
                 title += " (no fall within the horizon)"
         ax.set_title(title)
-        lines = ax.get_legend_handles_labels()
-        lines2 = twin.get_legend_handles_labels()
-        # On the twin axes, which are drawn last, so that no line crosses the legend.
-        twin.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper left", ncol=2, framealpha=0.95)
-    axes[1, 0].set_xlabel("time t [s]")
+        for a in (ax, twin):
+            for h, l in zip(*a.get_legend_handles_labels()):
+                handles.setdefault(l, h)
+    # Below the panels: inside, a legend would hide the top of the frequency ramp.
+    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=2)
     fig.suptitle(f"Fig 4 - sweep input: linear chirp {F0_HZ:g}-{F1_HZ:g} Hz, {AMPLITUDE_V:g} V amplitude")
-    return output.save_figure(fig, path)
+    return output.save_figure(fig, path, data)
 
 
 def _mark_frequencies(ax, freqs, *, color, linestyle, label):
     for i, f in enumerate(_in_band(freqs)):
-        ax.axvline(f, color=color, linestyle=linestyle, linewidth=1.0, label=label if i == 0 else None, zorder=1)
+        ax.axvline(f, color=color, linestyle=linestyle, linewidth=1.1, label=label if i == 0 else None, zorder=1)
 
 
-def _spectrum_panel(ax, freq, values, peaks, scale, unit, title):
+# The two lines of a spectrum panel: the beams' tip deflections, or (Fig 5f) the base tilts.
+BEAM_LABELS = ("beam 1", "beam 2")
+TILT_LABELS = ("$\\theta_1$ (base 1)", "$\\theta_2$ (base 2)")
+# Each kind of natural frequency its own style: two of them share panels (d)-(f) and the legend.
+MARKERS = {
+    "clamped": dict(color="k", linestyle="-", label="linearised, clamped rig"),
+    "uniform": dict(color="0.55", linestyle="-.", label="analytic uniform cantilever (bare beam)"),
+    "in_phase": dict(color="tab:green", linestyle="--", label="linearised, robot, in phase"),
+    "anti_phase": dict(color="tab:red", linestyle=":", label="linearised, robot, anti-phase (beside the in-phase lines)"),
+}
+
+
+def _spectrum_panel(ax, freq, values, peaks, scale, unit, title, names=BEAM_LABELS):
     for j in range(2):
-        style = dict(plotting.BEAM_STYLE[j])
+        style = dict(plotting.BEAM_STYLE[j], label=f"{names[j]}")
         ax.semilogy(freq, scale * np.abs(values[:, j]), linewidth=1.0, **style)
         for p in peaks[j]:
             ax.plot(p.freq_hz, scale * p.amplitude, marker="o" if j == 0 else "x", color=style["color"],
                     markersize=7 if j == 0 else 6, markerfacecolor="none" if j == 0 else None, linestyle="none",
-                    label=f"peak found, beam {j + 1}")
+                    label=f"peak found, {names[j]}")
     ax.set_xlim(0, 1.1 * F1_HZ)
     ax.set_ylabel(unit)
     ax.set_title(title)
@@ -233,9 +253,19 @@ def _spectrum_panel(ax, freq, values, peaks, scale, unit, title):
     v = scale * np.abs(values[band])
     v = v[np.isfinite(v) & (v > 0)]
     ax.set_ylim(max(v.min(), v.max() * 1e-5) / 2, v.max() * 4)
+    # The peaks under the axis, not on it, where a box would hide a frequency line.
     note = ", ".join(f"{p.freq_hz:.2f}" for p in peaks[0])
-    ax.text(0.99, 0.03, f"peaks (beam 1): {note} Hz", transform=ax.transAxes, ha="right", va="bottom", fontsize=8,
-            bbox=dict(facecolor="white", alpha=0.85, edgecolor="none"))
+    ax.set_xlabel(f"frequency [Hz]\npeaks found ({names[0]}): {note} Hz")
+
+
+def _spectrum_data(prefix: str, freq, values, peaks, scale: float, unit: str, names: tuple[str, str]) -> dict:
+    """The columns of one spectrum panel: frequency, both lines, the peaks marked."""
+    cols = {f"{prefix}_f_Hz": freq}
+    for j, name in enumerate(names):
+        cols[f"{prefix}_{name}_{unit}"] = scale * np.abs(values[:, j])
+        cols[f"{prefix}_{name}_peak_Hz"] = [p.freq_hz for p in peaks[j]]
+        cols[f"{prefix}_{name}_peak_{unit}"] = [scale * p.amplitude for p in peaks[j]]
+    return cols
 
 
 def _table_panel(ax, clamped: RigSweep, robot: RigSweep, lin: dict) -> None:
@@ -260,44 +290,46 @@ def _table_panel(ax, clamped: RigSweep, robot: RigSweep, lin: dict) -> None:
 
 
 def plot_spectrum(clamped: RigSweep, robot: RigSweep, lin: dict, path: Path) -> Path:
-    fig, axes = plotting.figure(2, 3, height=7.8, width=14.0)
+    fig, axes = plotting.figure(2, 3, height=8.4, width=14.0)
     um = 1e6
     a, b, c = axes[0]
-    _spectrum_panel(a, clamped.spectrum.freq_hz, clamped.spectrum.amplitude, clamped.fft_peaks, um,
-                    "tip deflection amplitude [µm]",
-                    f"(a) clamped rig: FFT of tip deflection, {clamped.spectrum.record_hz:.3f} Hz bins")
-    _spectrum_panel(b, clamped.frf.freq_hz, clamped.frf.H, clamped.frf_peaks, um, "|tip deflection / V| [µm/V]",
-                    "(b) clamped rig: response / input spectrum (FRF)")
-    for ax in (a, b):
-        _mark_frequencies(ax, lin["clamped_modes_hz"], color="k", linestyle="-", label="linearised, clamped rig")
-        _mark_frequencies(ax, lin["uniform_cantilever_hz"], color="0.55", linestyle="-.",
-                          label="analytic uniform cantilever (bare beam)")
-    _table_panel(c, clamped, robot, lin)
     d, e, f = axes[1]
     until = f"0-{robot.analysed_until:.2f} s"
-    _spectrum_panel(d, robot.spectrum.freq_hz, robot.spectrum.amplitude, robot.fft_peaks, um,
-                    "tip deflection amplitude [µm]",
-                    f"(d) robot: FFT of tip deflection, {until}, {robot.spectrum.record_hz:.2f} Hz bins")
-    _spectrum_panel(e, robot.frf.freq_hz, robot.frf.H, robot.frf_peaks, um, "|tip deflection / V| [µm/V]",
-                    f"(e) robot: response / input spectrum (FRF), {until}")
-    _spectrum_panel(f, robot.tilt_spectrum.freq_hz, robot.tilt_spectrum.amplitude, robot.tilt_peaks, um,
-                    "base tilt amplitude [µrad]", f"(f) robot: FFT of base tilts $\\theta_1$, $\\theta_2$, {until}")
-    for ax in (d, e, f):
-        _mark_frequencies(ax, lin["robot_in_phase_hz"], color="k", linestyle="-",
-                          label="linearised, robot, in phase (lines overlap)")
-        _mark_frequencies(ax, lin["robot_anti_phase_hz"], color="tab:red", linestyle=":",
-                          label="linearised, robot, anti-phase")
-        ax.set_xlabel("frequency [Hz]")
-    for ax in (a, b):
-        ax.set_xlabel("frequency [Hz]")
-    handles, labels = {}, {}
-    for ax in (a, d):
+    beams, tilts = ("w1_tip", "w2_tip"), ("theta1", "theta2")
+    panels = [  # axes, CSV prefix, frequency grid, values, peaks, y unit (label, CSV), title, line names
+        (a, "a_clamped_fft", clamped.spectrum.freq_hz, clamped.spectrum.amplitude, clamped.fft_peaks,
+         "tip deflection amplitude [µm]", "um", f"(a) clamped rig: FFT of tip deflection, "
+         f"{clamped.spectrum.record_hz:.3f} Hz bins", BEAM_LABELS, beams),
+        (b, "b_clamped_frf", clamped.frf.freq_hz, clamped.frf.H, clamped.frf_peaks, "|tip deflection / V| [µm/V]",
+         "um_per_V", "(b) clamped rig: response / input spectrum (FRF)", BEAM_LABELS, beams),
+        (d, "d_robot_fft", robot.spectrum.freq_hz, robot.spectrum.amplitude, robot.fft_peaks,
+         "tip deflection amplitude [µm]", "um", f"(d) robot: FFT of tip deflection, {until}, "
+         f"{robot.spectrum.record_hz:.2f} Hz bins", BEAM_LABELS, beams),
+        (e, "e_robot_frf", robot.frf.freq_hz, robot.frf.H, robot.frf_peaks, "|tip deflection / V| [µm/V]",
+         "um_per_V", f"(e) robot: response / input spectrum (FRF), {until}", BEAM_LABELS, beams),
+        (f, "f_robot_tilt_fft", robot.tilt_spectrum.freq_hz, robot.tilt_spectrum.amplitude, robot.tilt_peaks,
+         "base tilt amplitude [µrad]", "urad", f"(f) robot: FFT of base tilts $\\theta_1$, $\\theta_2$, {until}",
+         TILT_LABELS, tilts),
+    ]
+    data = {}
+    for ax, prefix, freq, values, peaks, ylabel, unit, title, names, csv_names in panels:
+        _spectrum_panel(ax, freq, values, peaks, um, ylabel, title, names)
+        data.update(_spectrum_data(prefix, freq, values, peaks, um, unit, csv_names))
+    marks = (("clamped", lin["clamped_modes_hz"], (a, b)), ("uniform", lin["uniform_cantilever_hz"], (a, b)),
+             ("in_phase", lin["robot_in_phase_hz"], (d, e, f)), ("anti_phase", lin["robot_anti_phase_hz"], (d, e, f)))
+    for kind, freqs, on in marks:
+        for ax in on:
+            _mark_frequencies(ax, freqs, **MARKERS[kind])
+        data[f"linearised_{kind}_Hz" if kind != "uniform" else "uniform_cantilever_Hz"] = _in_band(freqs)
+    _table_panel(c, clamped, robot, lin)
+    handles = {}
+    for ax in (a, d, f):
         for h, l in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(l, h)
     fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=4, framealpha=0.9)
     fig.suptitle(f"Fig 5 - spectra under the {F0_HZ:g}-{F1_HZ:g} Hz, {AMPLITUDE_V:g} V sweep on both patches "
                  "(beam 2 moves as beam 1: its curves lie on beam 1's); robot record after removing its slow fall")
-    return output.save_figure(fig, path)
+    return output.save_figure(fig, path, data)
 
 
 def write_csvs(clamped: RigSweep, robot: RigSweep, out: Path) -> list[Path]:

@@ -20,7 +20,7 @@ import twfbip_jax as tj
 from . import output, plotting
 from .runs import RobotRun, headline, run_columns, run_scenario
 from .settings import Settings
-from .straight import growth_rate, plot_tilt
+from .straight import fall_column, growth_rate, plot_tilt
 
 MM, UM, MRAD = 1e3, 1e6, 1e3
 TITLE = "turn ($V_1 = 1$ V, $V_2 = 0.9$ V steps)"
@@ -30,13 +30,42 @@ def plot_tilt_turn(run: RobotRun, path: Path, sigma: float, early_t: float) -> P
     return plot_tilt(run, path, sigma, early_t, TITLE, "Fig 9")
 
 
+def side(heading_rad: float) -> str:
+    """Which way a heading points: phi > 0 turns the robot to the left (side 2)."""
+    return "left" if heading_rad > 0 else ("right" if heading_rad < 0 else "straight ahead")
+
+
+def heading_course(run: RobotRun) -> dict:
+    """How the heading goes, for the report's sentence and Fig 10: its extreme, reversal, end.
+
+    `extreme`: the largest |phi| over the record (before the fall); `reversal_t_s`:
+    the last time phi changes sign after the extreme (None if it never does);
+    `final`: the last sample before the fall.
+    """
+    t, phi = plotting.finite_until(run.t, run.valid, run.coordinate("phi"))
+    k = int(np.argmax(np.abs(phi)))
+    after = np.sign(phi[k:])
+    crossings = np.flatnonzero((after[1:] != after[:-1]) & (after[1:] != 0))
+    if crossings.size:
+        i = k + int(crossings[-1])  # phi[i], phi[i + 1] bracket the zero: interpolate it
+        reversal = float(t[i] - phi[i] * (t[i + 1] - t[i]) / (phi[i + 1] - phi[i]))
+    else:
+        reversal = None
+    return {
+        "extreme_rad": float(phi[k]), "extreme_t_s": float(t[k]), "extreme_side": side(float(phi[k])),
+        "reversal_t_s": reversal,
+        "final_rad": float(phi[-1]), "final_t_s": float(t[-1]), "final_side": side(float(phi[-1])),
+    }
+
+
 def plot_heading(run: RobotRun, path: Path) -> Path:
-    fig, axes = plotting.figure(2, 1, height=6.0, sharex=True)
+    fig, axes = plotting.figure(2, 1, height=6.0)
     t, phi, tilt = plotting.finite_until(run.t, run.valid, run.coordinate("phi"), run.q[:, 3:5])
     a = axes[0, 0]
     a.plot(t, MRAD * phi, color="tab:purple", linewidth=1.4, label="heading $\\varphi$")
     a.set_xlim(0, run.t1)
     a.set_ylabel("heading $\\varphi$ [mrad]")
+    a.set_xlabel("time t [s]")
     a.set_title("(a) rotation of the robot about the vertical axis (positive: to the left)")
     plotting.mark_fall(a, run.t_fall)
     a.legend(loc="upper left")
@@ -46,10 +75,13 @@ def plot_heading(run: RobotRun, path: Path) -> Path:
     b.set_ylabel("$\\theta_1 - \\theta_2$ [mrad]")
     b.set_xlabel("time t [s]")
     b.set_title("(b) what drives it: the difference of the base tilts")
+    b.set_xlim(0, run.t1)
     plotting.mark_fall(b, run.t_fall, text=False, label=False)
     b.legend(loc="upper left")
     fig.suptitle(f"Fig 10 - {TITLE}: heading")
-    return output.save_figure(fig, path)
+    data = {"t_s": t, "phi_mrad": MRAD * phi, "theta1_minus_theta2_mrad": MRAD * (tilt[:, 0] - tilt[:, 1]),
+            **fall_column(run)}
+    return output.save_figure(fig, path, data)
 
 
 def plot_path(run: RobotRun, path: Path) -> Path:
@@ -62,22 +94,28 @@ def plot_path(run: RobotRun, path: Path) -> Path:
     a.plot(MM * X[-1], UM * Y[-1], "s", color="tab:red", label=f"{end}, t = {t[-1]:.3f} s")
     # Time marks along the path, every 0.25 s but skipping any that would crowd the
     # last one (the robot barely moves until the tilt has grown).
+    # The end marker counts as a mark too, so that no label sits on it.
     span = np.array([np.ptp(MM * X) or 1.0, np.ptp(UM * Y) or 1.0])
     last = np.array([MM * X[0], UM * Y[0]])
+    end_point = np.array([MM * X[-1], UM * Y[-1]])
+    marks = []
     for tm in np.arange(0.25, t[-1], 0.25):
         k = int(np.searchsorted(t, tm))
         here = np.array([MM * X[k], UM * Y[k]])
-        if np.max(np.abs(here - last) / span) < 0.08:
+        if min(np.max(np.abs(here - last) / span), np.max(np.abs(here - end_point) / span)) < 0.08:
             continue
         last = here
+        marks.append((float(t[k]), *here))
         a.plot(*here, ".", color="0.3")
-        a.annotate(f"{tm:g} s", tuple(here), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        a.annotate(f"{t[k]:g} s", tuple(here), textcoords="offset points", xytext=(4, 4), fontsize=8)
     a.set_xlabel("X [mm]")
     a.set_ylabel("Y [µm]")
     a.set_title("X in mm, Y in µm: the axes are not to the same scale")
     a.legend(loc="best")
     fig.suptitle(f"Fig 11 - {TITLE}: path in the X-Y plane")
-    return output.save_figure(fig, path)
+    data = {"t_s": t, "X_mm": MM * X, "Y_um": UM * Y, "mark_t_s": [m[0] for m in marks],
+            "mark_X_mm": [m[1] for m in marks], "mark_Y_um": [m[2] for m in marks]}
+    return output.save_figure(fig, path, data)
 
 
 def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> dict:
@@ -95,6 +133,7 @@ def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> d
     ]
     summary = headline(run, settings)
     summary["growth_rate_per_s"] = sigma
+    summary["heading"] = heading_course(run)
     summary["files"] = [p.name for p in files]
     return summary
 
