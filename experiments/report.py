@@ -120,9 +120,9 @@ def _rates_text(modes: list[dict]) -> str:
     def listed(key: str, fmt: str) -> str:
         return ", ".join(format(m[key], fmt) for m in modes)
 
-    return (f"growth rates σ = {listed('growth_rate_per_s', '.4f')} 1/s (time constant 1/σ = "
-            f"{listed('time_constant_s', '.3f')} s: the tilt multiplies by e; time to double ln 2/σ = "
-            f"{listed('doubling_time_s', '.3f')} s)")
+    return (f"growth rate{'s' if len(modes) > 1 else ''} σ = {listed('growth_rate_per_s', '.4f')} 1/s, time constant "
+            f"1/σ = {listed('time_constant_s', '.3f')} s (the tilt multiplies by e), time to double ln 2/σ = "
+            f"{listed('doubling_time_s', '.3f')} s")
 
 
 def frequency_tables(summary: dict) -> str:
@@ -146,8 +146,8 @@ def frequency_tables(summary: dict) -> str:
         f"**Clamped rig** (bases locked; record {cl['t1_s']:g} s, FFT resolution {cl['resolution_hz']:.4f} Hz)",
         "",
         *_table(["mode", "analytic uniform cantilever (bare beam) [Hz]", "linearised [Hz]", "",
-                 "\|FFT peak − linearised\| (resolution) [Hz]", "",
-                 "\|FRF peak − linearised\| (resolution) [Hz]"],
+                 "\\|FFT peak − linearised\\| (resolution) [Hz]", "",
+                 "\\|FRF peak − linearised\\| (resolution) [Hz]"],
                 rows, {3: "FFT peak of tip deflection", 5: "FRF peak"}),
     ]
     rows = []
@@ -165,8 +165,8 @@ def frequency_tables(summary: dict) -> str:
         f"FFT resolution {rb['resolution_hz']:.4f} Hz)",
         "",
         *_table(["mode", "analytic uniform cantilever (bare beam) [Hz]", "linearised, in phase [Hz]",
-                 "linearised, anti-phase [Hz]", "", "\|FFT peak − in-phase\| (resolution) [Hz]", "",
-                 "\|FRF peak − in-phase\| (resolution) [Hz]"],
+                 "linearised, anti-phase [Hz]", "", "\\|FFT peak − in-phase\\| (resolution) [Hz]", "",
+                 "\\|FRF peak − in-phase\\| (resolution) [Hz]"],
                 rows, {4: "FFT peak of tip deflection", 6: "FRF peak"}),
         "",
         f"Where the beams' peaks differ the cell gives beam 1 / beam 2 and the offset is the worse one. "

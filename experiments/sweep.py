@@ -227,6 +227,8 @@ def _mark_frequencies(ax, freqs, *, color, linestyle, label):
 # The two lines of a spectrum panel: the beams' tip deflections, or (Fig 5f) the base tilts.
 BEAM_LABELS = ("beam 1", "beam 2")
 TILT_LABELS = ("$\\theta_1$ (base 1)", "$\\theta_2$ (base 2)")
+# One legend entry per side for both kinds of line: the tilt panel's curves share the beams' styles.
+SIDE_LABELS = ("side 1 (right): beam 1, or $\\theta_1$ in (f)", "side 2 (left): beam 2, or $\\theta_2$ in (f)")
 # Each kind of natural frequency its own style: two of them share panels (d)-(f) and the legend.
 MARKERS = {
     "clamped": dict(color="k", linestyle="-", label="linearised, clamped rig"),
@@ -238,12 +240,12 @@ MARKERS = {
 
 def _spectrum_panel(ax, freq, values, peaks, scale, unit, title, names=BEAM_LABELS):
     for j in range(2):
-        style = dict(plotting.BEAM_STYLE[j], label=f"{names[j]}")
+        style = dict(plotting.BEAM_STYLE[j], label=SIDE_LABELS[j])
         ax.semilogy(freq, scale * np.abs(values[:, j]), linewidth=1.0, **style)
         for p in peaks[j]:
             ax.plot(p.freq_hz, scale * p.amplitude, marker="o" if j == 0 else "x", color=style["color"],
                     markersize=7 if j == 0 else 6, markerfacecolor="none" if j == 0 else None, linestyle="none",
-                    label=f"peak found, {names[j]}")
+                    label=f"peak found, side {j + 1}")
     ax.set_xlim(0, 1.1 * F1_HZ)
     ax.set_ylabel(unit)
     ax.set_title(title)
@@ -323,10 +325,10 @@ def plot_spectrum(clamped: RigSweep, robot: RigSweep, lin: dict, path: Path) -> 
         data[f"linearised_{kind}_Hz" if kind != "uniform" else "uniform_cantilever_Hz"] = _in_band(freqs)
     _table_panel(c, clamped, robot, lin)
     handles = {}
-    for ax in (a, d, f):
+    for ax in (a, d):
         for h, l in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(l, h)
-    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=4, framealpha=0.9)
+    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=3, framealpha=0.9)
     fig.suptitle(f"Fig 5 - spectra under the {F0_HZ:g}-{F1_HZ:g} Hz, {AMPLITUDE_V:g} V sweep on both patches "
                  "(beam 2 moves as beam 1: its curves lie on beam 1's); robot record after removing its slow fall")
     return output.save_figure(fig, path, data)

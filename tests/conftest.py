@@ -27,3 +27,36 @@ def straight_run(paper2):
 def turn_run(paper2):
     """The turn scenario with the same static structure as `straight_run`."""
     return tj.simulate(paper2, tj.Step([1.0, 0.9]), tj.PaperLaw(), t1=2.0, n_samples=101, rtol=1e-10, atol=1e-12)
+
+
+@pytest.fixture(scope="session")
+def quick_reproduce(tmp_path_factory):
+    """One `twfbip reproduce --quick` for every test that reads its files (its compiles are the cost).
+
+    While it runs, each figure is checked as it is saved: `label_problems` (axes
+    without a labelled unit) and the warnings its drawing raised (layout warnings
+    among them), recorded per file name for `tests/test_figures.py`.
+    """
+    import json
+    import warnings
+
+    from experiments import output, plotting, reproduce
+
+    out = tmp_path_factory.mktemp("reproduce")
+    figures = {}
+    save = output.save_figure
+
+    def checked_save(fig, path, *args, **kwargs):
+        problems = plotting.label_problems(fig)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = save(fig, path, *args, **kwargs)
+        figures[os.path.basename(path)] = {"labels": problems, "warnings": [str(w.message) for w in caught]}
+        return result
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(output, "save_figure", checked_save)
+        assert reproduce.main(["--quick", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    report = (out / "report.md").read_text()
+    return {"out": out, "summary": summary, "report": report, "figures": figures}

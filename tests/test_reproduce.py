@@ -1,7 +1,7 @@
 """`twfbip reproduce --quick`: every file written, and the sweep's peaks at the linearised frequencies.
 
-One in-process run into a temporary folder, shared by every test (its compiles
-are the cost: about a minute on two cores).
+One in-process run into a temporary folder (`quick_reproduce` in conftest.py),
+shared with tests/test_figures.py: its compiles are the cost, about a minute on two cores.
 """
 
 import csv
@@ -21,17 +21,13 @@ FIGURES = [
 DATA = [
     "sweep_clamped.csv", "sweep_robot.csv", "spectrum_clamped.csv", "spectrum_robot.csv",
     "straight.csv", "turn.csv", "report.md", "summary.json",
-]
+] + [name.replace(".png", ".csv") for name in FIGURES]
 
 
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    rc = reproduce.main(["--quick", "--out", str(out)])
-    assert rc == 0
-    summary = json.loads((out / "summary.json").read_text())
-    report = (out / "report.md").read_text()
-    return out, summary, report
+def quick_run(quick_reproduce):
+    """The session's quick run (conftest.py), shared with tests/test_figures.py."""
+    return quick_reproduce["out"], quick_reproduce["summary"], quick_reproduce["report"]
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +67,10 @@ def test_clamped_frf_peaks_are_the_linearised_frequencies(quick_run, linearised)
             assert abs(nearest - f_lin) <= resolution, (beam, f_lin, nearest, resolution)
             # The report states the same peak, in its clamped-rig table.
             assert f"{nearest:.3f}" in report.split("**Robot**")[0]
-    assert "within" in report and "outside" not in report.split("**Robot**")[0]
+    assert all(m["within_resolution"] for beam in cl["frf_match"] for m in beam)
+    # The table's last column, |FRF peak - linearised|, says so on every row.
+    rows = [r for r in report.split("**Robot**")[0].splitlines() if r.startswith("| 1 ") or r.startswith("| 2 ")]
+    assert len(rows) == 2 and all(r.rstrip(" |").split("|")[-1].strip().split(" (")[1].startswith("within") for r in rows)
 
 
 def test_robot_peaks_are_its_in_phase_frequencies(quick_run, linearised):
