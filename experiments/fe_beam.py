@@ -33,7 +33,7 @@ class FEBeam:
 
     @classmethod
     def from_params(cls, p) -> "FEBeam":
-        """From a `Params` (only its raw fields are read; MODEL.md's section formulas)."""
+        """From a `Params` (only its raw fields are read; the section formulas of docs/model.md)."""
         f = {k: float(getattr(p, k)) for k in ("L", "t_b", "b", "E_b", "rho_b", "L_p", "t_p", "b_p", "E_p", "rho_p")}
         zbar = (f["t_b"] + f["t_p"]) / 2
         EI_b = f["E_b"] * f["b"] * f["t_b"] ** 3 / 12

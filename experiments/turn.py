@@ -67,20 +67,29 @@ def plot_heading(run: RobotRun, path: Path) -> Path:
     a.set_ylabel("heading $\\varphi$ [mrad]")
     a.set_xlabel("time t [s]")
     a.set_title("(a) rotation of the robot about the vertical axis (positive: to the left)")
+    # The extreme and the zero crossing the report's sentence gives, marked where it says.
+    course = heading_course(run)
+    a.plot(course["extreme_t_s"], MRAD * course["extreme_rad"], "v", color="k", linestyle="none",
+           label=f"extreme {MRAD * course['extreme_rad']:.3f} mrad at t = {course['extreme_t_s']:.3f} s "
+                 f"(to the {course['extreme_side']})")
+    if course["reversal_t_s"] is not None:
+        a.plot(course["reversal_t_s"], 0.0, "o", color="k", markerfacecolor="none", linestyle="none",
+               label=f"back through 0 at t = {course['reversal_t_s']:.3f} s")
     plotting.mark_fall(a, run.t_fall)
-    a.legend(loc="upper left")
+    a.legend(loc="lower left")
     b = axes[1, 0]
     b.plot(t, MRAD * (tilt[:, 0] - tilt[:, 1]), color="tab:brown", linewidth=1.2,
            label="$\\theta_1 - \\theta_2$")
     b.set_ylabel("$\\theta_1 - \\theta_2$ [mrad]")
     b.set_xlabel("time t [s]")
-    b.set_title("(b) what drives it: the difference of the base tilts")
+    b.set_title("(b) the difference of the base tilts (positive: base 1, the right one, leans further)")
     b.set_xlim(0, run.t1)
     plotting.mark_fall(b, run.t_fall, text=False, label=False)
     b.legend(loc="upper left")
     fig.suptitle(f"Fig 10 - {TITLE}: heading")
     data = {"t_s": t, "phi_mrad": MRAD * phi, "theta1_minus_theta2_mrad": MRAD * (tilt[:, 0] - tilt[:, 1]),
-            **fall_column(run)}
+            "extreme_t_s": [course["extreme_t_s"]], "extreme_phi_mrad": [MRAD * course["extreme_rad"]],
+            "reversal_t_s": [] if course["reversal_t_s"] is None else [course["reversal_t_s"]], **fall_column(run)}
     return output.save_figure(fig, path, data)
 
 

@@ -85,6 +85,8 @@ def test_heading_sentence_matches_fig10(quick_reproduce):
     assert t[k] < h["reversal_t_s"] < t[-1]
     crossing = np.flatnonzero(np.diff(np.sign(phi[k:])) > 0)[-1] + k
     assert t[crossing] <= h["reversal_t_s"] <= t[crossing + 1]
+    # Fig 10a marks the same extreme and crossing (the figure's CSV holds the markers).
+    assert float(cols["extreme_t_s"][0]) == h["extreme_t_s"] and float(cols["reversal_t_s"][0]) == h["reversal_t_s"]
     assert f"goes to the {h['extreme_side']} first" in report
     assert f"at t = {h['extreme_t_s']:.3f} s" in report
     assert f"crosses zero at t = {h['reversal_t_s']:.3f} s" in report
