@@ -60,8 +60,9 @@ def test_csv_cells_have_no_negative_zero_and_no_binary_noise_in_times(quick_repr
         header, cols = _columns(path)
         for h in header:
             assert "-0.0" not in cols[h], (path.name, h)
-            if h == "t_s" or h.endswith("_t_s"):
-                # Sample times print as short decimals: 3.525, not 3.5250000000000004.
+            if (h == "t_s" or h.endswith("_t_s")) and sum(bool(c) for c in cols[h]) > 2:
+                # Sample times (a series, not a marker such as an interpolated crossing)
+                # print as short decimals: 3.525, not 3.5250000000000004.
                 noisy = [c for c in cols[h] if c and len(c.replace("-", "").replace(".", "").lstrip("0")) > 12]
                 assert not noisy, (path.name, h, noisy[:3])
 
