@@ -33,7 +33,7 @@ from twfbip_jax.linearize import natural_frequencies
 from twfbip_jax.params import Params
 
 from .fe_beam import FEBeam, fe_frequencies_hz, fe_tip_per_moment
-from .output import atomic_path, write_text
+from .output import save_figure, write_text
 
 BASES = ("uniform", "stepped")
 N_FREQ = 3  # frequencies tabulated per beam
@@ -189,8 +189,8 @@ def plot(data: dict, path: str | os.PathLike) -> None:
     ax_f.text(n[0], 2e-14, "below the FE reference's own error:\nthe stepped basis is exact to this level",
               ha="left", va="bottom", fontsize=8, color="0.3")
     ax_f.set_ylim(1e-14, 1.0)
-    ax_f.set_xlabel("number of modes n")
-    ax_f.set_ylabel("|relative error| of frequency vs FE")
+    ax_f.set_xlabel("number of modes n [-]")
+    ax_f.set_ylabel("|relative error| of frequency vs FE [-]")
     ax_f.set_title("First three clamped-rig frequencies")
     ax_f.legend(fontsize=7, ncol=2, loc="center right")
     ax_f.grid(True, which="major", alpha=0.3)
@@ -199,16 +199,20 @@ def plot(data: dict, path: str | os.PathLike) -> None:
     ax_g.axhline(fe_gain, color="k", lw=1, label=f"FE: {fe_gain:.3f} \u00b5m/V")
     for basis, style, marker in (("uniform", "-", "o"), ("stepped", "--", "s")):
         ax_g.plot(n, 1e6 * np.asarray(data[basis]["tip_gain_m_per_V"]), style, marker=marker, label=basis)
-    ax_g.set_xlabel("number of modes n")
+    ax_g.set_xlabel("number of modes n [-]")
     ax_g.set_ylabel("static tip deflection per volt [\u00b5m/V]")
     ax_g.set_title("Static tip gain of the patch")
     ax_g.legend(fontsize=8)
     ax_g.grid(True, alpha=0.3)
     for ax in (ax_f, ax_g):
         ax.set_xticks(n)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=130, format="png")
-    plt.close(fig)
+    # The plotted numbers beside the figure, as for every figure of `reproduce`.
+    columns = {"n_modes": n, "fe_tip_gain_um_per_V": [fe_gain]}
+    for basis in ("uniform", "stepped"):
+        for k in range(N_FREQ):
+            columns[f"{basis}_mode{k + 1}_abs_rel_error"] = np.abs(np.asarray(data[basis]["freq_rel_error"])[:, k])
+        columns[f"{basis}_tip_gain_um_per_V"] = 1e6 * np.asarray(data[basis]["tip_gain_m_per_V"])
+    save_figure(fig, path, columns, dpi=130)
 
 
 def _write_text(path, text: str) -> None:

@@ -80,6 +80,8 @@ def on_grid(values: np.ndarray, rel: float = 1e-9) -> np.ndarray:
 def _cell(v) -> str:
     if isinstance(v, (bool, np.bool_)):
         return "1" if v else "0"
+    if isinstance(v, (int, np.integer)):  # counts (number of modes) as counts, not 1.0
+        return str(int(v))
     v = float(v)
     # `+ 0.0` turns -0.0 (a product with a zero sample) into 0.0.
     return "" if not np.isfinite(v) else repr(v + 0.0)

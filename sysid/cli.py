@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--basis", choices=("uniform", "stepped"), default="uniform",
                    help="modal basis (stepped recommended for identification: docs/model.md)")
     p.add_argument("--self-weight", action="store_true", help="geometric stiffness of the beam's own weight")
-    p.add_argument("--motor-reaction", action="store_true", help="motor stator torque on the base (MODEL.md option)")
+    p.add_argument("--motor-reaction", action="store_true", help="motor stator torque on the base (the motor_reaction option of docs/model.md)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 

@@ -179,3 +179,23 @@ def test_fit_figure_is_labelled_and_lays_out_cleanly(tmp_path):
         assert all(ax.get_legend() is None for ax in fig.axes) and len(fig.legends) == 1
         fig.savefig(tmp_path / "fit.png", dpi=60)
     plotting.plt.close(fig)
+
+
+def test_convergence_figure_is_labelled_and_has_its_numbers(tmp_path, monkeypatch):
+    """`reproduce`'s full-mode figure, from made-up study numbers (the study itself is slow)."""
+    from experiments import convergence
+
+    n = [1, 2, 3, 4]
+    study = {basis: {"freq_rel_error": np.full((4, convergence.N_FREQ), 1e-3),
+                     "tip_gain_m_per_V": [2e-6, 2.1e-6, 2.1e-6, 2.1e-6]} for basis in ("uniform", "stepped")}
+    data = {"n": n, **study, "fe": {"tip_gain_m_per_V": 2.1e-6, "freq_rel_error_estimate": [1e-9]}}
+    problems = []
+    save = output.save_figure
+    monkeypatch.setattr(convergence, "save_figure",
+                        lambda fig, *a, **k: (problems.extend(plotting.label_problems(fig)), save(fig, *a, **k)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        convergence.plot(data, tmp_path / "convergence.png")
+    assert problems == []
+    header, cols = _columns(tmp_path / "convergence.csv")
+    assert cols["n_modes"] == ["1", "2", "3", "4"] and "stepped_tip_gain_um_per_V" in header
