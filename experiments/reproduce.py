@@ -62,7 +62,7 @@ def convergence_section(out: Path, settings: Settings) -> tuple[str, dict]:
 
 def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") -> dict:
     """Run every scenario into `out_dir`; returns the summary also written to `summary.json`."""
-    from . import report
+    from . import derived, report
     from .straight import run_straight
     from .sweep import run_sweep
     from .turn import run_turn
@@ -103,6 +103,7 @@ def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") ->
         "timing_s": timing,
         "convergence": convergence_data,
     }
+    summary["derived"] = derived.derive(summary)
     summary["timing_s"]["total_s"] = progress.elapsed()
     report.write_report(out / "report.md", summary, convergence_md)
     write_json(out / "summary.json", summary)
