@@ -8,9 +8,11 @@ runtime failure exits 1 (nothing written), Ctrl-C exits 130 with one line
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+import traceback
 
-from .args import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
+from .args import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
 
 COMMANDS = {
     "simulate": ("twfbip_cli.simulate", "run a scenario and write its CSV"),
@@ -50,6 +52,24 @@ def main(argv: list[str] | None = None) -> int:
         # Every writer is atomic, so an interrupt leaves old files whole and no partial ones.
         print(f"twfbip {command}: interrupted; no partial files written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # The reader stopped early (`twfbip simulate ... | head`): not an error of ours.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    except MemoryError:
+        print(f"twfbip {command}: out of memory; nothing written (use fewer samples, modes or draws)", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as e:  # a failure no check foresaw: still one line, the traceback on request
+        if os.environ.get("TWFBIP_DEBUG"):
+            traceback.print_exc()
+        text = " ".join(str(e).split())
+        if "RESOURCE_EXHAUSTED" in text:
+            print(f"twfbip {command}: out of memory in the compiled computation; nothing written "
+                  "(use fewer samples, modes or draws)", file=sys.stderr)
+        else:
+            print(f"twfbip {command}: internal error ({type(e).__name__}: {text[:300]}); nothing written; "
+                  "please report it (TWFBIP_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

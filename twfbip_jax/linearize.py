@@ -28,12 +28,18 @@ from .signals import Step
 CLAMPED = Model(rig=Clamped())
 
 
-@eqx.filter_jit
 def linearize(params: Params, model: Model = Model()) -> tuple[Float[Array, "S S"], Float[Array, "S 4"]]:
     """`(A, B)` of `dy/dt = A y + B u` about `y = 0`, `u = (V1, V2, Va1, Va2) = 0`.
 
     `y` is the rig's state `(q_r, q_r_dot)` (`model.rig.free_names(n)`, then rates).
+    Concrete parameters are validated first (`Params.validate`).
     """
+    params.validate()
+    return _linearize(params, model)
+
+
+@eqx.filter_jit
+def _linearize(params: Params, model: Model):
     k = model.rig.embedding(params.n_modes).shape[1]
 
     def f(y, u):
@@ -45,9 +51,14 @@ def linearize(params: Params, model: Model = Model()) -> tuple[Float[Array, "S S
     return jax.jacfwd(f, argnums=0)(y0, u0), jax.jacfwd(f, argnums=1)(y0, u0)
 
 
-@eqx.filter_jit
 def modal_pencil(params: Params, model: Model = Model()):
-    """`(M, K)` at upright rest on the constraint-admissible free coordinates."""
+    """`(M, K)` at upright rest on the constraint-admissible free coordinates (parameters validated)."""
+    params.validate()
+    return _modal_pencil(params, model)
+
+
+@eqx.filter_jit
+def _modal_pencil(params: Params, model: Model):
     system = System.build(model, params)
     E = jnp.asarray(system.embedding)
     k = E.shape[1]

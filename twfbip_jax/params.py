@@ -232,10 +232,14 @@ class Params(eqx.Module):
         overrides = dict(overrides or {})
         n = None if n_modes is None else check_n_modes(n_modes)
         if "zeta" in overrides:
-            shape = np.shape(overrides["zeta"]) if not _has_bool(overrides["zeta"]) else ()
+            try:
+                shape = np.shape(overrides["zeta"]) if not _has_bool(overrides["zeta"]) else ()
+                got = str(shape)
+            except ValueError:
+                shape, got = (), "a ragged nested list"
             if len(shape) != 2 or shape[0] != 2:
                 raise ParameterError(
-                    f"parameter 'zeta' must have shape (2, n) with n in 1..{MAX_MODES}, got {shape} "
+                    f"parameter 'zeta' must have shape (2, n) with n in 1..{MAX_MODES}, got {got} "
                     "(e.g. [[0.01,0.02],[0.01,0.02]])"
                 )
             if n is not None and shape[1] != n:
