@@ -2,8 +2,9 @@
 
 A clamped-rig log is made with the near-exact model (stepped basis, `n_true` modes,
 paper parameters): the tip deflections of both beams under a 1 V linear chirp over
-the first two modes' band. It is then fitted by least squares (Levenberg-Marquardt,
-`optimistix`, forward-mode Jacobians through `simulate`) with a 2-mode model:
+the first two modes' band. It is then fitted by least squares (sysid's
+Levenberg-Marquardt, `sysid.lm.solve`, forward-mode Jacobians through `simulate`)
+with a 2-mode model:
 
 - `uniform`, free `zeta` (2x2) and `gamma` (2): the paper's model and the issue's question;
 - `uniform+E_b`: the same with the beam modulus free too, which lets the fit move the
@@ -11,7 +12,9 @@ the first two modes' band. It is then fitted by least squares (Levenberg-Marquar
 - `stepped`, free `zeta` and `gamma`: the control, the truncation error of the exact basis.
 
 The log has no noise: the fitted changes are pure model-form bias. Starting point: the
-true values.
+true values. The fit stops as sysid's does, when the Gauss-Newton step is below 0.1
+standard errors, the errors taken from the misfit as if it were noise: the remaining
+step then changes the estimate far less than the bias it measures.
 
     python -m experiments.basis_bias --out DIR
 
@@ -30,8 +33,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
+from sysid.lm import ForwardJacobian, solve
 from twfbip_jax.params import Params
 from twfbip_jax.signals import LinearChirp
 from twfbip_jax.simulate import simulate
@@ -74,11 +77,10 @@ def fit(ts, tips, chirp, truth: Params, basis: str, free_modulus: bool, t1: floa
         return ((sim.tip_deflection - target) / scale).ravel()
 
     z0 = jnp.concatenate([jnp.log(base.zeta.ravel()), jnp.ones(2)] + ([jnp.zeros(1)] if free_modulus else []))
-    solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10)
     start = time.perf_counter()
-    sol = optx.least_squares(residuals, solver, z0, max_steps=max_steps, throw=False)
-    z = sol.value
-    r0, r = residuals(z0, None), residuals(z, None)
+    sol = solve(ForwardJacobian(residuals), z0, n_samples=target.size, max_steps=max_steps)
+    z, r = sol.z[0], sol.r[0]
+    r0 = residuals(z0, None)
     fitted = _model_params(z, base, free_modulus)
     out = {
         "basis": basis,
@@ -91,8 +93,8 @@ def fit(ts, tips, chirp, truth: Params, basis: str, free_modulus: bool, t1: floa
         # Normalised RMS misfit (0 = exact), at the truth and at the optimum.
         "nrmse_at_truth": float(jnp.sqrt(jnp.mean(r0**2))),
         "nrmse_fitted": float(jnp.sqrt(jnp.mean(r**2))),
-        "steps": int(sol.stats["num_steps"]),
-        "converged": bool(sol.result == optx.RESULTS.successful),
+        "steps": int(sol.steps[0]),
+        "converged": bool(sol.converged()[0]),
         "seconds": time.perf_counter() - start,
     }
     return out

@@ -24,10 +24,10 @@ import numpy as np
 import twfbip_jax as tj
 from sysid.experiment import Experiment, SimOptions, simulated_outputs
 from sysid.free import build_free
+from sysid.lm import levenberg_marquardt
 from sysid.logs import Log
 from sysid.residuals import Problem, residual_jacobian, residual_vector
 from sysid.result import summarize
-from sysid.solvers import levenberg_marquardt
 
 ZETA_FACTORS = np.array([[1.4, 1.3], [1.5, 1.35]])
 GAMMA_FACTORS = np.array([0.8, 0.85])

@@ -16,14 +16,23 @@ from .free import FreeElement, FreeParameterError, FreeParameters, build_free, p
 from .inputs import LogInput
 from .logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_log
 from .residuals import Problem, residual_jacobian, residual_vector
-from .result import FitResult, Identifiability, analyse, fit_percent, summarize
-from .solvers import SOLVERS, SolverOutput, adam, levenberg_marquardt, run_solver, start_points
+from .adam import adam
+from .identifiability import Combination, Identifiability, analyse
+from .jsonio import json_safe
+from .lm import ForwardJacobian, Status, gauss_newton_distance, levenberg_marquardt
+from .multistart import start_points
+from .progress import Progress
+from .result import FitResult, fit_percent, summarize
+from .solution import SolverOutput
+from .solvers import SOLVERS, run_solver
 
 __all__ = [
     "Experiment", "ExperimentError", "SimOptions", "simulated_outputs",
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
     "LogInput", "INPUT_COLUMNS", "OUTPUT_COLUMNS", "Log", "LogError", "load_log", "write_log",
     "Problem", "residual_jacobian", "residual_vector",
-    "FitResult", "Identifiability", "analyse", "fit_percent", "summarize",
-    "SOLVERS", "SolverOutput", "adam", "levenberg_marquardt", "run_solver", "start_points",
+    "Combination", "Identifiability", "analyse", "json_safe",
+    "FitResult", "fit_percent", "summarize",
+    "SOLVERS", "SolverOutput", "run_solver", "start_points", "Progress",
+    "ForwardJacobian", "Status", "gauss_newton_distance", "levenberg_marquardt", "adam",
 ]

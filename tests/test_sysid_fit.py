@@ -22,10 +22,14 @@ import twfbip_jax as tj
 from sysid.cli import main
 from sysid.experiment import Experiment, SimOptions
 from sysid.free import build_free
+from sysid.identifiability import analyse
+from sysid.lm import ForwardJacobian, Status, levenberg_marquardt, solve
 from sysid.logs import Log, write_log
+from sysid.multistart import best_index
+from sysid.progress import Progress
 from sysid.residuals import Problem
-from sysid.result import analyse, fit_percent, summarize
-from sysid.solvers import levenberg_marquardt
+from sysid.result import fit_percent, summarize
+from sysid.solvers import run_solver
 
 NOISE = 0.015  # of each output's standard deviation
 TIGHT = SimOptions(rtol=1e-9, atol=1e-13)  # the "real" system: far tighter than the fit's
@@ -256,3 +260,102 @@ def test_analyse_gives_sums_for_values_not_in_log_space():
     (combo,) = ident.combinations
     assert combo.kind == "sum" and combo.expression == "gamma[0] + gamma[1]"
     assert combo.estimate == pytest.approx(1.1e-4)
+
+
+# --- the solvers: status, progress, multi-start, Adam -------------------------------------------
+
+class Recorder(Progress):
+    """A progress display that keeps what it was shown."""
+
+    def __init__(self):
+        super().__init__()
+        self.shown = []
+
+    def show(self, step, text):
+        self.shown.append((step, text))
+
+
+def test_status_is_an_int_enum_with_its_messages():
+    assert [int(s) for s in Status] == [0, 1, 2, 3, 4]
+    assert [s.name for s in Status] == ["RUNNING", "CONVERGED", "MAX_STEPS", "STALLED", "FAILED"]
+    assert Status(2) is Status.MAX_STEPS and Status.CONVERGED == 1
+    assert Status.MAX_STEPS.message(tol=0.1, max_steps=7, distance=3.21) == (
+        "max_steps = 7 reached before converging (Gauss-Newton step 3.21 standard errors)")
+    assert Status.CONVERGED.message(tol=0.1, max_steps=7, distance=0.012) == (
+        "converged: the Gauss-Newton step from the estimate is below 0.1 standard errors (0.012)")
+    assert Status.STALLED.message(tol=0.5, max_steps=7, distance=2.0).startswith("stalled: no step lowers the cost")
+    assert "above 0.5 standard errors (Gauss-Newton step 2 standard errors)" in Status.STALLED.message(
+        tol=0.5, max_steps=7, distance=2.0)
+    assert Status.FAILED.message(tol=0.1, max_steps=7, distance=np.nan).startswith("the simulation fails")
+
+
+def _decay(z, data):
+    """A two-parameter exponential decay, log-parametrised: residuals against `data`."""
+    t, y = data
+    return jnp.exp(z[0]) * jnp.exp(-jnp.exp(z[1]) * t) - y
+
+
+def test_generic_solve_statuses_and_progress_without_recompiling():
+    rng = np.random.default_rng(3)
+    t = jnp.linspace(0.0, 3.0, 200)
+    y = 2.0 * jnp.exp(-1.5 * t) + 0.01 * jnp.asarray(rng.normal(size=200))
+    traces = []
+
+    def residuals(z, data):
+        traces.append(1)  # Python runs only while jax traces
+        return _decay(z, data)
+
+    linearise = ForwardJacobian(residuals)
+    kw = dict(n_samples=200)
+    sol = solve(linearise, jnp.zeros((1, 2)), (t, y), **kw)
+    assert sol.statuses() == [Status.CONVERGED]
+    np.testing.assert_allclose(np.exp(sol.z[0]), [2.0, 1.5], rtol=0.03)
+    n_traced = len(traces)
+    # Progress on, another step limit, another progress object: the same compiled loop.
+    recorder = Recorder()
+    again = solve(ForwardJacobian(residuals), jnp.zeros((1, 2)), (t, y), progress=recorder, max_steps=1, **kw)
+    assert len(traces) == n_traced
+    assert again.statuses() == [Status.MAX_STEPS] and int(again.steps[0]) == 1
+    assert [s for s, _ in recorder.shown] == [1] and "Gauss-Newton step" in recorder.shown[0][1]
+    assert recorder.key == -1  # closed: unregistered again
+    # Non-finite residuals at the start: FAILED, with no step taken.
+    failed = solve(ForwardJacobian(lambda z, d: _decay(z, d) / 0.0 * 0.0), jnp.zeros((1, 2)), (t, y), **kw)
+    assert failed.statuses() == [Status.FAILED] and int(failed.steps[0]) == 0
+
+
+def test_best_index_prefers_converged_then_lowest_cost():
+    cost = np.array([1.0, 2.0, 0.5, np.nan])
+    assert best_index(cost, np.array([False, True, False, False])) == 1
+    assert best_index(cost, np.array([True, True, False, False])) == 0
+    assert best_index(cost, np.zeros(4, bool)) == 2
+
+
+def test_lm_progress_reuses_the_compiled_solver(clamped):
+    """A second fit, progress on, another max_steps: nothing large compiles."""
+    compiles = []
+
+    def listen(event, seconds, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(seconds)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        recorder = Recorder()
+        out = levenberg_marquardt(clamped["problem"], np.zeros((1, 6)), progress=recorder, max_steps=1)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert max(compiles, default=0.0) < 5.0, compiles  # compiling the solver takes tens of seconds
+    assert not out.converged and out.message.startswith("max_steps = 1 reached before converging")
+    assert out.iterations == 1 and recorder.shown and recorder.shown[-1][0] == 1
+
+
+def test_adam_multistart_keeps_the_converged_start(clamped):
+    """Two Adam starts as one batch: far off, and at the optimum; the second is kept."""
+    best = clamped["out"]
+    z0 = np.stack([best.z + 1.0, best.z])
+    out = run_solver(clamped["problem"], z0, "adam", learning_rate=1e-6, max_steps=20, chunk=10)
+    assert out.solver == "adam" and out.best_start == 1, out.message
+    assert out.converged, out.message
+    assert len(out.start_costs) == 2 and out.start_costs[1] < out.start_costs[0]
+    assert out.cost == pytest.approx(best.cost, rel=1e-3)
+    assert out.iterations == 20
