@@ -353,9 +353,10 @@ def test_adam_multistart_keeps_the_converged_start(clamped):
     """Two Adam starts as one batch: far off, and at the optimum; the second is kept."""
     best = clamped["out"]
     z0 = np.stack([best.z + 1.0, best.z])
-    out = run_solver(clamped["problem"], z0, "adam", learning_rate=1e-6, max_steps=20, chunk=10)
+    # A rate so small that the start at the optimum settles within two short chunks.
+    out = run_solver(clamped["problem"], z0, "adam", learning_rate=1e-6, max_steps=10, chunk=5)
     assert out.solver == "adam" and out.best_start == 1, out.message
     assert out.converged, out.message
     assert len(out.start_costs) == 2 and out.start_costs[1] < out.start_costs[0]
     assert out.cost == pytest.approx(best.cost, rel=1e-3)
-    assert out.iterations == 20
+    assert out.iterations == 10
