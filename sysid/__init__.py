@@ -18,7 +18,7 @@ from .logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_
 from .residuals import Problem, residual_jacobian, residual_vector
 from .adam import adam
 from .identifiability import Combination, Identifiability, analyse
-from .jsonio import json_safe
+from twfbip_jax.files import json_safe
 from .lm import ForwardJacobian, Status, gauss_newton_distance, levenberg_marquardt
 from .multistart import start_points
 from .progress import Progress

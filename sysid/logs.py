@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from jaxtyping import Float
 
+from twfbip_jax.files import atomic_path
 from twfbip_jax.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
 
 TIME_COLUMN = "t"
@@ -206,10 +207,8 @@ def write_log(
     for name, v in columns.items():
         if v.shape != t.shape:
             raise LogError(f"{path}: column {name!r} has shape {v.shape}, expected {t.shape} like 't'")
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(list(columns))
         for k in range(t.shape[0]):
             w.writerow(["" if math.isnan(v[k]) else repr(float(v[k])) for v in columns.values()])
-    os.replace(tmp, path)

@@ -9,7 +9,6 @@ Fit percent is MATLAB's `compare`: `100 (1 - ||y - y_hat|| / ||y - mean(y)||)`.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -24,7 +23,7 @@ from twfbip_jax.params import Params
 
 from .experiment import Experiment
 from .identifiability import Z95, Identifiability, analyse
-from .jsonio import json_safe
+from twfbip_jax.files import json_safe, write_json
 from .residuals import Problem
 from .solution import SolverOutput
 
@@ -136,18 +135,8 @@ class FitResult:
         return json_safe(out)
 
     def write_json(self, path: str | os.PathLike) -> None:
-        """Write `to_json()` atomically (temp file in the same folder, then rename)."""
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")
-        try:
-            with open(tmp, "w") as fh:
-                json.dump(self.to_json(), fh, indent=2, allow_nan=False)
-                fh.write("\n")
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        """Write `to_json()` atomically, with the umask's permissions (`twfbip_jax.files`)."""
+        write_json(path, self.to_json())
 
 
 def _intervals(x):
