@@ -7,6 +7,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
+# The CLI's persistent compilation cache stays off in tests (no writes to the home folder).
+os.environ.setdefault("TWFBIP_NO_CACHE", "1")
+
 import pytest
 
 import twfbip_jax as tj

@@ -166,6 +166,13 @@ def options_from_args(a: argparse.Namespace):
         raise UsageError(str(e)) from None
 
 
+def check_modes(modes: int | None, overrides: dict) -> None:
+    """`--modes` and the width of `--set zeta` must agree (said in the options' own words)."""
+    zeta = overrides.get("zeta")
+    if modes is not None and isinstance(zeta, list) and zeta and isinstance(zeta[0], list) and len(zeta[0]) != modes:
+        raise UsageError(f"--set zeta has {len(zeta[0])} modes per beam but --modes is {modes}")
+
+
 def params_from_args(a: argparse.Namespace, extra: dict | None = None):
     """Paper defaults, then `--params FILE`, then `--set`, with `--modes` (`Params.from_overrides`)."""
     from twfbip_jax.params import ParameterError, Params, read_overrides
@@ -176,9 +183,7 @@ def params_from_args(a: argparse.Namespace, extra: dict | None = None):
         raise UsageError(f"--params: {e}") from None
     overrides.update(assignments(a.set, "--set"))
     overrides.update(extra or {})
-    zeta = overrides.get("zeta")
-    if a.modes is not None and isinstance(zeta, list) and zeta and isinstance(zeta[0], list) and len(zeta[0]) != a.modes:
-        raise UsageError(f"--set zeta has {len(zeta[0])} modes per beam but --modes is {a.modes}")
+    check_modes(a.modes, overrides)
     try:
         return Params.from_overrides(overrides, n_modes=a.modes)
     except ParameterError as e:

@@ -40,6 +40,7 @@ from .args import (
     add_parameter_options,
     add_tolerance_options,
     assignments,
+    check_modes,
     int_at_least,
     model_from_args,
 )
@@ -116,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
     model = model_from_args(args)
     options = dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol)
+    check_modes(args.modes, sets)
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
         logs = [load_log(path) for path in args.logs]

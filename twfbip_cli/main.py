@@ -19,11 +19,33 @@ COMMANDS = {
     "modes": ("twfbip_cli.modes", "natural frequencies of the linearised system about upright rest"),
     "fit": ("twfbip_cli.fit", "identify parameters from CSV logs (sysid)"),
     "reproduce": ("twfbip_cli.reproduce", "the paper's section IV: figures and report"),
+    "montecarlo": ("twfbip_cli.montecarlo", "Monte Carlo of a scenario over parameter draws (or a fit's covariance)"),
+    "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
 }
 USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
     f"  {name:<10} {text}\n" for name, (_, text) in COMMANDS.items()
 )
+
+
+def _use_compilation_cache() -> None:
+    """JAX's persistent compilation cache, so that a second run skips XLA's compile.
+
+    `TWFBIP_CACHE_DIR` sets the folder (default `~/.cache/twfbip-jax`);
+    `TWFBIP_NO_CACHE=1` turns it off (the tests do, to leave the home folder alone).
+    """
+    if os.environ.get("TWFBIP_NO_CACHE"):
+        return
+    # equinox's runtime checks are host callbacks, which make an executable uncacheable;
+    # as NaN instead they still fail the run (every command checks for non-finite
+    # results and the solver's status), so the compiled solve can be cached.
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import jax
+
+    folder = os.environ.get("TWFBIP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if command not in COMMANDS:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
+        if not (rest and rest[0] in ("-h", "--help")):
+            _use_compilation_cache()
         module = importlib.import_module(COMMANDS[command][0])
         return module.main(rest)
     except UsageError as e:

@@ -125,6 +125,10 @@ def main(argv: list[str]) -> int:
         print(f"twfbip simulate: {e}", file=sys.stderr)
         return EXIT_FAILED
     valid = np.asarray(sim.valid)
+    if not np.all(np.isfinite(np.asarray(sim.q)[valid])):
+        print("twfbip simulate: the simulation produced non-finite values; nothing written "
+              "(tighten --rtol/--atol or check the parameters)", file=sys.stderr)
+        return EXIT_FAILED
     if bool(sim.fell):
         print(
             f"twfbip simulate: the robot fell (|theta| reached {a.tilt_limit:g} rad) at t = {float(sim.t_fall):.4f} s; "

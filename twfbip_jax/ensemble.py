@@ -6,18 +6,20 @@ chunk runs through one compiled function that `shard_map`s the vmapped solve ove
 batched solves on 2 host devices), with a progress bar over the chunks. The last
 chunk is padded with copies of the final draw, which are dropped from the result.
 On a CPU machine, `XLA_FLAGS=--xla_force_host_platform_device_count=K` (set before
-JAX starts) gives K host devices.
+JAX starts) gives K host devices; several processes or hosts join through
+`jax.distributed` (`distributed.py`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .model import Model
 from .options import SolverOptions
@@ -55,16 +57,25 @@ def sample_params(
     return draws
 
 
+def _keep_simulation(sim: Simulation, params: Params) -> Simulation:
+    return sim
+
+
 @functools.lru_cache(maxsize=None)
-def _sharded_runner(n_devices: int, model: Model, options: SolverOptions, t1, n_samples: int):
-    mesh = jax.make_mesh((n_devices,), ("draws",), devices=jax.devices()[:n_devices])
+def _sharded_runner(devices: tuple, model: Model, options: SolverOptions, t1, n_samples: int, reduce):
+    mesh = Mesh(np.asarray(devices), ("draws",))
     # The event's root finder does not trace inside shard_map (equinox closure
     # conversion); the fall is then reported at the end of the crossing step.
     options = dataclasses.replace(options, locate_fall=False)
 
+    def run_one(p, piezo, motor):
+        sim = simulate(p, piezo, motor, model=model, options=options, t1=t1, n_samples=n_samples, check=False)
+        # A run either succeeded or fell; anything else is a solver failure the caller reports.
+        ok = jnp.all(sim.valid) | sim.fell
+        return reduce(sim, p), ok
+
     def run_shard(params, piezo, motor):
-        one = lambda p: simulate(p, piezo, motor, model=model, options=options, t1=t1, n_samples=n_samples, check=False)
-        return jax.vmap(one)(params)
+        return jax.vmap(run_one, in_axes=(0, None, None))(params, piezo, motor)
 
     spec = PartitionSpec("draws")
     sharded = jax.shard_map(
@@ -85,41 +96,60 @@ def simulate_ensemble(
     chunk_size: int = 64,
     n_devices: int | None = None,
     progress: bool = True,
-) -> Simulation:
-    """Run every draw of a stacked `params` (`sample_params`, `stack_params`).
+    reduce: Callable | None = None,
+):
+    """Run every draw of a stacked `params` (`sample_params`, `draw_params`, `stack_params`).
 
     `chunk_size` runs per device per compiled call bounds memory; `n_devices` defaults to
-    all devices. `model`, `options`, `t1` and `n_samples` are those of `simulate`.
-    Runs that fail in the solver raise `SimulationError`; runs that fall are kept, with
-    `fell` set.
+    all local devices. `model`, `options`, `t1` and `n_samples` are those of `simulate`.
+    `reduce(sim, params)` (default: the whole `Simulation`) runs inside the compiled
+    call, so that only what it returns (e.g. `metrics.run_metrics`) leaves the device:
+    memory then grows with the draws, not with draws x samples.
+
+    Under `jax.distributed` (several processes), process `k` runs chunks `k, k + P, ...`
+    on its local devices and every process receives the whole result, in draw order
+    (`distributed.py`). The draws are the caller's, made once from a seed, so the
+    result does not depend on the number of devices or processes.
+
+    Runs that fail in the solver raise `SimulationError`; runs that fall are kept.
     """
+    from .distributed import gather_chunks
+
     piezo = Zero() if piezo is None else piezo
     motor = NoMotor() if motor is None else motor
+    params.validate()
     n_total = int(np.shape(params.L)[0])
-    n_devices = len(jax.devices()) if n_devices is None else int(n_devices)
-    if not 1 <= n_devices <= len(jax.devices()):
-        raise ValueError(f"n_devices must be in 1..{len(jax.devices())}, got {n_devices}")
+    local = jax.local_devices()
+    n_devices = len(local) if n_devices is None else int(n_devices)
+    if not 1 <= n_devices <= len(local):
+        raise ValueError(f"n_devices must be in 1..{len(local)}, got {n_devices}")
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     per_call = chunk_size * n_devices
-    mesh, runner = _sharded_runner(n_devices, model, options, float(t1), int(n_samples))
-    pieces = []
-    starts = range(0, n_total, per_call)
+    reduce = _keep_simulation if reduce is None else reduce
+    mesh, runner = _sharded_runner(tuple(local[:n_devices]), model, options, float(t1), int(n_samples), reduce)
+    n_chunks = -(-n_total // per_call)
+    n_proc, me = jax.process_count(), jax.process_index()
+    mine = range(me, n_chunks + (-n_chunks % n_proc), n_proc)  # equal counts: gathering needs equal shapes
     if progress:
         from tqdm.auto import tqdm
 
-        starts = tqdm(starts, desc=f"ensemble ({n_total} draws, {n_devices} device(s))", unit="chunk")
-    for start in starts:
-        stop = min(start + per_call, n_total)
-        idx = np.minimum(np.arange(start, start + per_call), n_total - 1)  # pad with the last draw
+        mine = tqdm(mine, desc=f"ensemble ({n_total} draws, {n_devices} device(s)"
+                    + (f", process {me + 1}/{n_proc}" if n_proc > 1 else "") + ")", unit="chunk")
+    inputs = jax.device_put((piezo, motor), NamedSharding(mesh, PartitionSpec()))
+    pieces = []
+    for c in mine:
+        # Pad with the last draw (the last chunk, and the chunks past the end of an uneven share).
+        idx = np.minimum(np.arange(c * per_call, (c + 1) * per_call), n_total - 1)
         chunk = jax.tree_util.tree_map(lambda x: x[idx], params)
         chunk = jax.device_put(chunk, NamedSharding(mesh, PartitionSpec("draws")))
-        inputs = jax.device_put((piezo, motor), NamedSharding(mesh, PartitionSpec()))
-        out = runner(chunk, *inputs)
-        pieces.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: stop - start], out))
-    result = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.concatenate(xs)), *pieces)
-    failed = ~np.asarray(result.valid).all(axis=-1) & ~np.asarray(result.fell)
+        pieces.append(jax.tree_util.tree_map(np.asarray, runner(chunk, *inputs)))
+    stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *pieces)
+    result, ok = gather_chunks(stacked, n_chunks, n_total)
+    failed = ~np.asarray(ok)
     if failed.any():
         raise SimulationError(
             f"{int(failed.sum())} of {n_total} runs failed in the solver (first: draw {int(np.argmax(failed))}); "
             "raise max_steps or loosen rtol/atol"
         )
-    return result
+    return jax.tree_util.tree_map(jnp.asarray, result) if reduce is _keep_simulation else result

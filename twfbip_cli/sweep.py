@@ -1,0 +1,9 @@
+"""`twfbip sweep`: a grid of one or two parameters through a scenario (shares `montecarlo`'s engine)."""
+
+from __future__ import annotations
+
+from . import montecarlo
+
+
+def main(argv: list[str]) -> int:
+    return montecarlo.main(argv, prog="sweep")
