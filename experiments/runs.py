@@ -14,36 +14,44 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import numpy as np
 
 import twfbip_jax as tj
+from twfbip_jax.outputs import output_table
 
 from .settings import Settings
 
 
 @dataclasses.dataclass(frozen=True)
 class RobotRun:
-    """A scenario's record (NaN after a fall) and what it was run with."""
+    """A scenario's record and what it was run with: the `Simulation` (numpy leaves,
+    NaN after a fall) with the scenario's name, description and horizon.
+
+    Attributes not listed here (`t`, `q`, `tip_deflection`, `valid`, `coordinate`,
+    ...) are the simulation's own.
+    """
 
     scenario: str
     description: str
     t1: float
-    t: np.ndarray
-    q: np.ndarray
-    q_dot: np.ndarray
-    tip_deflection: np.ndarray
-    piezo_voltage: np.ndarray
-    motor_voltage: np.ndarray
-    motor_torque: np.ndarray
-    lateral_force: np.ndarray
-    valid: np.ndarray
-    fell: bool
-    t_fall: float
-    n_steps: int
-    coordinate_names: tuple[str, ...]
+    sim: tj.Simulation
 
-    def coordinate(self, name: str) -> np.ndarray:
-        return self.q[:, self.coordinate_names.index(name)]
+    def __getattr__(self, name):
+        # Only reached for names the dataclass does not define: the simulation's fields.
+        return getattr(self.__dict__["sim"], name)
+
+    @property
+    def fell(self) -> bool:
+        return bool(self.sim.fell)
+
+    @property
+    def t_fall(self) -> float:
+        return float(self.sim.t_fall)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.sim.n_steps)
 
     @property
     def t_end(self) -> float:
@@ -66,14 +74,8 @@ def run_scenario(params: tj.Params, name: str, settings: Settings) -> RobotRun:
         params, shared_robot_input(sc.piezo(settings.run_t1)), sc.motor(), model=settings.model("robot"),
         options=settings.options(), t1=settings.run_t1, n_samples=settings.run_samples,
     )
-    return RobotRun(
-        scenario=name, description=sc.description, t1=settings.run_t1, t=np.asarray(sim.t), q=np.asarray(sim.q),
-        q_dot=np.asarray(sim.q_dot), tip_deflection=np.asarray(sim.tip_deflection),
-        piezo_voltage=np.asarray(sim.piezo_voltage), motor_voltage=np.asarray(sim.motor_voltage),
-        motor_torque=np.asarray(sim.motor_torque), lateral_force=np.asarray(sim.lateral_force),
-        valid=np.asarray(sim.valid, dtype=bool), fell=bool(sim.fell), t_fall=float(sim.t_fall),
-        n_steps=int(sim.n_steps), coordinate_names=tuple(tj.coordinate_names(params.n_modes)),
-    )
+    host = jax.tree_util.tree_map(np.asarray, sim)
+    return RobotRun(scenario=name, description=sc.description, t1=settings.run_t1, sim=host)
 
 
 def _at(run: RobotRun, values: np.ndarray, t: float) -> float:
@@ -141,20 +143,17 @@ def fitted_growth(run: RobotRun, window=(1.0, 2.5)) -> dict:
     return {"fitted_growth_rate_per_s": float(slope), "fit_window_s": [float(run.t[ok][0]), float(run.t[ok][-1])]}
 
 
+def _unit_suffix(unit: str) -> str:
+    return unit.replace(" ", "").replace("/", "_per_")
+
+
 def run_columns(run: RobotRun) -> dict[str, np.ndarray]:
-    """The raw series of a run as CSV columns (SI units in the names)."""
-    cols: dict[str, np.ndarray] = {"t_s": run.t}
-    for k, name in enumerate(run.coordinate_names):
-        unit = "rad" if name in ("phi", "theta1", "theta2") else ("m" if name in ("X", "Y") else "")
-        cols[f"{name}_{unit}" if unit else name] = run.q[:, k]
-    for k, name in enumerate(run.coordinate_names):
-        unit = "rad_per_s" if name in ("phi", "theta1", "theta2") else ("m_per_s" if name in ("X", "Y") else "per_s")
-        cols[f"{name}_dot_{unit}"] = run.q_dot[:, k]
-    cols.update({
-        "w1_tip_m": run.tip_deflection[:, 0], "w2_tip_m": run.tip_deflection[:, 1],
-        "V1_V": run.piezo_voltage[:, 0], "V2_V": run.piezo_voltage[:, 1],
-        "Va1_V": run.motor_voltage[:, 0], "Va2_V": run.motor_voltage[:, 1],
-        "tau1_Nm": run.motor_torque[:, 0], "tau2_Nm": run.motor_torque[:, 1],
-        "F_s_N": run.lateral_force, "valid": run.valid,
-    })
+    """The raw series of a run as CSV columns: every column of `outputs.output_table`,
+    the unit in the name (`X_m`, `theta1_dot_rad_per_s`, `tau1_Nm`), and `valid`."""
+    n = (run.q.shape[-1] - 5) // 2
+    cols: dict[str, np.ndarray] = {}
+    for row in output_table(n).values():
+        name = row.name if row.unit == "-" else f"{row.name}_{_unit_suffix(row.unit)}"
+        cols[name] = np.asarray(row.compute(run.sim))
+    cols["valid"] = np.asarray(run.valid)
     return cols

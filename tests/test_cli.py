@@ -30,6 +30,11 @@ def test_simulate_csv_contract(tmp_path, capsys, straight_run):
     np.testing.assert_allclose(data[:, 0], np.linspace(0, 2, 101), rtol=0, atol=1e-15)
     np.testing.assert_allclose(data[:, header.index("w1_tip")], straight_run.tip_deflection[:, 0], rtol=1e-12, atol=1e-20)
     np.testing.assert_allclose(data[:, header.index("V1")], 1.0)
+    # Cosmetics: no negative zeros, grid times as the grid formula gives them (0.02, not 0.020000000000000004).
+    text = out.read_text()
+    assert ",-0.0," not in text and ",-0.0\n" not in text
+    times = [line.split(",", 1)[0] for line in text.splitlines()[1:]]
+    assert times[:3] == ["0", "0.02", "0.04"] and all(len(t) <= 6 for t in times)
     # Without --out the CSV goes to standard output.
     assert main(["simulate", "--scenario", "straight", "--t1", "2", "--samples", "101",
                  "--rtol", "1e-10", "--atol", "1e-12"]) == 0
