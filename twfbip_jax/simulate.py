@@ -124,7 +124,8 @@ def _outputs(system: System, t, y_r, valid):
     return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, nan), out)
 
 
-OUTPUT_CHUNK = 32  # samples per step of the output evaluation (bounds its temporaries)
+OUTPUT_CHUNK = 256  # samples per step of the output evaluation of a long record
+OUTPUT_CHUNK_ABOVE = 4096  # records longer than this are evaluated in chunks
 DEFAULT_MODEL = Model()
 DEFAULT_OPTIONS = SolverOptions()
 
@@ -181,9 +182,14 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     # Replace unsaved samples by the last state before evaluating outputs, so that
     # neither the forward values nor the gradients see diffrax's inf padding.
     ys_safe = jnp.where(valid[:, None], ys, y_end[None, :])
-    # In chunks of samples: evaluating the outputs needs the accelerations (autodiff
-    # temporaries of ~25 kB per sample at n = 2), which must not scale with K.
-    out = jax.lax.map(lambda a: _outputs(system, *a), (ts, ys_safe, valid), batch_size=min(K, OUTPUT_CHUNK))
+    # Evaluating the outputs needs the accelerations (autodiff temporaries of ~25 kB
+    # per sample at n = 2). Long records go in chunks of samples so that memory does
+    # not scale with K; short ones in one vmap, which compiles faster (measured: the
+    # chunked form adds ~35 % to the compile of a 201-sample run).
+    if K > OUTPUT_CHUNK_ABOVE:
+        out = jax.lax.map(lambda a: _outputs(system, *a), (ts, ys_safe, valid), batch_size=OUTPUT_CHUNK)
+    else:
+        out = jax.vmap(lambda t, y, v: _outputs(system, t, y, v))(ts, ys_safe, valid)
     return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], status
 
 
