@@ -3,8 +3,8 @@
     log = load_log("sweep.csv")
     exp = Experiment(log, model=Model(rig=Clamped()))
     free = build_free("zeta,gamma", [exp])
-    problem = Problem.build([exp], free)
-    result = summarize(problem, [exp], levenberg_marquardt(problem, start_points(len(free))))
+    problem, out, noise = fit_noise(Problem.build([exp], free), [exp], start_points(len(free)), levenberg_marquardt)
+    result = summarize(problem, [exp], out)
     result.write_json("result.json")
 
 The command line is `twfbip fit` (`twfbip_cli.fit`); the log format is in
@@ -13,16 +13,22 @@ docs/log_format.md.
 
 from .experiment import FIT_OPTIONS, Experiment, ExperimentError, simulated_outputs
 from .free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
-from .inputs import LogInput
+from .adequacy import adequacy
+from .grid import GridCheck, check_grid
+from .inputs import channel_kinds, step_warnings
 from .logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_log
+from .noise import NoiseModel, first_guess, fit_noise
 from .residuals import Problem, residual_jacobian, residual_vector
 from .result import FitResult, Identifiability, analyse, fit_percent, summarize
+from .sidecar import Sidecar, SidecarError, load_sidecar
 from .solvers import SOLVERS, SolverOutput, adam, levenberg_marquardt, run_solver, start_points
 
 __all__ = [
     "FIT_OPTIONS", "Experiment", "ExperimentError", "simulated_outputs",
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
-    "LogInput", "INPUT_COLUMNS", "OUTPUT_COLUMNS", "Log", "LogError", "load_log", "write_log",
+    "adequacy", "GridCheck", "check_grid", "channel_kinds", "step_warnings",
+    "NoiseModel", "first_guess", "fit_noise", "Sidecar", "SidecarError", "load_sidecar",
+    "INPUT_COLUMNS", "OUTPUT_COLUMNS", "Log", "LogError", "load_log", "write_log",
     "Problem", "residual_jacobian", "residual_vector",
     "FitResult", "Identifiability", "analyse", "fit_percent", "summarize",
     "SOLVERS", "SolverOutput", "adam", "levenberg_marquardt", "run_solver", "start_points",

@@ -1,81 +1,79 @@
-"""A log's input samples as a continuous signal the simulator can evaluate.
+"""A log's input channels as signals: intersample behaviour per channel, and steps read amiss.
 
-The simulator needs `V(t)` between samples. `"pchip"` (default) is the shape-
-preserving cubic Hermite interpolant (Fritsch-Carlson slopes): C1, no overshoot at
-steps, and smooth enough that the adaptive ODE solver does not stall at every
-sample (a piecewise-linear input has a kink at each sample, which roughly doubles
-the solver's steps). `"linear"` is the first-order hold of MATLAB's `'foh'`, the
-same as the core's `Sampled`. Uniformly sampled logs locate their interval by
-arithmetic instead of a search, which keeps each evaluation cheap.
+The signal class is the core's `twfbip_jax.signals.Sampled` (the same reader
+`twfbip simulate` users get); this module only decides, per input channel
+(`V1, V2, Va1, Va2`), how its samples are read between sample times, as MATLAB's
+`iddata.InterSample`: `zoh`, `foh` or `pchip` (the default). A channel whose
+samples jump by far more than they typically change (a step, a PRBS level
+change) but which is read as `pchip` or `foh` is named by `step_warnings`: a
+smooth reading puts the step's edge a fraction of a sample early or late and
+rounds it, which biases what the fit sees of the fast dynamics.
 """
 
 from __future__ import annotations
 
-import equinox as eqx
-import jax.numpy as jnp
+from typing import Mapping
+
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Float
 
-from twfbip_jax.signals import AbstractSignal
+from twfbip_jax.outputs import INPUT_CHANNELS, output_table
+from twfbip_jax.signals import INTERSAMPLE, intersample_kind
 
-INTERPOLATIONS = ("pchip", "linear")
-
-
-def pchip_slopes(t: Float[np.ndarray, " K"], v: Float[np.ndarray, "K m"]) -> Float[np.ndarray, "K m"]:
-    """Fritsch-Carlson slopes: weighted harmonic mean of the secants, zero at extrema."""
-    h = np.diff(t)[:, None]
-    d = np.diff(v, axis=0) / h
-    m = np.zeros_like(v)
-    if v.shape[0] > 2:
-        w1 = 2 * h[1:] + h[:-1]
-        w2 = h[1:] + 2 * h[:-1]
-        same_sign = d[:-1] * d[1:] > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            harmonic = (w1 + w2) / (w1 / d[:-1] + w2 / d[1:])
-        m[1:-1] = np.where(same_sign, harmonic, 0.0)
-    m[0], m[-1] = d[0], d[-1]
-    return m
+DEFAULT_INTERSAMPLE = "pchip"
+#: A change between samples this many times the channel's median change is a step.
+STEP_FACTOR = 10.0
 
 
-class LogInput(AbstractSignal):
-    """Interpolated samples `(t_k, v_k)`, held at the end values outside the log.
+def channel_kinds(intersample: Mapping[str, str], default: str = DEFAULT_INTERSAMPLE) -> dict[str, str]:
+    """Each input channel's intersample behaviour; ValueError names a bad channel or kind."""
+    unknown = [c for c in intersample if c not in INPUT_CHANNELS]
+    if unknown:
+        raise ValueError(
+            f"intersample of unknown input channel(s) {', '.join(map(repr, unknown))}; expected among {', '.join(INPUT_CHANNELS)}"
+        )
+    kinds = {c: intersample_kind(default) for c in INPUT_CHANNELS}
+    for channel, kind in intersample.items():
+        try:
+            kinds[channel] = intersample_kind(kind)
+        except ValueError:
+            raise ValueError(
+                f"intersample {channel}={kind!r}: expected one of {', '.join(INTERSAMPLE)}"
+            ) from None
+    return kinds
 
-    `t` `(K,)` strictly increasing [s], `values` `(K, 2)` [V]; `slopes` are the
-    Hermite slopes (zero for linear interpolation).
-    """
 
-    t: Float[Array, " K"]
-    values: Float[Array, "K 2"]
-    slopes: Float[Array, "K 2"]
-    kind: str = eqx.field(static=True)
-    uniform: bool = eqx.field(static=True)
+def largest_step(values: Float[np.ndarray, " K"]) -> tuple[int, float, float] | None:
+    """`(k, jump, typical)` of the largest change `v_k+1 - v_k` when it is a step
+    (over `STEP_FACTOR` times the median change), None otherwise."""
+    d = np.abs(np.diff(np.asarray(values, dtype=float)))
+    if d.size == 0:
+        return None
+    k = int(np.argmax(d))
+    # Rounding noise of a constant channel is no step.
+    if d[k] <= 1e-9 * max(float(np.max(np.abs(values))), 1e-300):
+        return None
+    typical = float(np.median(d))
+    return (k, float(d[k]), typical) if d[k] > STEP_FACTOR * typical else None
 
-    @classmethod
-    def from_samples(cls, t: Float[np.ndarray, " K"], values: Float[np.ndarray, "K 2"], kind: str = "pchip") -> "LogInput":
-        if kind not in INTERPOLATIONS:
-            raise ValueError(f"unknown interpolation {kind!r}; expected one of {', '.join(INTERPOLATIONS)}")
-        t = np.asarray(t, dtype=float)
-        values = np.asarray(values, dtype=float)
-        steps = np.diff(t)
-        uniform = bool(np.all(np.abs(steps - steps.mean()) <= 1e-9 * steps.mean()))
-        slopes = pchip_slopes(t, values) if kind == "pchip" else np.zeros_like(values)
-        return cls(t=jnp.asarray(t), values=jnp.asarray(values), slopes=jnp.asarray(slopes), kind=kind, uniform=uniform)
 
-    def __call__(self, t):
-        K = self.t.shape[0]
-        if self.uniform:
-            dt = (self.t[-1] - self.t[0]) / (K - 1)
-            k = jnp.clip(jnp.floor((t - self.t[0]) / dt).astype(int), 0, K - 2)
-        else:
-            k = jnp.clip(jnp.searchsorted(self.t, t, side="right", method="scan_unrolled") - 1, 0, K - 2)
-        t0, t1 = self.t[k], self.t[k + 1]
-        h = t1 - t0
-        s = jnp.clip((t - t0) / h, 0.0, 1.0)
-        v0, v1 = self.values[k], self.values[k + 1]
-        if self.kind == "linear":
-            return v0 + s * (v1 - v0)
-        h00 = (1 + 2 * s) * (1 - s) ** 2
-        h10 = s * (1 - s) ** 2
-        h01 = s**2 * (3 - 2 * s)
-        h11 = s**2 * (s - 1)
-        return h00 * v0 + h10 * h * self.slopes[k] + h01 * v1 + h11 * h * self.slopes[k + 1]
+def step_warnings(
+    t: Float[np.ndarray, " K"], channels: Mapping[str, Float[np.ndarray, " K"]], kinds: Mapping[str, str],
+) -> list[str]:
+    """One line per channel read as `pchip`/`foh` whose samples contain a step."""
+    lines = []
+    for name, v in channels.items():
+        if kinds[name] == "zoh":
+            continue
+        step = largest_step(v)
+        if step is None:
+            continue
+        k, jump, typical = step
+        unit = output_table(1)[name].unit
+        size = "a constant" if typical == 0 else f"{jump / typical:.3g} times its median change"
+        lines.append(
+            f"input {name} jumps by {jump:.4g} {unit} between t = {t[k]:.6g} and {t[k + 1]:.6g} s ({size}) "
+            f"but is read as {kinds[name]}: if the rig held each sample (a step, a DAQ's output), read it as zoh "
+            f"(--intersample {name}=zoh)"
+        )
+    return lines

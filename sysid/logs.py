@@ -5,7 +5,9 @@ A log is a CSV file with a header row, SI units (docs/log_format.md): a time col
 `Va1, Va2` (motor volts), and any non-empty subset of the output columns. Empty or
 NaN output cells are missing samples; in `t` or an input they are an error. Every
 error names the file, and the row (line number of the file, the header is row 1)
-and column where it applies, with what was expected.
+and column where it applies, with what was expected. The other columns that
+`twfbip simulate` writes (torques, energy, modal coordinates, rates) are known and
+ignored, so its CSV is a log as it stands; `outputs=` picks the fitted columns.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from jaxtyping import Float
 
 from twfbip_jax.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
+from twfbip_jax.params import MAX_MODES
 
 TIME_COLUMN = "t"
 INPUT_COLUMNS = INPUT_CHANNELS
@@ -26,6 +29,8 @@ PIEZO_COLUMNS, MOTOR_COLUMNS = INPUT_COLUMNS[:2], INPUT_COLUMNS[2:]
 # Output columns, their units and how they are simulated: `twfbip_jax.outputs`.
 OUTPUT_COLUMNS = MEASURED_OUTPUTS
 KNOWN_COLUMNS = (TIME_COLUMN,) + INPUT_COLUMNS + OUTPUT_COLUMNS
+# Columns `twfbip simulate` writes that a log may carry and the fit ignores.
+SIMULATED_COLUMNS = tuple(c for c in output_table(MAX_MODES) if c not in KNOWN_COLUMNS)
 MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
 
 
@@ -39,7 +44,9 @@ class Log:
 
     `t` `(K,)` strictly increasing [s]; `piezo` `(K, 2)` [V] (zeros for a missing
     column); `motor` `(K, 2)` [V] or None when the log has no `Va` columns;
-    `outputs` maps each output column present to `(K,)` values, NaN where missing.
+    `outputs` maps each fitted output column to `(K,)` values, NaN where missing;
+    `inputs`: the input columns the file has (None: not from a file, V1 and V2);
+    `ignored`: known columns of the file that are not used.
     """
 
     path: str
@@ -47,6 +54,8 @@ class Log:
     piezo: Float[np.ndarray, "K 2"]
     motor: Float[np.ndarray, "K 2"] | None
     outputs: dict[str, Float[np.ndarray, " K"]] = field(default_factory=dict)
+    inputs: tuple[str, ...] | None = None
+    ignored: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -93,10 +102,18 @@ def _check_header(header: list[str], path: str) -> list[str]:
     if not any(names):
         raise LogError(f"{path}: row 1: the header row is empty; expected column names such as t, V1, w1_tip")
     seen: set[str] = set()
+    unknown = [(k, name) for k, name in enumerate(names, start=1) if name and name not in KNOWN_COLUMNS + SIMULATED_COLUMNS]
+    if len(unknown) > 1:
+        listed = ", ".join(f"{_short(name)} (column {k})" for k, name in unknown[:20])
+        more = f" and {len(unknown) - 20} more" if len(unknown) > 20 else ""
+        raise LogError(
+            f"{path}: row 1: unknown columns {listed}{more}; expected {TIME_COLUMN}, "
+            f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
+        )
     for k, name in enumerate(names, start=1):
         if name == "":
             raise LogError(f"{path}: row 1, column {k}: empty column name")
-        if name not in KNOWN_COLUMNS:
+        if name not in KNOWN_COLUMNS + SIMULATED_COLUMNS:
             raise LogError(
                 f"{path}: row 1, column {k}: unknown column {_short(name)}; expected {TIME_COLUMN}, "
                 f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
@@ -113,8 +130,12 @@ def _check_header(header: list[str], path: str) -> list[str]:
     return names
 
 
-def load_log(path: str | os.PathLike) -> Log:
-    """Read and validate one log file; raises `LogError` naming file, row and column."""
+def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) -> Log:
+    """Read and validate one log file; raises `LogError` naming file, row and column.
+
+    `outputs`: the output columns to fit (default every one the file has); the
+    file's other output columns are then ignored like its derived ones.
+    """
     path = os.fspath(path)
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
@@ -135,16 +156,29 @@ def load_log(path: str | os.PathLike) -> Log:
         raise LogError(f"{path}: empty file; expected a header row (t, inputs, outputs) and samples")
     header_row, header = numbered[0]
     names = _check_header(header, path)
+    if outputs is not None:
+        missing = [name for name in outputs if name not in names]
+        if missing:
+            present = [n for n in names if n in OUTPUT_COLUMNS]
+            raise LogError(
+                f"{path}: row 1: no column {', '.join(map(repr, missing))} for the fitted outputs; "
+                f"the file has outputs {', '.join(present) or 'none'}"
+            )
+    fitted = tuple(n for n in names if n in OUTPUT_COLUMNS and (outputs is None or n in outputs))
     data = numbered[1:]
     if len(data) < 2:
         raise LogError(f"{path}: {len(data)} sample row(s); expected at least 2 rows of samples below the header")
     required = {TIME_COLUMN, *INPUT_COLUMNS}
+    used = [k for k, name in enumerate(names) if name in required or name in fitted]
+    ignored = tuple(name for name in names if name not in required and name not in fitted)
     values = np.empty((len(data), len(names)))
     for i, (row, cells) in enumerate(data):
         if len(cells) != len(names):
             raise LogError(f"{path}: row {row}: {len(cells)} cells, expected {len(names)} (one per header column)")
-        for k, (name, cell) in enumerate(zip(names, cells)):
-            values[i, k] = _parse_cell(cell, path, row, name, name in required)
+        for k in used:
+            values[i, k] = _parse_cell(cells[k], path, row, names[k], names[k] in required)
+    names = [names[k] for k in used]
+    values = values[:, used]
     col = {name: values[:, k] for k, name in enumerate(names)}
     t = col[TIME_COLUMN]
     steps = np.diff(t)
@@ -178,8 +212,9 @@ def load_log(path: str | os.PathLike) -> Log:
         motor = np.stack([col[c] for c in MOTOR_COLUMNS], axis=1)
     else:
         motor = None
-    outputs = {name: col[name] for name in OUTPUT_COLUMNS if name in col}
-    return Log(path=path, t=t, piezo=piezo, motor=motor, outputs=outputs)
+    outputs = {name: col[name] for name in OUTPUT_COLUMNS if name in fitted}
+    inputs = tuple(c for c in INPUT_COLUMNS if c in col)
+    return Log(path=path, t=t, piezo=piezo, motor=motor, outputs=outputs, inputs=inputs, ignored=ignored)
 
 
 def write_log(

@@ -1,12 +1,14 @@
-"""Residuals of a fit: simulated minus measured outputs, scaled, masked and stacked.
+"""Residuals of a fit: simulated minus measured outputs, weighted, masked and stacked.
 
-Each output column is divided by its spread (standard deviation of its measured
-samples, pooled over all logs of the fit), so that metres, radians and amperes
-weigh alike and one log with a tiny response is not blown up. Missing samples
-(NaN in the log) contribute exactly zero, with zero derivative. Several
-experiments stack into one vector. A simulated sample that is not finite (the
-solver failed, or the simulated robot fell where the real one did not) gives the
-residual `FAILED_RESIDUAL`, so the optimiser sees a bad point and steps back.
+Each output column of each log is divided by its noise standard deviation
+(`sysid.noise`: given, or estimated from the residuals), so that the cost is the
+negative log-likelihood of independent Gaussian noise, up to constants, and
+metres, radians and amperes weigh by how well they are measured, not by how much
+they move. Missing samples (NaN in the log) contribute exactly zero, with zero
+derivative. Several experiments stack into one vector. A simulated sample that
+is not finite (the solver failed, or the simulated robot fell where the real one
+did not) gives the residual `FAILED_RESIDUAL` spreads of its output (in units of
+the noise), so the optimiser sees a bad point and steps back.
 
 `Problem` is a pytree: the data, inputs and parameter values are runtime arrays,
 while the rig, options, output names and free-element names are static, so one
@@ -31,9 +33,12 @@ from twfbip_jax.outputs import output_columns
 from twfbip_jax.params import Params
 from twfbip_jax.simulate import simulate
 
+from twfbip_jax.signals import Sampled
+
 from .experiment import Experiment, ExperimentError
 from .free import FreeParameters
-from .inputs import LogInput
+from .grid import fit_options
+from .noise import first_guess
 
 FAILED_RESIDUAL = 1e3  # in units of the output's spread
 # Forward mode for the Jacobian (few parameters, many residuals), reverse for gradients.
@@ -61,9 +66,9 @@ class ExperimentData(eqx.Module):
 
     model: Model = eqx.field(static=True)
     outputs: tuple[str, ...] = eqx.field(static=True)
-    options: SolverOptions = eqx.field(static=True)
+    options: SolverOptions  # its fixed step times are runtime arrays
     params: Params
-    piezo: LogInput
+    piezo: Sampled
     motor: eqx.Module
     ts: Float[Array, " K"]
     y0: Float[Array, " S"]
@@ -71,21 +76,25 @@ class ExperimentData(eqx.Module):
     measured: Float[Array, "K m"]
     mask: Bool[Array, "K m"]
     scale: Float[Array, " m"]
+    failed: Float[Array, " m"]
 
     @classmethod
-    def build(cls, experiment: Experiment, free: FreeParameters, k: int, spreads: dict[str, float]) -> "ExperimentData":
+    def build(
+        cls, experiment: Experiment, free: FreeParameters, k: int, spreads: dict[str, float], sigmas: dict[str, float],
+    ) -> "ExperimentData":
         log = experiment.log
         names = log.output_names
         measured = np.stack([log.outputs[n] for n in names], axis=1)
         mask = np.isfinite(measured)
+        scale = np.array([sigmas[n] for n in names])
         return cls(
-            model=experiment.model, outputs=names, options=experiment.options,
+            model=experiment.model, outputs=names, options=fit_options(experiment),
             params=experiment.params, piezo=experiment.piezo(), motor=experiment.motor_policy(),
             ts=jnp.asarray(experiment.times), y0=jnp.asarray(experiment.initial_state()),
             state_matrix=jnp.asarray(free.state_matrix(experiment, k)),
             # Missing samples hold 0 so that no NaN enters the arithmetic at all.
             measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask),
-            scale=jnp.asarray([spreads[n] for n in names]),
+            scale=jnp.asarray(scale), failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / scale),
         )
 
     def simulate_outputs(self, free: FreeParameters, values, adjoint: str) -> Float[Array, "K m"]:
@@ -98,7 +107,7 @@ class ExperimentData(eqx.Module):
 
     def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:
         r = (simulated - self.measured) / self.scale
-        r = jnp.where(jnp.isfinite(simulated), r, FAILED_RESIDUAL)
+        r = jnp.where(jnp.isfinite(simulated), r, self.failed)
         return jnp.where(self.mask, r, 0.0)
 
 
@@ -109,7 +118,11 @@ class Problem(eqx.Module):
     experiments: tuple[ExperimentData, ...]
 
     @classmethod
-    def build(cls, experiments: Sequence[Experiment], free: FreeParameters) -> "Problem":
+    def build(
+        cls, experiments: Sequence[Experiment], free: FreeParameters, sigmas: Sequence[dict[str, float]] | None = None,
+    ) -> "Problem":
+        """The fit of `experiments`; `sigmas`: each log's output noise `{name: sigma}`
+        (default `noise.first_guess`: the given ones, else robust guesses)."""
         informative = [
             name for exp in experiments for name, v in exp.log.outputs.items() if np.ptp(v[np.isfinite(v)]) > 0
         ]
@@ -120,8 +133,22 @@ class Problem(eqx.Module):
                 "information to fit; check the logs"
             )
         spreads = output_spreads(experiments)
-        data = tuple(ExperimentData.build(e, free, k, spreads) for k, e in enumerate(experiments))
+        sigmas = [first_guess(e) for e in experiments] if sigmas is None else sigmas
+        data = tuple(ExperimentData.build(e, free, k, spreads, s) for k, (e, s) in enumerate(zip(experiments, sigmas)))
         return cls(free=free, experiments=data)
+
+    def with_sigmas(self, sigmas: Sequence[Float[np.ndarray, " m"]]) -> "Problem":
+        """The same fit with other noise standard deviations (same compiled solver)."""
+        spreads = [d.failed * d.scale for d in self.experiments]
+        new = [jnp.asarray(s, dtype=float) for s in sigmas]
+        return eqx.tree_at(
+            lambda p: [x for d in p.experiments for x in (d.scale, d.failed)], self,
+            [x for s, f in zip(new, spreads) for x in (s, f / s)],
+        )
+
+    def failed(self, simulated: Sequence[Float[np.ndarray, "K m"]]) -> bool:
+        """Whether a measured sample was not simulated (the solver failed or the robot fell)."""
+        return any(not np.all(np.isfinite(np.asarray(s)[np.asarray(d.mask)])) for d, s in zip(self.experiments, simulated))
 
     @property
     def n_samples(self) -> int:

@@ -139,6 +139,8 @@ class FitResult:
     experiments: Sequence[Experiment]
     simulated: list[Float[np.ndarray, "K m"]]
     start_costs: list[float] = field(default_factory=list)
+    #: Further JSON keys from outside this module (noise model, steps, adequacy).
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ci95(self) -> Float[np.ndarray, "p 2"]:
@@ -219,6 +221,7 @@ class FitResult:
             "initial_state": self.initial_states,
         }
         out["ci95"] = {k: _intervals(v) for k, v in ci95.items()}
+        out.update(self.extra)
         return _jsonable(out)
 
     def write_json(self, path: str | os.PathLike) -> None:

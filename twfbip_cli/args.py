@@ -114,7 +114,8 @@ def add_model_options(p: argparse.ArgumentParser, *, rig_default: str | None = "
     if rig_required:
         p.add_argument("--rig", required=True, choices=list(RIGS), help="the rig: " + ", ".join(RIGS))
     else:
-        p.add_argument("--rig", default=rig_default, choices=list(RIGS), help=f"the rig (default {rig_default})")
+        default = rig_default or "the sidecar's, docs/log_format.md"
+        p.add_argument("--rig", default=rig_default, choices=list(RIGS), help=f"the rig (default {default})")
     p.add_argument("--basis", default="uniform", choices=list(BASES),
                    help="modal basis: the paper's uniform-beam modes (default) or the exact stepped-beam modes")
     p.add_argument("--modes", type=modes_type, default=None, metavar="N",

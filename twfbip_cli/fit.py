@@ -2,11 +2,15 @@
 
     twfbip fit LOG.csv [LOG2.csv ...] --rig {clamped,robot,planar} --free NAMES
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
+        [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
         [--out result.json] [--plot fit.png] [--solver {lm,adam}] [--starts K]
 
-Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`).
-Exit status: 0 fitted, 1 the fit failed (nothing written), 2 bad input (one line on
-stderr naming the file, row, column or parameter).
+Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
+sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
+behaviours, units and noise (`sysid.sidecar`); the options override it. Exit
+status: 0 fitted (an inadequate fit warns and is still written), 1 the fit failed
+(nothing written), 2 bad input (one line on stderr naming the file, row, column,
+key or parameter).
 """
 
 from __future__ import annotations
@@ -23,12 +27,18 @@ from twfbip_jax.params import ParameterError, Params
 from twfbip_jax.policies import NoMotor, PaperLaw
 from twfbip_jax.state import STATE_NAME_PATTERN
 
-from sysid.experiment import FIT_OPTIONS, Experiment, ExperimentError
-from sysid.free import FreeParameterError, build_free
-from sysid.logs import LogError, load_log
+from twfbip_jax.signals import INTERSAMPLE
+
+from sysid.adequacy import adequacy
+from sysid.experiment import FIT_OPTIONS, STEPS, Experiment, ExperimentError
+from sysid.free import FreeParameterError, build_free, split_names
+from sysid.grid import check_grid
+from sysid.logs import OUTPUT_COLUMNS, LogError, load_log
+from sysid.noise import fit_noise
 from sysid.plots import plot_fit
-from sysid.residuals import FAILED_RESIDUAL, Problem
+from sysid.residuals import Problem
 from sysid.result import summarize
+from sysid.sidecar import SidecarError, load_sidecar
 from sysid.solvers import run_solver, start_points
 
 from .args import (
@@ -55,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
         "estimates with standard errors, 95 % intervals and fit percent.",
     )
     p.add_argument("logs", nargs="+", metavar="LOG.csv", help="one or more log files, fitted jointly")
-    add_model_options(p, rig_required=True)
+    add_model_options(p, rig_default=None)
     p.add_argument("--free", required=True, action="append", metavar="NAMES",
                    help="comma list of free parameters: fields (zeta,gamma), elements (zeta[0,1]) or initial states (y0.theta1)")
     add_parameter_options(p, params_file=False)
@@ -71,7 +81,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
     p.add_argument("--policy", choices=tuple(MOTOR_POLICIES), default="paper",
                    help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered")
-    p.add_argument("--interp", choices=("pchip", "linear"), default="pchip", help="interpolation of the logged inputs")
+    p.add_argument("--outputs", metavar="NAMES", default=None,
+                   help="comma list of the output columns to fit (default: every output column of the log)")
+    p.add_argument("--interp", choices=INTERSAMPLE + ("linear",), default="pchip",
+                   help="intersample behaviour of every logged input (default pchip; linear is foh)")
+    p.add_argument("--intersample", action="append", default=[], metavar="CHANNEL=KIND",
+                   help=f"intersample behaviour of one input (V1, V2, Va1, Va2): {', '.join(INTERSAMPLE)}, as MATLAB's "
+                        "iddata InterSample; zoh holds each sample until the next, exactly")
+    p.add_argument("--noise", action="append", default=[], metavar="NAME=SIGMA",
+                   help="known noise standard deviation of an output [its SI unit]; the others are estimated")
+    p.add_argument("--steps", choices=STEPS, default="grid",
+                   help="ODE steps of the fit: fixed on the sample grid, checked against the adaptive solve (default; "
+                        "a cost smooth in the parameters), or adaptive")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
@@ -114,25 +135,44 @@ def run(args: argparse.Namespace) -> int:
     for name, value in y0.items():
         if not isinstance(value, (int, float)):
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
-    model = model_from_args(args)
     options = dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol)
+    outputs = _output_names(args.outputs)
+    intersample = _intersample(args.intersample)
+    noise = assignments(args.noise, "--noise", json_values=False)
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
-        logs = [load_log(path) for path in args.logs]
+        logs = [load_log(path, outputs) for path in args.logs]
+        sidecars = [_sidecar(path) for path in args.logs]
         experiments = [
-            Experiment(log, model=model, n_modes=base.n_modes, overrides=sets, y0=y0, options=options,
-                       interpolation=args.interp, motor=MOTOR_POLICIES[args.policy]())
-            for log in logs
+            Experiment(log, model=_model(args, log, side), n_modes=base.n_modes, overrides={**side_params(side), **sets},
+                       y0=y0, options=options, intersample={**_all(args.interp), **side_field(side, "intersample"), **intersample},
+                       motor=MOTOR_POLICIES[args.policy](), steps=args.steps,
+                       noise={k: v for k, v in {**side_field(side, "noise"), **noise}.items() if k in log.outputs})
+            for log, side in zip(logs, sidecars)
         ]
+        unknown_noise = [k for k in noise if not any(k in log.outputs for log in logs)]
+        if unknown_noise:
+            raise UsageError(f"--noise {unknown_noise[0]}: not a fitted output of any log")
         free = build_free(args.free, experiments, inits)
-    except (LogError, ParameterError, FreeParameterError, ExperimentError) as e:
+    except (LogError, ParameterError, FreeParameterError, ExperimentError, SidecarError) as e:
         raise UsageError(str(e)) from None
     for log in logs:
         say(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs {', '.join(log.output_names)}")
+        if log.ignored:
+            shown = ", ".join(log.ignored[:8]) + (f" and {len(log.ignored) - 8} more" if len(log.ignored) > 8 else "")
+            print(f"twfbip fit: note: {log.path}: columns not fitted, ignored: {shown}", file=sys.stderr)
+    for exp in experiments:
+        for line in exp.intersample_warnings():
+            print(f"twfbip fit: warning: {line}", file=sys.stderr)
     try:
         problem = Problem.build(experiments, free)
     except ExperimentError as e:
         raise UsageError(str(e)) from None
+    for exp in experiments:
+        grid = check_grid(exp)[1]
+        say(f"{exp.log.path}: " + (f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all, "
+                                   f"{grid.error_ratio:.2g} of the tolerance from the adaptive solve)"
+                                   if grid.substeps else "adaptive steps"))
     z0 = start_points(len(free), args.starts, seed=args.seed)
     solver_name = {"lm": "Levenberg-Marquardt", "adam": "Adam"}[args.solver]
     say(f"fitting {len(free)} free values ({', '.join(free.labels)}) with {solver_name}"
@@ -141,9 +181,9 @@ def run(args: argparse.Namespace) -> int:
     if args.max_steps is not None:
         kwargs["max_steps"] = args.max_steps
     started = time.perf_counter()
-    out = run_solver(problem, z0, args.solver, **kwargs)
-    say(f"solver finished in {time.perf_counter() - started:.1f} s")
-    if not np.isfinite(out.cost) or np.any(np.abs(out.r) == FAILED_RESIDUAL):
+    problem, out, noise_model = fit_noise(problem, experiments, z0, lambda p, z: run_solver(p, z, args.solver, **kwargs))
+    say(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
+    if not np.isfinite(out.cost) or problem.failed(out.simulated):
         print("twfbip fit: error: the simulation fails at the solver's final point (solver diverged or the "
               "simulated robot fell); no result written", file=sys.stderr)
         return EXIT_FAILED
@@ -152,7 +192,10 @@ def run(args: argparse.Namespace) -> int:
               "(try --max-steps, --init closer to the solution, or --starts)", file=sys.stderr)
         return EXIT_FAILED
     result = summarize(problem, experiments, out)
+    result = with_reports(result, problem, experiments, noise_model)
     _print_summary(result)
+    for reason in result.extra["adequacy"]["reasons"]:
+        print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
     status = EXIT_OK
     for path, write in ((args.out, result.write_json), (args.plot, lambda p: plot_fit(result, p))):
         if path and not write_with_fallback(write, path, "twfbip fit"):
@@ -160,6 +203,75 @@ def run(args: argparse.Namespace) -> int:
         elif path:
             say(f"wrote {path}")
     return status
+
+
+def with_reports(result, problem, experiments, noise_model):
+    """The result with the noise model, the steps and the adequacy in its JSON."""
+    residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
+    extra = {"noise": noise_model.to_json(residuals), "noise_rounds": noise_model.rounds,
+             "steps": [check_grid(e)[1].to_json() for e in experiments]}
+    result = dataclasses.replace(result, extra=extra)
+    return dataclasses.replace(result, extra={**extra, "adequacy": adequacy(result)})
+
+
+def _output_names(text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    names = split_names(text)
+    bad = [n for n in names if n not in OUTPUT_COLUMNS]
+    if bad or not names:
+        raise UsageError(f"--outputs {text!r}: {'unknown output ' + repr(bad[0]) if bad else 'no output'}; "
+                         f"expected a comma list of {', '.join(OUTPUT_COLUMNS)}")
+    return tuple(names)
+
+
+def _intersample(items: list[str]) -> dict[str, str]:
+    from sysid.inputs import channel_kinds
+
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, kind = (x.strip() for x in item.partition("="))
+        if not sep or not name:
+            raise UsageError(f"--intersample {item!r}: expected CHANNEL=KIND")
+        if name in out:
+            raise UsageError(f"--intersample {name}: given twice")
+        out[name] = kind
+    try:
+        channel_kinds(out)
+    except ValueError as e:
+        raise UsageError(f"--intersample: {e}") from None
+    return out
+
+
+def _all(kind: str) -> dict[str, str]:
+    from twfbip_jax.outputs import INPUT_CHANNELS
+
+    return {c: kind for c in INPUT_CHANNELS}
+
+
+def _sidecar(path: str):
+    side = load_sidecar(path)
+    if side is not None and side.params:
+        try:
+            Params.from_overrides(side.params)
+        except ParameterError as e:
+            raise SidecarError(f"{side.path}: key 'params': {e}") from None
+    return side
+
+
+def side_params(side) -> dict:
+    return {} if side is None else dict(side.params)
+
+
+def side_field(side, name: str) -> dict:
+    return {} if side is None else dict(getattr(side, name))
+
+
+def _model(args, log, side):
+    rig = args.rig or (side.rig if side is not None else None)
+    if rig is None:
+        raise UsageError(f"twfbip fit: --rig is required: {log.path} has no sidecar with a 'rig'")
+    return model_from_args(argparse.Namespace(**{**vars(args), "rig": rig}))
 
 
 def main(argv: list[str]) -> int:

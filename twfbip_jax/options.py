@@ -6,6 +6,12 @@ solver and adjoint), not names: the names are resolved once, at the command line
 (`SOLVERS`, `ADJOINTS`). The tolerances and the tilt limit are runtime values inside
 the compiled solve (`runtime_values`), so changing them does not recompile; the
 solver, adjoint, `max_steps` and whether the fall is located are structure.
+
+Steps are adaptive (a PID controller, told where the inputs jump) unless
+`step_ts` fixes them: then the solver steps exactly from one of these times to
+the next (`step_grid` builds them from the sample times and the jumps), so the
+solution is a smooth function of the parameters, with no accept/reject decisions
+that make a fit's cost jitter.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ import math
 
 import diffrax
 import equinox as eqx
+import numpy as np
+from jaxtyping import Array, Float
 
 # Names the command line offers; the library takes the objects.
 SOLVERS = {
@@ -53,7 +61,8 @@ class SolverOptions(eqx.Module):
     never stops (rigs that cannot fall ignore it). locate_fall: find the fall time
     by root finding; False stops at the end of the step that crossed the limit
     (cheaper; needed inside `shard_map`). adjoint: `diffrax.RecursiveCheckpointAdjoint()`
-    for `jax.grad`, `diffrax.ForwardMode()` for `jax.jacfwd`/`jvp`.
+    for `jax.grad`, `diffrax.ForwardMode()` for `jax.jacfwd`/`jvp`. step_ts: fixed
+    step times from 0 to t1 (`step_grid`), None for adaptive steps (rtol, atol).
     """
 
     solver: diffrax.AbstractSolver = eqx.field(static=True, default_factory=diffrax.Dopri8)
@@ -64,6 +73,7 @@ class SolverOptions(eqx.Module):
     tilt_limit: float | None = DEFAULT_TILT_LIMIT
     locate_fall: bool = eqx.field(static=True, default=True)
     adjoint: diffrax.AbstractAdjoint = eqx.field(static=True, default_factory=diffrax.RecursiveCheckpointAdjoint)
+    step_ts: Float[Array, " G"] | None = None
 
     def __check_init__(self):
         if not isinstance(self.solver, diffrax.AbstractSolver):
@@ -97,4 +107,25 @@ class SolverOptions(eqx.Module):
         return type(self.solver).__name__
 
     def describe(self) -> str:
+        if self.step_ts is not None:
+            return f"{self.solver_name}, {np.shape(self.step_ts)[0] - 1} fixed steps"
         return f"{self.solver_name}, rtol = {self.rtol:g}, atol = {self.atol:g}"
+
+
+def step_grid(
+    ts: Float[np.ndarray, " K"], substeps: int, jumps: Float[np.ndarray, " J"] | None = None,
+) -> Float[np.ndarray, " G"]:
+    """Fixed step times: [0, ts] with each interval cut into `substeps` equal steps,
+    and each jump time `t_j` in (0, t_end) stepped to from just below (the float
+    before it), so that no step straddles a jump and a step ending at a jump sees
+    the value before it (a zero-order hold is exact)."""
+    ts = np.asarray(ts, dtype=float)
+    nodes = np.unique(np.concatenate([[0.0], ts]))
+    frac = np.arange(substeps) / substeps
+    grid = (nodes[:-1, None] + np.diff(nodes)[:, None] * frac[None, :]).ravel()
+    grid = [grid, nodes[-1:]]
+    if jumps is not None:
+        j = np.asarray(jumps, dtype=float).ravel()
+        j = j[(j > 0) & (j < nodes[-1])]
+        grid += [j, np.nextafter(j, -np.inf)]
+    return np.unique(np.concatenate(grid))

@@ -21,6 +21,10 @@ class AbstractPolicy(eqx.Module):
     def __call__(self, t, q, q_dot, params: Params) -> Float[Array, "2"]:
         ...
 
+    def jump_times(self) -> Float[Array, " J"] | None:
+        """Times [s] where the voltages jump in time (a feedback law has none of its own)."""
+        return None
+
 
 class NoMotor(AbstractPolicy):
     """Motors unpowered (`V_a = 0`); the back-EMF still brakes the wheels."""
@@ -44,9 +48,12 @@ class GivenVoltages(AbstractPolicy):
     def __call__(self, t, q, q_dot, params):
         return self.signal(t)
 
+    def jump_times(self):
+        return self.signal.jump_times()
+
     @classmethod
-    def sampled(cls, ts, values) -> "GivenVoltages":
-        return cls(Sampled(ts, values))
+    def sampled(cls, ts, values, kind="foh") -> "GivenVoltages":
+        return cls(Sampled(ts, values, kind))
 
 
 class LinearFeedback(AbstractPolicy):

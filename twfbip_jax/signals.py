@@ -1,7 +1,12 @@
-"""Piezo voltage signals `V(t)`, one voltage per beam, as pytrees.
+"""Voltage signals `V(t)`, one voltage per channel pair, as pytrees.
 
 Every signal maps a time to a `(2,)` array `(V_1, V_2)` in volts. Amplitudes are
-arrays, so signals can be batched with `vmap` and differentiated.
+arrays, so signals can be batched with `vmap` and differentiated. A signal that
+jumps says where (`jump_times`), so that `simulate` steps exactly to each jump
+instead of letting the adaptive solver hunt for it (an exact step, never a
+smoothed one). `Sampled` is the one reader of logged samples, for `twfbip
+simulate` and `sysid` alike, with an intersample behaviour per channel as
+MATLAB's `iddata.InterSample`: `zoh`, `foh` or `pchip`.
 """
 
 from __future__ import annotations
@@ -30,6 +35,10 @@ class AbstractSignal(eqx.Module):
     def __add__(self, other: "AbstractSignal") -> "SumSignal":
         return SumSignal((self, other))
 
+    def jump_times(self) -> Float[Array, " J"] | None:
+        """Times [s] where the signal jumps (or its slope does); None for a smooth signal."""
+        return None
+
 
 class Zero(AbstractSignal):
     """No voltage."""
@@ -50,6 +59,9 @@ class Step(AbstractSignal):
 
     def __call__(self, t):
         return jnp.where(t >= self.t0, self.amplitude, 0.0)
+
+    def jump_times(self):
+        return jnp.atleast_1d(self.t0)
 
 
 class _AbstractChirp(AbstractSignal):
@@ -74,6 +86,10 @@ class _AbstractChirp(AbstractSignal):
         on = (tau >= 0) & (tau <= self.duration)
         return jnp.where(on, self.amplitude * jnp.sin(self.phase(tau)), 0.0)
 
+    def jump_times(self):
+        # The slope jumps where the sweep starts, the value where it stops mid-cycle.
+        return jnp.stack([self.t0, self.t0 + self.duration])
+
 
 class LinearChirp(_AbstractChirp):
     """`amplitude sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 T)))`: frequency rising linearly."""
@@ -82,18 +98,64 @@ class LinearChirp(_AbstractChirp):
         return 2 * jnp.pi * (self.f0 * tau + (self.f1 - self.f0) * tau**2 / (2 * self.duration))
 
 
-class Sampled(AbstractSignal):
-    """Linear interpolation of logged samples; held at the end values outside the log.
+#: Intersample behaviours of a sampled channel (MATLAB's `iddata.InterSample`):
+#: `zoh` holds sample k on [t_k, t_k+1); `foh` joins samples by straight lines;
+#: `pchip` is the shape-preserving cubic (Fritsch-Carlson): C1, no overshoot at
+#: steps, and about half the adaptive ODE steps of `foh`, whose kink at every
+#: sample makes the solver shorten its step there.
+INTERSAMPLE = ("zoh", "foh", "pchip")
+_ALIASES = {"linear": "foh"}  # the former name of the first-order hold
 
-    `ts` `(K,)` strictly increasing [s]; `values` `(K, 2)` [V].
+
+def intersample_kind(kind: str) -> str:
+    """A checked intersample name (`linear` reads as `foh`); ValueError names the valid ones."""
+    kind = _ALIASES.get(kind, kind)
+    if kind not in INTERSAMPLE:
+        raise ValueError(f"unknown intersample behaviour {kind!r}; expected one of {', '.join(INTERSAMPLE)}")
+    return kind
+
+
+def pchip_slopes(t: Float[np.ndarray, " K"], v: Float[np.ndarray, "K m"]) -> Float[np.ndarray, "K m"]:
+    """Fritsch-Carlson slopes: weighted harmonic mean of the secants, zero at extrema."""
+    h = np.diff(t)[:, None]
+    d = np.diff(v, axis=0) / h
+    m = np.zeros_like(v)
+    if v.shape[0] > 2:
+        w1 = 2 * h[1:] + h[:-1]
+        w2 = h[1:] + 2 * h[:-1]
+        same_sign = d[:-1] * d[1:] > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            harmonic = (w1 + w2) / (w1 / d[:-1] + w2 / d[1:])
+        m[1:-1] = np.where(same_sign, harmonic, 0.0)
+    m[0], m[-1] = d[0], d[-1]
+    return m
+
+
+class Sampled(AbstractSignal):
+    """Logged samples `(t_k, v_k)` read between samples as each channel's `kind` says.
+
+    `ts` `(K,)` strictly increasing [s]; `values` `(K, 2)` [V] (a `(K,)` array
+    drives both channels); `kind`: one of `INTERSAMPLE` for both channels, or a
+    pair (default `foh`). Outside the log the end values are held. A `zoh`
+    channel reports every sample time after the first as a jump.
     """
 
     ts: Float[Array, " K"]
     values: Float[Array, "K 2"]
+    slopes: Float[Array, "K 2"]
+    kinds: tuple[str, str] = eqx.field(static=True)
+    uniform: bool = eqx.field(static=True)
 
-    def __init__(self, ts, values):
+    def __init__(self, ts, values, kind: str | tuple[str, str] = "foh"):
+        kinds = (kind, kind) if isinstance(kind, str) else tuple(kind)
+        if len(kinds) != 2:
+            raise ValueError(f"sampled signal: kind must be one name or a pair, got {kind!r}")
+        self.kinds = tuple(intersample_kind(k) for k in kinds)
         if isinstance(ts, jax.core.Tracer) or isinstance(values, jax.core.Tracer):
-            self.ts, self.values = ts, values  # checked where the concrete arrays came in
+            # Checked where the concrete arrays came in; slopes only for linear kinds.
+            if "pchip" in self.kinds:
+                raise ValueError("sampled signal: pchip slopes need concrete samples")
+            self.ts, self.values, self.slopes, self.uniform = ts, values, jnp.zeros_like(values), False
             return
         ts_np, v_np = np.asarray(ts, dtype=float), np.asarray(values, dtype=float)
         if ts_np.ndim != 1 or ts_np.size < 2:
@@ -102,15 +164,45 @@ class Sampled(AbstractSignal):
             v_np = np.stack([v_np, v_np], axis=1)
         if v_np.shape != (ts_np.size, 2):
             raise ValueError(f"sampled signal: values must have shape ({ts_np.size}, 2), got {v_np.shape}")
-        if not np.all(np.diff(ts_np) > 0):
+        steps = np.diff(ts_np)
+        if not np.all(steps > 0):
             raise ValueError("sampled signal: ts must be strictly increasing")
         if not np.all(np.isfinite(v_np)):
             raise ValueError("sampled signal: values must be finite")
-        self.ts = jnp.asarray(ts_np)
-        self.values = jnp.asarray(v_np)
+        slopes = pchip_slopes(ts_np, v_np)
+        slopes[:, [j for j in range(2) if self.kinds[j] != "pchip"]] = 0.0
+        # A uniform log finds its interval by arithmetic instead of a search.
+        self.uniform = bool(np.all(np.abs(steps - steps.mean()) <= 1e-9 * steps.mean()))
+        self.ts, self.values, self.slopes = jnp.asarray(ts_np), jnp.asarray(v_np), jnp.asarray(slopes)
+
+    def _interval(self, t):
+        """k with t_k <= t < t_k+1, clipped to the first and last interval."""
+        K = self.ts.shape[0]
+        if self.uniform:
+            dt = (self.ts[-1] - self.ts[0]) / (K - 1)
+            k = jnp.clip(jnp.floor((t - self.ts[0]) / dt).astype(int), 0, K - 2)
+            # Rounding can put t_k itself one interval early or late: a zoh jump
+            # must happen exactly at t_k.
+            k = jnp.clip(k + (t >= self.ts[jnp.minimum(k + 1, K - 1)]) - (t < self.ts[k]), 0, K - 2)
+            return k
+        return jnp.clip(jnp.searchsorted(self.ts, t, side="right", method="scan_unrolled") - 1, 0, K - 2)
 
     def __call__(self, t):
-        return jnp.stack([jnp.interp(t, self.ts, self.values[:, j]) for j in range(2)])
+        k = self._interval(t)
+        t0, t1 = self.ts[k], self.ts[k + 1]
+        h = t1 - t0
+        s = jnp.clip((t - t0) / h, 0.0, 1.0)
+        v0, v1 = self.values[k], self.values[k + 1]
+        shapes = {
+            "zoh": jnp.where(t >= t1, v1, v0),
+            "foh": v0 + s * (v1 - v0),
+            "pchip": (1 + 2 * s) * (1 - s) ** 2 * v0 + s * (1 - s) ** 2 * h * self.slopes[k]
+            + s**2 * (3 - 2 * s) * v1 + s**2 * (s - 1) * h * self.slopes[k + 1],
+        }
+        return jnp.stack([shapes[kind][j] for j, kind in enumerate(self.kinds)])
+
+    def jump_times(self):
+        return self.ts[1:] if "zoh" in self.kinds else None
 
 
 class SumSignal(AbstractSignal):
@@ -120,3 +212,12 @@ class SumSignal(AbstractSignal):
 
     def __call__(self, t):
         return sum((s(t) for s in self.terms), jnp.zeros(2))
+
+    def jump_times(self):
+        return join_jump_times(*self.terms)
+
+
+def join_jump_times(*sources) -> Float[Array, " J"] | None:
+    """The jump times of several signals or policies together (None if none jumps)."""
+    jumps = [j for j in (s.jump_times() for s in sources if s is not None) if j is not None]
+    return jnp.concatenate([jnp.atleast_1d(j) for j in jumps]) if jumps else None

@@ -30,6 +30,7 @@ from .model import Model
 from .options import DEFAULT_TILT_LIMIT, SolverOptions
 from .outputs import output_columns
 from .params import Params
+from .signals import join_jump_times
 from .state import full_state, reduce_state
 
 class SimulationError(RuntimeError):
@@ -161,7 +162,7 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
         y0=y0,
         args=system,
         saveat=diffrax.SaveAt(ts=ts, t1=True),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=_controller(options, piezo, motor, rtol, atol),
         max_steps=options.max_steps,
         event=event,
         adjoint=options.adjoint,
@@ -185,6 +186,17 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     # temporaries of ~25 kB per sample at n = 2), which must not scale with K.
     out = jax.lax.map(lambda a: _outputs(system, *a), (ts, ys_safe, valid), batch_size=min(K, OUTPUT_CHUNK))
     return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], status
+
+
+def _controller(options: SolverOptions, piezo, motor, rtol, atol):
+    """Fixed steps at `options.step_ts`, else the PID controller, stepping exactly to the
+    inputs' jumps: an adaptive solver that meets a jump unannounced rejects steps until
+    it has bracketed it, and its error estimate there is meaningless."""
+    if options.step_ts is not None:
+        return diffrax.StepTo(ts=jnp.asarray(options.step_ts, dtype=float))
+    pid = diffrax.PIDController(rtol=rtol, atol=atol)
+    jumps = join_jump_times(piezo, motor)
+    return pid if jumps is None else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
 
 
 def _sample_times(t1, ts, n_samples: int):
@@ -230,7 +242,9 @@ def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_sam
     f = lambda v: jnp.asarray(v, dtype=float)
     # The tilt limit is a runtime value; with no limit the event is not built at all.
     tilt = DEFAULT_TILT_LIMIT if options.tilt_limit is None else options.tilt_limit
-    tolerances = (f(options.rtol), f(options.atol), None if options.dt0 is None else f(options.dt0), f(tilt))
+    # Fixed steps (`step_ts`) leave no first step to choose.
+    dt0 = None if options.dt0 is None or options.step_ts is not None else f(options.dt0)
+    tolerances = (f(options.rtol), f(options.atol), dt0, f(tilt))
     return y0_r, t1, ts, tolerances
 
 

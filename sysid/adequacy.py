@@ -1,0 +1,39 @@
+"""Whether a fitted model is adequate for its logs: a list of reasons it is not.
+
+`adequate` is true when `adequacy` finds no reason. Each check is a function of
+the `FitResult` returning reasons (strings); `CHECKS` lists them, so a further
+test (the whiteness of the residuals, for one) is one more entry. A fit that is
+inadequate is still a result: the command line warns and writes it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+#: Fit percent of an output below which the model does not follow it.
+LOW_FIT_PERCENT = 70.0
+
+
+def low_fit_percent(result) -> list[str]:
+    """Outputs whose fit percent is below `LOW_FIT_PERCENT` (those at their noise floor carry
+    no weight and are left out)."""
+    floored = set()
+    for log in result.extra.get("noise", []):
+        floored |= {name for name, n in log.items() if n.get("at_floor")}
+    reasons = []
+    for name, fit in result.fit_percent.items():
+        if name in floored or fit is None or (isinstance(fit, float) and math.isnan(fit)):
+            continue
+        if fit < LOW_FIT_PERCENT:
+            reasons.append(f"fit of {name} is {fit:.1f} % (below {LOW_FIT_PERCENT:g} %): the model does not follow this output")
+    return reasons
+
+
+CHECKS: list[Callable] = [low_fit_percent]
+
+
+def adequacy(result, checks: list[Callable] | None = None) -> dict:
+    """`{"adequate": bool, "reasons": [...]}` from every check."""
+    reasons = [reason for check in (CHECKS if checks is None else checks) for reason in check(result)]
+    return {"adequate": not reasons, "reasons": reasons}
