@@ -1,0 +1,116 @@
+"""Intersample behaviour per input channel (issue 9, item 1): one sampled signal for
+the core and `sysid`, a zero-order hold that is exact (the solver steps to its jumps),
+and a warning when a step is read smoothly.
+
+The fitted log is not made by the fitter: the truth is simulated with the analytic
+`Step` at tight tolerance and sampled as a DAQ does, with noise (`tests/daq.py`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from daq import daq_log
+from sysid.experiment import Experiment
+from sysid.logs import load_log
+from twfbip_jax.options import step_grid
+
+CLAMPED = tj.Model(rig=tj.Clamped())
+FS, T1, T_STEP = 200.0, 1.0, 0.5
+
+
+def truth():
+    p = tj.Params.paper(1)
+    return p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
+
+
+def test_zoh_holds_each_sample_until_the_next():
+    t = np.array([0.0, 0.1, 0.25, 0.3])
+    v = np.array([[0.0, 1.0], [2.0, 3.0], [-1.0, 0.5], [4.0, 4.0]])
+    s = tj.Sampled(t, v, ("zoh", "foh"))
+    at = jax.vmap(s)(jnp.asarray([0.0, 0.05, 0.1, np.nextafter(0.25, 0), 0.25, 0.3, 0.4]))
+    np.testing.assert_array_equal(at[:, 0], [0.0, 0.0, 2.0, 2.0, -1.0, 4.0, 4.0])
+    np.testing.assert_allclose(at[:, 1], np.interp([0.0, 0.05, 0.1, 0.25, 0.25, 0.3, 0.4], t, v[:, 1]), atol=1e-12)
+    np.testing.assert_array_equal(s.jump_times(), t[1:])
+    assert tj.Sampled(t, v, "pchip").jump_times() is None
+    # A uniform grid locates its interval by arithmetic: exact at every sample time too.
+    tu = np.arange(301) / 300.0
+    su = tj.Sampled(tu, np.arange(301.0), "zoh")
+    np.testing.assert_array_equal(jax.vmap(su)(jnp.asarray(tu))[:, 0], np.arange(301.0))
+
+
+def test_pchip_matches_scipy():
+    scipy = pytest.importorskip("scipy.interpolate")
+    t = np.sort(np.random.default_rng(0).uniform(0, 1, 40))
+    v = np.sin(7 * t)[:, None] * np.array([1.0, -0.5])
+    # Inside the end intervals, whose end slopes scipy takes from three points, we from the secant.
+    x = np.linspace(t[1], t[-2], 333)
+    got = jax.vmap(tj.Sampled(t, v, "pchip"))(jnp.asarray(x))
+    np.testing.assert_allclose(got, scipy.PchipInterpolator(t, v)(x), atol=1e-12)
+
+
+def test_step_grid_steps_to_each_jump_from_just_below():
+    g = step_grid(np.array([0.0, 0.25, 0.5]), 2, np.array([0.25, 0.375, 0.75]))
+    below = lambda x: np.nextafter(x, 0)
+    assert list(g) == [0.0, 0.125, below(0.25), 0.25, below(0.375), 0.375, 0.5]
+
+
+def test_zoh_of_a_sampled_step_is_the_analytic_step():
+    """The exact signal and its zero-order-held samples give the same response."""
+    t = np.arange(int(T1 * FS) + 1) / FS
+    p = truth()
+    opts = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
+    exact = tj.simulate(p, tj.Step([1.0, 0.8], T_STEP), None, model=CLAMPED, options=opts, ts=t)
+    v = np.asarray(exact.piezo_voltage)
+    held = tj.simulate(p, tj.Sampled(t, v, "zoh"), None, model=CLAMPED, options=opts, ts=t)
+    scale = float(jnp.max(jnp.abs(exact.tip_deflection)))
+    assert float(jnp.max(jnp.abs(held.tip_deflection - exact.tip_deflection))) < 1e-7 * scale
+
+
+@pytest.fixture(scope="module")
+def step_log(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("zoh") / "step.csv")
+    t = np.arange(int(T1 * FS) + 1) / FS
+    daq_log(path, t, truth(), tj.Step([1.0, 0.8], T_STEP), model=CLAMPED, outputs=("w1_tip", "w2_tip"),
+            noise=0.01, seed=3)
+    return path
+
+
+def test_smooth_reading_of_a_step_warns(step_log):
+    log = load_log(step_log)
+    lines = Experiment(log, model=CLAMPED, n_modes=1).intersample_warnings()
+    assert len(lines) == 2 and "input V1" in lines[0] and "input V2" in lines[1]
+    assert all("pchip" in line and "--intersample" in line and "zoh" in line for line in lines)
+    assert "t = 0.495" in lines[0]
+    assert Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "zoh", "V2": "zoh"}).intersample_warnings() == []
+
+
+def test_fit_with_zoh_recovers_the_truth(step_log, tmp_path, capsys):
+    from twfbip_cli.main import main
+
+    out = tmp_path / "fit.json"
+    started = time.perf_counter()
+    rc = main(["fit", step_log, "--rig", "clamped", "--modes", "1", "--free", "zeta,gamma", "--intersample", "V1=zoh",
+               "--intersample", "V2=zoh", "--out", str(out), "--quiet"])
+    wall = time.perf_counter() - started
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "warning" not in err
+    data = json.loads(out.read_text())
+    p = truth()
+    errors = {}
+    for name in ("zeta", "gamma"):
+        est, se, true = (np.ravel(np.asarray(x, float)) for x in (data["estimates"][name], data["stderr"][name], getattr(p, name)))
+        errors[name] = (est - true) / se
+    print(f"zoh step fit: {data['iterations']} iterations, {wall:.1f} s, errors in stderr {errors}")
+    assert all(np.all(np.abs(e) < 3) for e in errors.values()), errors
+    assert data["steps"][0]["kind"] == "grid"
+    assert data["adequacy"]["adequate"] is True
+    assert {n["source"] for n in data["noise"][0].values()} == {"estimated"}
