@@ -64,13 +64,17 @@ def first_guess(experiment: Experiment) -> dict[str, float]:
 @dataclass(frozen=True)
 class NoiseModel:
     """Per log, per output: `sigma` [SI unit], whether it was `given`, its `floor`
-    (`resolution`), and `rounds` of re-estimation the fit took."""
+    (`resolution`), and the solver's `iterations` in each round of re-estimation."""
 
     names: list[tuple[str, ...]]
     sigma: list[Float[np.ndarray, " m"]]
     given: list[Float[np.ndarray, " m"]]
     floor: list[Float[np.ndarray, " m"]]
-    rounds: int
+    iterations: list[int]
+
+    @property
+    def rounds(self) -> int:
+        return len(self.iterations)
 
     def to_json(self, residuals: Sequence[Float[np.ndarray, "K m"]]) -> list[dict]:
         """Per log `{output: {sigma, unit, source, floor, at_floor, cost_share}}`; `residuals`
@@ -114,8 +118,8 @@ def fit_noise(
     floor = [np.array([resolution(e, n) for n in ns]) for e, ns in zip(experiments, names)]
     sigma = [np.asarray(d.scale) for d in problem.experiments]
     out = solve(problem, z0)
-    rounds = 1
-    while rounds < MAX_ROUNDS and not all(g.all() for g in given) and out.converged:
+    iterations = [out.iterations]
+    while len(iterations) < MAX_ROUNDS and not all(g.all() for g in given) and out.converged:
         new = [np.where(g, s, np.maximum(ml, f)) for g, s, ml, f in zip(given, sigma, _ml_sigmas(problem, out), floor)]
         change = max(float(np.max(np.abs(n / s - 1))) for n, s in zip(new, sigma))
         if change < SETTLED:
@@ -123,5 +127,5 @@ def fit_noise(
         sigma = new
         problem = problem.with_sigmas(sigma)
         out = solve(problem, out.z[None])
-        rounds += 1
-    return problem, out, NoiseModel(names, sigma, given, floor, rounds)
+        iterations.append(out.iterations)
+    return problem, out, NoiseModel(names, sigma, given, floor, iterations)

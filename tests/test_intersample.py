@@ -109,7 +109,7 @@ def test_fit_with_zoh_recovers_the_truth(step_log, tmp_path, capsys):
     for name in ("zeta", "gamma"):
         est, se, true = (np.ravel(np.asarray(x, float)) for x in (data["estimates"][name], data["stderr"][name], getattr(p, name)))
         errors[name] = (est - true) / se
-    print(f"zoh step fit: {data['iterations']} iterations, {wall:.1f} s, errors in stderr {errors}")
+    print(f"zoh step fit: {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, errors in stderr {errors}")
     assert all(np.all(np.abs(e) < 3) for e in errors.values()), errors
     assert data["steps"][0]["kind"] == "grid"
     assert data["adequacy"]["adequate"] is True

@@ -22,6 +22,7 @@ import twfbip_jax as tj
 from sysid.experiment import Experiment
 from sysid.free import build_free
 from sysid.logs import Log, write_log
+from sysid.noise import fit_noise
 from sysid.residuals import Problem
 from sysid.result import analyse, fit_percent, summarize
 from sysid.solvers import levenberg_marquardt
@@ -81,8 +82,8 @@ def clamped():
     log, clean, sigma = synthetic("clamped.csv", t, piezo, None, ("w1_tip", "w2_tip"), "clamped", truth, 1, missing=0.03)
     exp = Experiment(log, model=RIGS["clamped"])
     free = build_free("zeta,gamma", [exp])
-    problem = Problem.build([exp], free)
-    out = levenberg_marquardt(problem, np.zeros((1, len(free))))
+    # Weighted by the noise model, as `twfbip fit` does (sigmas re-estimated until settled).
+    problem, out, _ = fit_noise(Problem.build([exp], free), [exp], np.zeros((1, len(free))), levenberg_marquardt)
     result = summarize(problem, [exp], out)
     true_values = np.concatenate([np.asarray(truth.zeta).ravel(), np.asarray(truth.gamma)])
     return dict(truth=true_values, result=result, problem=problem, out=out, clean=clean, sigma=sigma, log=log)
@@ -100,8 +101,9 @@ def test_clamped_recovers_damping_and_piezo_gain(clamped):
     start = np.concatenate([np.asarray(defaults.zeta).ravel(), np.asarray(defaults.gamma)])
     assert np.all(np.abs(result.values - clamped["truth"]) < 0.2 * np.abs(start - clamped["truth"]))
     assert all(v > 95 for v in result.fit_percent.values()), result.fit_percent
-    # Residual variance: the noise in units of each output's spread (1.5 %).
-    assert result.residual_variance == pytest.approx(NOISE**2, rel=0.2)
+    # Residuals in units of each output's noise sigma (the noise model's ML estimate):
+    # their variance is m / (m - p), about 1 (it was NOISE^2 when outputs were scaled by their spread).
+    assert result.residual_variance == pytest.approx(1.0, rel=0.05)
     assert result.iterations <= 20
 
 
@@ -182,8 +184,7 @@ def robot():
     log, _, _ = synthetic("robot.csv", t, piezo, motor, ("X", "phi", "theta1", "theta2"), "robot", truth, 2)
     exp = Experiment(log, model=RIGS["robot"])
     free = build_free("K_t,K_B,R_a", [exp])
-    problem = Problem.build([exp], free)
-    out = levenberg_marquardt(problem, np.zeros((1, len(free))))
+    problem, out, _ = fit_noise(Problem.build([exp], free), [exp], np.zeros((1, len(free))), levenberg_marquardt)
     return summarize(problem, [exp], out)
 
 

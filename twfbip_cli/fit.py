@@ -208,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
 def with_reports(result, problem, experiments, noise_model):
     """The result with the noise model, the steps and the adequacy in its JSON."""
     residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
-    extra = {"noise": noise_model.to_json(residuals), "noise_rounds": noise_model.rounds,
+    extra = {"noise": noise_model.to_json(residuals), "iterations_per_round": noise_model.iterations,
              "steps": [check_grid(e)[1].to_json() for e in experiments]}
     result = dataclasses.replace(result, extra=extra)
     return dataclasses.replace(result, extra={**extra, "adequacy": adequacy(result)})
