@@ -1,8 +1,10 @@
 """Equations of motion from the Lagrangian, and the ODE vector field.
 
 `d/dt(dL/dq_dot) - dL/dq = Q + A(q)^T lambda`, `A(q) q_dot = 0` (no side slip).
-The mass matrix and the velocity and gravity terms come from autodiff of
-`L = T - U` (`kinematics.py`); the constraint is kept by a multiplier from the
+The mass matrix and the velocity and gravity terms come from autodiff of the
+energies (`kinematics.py`): by default from the blocks of `T = 1/2 sum tr(V^T W V)`
+(`M = sum J^T W J`, about 10x cheaper), with `reference=True` from `L = T - U` as a
+whole (`jacfwd` of `grad`), kept as the check of the former. The constraint is kept by a multiplier from the
 KKT system, with a Baumgarte term that pulls any numerical drift of
 `A q_dot` back to zero (it vanishes on exact trajectories).
 
@@ -21,7 +23,8 @@ from jaxtyping import Array, Float
 from .basis import AbstractBasis, UniformBasis
 from .forces import generalized_forces
 from .integrals import ModalIntegrals, modal_integrals
-from .kinematics import kinetic_energy, potential_energy
+from . import small_linalg
+from .kinematics import inertia_blocks, kinetic_energy, potential_energy, velocity_blocks
 from .params import Params
 from .policies import AbstractPolicy, NoMotor
 from .rigs import AbstractRig, Robot
@@ -87,11 +90,10 @@ def inputs(t, q, q_dot, system: System):
     return V_piezo, V_a
 
 
-def accelerations(t, q_r, q_r_dot, system: System):
-    """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
+def _terms_autodiff(q_r, q_r_dot, system: System):
+    """`(M, dL/dq - (d/dq dL/dq_dot) q_dot)` by autodiff of `L` as a whole (the reference).
 
-    `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
-    `extras` holds the inputs, motor current and torque at that instant.
+    `M = d^2 L / dq_dot^2` by `jacfwd` of `grad`: `N` forward-over-reverse passes.
     """
     E = jnp.asarray(system.embedding)
     L_r = lambda qr, qrd: lagrangian(E @ qr, E @ qrd, system)
@@ -100,27 +102,72 @@ def accelerations(t, q_r, q_r_dot, system: System):
     # d/dt(dL/dq_dot) = M q_ddot + (d/dq dL/dq_dot) q_dot
     _, mixed = jax.jvp(lambda qr: dL_dqd(qr, q_r_dot), (q_r,), (q_r_dot,))
     dL_dq = jax.grad(L_r, argnums=0)(q_r, q_r_dot)
+    return M, dL_dq - mixed
 
+
+def _terms_blocks(q_r, q_r_dot, system: System):
+    """The same `(M, dL/dq - (d/dq dL/dq_dot) q_dot)` from the structure of T.
+
+    `T = 1/2 sum tr(V^T W V)` with body velocities `V = J(q) q_dot` (`velocity_blocks`)
+    and constant `W` (`inertia_blocks`), so `M = sum J^T W J`, `dT/dq_dot = sum J^T W V`
+    and its rate at fixed `q_dot` is `sum J_dot^T W V + J^T W V_dot`. `J` and `V` come
+    from one `jacfwd` of the small velocity map, `J_dot` and `V_dot` from one `jvp` of
+    that along `q_dot`; `dL/dq` needs one reverse pass.
+    """
+    E = jnp.asarray(system.embedding)
+    p, I = system.params, system.integrals
+    W = inertia_blocks(p, I)
+
+    def jacobian(qr):
+        # V is linear in q_dot: its Jacobian at q_r_dot is exact for every rate.
+        V_of = lambda qrd: (lambda V: (V, V))(velocity_blocks(E @ qr, E @ qrd, p))
+        return jax.jacfwd(V_of, has_aux=True)(q_r_dot)
+
+    (J, V), (J_dot, V_dot) = jax.jvp(jacobian, (q_r,), (q_r_dot,))
+    M, mixed = 0.0, 0.0
+    for J_b, V_b, Jd_b, Vd_b, W_b in zip(J, V, J_dot, V_dot, W):
+        WJ = jnp.einsum("ab,bcN->acN", W_b, J_b)
+        M = M + jnp.einsum("acN,acM->NM", J_b, WJ)
+        mixed = mixed + jnp.einsum("acN,ab,bc->N", Jd_b, W_b, V_b) + jnp.einsum("acN,ac->N", WJ, Vd_b)
+    L_r = lambda qr: lagrangian(E @ qr, E @ q_r_dot, system)
+    return M, jax.grad(L_r)(q_r) - mixed
+
+
+def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
+    """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
+
+    `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
+    `extras` holds the inputs, motor current and torque at that instant. `reference`
+    selects the slower autodiff-of-`L` terms and LAPACK's Cholesky (tests, benchmarks);
+    the default builds the same terms from the kinetic energy's blocks and factors with
+    the unrolled `small_linalg` (no custom call: safe under `shard_map`).
+    """
+    E = jnp.asarray(system.embedding)
+    M, conservative = (_terms_autodiff if reference else _terms_blocks)(q_r, q_r_dot, system)
     q, q_dot = E @ q_r, E @ q_r_dot
     V_piezo, V_a = inputs(t, q, q_dot, system)
     Q, current, torque = generalized_forces(
         q, q_dot, system.params, system.integrals, V_piezo, V_a, system.model.motor_reaction
     )
-    rhs = E.T @ Q + dL_dq - mixed
-    chol = jax.scipy.linalg.cho_factor(M)
-    q_ddot_free = jax.scipy.linalg.cho_solve(chol, rhs)
+    rhs = E.T @ Q + conservative
+    if reference:
+        chol = jax.scipy.linalg.cho_factor(M)
+        solve = lambda B: jax.scipy.linalg.cho_solve(chol, B)
+    else:
+        L = small_linalg.cholesky(M)
+        solve = lambda B: small_linalg.cho_solve(L, B)
     if system.model.rig.nonholonomic:
-        A_full = constraint_row(q)
-        A = E.T @ A_full
+        A = E.T @ constraint_row(q)
         # d/dt(A) q_dot for A = (sin phi, -cos phi): phi_dot (cos phi X_dot + sin phi Y_dot)
         A_dot_qd = q_dot[2] * (jnp.cos(q[2]) * q_dot[0] + jnp.sin(q[2]) * q_dot[1])
         drift = A @ q_r_dot
-        Minv_A = jax.scipy.linalg.cho_solve(chol, A)
+        # One factorisation, both right-hand sides at once.
+        q_ddot_free, Minv_A = solve(jnp.stack([rhs, A], axis=1)).T
         lam = -(A @ q_ddot_free + A_dot_qd + 2 * BAUMGARTE_RATE * drift) / (A @ Minv_A)
         q_r_ddot = q_ddot_free + Minv_A * lam
     else:
         lam = jnp.zeros(())
-        q_r_ddot = q_ddot_free
+        q_r_ddot = solve(rhs[:, None])[:, 0]
     extras = dict(piezo_voltage=V_piezo, motor_voltage=V_a, motor_current=current, motor_torque=torque)
     return q_r_ddot, lam, extras
 

@@ -1,8 +1,11 @@
 """Positions and velocities of the robot's bodies, and its energies (MODEL.md).
 
-This is the one place where the physics is written down. Everything else (mass
-matrix, Coriolis and gravity terms) follows from `kinetic_energy` and
-`potential_energy` by automatic differentiation in `dynamics.py`.
+This is the one place where the physics is written down. The kinetic energy is
+kept in the form `T = 1/2 sum tr(V^T W V)`: body velocities `V` linear in `q_dot`
+(`velocity_blocks`, forward-mode derivatives of the positions) weighed by constant
+inertias `W` (`inertia_blocks`). Everything else (mass matrix, Coriolis and gravity
+terms) follows from these and `potential_energy` by automatic differentiation in
+`dynamics.py`, either of `L = T - U` as a whole (the reference) or of the blocks.
 """
 
 from __future__ import annotations
@@ -51,33 +54,47 @@ def wheel_spin_rate(q, q_dot, p: Params, j: int):
     return (v_forward + 2 * SIDES[j] * p.a * q_dot[2]) / p.r_w
 
 
-def kinetic_energy(q, q_dot, p: Params, I: ModalIntegrals) -> Float[Array, ""]:
-    """T of MODEL.md (eq 14): wheels, bases and beams of both sides."""
+def velocity_blocks(q, q_dot, p: Params) -> list[Float[Array, "k c"]]:
+    """The bodies' velocities, each linear in `q_dot`, grouped by the inertia that weighs them.
+
+    Per side j: base and beam, rows `(v_pivot, R_dot_0, ..., R_dot_n)`, `(n+2, 3)` (a beam
+    point moves at `v_pivot + sum_k Phi_k(x) R_dot_k`); the wheel centre, `(1, 3)`; the
+    rates `(alpha_dot_j, theta_dot_j, phi_dot)`, `(3, 1)`. With the weights `W` of
+    `inertia_blocks`, `T = 1/2 sum tr(V^T W V)`: so `M(q) = sum J^T W J`, `J = dV/dq_dot`.
+    The velocities are `jvp`s of the positions: none is typed in by hand.
+    """
     n = p.n_modes
-    phi_dot = q_dot[2]
-    T = 0.0
+    blocks = []
     for j in range(2):
         _, v_wheel = jax.jvp(lambda q_: pivot_position(q_, p, j, 2.0), (q,), (q_dot,))
-        pivot, v_pivot = jax.jvp(lambda q_: pivot_position(q_, p, j, 1.0), (q,), (q_dot,))
+        _, v_pivot = jax.jvp(lambda q_: pivot_position(q_, p, j, 1.0), (q,), (q_dot,))
         _, R_dot = jax.jvp(lambda q_: beam_frame(q_, n, j), (q,), (q_dot,))
-        alpha_dot = wheel_spin_rate(q, q_dot, p, j)
-        theta_dot = q_dot[3 + j]
-        # int mu |r_dot|^2 = m |v_pivot|^2 + 2 v_pivot . (first^T R_dot) + tr(R_dot^T second R_dot)
-        beam = (
-            I.mass * v_pivot @ v_pivot
-            + 2 * v_pivot @ (I.first @ R_dot)
-            + jnp.sum(R_dot * (I.second @ R_dot))
-        )
-        T = T + 0.5 * (
-            p.m_w * v_wheel @ v_wheel
-            + p.I_wy * alpha_dot**2
-            + p.I_wz * phi_dot**2
-            + p.m_b * v_pivot @ v_pivot
-            + p.I_by * theta_dot**2
-            + p.I_bz * phi_dot**2
-            + beam
-        )
-    return T
+        rates = jnp.stack([wheel_spin_rate(q, q_dot, p, j), q_dot[3 + j], q_dot[2]])
+        blocks += [jnp.concatenate([v_pivot[None, :], R_dot], axis=0), v_wheel[None, :], rates[:, None]]
+    return blocks
+
+
+def inertia_blocks(p: Params, I: ModalIntegrals) -> list[Float[Array, "k k"]]:
+    """The weights of `velocity_blocks`, same order: MODEL.md's T (eq 14).
+
+    Base and beam: `int mu |r_dot|^2 + m_b |v_pivot|^2 = m |v_pivot|^2 + 2 v_pivot . (first^T
+    R_dot) + tr(R_dot^T second R_dot) + m_b |v_pivot|^2`, i.e. the Gram matrix
+    `[[m + m_b, first^T], [first, second]]`; wheel: `m_w`; rates: `I_wy`, `I_by`, `I_wz + I_bz`.
+    """
+    gram = jnp.concatenate(
+        [jnp.concatenate([(I.mass + p.m_b)[None], I.first])[None, :],
+         jnp.concatenate([I.first[:, None], I.second], axis=1)],
+        axis=0,
+    )
+    wheel = jnp.reshape(p.m_w, (1, 1))
+    rates = jnp.diag(jnp.stack([p.I_wy, p.I_by, p.I_wz + p.I_bz]))
+    return [gram, wheel, rates] * 2
+
+
+def kinetic_energy(q, q_dot, p: Params, I: ModalIntegrals) -> Float[Array, ""]:
+    """T of MODEL.md (eq 14): wheels, bases and beams of both sides, `1/2 sum tr(V^T W V)`."""
+    V, W = velocity_blocks(q, q_dot, p), inertia_blocks(p, I)
+    return 0.5 * sum(jnp.sum(v * (w @ v)) for v, w in zip(V, W))
 
 
 def potential_energy(q, p: Params, I: ModalIntegrals, self_weight_stiffness: bool = False):

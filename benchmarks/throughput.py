@@ -1,0 +1,83 @@
+"""Straight-run throughput per trajectory, gradient costs and compile times.
+
+Straight scenario (1 V steps, paper's motor law), n = 2, 2 s, 201 samples, Dopri8,
+rtol 1e-8, atol 1e-10. Batches of B parameter draws (zeta, gamma, K_t, 20 % lognormal)
+through one `jit(vmap(simulate))`; per-trajectory time = steady wall time / B (best of
+`--repeats`). Gradients on one trajectory: reverse mode (`jax.grad` of a tip-deflection
+loss in zeta, gamma, K_t: 7 values) and forward mode (`jax.jacfwd` of the tip deflections
+in zeta, gamma: 6 values, `adjoint="forward"`, as a fit's Jacobian), each as a ratio to
+the forward solve measured in the same process. Compile time = first call - steady.
+Run: `python benchmarks/throughput.py [--batches 1 64 1024]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import twfbip_jax as tj
+
+KW = dict(t1=2.0, n_samples=201, rtol=1e-8, atol=1e-10, solver="dopri8")
+
+
+def timed(fn, repeats):
+    """(first call [s], best steady call [s]) of a jitted function of no arguments."""
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t)
+    return first, best
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--n", type=int, default=2)
+    a = ap.parse_args()
+    print(f"# {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, {jax.devices()[0].platform}, "
+          f"load {os.getloadavg()[0]:.1f}")
+    p = tj.Params.paper(a.n)
+    piezo, motor = tj.Step(1.0), tj.PaperLaw()
+
+    for B in a.batches:
+        draws = tj.sample_params(p, B, {"zeta": 0.2, "gamma": 0.2, "K_t": 0.2}, seed=0)
+        run = jax.jit(jax.vmap(lambda q: tj.simulate(q, piezo, motor, check=False, **KW).q))
+        first, best = timed(lambda: run(draws), a.repeats if B < 1024 else 1)
+        print(f"batch {B:5d}: {best / B * 1e3:8.3f} ms per trajectory  (steady {best:.3f} s, compile {first - best:.1f} s)")
+
+    forward = jax.jit(lambda q: tj.simulate(q, piezo, motor, check=False, **KW).tip_deflection)
+    f_first, f_best = timed(lambda: forward(p), a.repeats)
+
+    def loss(theta):
+        q = eqx.tree_at(lambda r: (r.zeta, r.gamma, r.K_t), p, theta)
+        return jnp.sum((tj.simulate(q, piezo, motor, check=False, **KW).tip_deflection / 1e-5) ** 2)
+
+    grad = jax.jit(jax.grad(loss))
+    g_first, g_best = timed(lambda: grad((p.zeta, p.gamma, p.K_t)), a.repeats)
+
+    def tips(theta):
+        q = eqx.tree_at(lambda r: (r.zeta, r.gamma), p, theta)
+        return tj.simulate(q, piezo, motor, check=False, adjoint="forward", **KW).tip_deflection
+
+    jac = jax.jit(jax.jacfwd(tips))
+    j_first, j_best = timed(lambda: jac((p.zeta, p.gamma)), a.repeats)
+    print(f"forward solve (1 run): {f_best * 1e3:.1f} ms, compile {f_first - f_best:.1f} s")
+    print(f"reverse gradient (7 values): {g_best * 1e3:.1f} ms = {g_best / f_best:.2f}x forward, "
+          f"compile {g_first - g_best:.1f} s")
+    print(f"jacfwd (6 values): {j_best * 1e3:.1f} ms = {j_best / f_best:.2f}x forward, compile {j_first - j_best:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""Cost of one vector-field evaluation: block-structured terms vs the autodiff reference.
+
+Robot rig, straight-scenario inputs, motor reaction and self-weight off. `B` random
+states through one `jit(vmap(...))`; the time per evaluation is the steady wall time
+(best of `--repeats`) / `B`. Also the parts: mass matrix and conservative terms alone,
+the Cholesky/KKT solve alone, and XLA's FLOP count of one unbatched evaluation.
+Run: `python benchmarks/vector_field.py [--modes 2 8] [--batch 1024]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import twfbip_jax as tj
+from twfbip_jax import dynamics, small_linalg
+from twfbip_jax.dynamics import Model, System, accelerations
+
+
+def per_eval(fn, args, B, repeats):
+    jax.block_until_ready(fn(*args))
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best / B * 1e6  # us
+
+
+def flops(fn, *args) -> float:
+    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    return float((cost[0] if isinstance(cost, list) else cost)["flops"])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--modes", type=int, nargs="+", default=[2, 8])
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--repeats", type=int, default=20)
+    a = ap.parse_args()
+    print(f"# {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, batch {a.batch}, "
+          f"load {os.getloadavg()[0]:.1f}")
+    for n in a.modes:
+        p = tj.Params.paper(n)
+        system = System.build(Model(), p, tj.Step(1.0), tj.PaperLaw())
+        N = 2 * n + 5
+        rng = np.random.default_rng(0)
+        q = jnp.asarray(rng.normal(size=(a.batch, N)) * 0.3)
+        qd = jnp.asarray(rng.normal(size=(a.batch, N)))
+        print(f"n = {n} (N = {N}), us per evaluation:")
+        for name, ref in (("blocks + small_linalg", False), ("autodiff + LAPACK (before)", True)):
+            acc = lambda q, qd: accelerations(0.5, q, qd, system, reference=ref)[0]
+            terms = dynamics._terms_autodiff if ref else dynamics._terms_blocks
+            total = per_eval(jax.jit(jax.vmap(acc)), (q, qd), a.batch, a.repeats)
+            part = per_eval(jax.jit(jax.vmap(lambda q, qd: terms(q, qd, system))), (q, qd), a.batch, a.repeats)
+            mass = per_eval(jax.jit(jax.vmap(lambda q, qd: terms(q, qd, system)[0])), (q, qd), a.batch, a.repeats)
+            f = flops(acc, q[0], qd[0])
+            print(f"  {name:28s} total {total:6.3f}   M + terms {part:6.3f}   M alone (DCE'd rest) {mass:6.3f}   "
+                  f"FLOPs {f:8.0f}")
+        M = jax.vmap(lambda q, qd: dynamics._terms_blocks(q, qd, system)[0])(q, qd)
+        rhs = jnp.asarray(rng.normal(size=(a.batch, N, 2)))
+        ours = jax.jit(jax.vmap(lambda M, b: small_linalg.cho_solve(small_linalg.cholesky(M), b)))
+        lapack = jax.jit(jax.vmap(lambda M, b: jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(M), b)))
+        print(f"  factor + 2 solves: small_linalg {per_eval(ours, (M, rhs), a.batch, a.repeats):6.3f}   "
+              f"LAPACK {per_eval(lapack, (M, rhs), a.batch, a.repeats):6.3f}")
+
+
+if __name__ == "__main__":
+    main()
