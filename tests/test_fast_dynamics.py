@@ -1,0 +1,62 @@
+"""The block-structured vector field against the autodiff-of-L reference, on random states."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from twfbip_jax import dynamics
+from twfbip_jax.dynamics import Model, System, accelerations
+
+RTOL = 1e-12  # relative to the largest entry: both paths are the same equations in float64
+
+
+def _rel(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return np.max(np.abs(a - b)) / np.max(np.abs(b))
+
+
+def _random_states(k, n_states, seed):
+    """Generic states: angles of O(1) rad, modal amplitudes of O(1 mm), rates of O(1)/s.
+
+    They need not satisfy the no-slip constraint: both paths hold for any state."""
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(rng.normal(size=(n_states, k)) * 0.7), jnp.asarray(rng.normal(size=(n_states, k)) * 2.0)
+
+
+@eqx.filter_jit
+def _both(system, q, qd):
+    def one(q, qd):
+        fast = accelerations(0.37, q, qd, system)[:2]
+        ref = accelerations(0.37, q, qd, system, reference=True)[:2]
+        terms = dynamics._terms_blocks(q, qd, system), dynamics._terms_autodiff(q, qd, system)
+        return fast, ref, terms
+
+    return jax.vmap(one)(q, qd)
+
+
+# Both options off and both on for every rig and n; each alone on the robot at n = 2
+# (the options touch only the forces and U, which both paths share: fewer compiles).
+CASES = [(rig, n, opt, opt) for rig in ("robot", "clamped", "planar") for n in (1, 2, 3) for opt in (False, True)]
+CASES += [("robot", 2, True, False), ("robot", 2, False, True)]
+
+
+@pytest.mark.parametrize("rig, n, motor_reaction, self_weight", CASES)
+def test_blocks_equal_autodiff_reference(rig, n, motor_reaction, self_weight):
+    p = tj.Params.paper(n)
+    model = Model(rig=tj.get_rig(rig), motor_reaction=motor_reaction, self_weight_stiffness=self_weight)
+    system = System.build(model, p, tj.Step([1.0, -0.6]), tj.PaperLaw())
+    q, qd = _random_states(system.embedding.shape[1], 6, seed=n + 10 * motor_reaction + 100 * self_weight)
+    (acc, lam), (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)) = _both(system, q, qd)
+    assert _rel(M, M_ref) < RTOL
+    assert _rel(c, c_ref) < RTOL
+    assert np.max(np.abs(np.asarray(c_ref))) > 1e-3  # velocity and gravity terms are exercised
+    for i in range(q.shape[0]):
+        assert _rel(acc[i], acc_ref[i]) < RTOL, (i, _rel(acc[i], acc_ref[i]))
+    if rig == "robot":
+        assert np.all(np.abs(np.asarray(lam_ref)) > 1e-6)
+        np.testing.assert_allclose(np.asarray(lam), np.asarray(lam_ref), rtol=RTOL, atol=0)
+    else:
+        assert np.all(np.asarray(lam) == 0)
