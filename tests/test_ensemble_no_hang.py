@@ -19,8 +19,8 @@ SCRIPT = textwrap.dedent(
     p = tj.Params.paper(1)
     draws = tj.sample_params(p, 6, {"zeta": 0.2, "K_t": 0.2}, seed=0)
     s = tj.simulate_ensemble(draws, tj.Step(1.0), tj.PaperLaw(), chunk_size=64, progress=False,
-                             t1=0.05, n_samples=3, rtol=1e-6, atol=1e-9)
-    assert s.q.shape == (6, 3, 7) and np.all(np.isfinite(np.asarray(s.q)))
+                             t1=0.05, n_samples=201, rtol=1e-6, atol=1e-9)
+    assert s.q.shape == (6, 201, 7) and np.all(np.isfinite(np.asarray(s.q)))
     print("ok")
     """
 )
