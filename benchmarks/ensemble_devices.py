@@ -15,11 +15,9 @@ import os
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
 import argparse  # noqa: E402
-import time  # noqa: E402
-
-import jax  # noqa: E402
 
 import twfbip_jax as tj  # noqa: E402
+from common import header, timed  # noqa: E402
 
 
 def main():
@@ -28,20 +26,14 @@ def main():
     ap.add_argument("--draws", type=int, default=128)
     ap.add_argument("--t1", type=float, default=1.0)
     a = ap.parse_args()
-    print(f"# {len(jax.devices())} host devices, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, "
-          f"{a.draws} draws, t1 = {a.t1} s")
+    print(header(f", {a.draws} draws, t1 = {a.t1} s"))
     draws = tj.sample_params(tj.Params.paper(2), a.draws, {"zeta": 0.2, "gamma": 0.2, "K_t": 0.2}, seed=0)
     for chunk in a.chunks:
         row = []
         for n_devices in (2, 1):
             run = lambda: tj.simulate_ensemble(draws, tj.Step(1.0), tj.PaperLaw(), chunk_size=chunk,
                                                n_devices=n_devices, progress=False, t1=a.t1)
-            t = time.perf_counter()
-            jax.block_until_ready(run().q)
-            first = time.perf_counter() - t
-            t = time.perf_counter()
-            jax.block_until_ready(run().q)
-            steady = time.perf_counter() - t
+            first, steady = timed(lambda: run().q, repeats=1)
             row.append(steady)
             print(f"chunk {chunk:3d}, {n_devices} device(s): {steady / a.draws * 1e3:7.2f} ms per draw "
                   f"(steady {steady:.2f} s, first call {first:.1f} s)")

@@ -13,31 +13,15 @@ Run: `python benchmarks/throughput.py [--batches 1 64 1024]`.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import twfbip_jax as tj
+from common import header, timed
 
 KW = dict(t1=2.0, n_samples=201, rtol=1e-8, atol=1e-10, solver="dopri8")
-
-
-def timed(fn, repeats):
-    """(first call [s], best steady call [s]) of a jitted function of no arguments."""
-    t = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t
-    best = np.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t)
-    return first, best
 
 
 def main():
@@ -46,8 +30,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--n", type=int, default=2)
     a = ap.parse_args()
-    print(f"# {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, {jax.devices()[0].platform}, "
-          f"load {os.getloadavg()[0]:.1f}")
+    print(header())
     p = tj.Params.paper(a.n)
     piezo, motor = tj.Step(1.0), tj.PaperLaw()
 

@@ -10,9 +10,6 @@ Run: `python benchmarks/vector_field.py [--modes 2 8] [--batch 1024]`.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import time
 
 import jax
 import jax.numpy as jnp
@@ -21,16 +18,11 @@ import numpy as np
 import twfbip_jax as tj
 from twfbip_jax import dynamics, small_linalg
 from twfbip_jax.dynamics import Model, System, accelerations
+from common import header, timed
 
 
 def per_eval(fn, args, B, repeats):
-    jax.block_until_ready(fn(*args))
-    best = np.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
-    return best / B * 1e6  # us
+    return timed(lambda: fn(*args), repeats)[1] / B * 1e6  # us
 
 
 def flops(fn, *args) -> float:
@@ -44,8 +36,7 @@ def main():
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=20)
     a = ap.parse_args()
-    print(f"# {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, batch {a.batch}, "
-          f"load {os.getloadavg()[0]:.1f}")
+    print(header(f", batch {a.batch}"))
     for n in a.modes:
         p = tj.Params.paper(n)
         system = System.build(Model(), p, tj.Step(1.0), tj.PaperLaw())
