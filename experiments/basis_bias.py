@@ -2,8 +2,9 @@
 
 A clamped-rig log is made with the near-exact model (stepped basis, `n_true` modes,
 paper parameters): the tip deflections of both beams under a 1 V linear chirp over
-the first two modes' band. It is then fitted by least squares (Levenberg-Marquardt,
-`optimistix`, forward-mode Jacobians through `simulate`) with a 2-mode model:
+the first two modes' band. It is then fitted by least squares (sysid's
+Levenberg-Marquardt, `sysid.lm.solve`, forward-mode Jacobians through `simulate`)
+with a 2-mode model:
 
 - `uniform`, free `zeta` (2x2) and `gamma` (2): the paper's model and the issue's question;
 - `uniform+E_b`: the same with the beam modulus free too, which lets the fit move the
@@ -11,32 +12,34 @@ the first two modes' band. It is then fitted by least squares (Levenberg-Marquar
 - `stepped`, free `zeta` and `gamma`: the control, the truncation error of the exact basis.
 
 The log has no noise: the fitted changes are pure model-form bias. Starting point: the
-true values.
+true values. The fit stops as sysid's does, when the Gauss-Newton step is below 0.1
+standard errors, the errors taken from the misfit as if it were noise: the remaining
+step then changes the estimate far less than the bias it measures.
 
-    python -m experiments.basis_bias --out DIR
+    twfbip study basis-bias --out DIR
 
 writes `DIR/basis_bias.md` and `DIR/basis_bias.json`.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
+import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
+from sysid.lm import ForwardJacobian, solve
+from twfbip_jax.model import Model
+from twfbip_jax.options import SolverOptions
 from twfbip_jax.params import Params
 from twfbip_jax.signals import LinearChirp
 from twfbip_jax.simulate import simulate
 
-from .convergence import _Parser, _positive_int, _write_text
+# Forward mode: the fit's Jacobian has few columns and many rows.
+FORWARD = SolverOptions(adjoint=diffrax.ForwardMode())
 
 FITS = {  # name: (basis, modulus free)
     "uniform": ("uniform", False),
@@ -49,8 +52,8 @@ def make_log(params: Params, n_true: int, t1: float, rate_hz: float, f1_hz: floa
     """`(ts, tips (K, 2), chirp)` from the stepped-basis model with `n_true` modes."""
     chirp = LinearChirp(1.0, 1.0, f1_hz, duration=t1)
     ts = jnp.linspace(0.0, t1, int(round(t1 * rate_hz)) + 1)
-    sim = simulate(params.with_modes(n_true), chirp, rig="clamped", t1=t1, ts=ts, basis="stepped",
-                   max_steps=1_000_000)
+    sim = simulate(params.with_modes(n_true), chirp, model=Model.from_names("clamped", "stepped"),
+                   options=SolverOptions(max_steps=1_000_000), t1=t1, ts=ts)
     return ts, np.asarray(sim.tip_deflection), chirp
 
 
@@ -69,16 +72,15 @@ def fit(ts, tips, chirp, truth: Params, basis: str, free_modulus: bool, t1: floa
     target = jnp.asarray(tips)
 
     def residuals(z, _):
-        sim = simulate(_model_params(z, base, free_modulus), chirp, rig="clamped", t1=t1, ts=ts, basis=basis,
-                       adjoint="forward", check=False, max_steps=200_000)
+        sim = simulate(_model_params(z, base, free_modulus), chirp, model=Model.from_names("clamped", basis),
+                       options=FORWARD, t1=t1, ts=ts, check=False)
         return ((sim.tip_deflection - target) / scale).ravel()
 
     z0 = jnp.concatenate([jnp.log(base.zeta.ravel()), jnp.ones(2)] + ([jnp.zeros(1)] if free_modulus else []))
-    solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10)
     start = time.perf_counter()
-    sol = optx.least_squares(residuals, solver, z0, max_steps=max_steps, throw=False)
-    z = sol.value
-    r0, r = residuals(z0, None), residuals(z, None)
+    sol = solve(ForwardJacobian(residuals), z0, n_samples=target.size, max_steps=max_steps)
+    z, r = sol.z[0], sol.r[0]
+    r0 = residuals(z0, None)
     fitted = _model_params(z, base, free_modulus)
     out = {
         "basis": basis,
@@ -91,8 +93,8 @@ def fit(ts, tips, chirp, truth: Params, basis: str, free_modulus: bool, t1: floa
         # Normalised RMS misfit (0 = exact), at the truth and at the optimum.
         "nrmse_at_truth": float(jnp.sqrt(jnp.mean(r0**2))),
         "nrmse_fitted": float(jnp.sqrt(jnp.mean(r**2))),
-        "steps": int(sol.stats["num_steps"]),
-        "converged": bool(sol.result == optx.RESULTS.successful),
+        "steps": int(sol.steps[0]),
+        "converged": bool(sol.converged()[0]),
         "seconds": time.perf_counter() - start,
     }
     return out
@@ -147,27 +149,3 @@ def run(n_true: int = 6, t1: float = 6.0, rate_hz: float = 400.0, f1_hz: float =
             print(f"  {name}: {r['steps']} steps, {r['seconds']:.0f} s, NRMSE {r['nrmse_fitted']:.4f}",
                   file=sys.stderr, flush=True)
     return markdown(data), data
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="python -m experiments.basis_bias", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--n-true", type=_positive_int(3, 8), default=6, help="modes of the log's model (3..8)")
-    parser.add_argument("--max-steps", type=_positive_int(1, 10000), default=200,
-                        help="Levenberg-Marquardt steps per fit (1..10000)")
-    parser.add_argument("--fits", default=",".join(FITS), help=f"comma-separated subset of {', '.join(FITS)}")
-    args = parser.parse_args(argv)
-    fits = [f.strip() for f in args.fits.split(",") if f.strip()]
-    bad = [f for f in fits if f not in FITS]
-    if bad or not fits:
-        parser.error(f"--fits: unknown fit(s) {', '.join(bad) or '(none)'}; expected some of {', '.join(FITS)}")
-    text, data = run(n_true=args.n_true, fits=tuple(fits), max_steps=args.max_steps)
-    out = Path(args.out)
-    _write_text(out / "basis_bias.md", text)
-    _write_text(out / "basis_bias.json", json.dumps(data, indent=2) + "\n")
-    print(text)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
