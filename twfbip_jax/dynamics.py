@@ -128,25 +128,23 @@ def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
     """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
 
     `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
-    `extras` holds the inputs, motor current and torque at that instant. `reference`
-    selects the slower autodiff-of-`L` terms and LAPACK's Cholesky (tests, benchmarks);
-    the default builds the same terms from the kinetic energy's blocks and factors with
-    the unrolled `small_linalg` (no custom call: safe under `shard_map`).
+    `extras` holds the inputs, motor current and torque at that instant. The terms and
+    the factorisation are the model's `mass_matrix` and `linear_solve`; `reference`
+    forces the autodiff-of-`L` terms and LAPACK's Cholesky (tests).
     """
+    model = system.model
     E = jnp.asarray(system.embedding)
-    M, conservative = (_terms_autodiff if reference else _terms_blocks)(q_r, q_r_dot, system)
+    autodiff = reference or model.mass_matrix == "autodiff"
+    M, conservative = (_terms_autodiff if autodiff else _terms_blocks)(q_r, q_r_dot, system)
     q, q_dot = E @ q_r, E @ q_r_dot
     V_piezo, V_a = inputs(t, q, q_dot, system)
     Q, current, torque = generalized_forces(
-        q, q_dot, system.params, system.integrals, V_piezo, V_a, system.model.motor_reaction
+        q, q_dot, system.params, system.integrals, V_piezo, V_a, model.motor_reaction
     )
     rhs = E.T @ Q + conservative
-    if reference:
-        chol = jax.scipy.linalg.cho_factor(M)
-        solve = lambda B: jax.scipy.linalg.cho_solve(chol, B)
-    else:
-        L = small_linalg.cholesky(M)
-        solve = lambda B: small_linalg.cho_solve(L, B)
+    factor, cho_solve = small_linalg.METHODS["lapack" if reference else model.linear_solve]
+    chol = factor(M)
+    solve = lambda B: cho_solve(chol, B)
     if system.model.rig.nonholonomic:
         A = E.T @ constraint_row(q)
         # d/dt(A) q_dot for A = (sin phi, -cos phi): phi_dot (cos phi X_dot + sin phi Y_dot)

@@ -15,6 +15,9 @@ from .rigs import AbstractRig, Clamped, Planar, Robot
 
 RIGS: dict[str, type[AbstractRig]] = {"robot": Robot, "clamped": Clamped, "planar": Planar}
 BASES: dict[str, type[AbstractBasis]] = {"uniform": UniformBasis, "stepped": SteppedBasis}
+# How `dynamics.accelerations` gets `M` (and the velocity terms) and solves with it.
+MASS_MATRICES = ("blocks", "autodiff")
+LINEAR_SOLVES = ("lapack", "unrolled", "loop")
 
 
 class ModelError(ValueError):
@@ -34,15 +37,25 @@ class Model(eqx.Module):
     rig: which coordinates move (`rigs.py`). basis: the beams' mode shapes
     (`basis/`). motor_reaction: the motor stator's reaction torque acts on the base
     (docs/model.md). self_weight_stiffness: the geometric stiffness of each beam's
-    own weight along its axis (docs/basis.md).
+    own weight along its axis (docs/basis.md). mass_matrix: "blocks" builds `M` from
+    the kinetic energy's blocks, "autodiff" by `jacfwd(grad L)` (the reference).
+    linear_solve: the Cholesky of `M`, "lapack" (`jax.scipy.linalg.cho_factor`),
+    "unrolled" or "loop" (`small_linalg`, pure XLA: what `simulate_ensemble` uses when it
+    shards over several devices, where the batched LAPACK call deadlocks).
     """
 
     rig: AbstractRig = eqx.field(static=True, default_factory=Robot)
     basis: AbstractBasis = eqx.field(static=True, default_factory=UniformBasis)
     motor_reaction: bool = eqx.field(static=True, default=False)
     self_weight_stiffness: bool = eqx.field(static=True, default=False)
+    mass_matrix: str = eqx.field(static=True, default="blocks")
+    linear_solve: str = eqx.field(static=True, default="lapack")
 
     def __check_init__(self):
+        if self.mass_matrix not in MASS_MATRICES:
+            raise ModelError(f"mass_matrix must be one of {', '.join(MASS_MATRICES)}, got {self.mass_matrix!r}")
+        if self.linear_solve not in LINEAR_SOLVES:
+            raise ModelError(f"linear_solve must be one of {', '.join(LINEAR_SOLVES)}, got {self.linear_solve!r}")
         if not isinstance(self.rig, AbstractRig):
             raise ModelError(f"rig must be a rig instance (Robot(), Clamped(), Planar()), got {self.rig!r}")
         if not isinstance(self.basis, AbstractBasis):

@@ -16,7 +16,9 @@ are Python loops, unrolled at trace time into plain XLA, which fuses, batches un
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 from jaxtyping import Array, Float
 
 SCALAR_MAX = 11  # N = 2n + 5 for n <= 3; the compile grows fast above (12 s at N = 13)
@@ -82,3 +84,46 @@ def _substitute(L, B, lower: bool):
 def cho_solve(L: Float[Array, "N N"], B: Float[Array, "N m"]) -> Float[Array, "N m"]:
     """`A^-1 B` from the factor `L = cholesky(A)`."""
     return _substitute(L, _substitute(L, B, lower=True), lower=False)
+
+
+def _cholesky_loop(A):
+    """Left-looking Cholesky as one `fori_loop` over columns: the same small graph for every N.
+
+    Column `k` is `A[:, k] - L L[k]^T` with the columns `>= k` of `L` still zero, so
+    the product sums over the finished columns only; the rows above `k` are masked.
+    """
+    N = A.shape[-1]
+    rows = jnp.arange(N)
+
+    def column(k, L):
+        below = A[:, k] - L @ L[k]
+        d = jnp.sqrt(below[k])
+        return L.at[:, k].set(jnp.where(rows > k, below / d, jnp.where(rows == k, d, 0.0)))
+
+    return jax.lax.fori_loop(0, N, column, jnp.zeros_like(A))
+
+
+def _cho_solve_loop(L, B):
+    """`A^-1 B` by two `fori_loop` substitutions; entries not yet solved are zero, so
+    each row's product with `X` sums over the solved ones only."""
+    N = L.shape[0]
+
+    def forward(i, X):
+        return X.at[i].set((B[i] - L[i] @ X) / L[i, i])
+
+    def backward(j, X):
+        i = N - 1 - j
+        return X.at[i].set((Y[i] - L[:, i] @ X) / L[i, i])
+
+    Y = jax.lax.fori_loop(0, N, forward, jnp.zeros_like(B))
+    return jax.lax.fori_loop(0, N, backward, jnp.zeros_like(B))
+
+
+#: `Model.linear_solve` names: (factor, solve) pairs, `solve(factor(A), B) = A^-1 B`.
+#: "lapack": `jax.scipy.linalg.cho_factor` (a LAPACK custom call on CPU); "unrolled":
+#: `cholesky`/`cho_solve` above; "loop": the `fori_loop` versions.
+METHODS = {
+    "lapack": (jax.scipy.linalg.cho_factor, jax.scipy.linalg.cho_solve),
+    "unrolled": (cholesky, cho_solve),
+    "loop": (_cholesky_loop, _cho_solve_loop),
+}
