@@ -1,8 +1,12 @@
 """`simulate_ensemble` at chunk 64 on two forced host devices finishes (no LAPACK deadlock).
 
-Batched LAPACK custom calls in the vector field used to deadlock there at chunk sizes
->= 8. Run in a fresh interpreter (the device count is fixed when JAX starts) with a
-timeout, so that a hang fails the test instead of stalling the suite.
+Batched LAPACK custom calls in the vector field deadlock there at chunk sizes >= 8
+(reproduced with `ensemble.SHARDED_LINEAR_SOLVE = "lapack"`: killed at the timeout,
+BENCHMARKS.md), so the ensemble swaps the model's LAPACK Cholesky for `small_linalg`
+on several devices; the script also checks that the sharded program has no LAPACK call
+and that the one-device program, which keeps it, does. Run in a fresh interpreter (the
+device count is fixed when JAX starts) with a timeout, so that a hang fails the test
+instead of stalling the suite.
 """
 
 import os
@@ -13,14 +17,19 @@ from pathlib import Path
 
 SCRIPT = textwrap.dedent(
     """
-    import jax, numpy as np
+    import os, jax, numpy as np
     import twfbip_jax as tj
+    from twfbip_jax import ensemble
+    ensemble.SHARDED_LINEAR_SOLVE = os.environ.get("SHARDED_LINEAR_SOLVE", ensemble.SHARDED_LINEAR_SOLVE)
     assert len(jax.devices()) == 2, jax.devices()
-    p = tj.Params.paper(1)
+    p, inputs = tj.Params.paper(1), (tj.Step(1.0), tj.PaperLaw())
     draws = tj.sample_params(p, 6, {"zeta": 0.2, "K_t": 0.2}, seed=0)
-    s = tj.simulate_ensemble(draws, tj.Step(1.0), tj.PaperLaw(), chunk_size=64, progress=False,
-                             t1=0.05, n_samples=201, rtol=1e-6, atol=1e-9)
+    options = tj.SolverOptions(rtol=1e-6, atol=1e-9)
+    s = tj.simulate_ensemble(draws, *inputs, chunk_size=64, progress=False, options=options, t1=0.05, n_samples=201)
     assert s.q.shape == (6, 201, 7) and np.all(np.isfinite(np.asarray(s.q)))
+    chunk = jax.tree_util.tree_map(lambda x: x[np.arange(128) % 6], draws)
+    hlo = lambda k: ensemble._sharded_runner(k, tj.Model(), options, 0.05, 201)[1].lower(chunk, *inputs).as_text()
+    assert "lapack" not in hlo(2) and "lapack" in hlo(1)
     print("ok")
     """
 )

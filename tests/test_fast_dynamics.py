@@ -1,5 +1,7 @@
-"""The block-structured vector field against the autodiff-of-L reference, on random states."""
+"""The block-structured vector field against the autodiff-of-L reference, on random states,
+with each factorisation of `Model.linear_solve`."""
 
+import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -26,10 +28,14 @@ def _random_states(k, n_states, seed):
     return jnp.asarray(rng.normal(size=(n_states, k)) * 0.7), jnp.asarray(rng.normal(size=(n_states, k)) * 2.0)
 
 
+SOLVES = ("lapack", "unrolled", "loop")
+
+
 @eqx.filter_jit
 def _both(system, q, qd):
     def one(q, qd):
-        fast = accelerations(0.37, q, qd, system)[:2]
+        fast = [accelerations(0.37, q, qd, dataclasses.replace(system, model=dataclasses.replace(
+            system.model, linear_solve=s)))[:2] for s in SOLVES]
         ref = accelerations(0.37, q, qd, system, reference=True)[:2]
         terms = dynamics._terms_blocks(q, qd, system), dynamics._terms_autodiff(q, qd, system)
         return fast, ref, terms
@@ -46,17 +52,18 @@ CASES += [("robot", 2, True, False), ("robot", 2, False, True)]
 @pytest.mark.parametrize("rig, n, motor_reaction, self_weight", CASES)
 def test_blocks_equal_autodiff_reference(rig, n, motor_reaction, self_weight):
     p = tj.Params.paper(n)
-    model = Model(rig=tj.get_rig(rig), motor_reaction=motor_reaction, self_weight_stiffness=self_weight)
+    model = Model(rig=tj.RIGS[rig](), motor_reaction=motor_reaction, self_weight_stiffness=self_weight)
     system = System.build(model, p, tj.Step([1.0, -0.6]), tj.PaperLaw())
     q, qd = _random_states(system.embedding.shape[1], 6, seed=n + 10 * motor_reaction + 100 * self_weight)
-    (acc, lam), (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)) = _both(system, q, qd)
+    fast, (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)) = _both(system, q, qd)
     assert _rel(M, M_ref) < RTOL
     assert _rel(c, c_ref) < RTOL
     assert np.max(np.abs(np.asarray(c_ref))) > 1e-3  # velocity and gravity terms are exercised
-    for i in range(q.shape[0]):
-        assert _rel(acc[i], acc_ref[i]) < RTOL, (i, _rel(acc[i], acc_ref[i]))
-    if rig == "robot":
-        assert np.all(np.abs(np.asarray(lam_ref)) > 1e-6)
-        np.testing.assert_allclose(np.asarray(lam), np.asarray(lam_ref), rtol=RTOL, atol=0)
-    else:
-        assert np.all(np.asarray(lam) == 0)
+    for solve, (acc, lam) in zip(SOLVES, fast):
+        for i in range(q.shape[0]):
+            assert _rel(acc[i], acc_ref[i]) < RTOL, (solve, i, _rel(acc[i], acc_ref[i]))
+        if rig == "robot":
+            assert np.all(np.abs(np.asarray(lam_ref)) > 1e-6)
+            np.testing.assert_allclose(np.asarray(lam), np.asarray(lam_ref), rtol=RTOL, atol=0, err_msg=solve)
+        else:
+            assert np.all(np.asarray(lam) == 0)

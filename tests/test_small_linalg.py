@@ -15,14 +15,19 @@ def _spd(N, seed, cond=1e6):
     return (Q * np.geomspace(1.0, 1.0 / cond, N)) @ Q.T
 
 
+PURE = ("unrolled", "loop")  # the `small_linalg.METHODS` written in jnp
+
+
+@pytest.mark.parametrize("method", PURE)
 @pytest.mark.parametrize("N", [1, 2, 5, 9, 21])
-def test_factor_and_solve_match_numpy(N):
+def test_factor_and_solve_match_numpy(N, method):
+    factor, cho_solve = small_linalg.METHODS[method]
     A = _spd(N, N)
     B = np.random.default_rng(0).normal(size=(N, 3))
-    L = np.asarray(jax.jit(small_linalg.cholesky)(jnp.asarray(A)))
+    L = np.asarray(jax.jit(factor)(jnp.asarray(A)))
     np.testing.assert_allclose(L, np.linalg.cholesky(A), rtol=0, atol=1e-12 * np.max(np.abs(L)))
     assert np.all(np.triu(L, 1) == 0)
-    X = np.asarray(small_linalg.cho_solve(jnp.asarray(L), jnp.asarray(B)))
+    X = np.asarray(cho_solve(jnp.asarray(L), jnp.asarray(B)))
     X_np = np.linalg.solve(A, B)
     # Backward-stable solve: error bounded by cond(A) eps relative to the solution.
     assert np.max(np.abs(X - X_np)) / np.max(np.abs(X_np)) < 1e6 * 1e-14
@@ -30,10 +35,12 @@ def test_factor_and_solve_match_numpy(N):
     assert np.max(np.abs(A @ X - B)) < 1e-14 * N * np.max(np.abs(A)) * np.max(np.abs(X))
 
 
-def test_batched_and_gradient():
+@pytest.mark.parametrize("method", PURE)
+def test_batched_and_gradient(method):
+    factor, cho_solve = small_linalg.METHODS[method]
     As = jnp.asarray(np.stack([_spd(6, s, cond=1e3) for s in range(4)]))
     b = jnp.asarray(np.random.default_rng(1).normal(size=(6, 1)))
-    solve = lambda A, b: small_linalg.cho_solve(small_linalg.cholesky(A), b)
+    solve = lambda A, b: cho_solve(factor(A), b)
     X = jax.vmap(solve, in_axes=(0, None))(As, b)
     for i in range(4):
         np.testing.assert_allclose(np.asarray(X[i]), np.linalg.solve(np.asarray(As[i]), np.asarray(b)), rtol=1e-10)

@@ -3,11 +3,12 @@
 `d/dt(dL/dq_dot) - dL/dq = Q + A(q)^T lambda`, `A(q) q_dot = 0` (no side slip).
 The mass matrix and the velocity and gravity terms come from autodiff of the
 energies (`kinematics.py`): by default from the blocks of `T = 1/2 sum tr(V^T W V)`
-(`M = sum J^T W J`, no second derivative of `L`), with `reference=True` from
-`L = T - U` as a whole (`jacfwd` of `grad`), kept as the check of the former
-(tests/test_fast_dynamics.py). The constraint is kept by a multiplier from the KKT
-system, with a Baumgarte term that pulls any numerical drift of `A q_dot` back to
-zero (it vanishes on exact trajectories).
+(`M = sum J^T W J`, no second derivative of `L`), with `Model(mass_matrix="autodiff")`
+from `L = T - U` as a whole (`jacfwd` of `grad`), kept as the check of the former
+(tests/test_fast_dynamics.py). `M` is factored as `Model.linear_solve` says
+(`small_linalg.METHODS`; LAPACK by default). The constraint is kept by a multiplier
+from the KKT system, with a Baumgarte term that pulls any numerical drift of
+`A q_dot` back to zero (it vanishes on exact trajectories).
 
 State layout of `vector_field`: `y = (q_r, q_r_dot)`, where `q_r` are the rig's
 free coordinates (`rig.free_names(n)`, `state.reduce_state`); the full coordinates are `q = E q_r`.

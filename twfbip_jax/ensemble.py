@@ -6,7 +6,9 @@ chunk runs through one compiled function that `shard_map`s the vmapped solve ove
 batched solves on 2 host devices), with a progress bar over the chunks. The last
 chunk is padded with copies of the final draw, which are dropped from the result.
 On a CPU machine, `XLA_FLAGS=--xla_force_host_platform_device_count=K` (set before
-JAX starts) gives K host devices.
+JAX starts) gives K host devices. Over more than one device the model's LAPACK
+Cholesky is replaced by `SHARDED_LINEAR_SOLVE` (pure XLA, `small_linalg`): the batched
+LAPACK call deadlocks there (tests/test_ensemble_no_hang.py, BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -55,9 +57,16 @@ def sample_params(
     return draws
 
 
+# `Model.linear_solve` used in place of "lapack" when the ensemble runs on several devices.
+SHARDED_LINEAR_SOLVE = "loop"
+
+
 @functools.lru_cache(maxsize=None)
 def _sharded_runner(n_devices: int, model: Model, options: SolverOptions, t1, n_samples: int):
     mesh = jax.make_mesh((n_devices,), ("draws",), devices=jax.devices()[:n_devices])
+    if n_devices > 1 and model.linear_solve == "lapack":
+        # LAPACK's batched Cholesky waits on intra-op threads that another device holds.
+        model = dataclasses.replace(model, linear_solve=SHARDED_LINEAR_SOLVE)
     # The event's root finder does not trace inside shard_map (equinox closure
     # conversion); the fall is then reported at the end of the crossing step.
     options = dataclasses.replace(options, locate_fall=False)

@@ -1,17 +1,20 @@
-"""Cholesky factorisation and solves for small SPD matrices, unrolled in pure `jnp`.
+"""Cholesky factorisation and solves for small SPD matrices in pure `jnp`.
 
 The vector field solves one `(2n + 5)`-square SPD system per evaluation. LAPACK's
 batched Cholesky (`lapack_dpotrf_ffi`, what `jax.scipy.linalg.cho_factor` lowers to on
 CPU) deadlocks under `shard_map` over forced host devices at batch sizes >= 8 (its
-`ParallelBatchMap` waits on intra-op threads the other device holds). Here the loops
-are Python loops, unrolled at trace time into plain XLA, which fuses, batches under
-`vmap` and differentiates in any mode. Two unrollings, measured (BENCHMARKS.md):
+`ParallelBatchMap` waits on intra-op threads the other device holds). The versions
+here are plain XLA, which fuses, batches under `vmap` and differentiates in any mode.
+`METHODS` names them for `Model.linear_solve`; measured in whole solves
+(BENCHMARKS.md, `benchmarks/compile_variants.py`):
 
-- up to `SCALAR_MAX` rows, entry by entry: every operation is on one entry per batch
-  element, so under `vmap` it is one fused elementwise kernel; faster than LAPACK at
-  N = 9, but the graph grows as N^3 and so does the compile (38 s at N = 21);
-- above, column by column (row by row for the solves): O(N) whole-slice ops, a
-  compile of seconds at N = 21, at some cost in run time.
+- "loop": one `lax.fori_loop` over columns (rows for the solves): the same small
+  graph for every N, so the compile does not grow with N; the one `simulate_ensemble`
+  uses on several devices (fastest pure-XLA variant to compile and to run);
+- "unrolled": Python loops unrolled at trace time, entry by entry up to `SCALAR_MAX`
+  rows (one fused elementwise kernel under `vmap`, fast in isolation, 0.55 us vs
+  LAPACK's 0.88 us at N = 9, but the graph grows as N^3: 38 s compile at N = 21),
+  column by column above. Inside Dopri8's 13 stages it compiles slower than "loop".
 """
 
 from __future__ import annotations
