@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 import twfbip_jax as tj
 from common import header, timed
 
-KW = dict(t1=2.0, n_samples=201, rtol=1e-8, atol=1e-10, solver="dopri8")
+KW = dict(t1=2.0, n_samples=201)  # default options: Dopri8, rtol 1e-8, atol 1e-10
 
 
 def main():
@@ -52,7 +53,8 @@ def main():
 
     def tips(theta):
         q = eqx.tree_at(lambda r: (r.zeta, r.gamma), p, theta)
-        return tj.simulate(q, piezo, motor, check=False, adjoint="forward", **KW).tip_deflection
+        forward_mode = tj.SolverOptions(adjoint=diffrax.ForwardMode())
+        return tj.simulate(q, piezo, motor, check=False, options=forward_mode, **KW).tip_deflection
 
     jac = jax.jit(jax.jacfwd(tips))
     j_first, j_best = timed(lambda: jac((p.zeta, p.gamma)), a.repeats)

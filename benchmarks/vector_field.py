@@ -45,7 +45,7 @@ def main():
         q = jnp.asarray(rng.normal(size=(a.batch, N)) * 0.3)
         qd = jnp.asarray(rng.normal(size=(a.batch, N)))
         print(f"n = {n} (N = {N}), us per evaluation:")
-        for name, ref in (("blocks + small_linalg", False), ("autodiff + LAPACK (before)", True)):
+        for name, ref in (("blocks + LAPACK (default)", False), ("autodiff + LAPACK (reference)", True)):
             acc = lambda q, qd: accelerations(0.5, q, qd, system, reference=ref)[0]
             terms = dynamics._terms_autodiff if ref else dynamics._terms_blocks
             total = per_eval(jax.jit(jax.vmap(acc)), (q, qd), a.batch, a.repeats)
@@ -56,11 +56,9 @@ def main():
                   f"FLOPs {f:8.0f}")
         M = jax.vmap(lambda q, qd: dynamics._terms_blocks(q, qd, system)[0])(q, qd)
         rhs = jnp.asarray(rng.normal(size=(a.batch, N, 2)))
-        ours = jax.jit(jax.vmap(lambda M, b: small_linalg.cho_solve(small_linalg.cholesky(M), b)))
-        lapack = jax.jit(jax.vmap(lambda M, b: jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(M), b)))
-        print(f"  factor + 2 solves: small_linalg {per_eval(ours, (M, rhs), a.batch, a.repeats):6.3f}   "
-              f"LAPACK {per_eval(lapack, (M, rhs), a.batch, a.repeats):6.3f}")
-
+        solves = {name: jax.jit(jax.vmap(lambda M, b, f=f, s=s: s(f(M), b))) for name, (f, s) in small_linalg.METHODS.items()}
+        print("  factor + 2 solves: " + "   ".join(
+            f"{name} {per_eval(fn, (M, rhs), a.batch, a.repeats):6.3f}" for name, fn in solves.items()))
 
 if __name__ == "__main__":
     main()

@@ -27,8 +27,11 @@ SCRIPT = textwrap.dedent(
     options = tj.SolverOptions(rtol=1e-6, atol=1e-9)
     s = tj.simulate_ensemble(draws, *inputs, chunk_size=64, progress=False, options=options, t1=0.05, n_samples=201)
     assert s.q.shape == (6, 201, 7) and np.all(np.isfinite(np.asarray(s.q)))
-    chunk = jax.tree_util.tree_map(lambda x: x[np.arange(128) % 6], draws)
-    hlo = lambda k: ensemble._sharded_runner(k, tj.Model(), options, 0.05, 201)[1].lower(chunk, *inputs).as_text()
+    def hlo(k):
+        mesh, runner = ensemble._sharded_runner(k, tj.Model(), options, 0.05, 201)
+        put = lambda x, spec: jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
+        chunk = put(jax.tree_util.tree_map(lambda x: x[np.arange(64 * k) % 6], draws), jax.P("draws"))
+        return runner.lower(chunk, *put(inputs, jax.P())).as_text()
     assert "lapack" not in hlo(2) and "lapack" in hlo(1)
     print("ok")
     """
