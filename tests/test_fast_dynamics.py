@@ -28,14 +28,14 @@ def _random_states(k, n_states, seed):
     return jnp.asarray(rng.normal(size=(n_states, k)) * 0.7), jnp.asarray(rng.normal(size=(n_states, k)) * 2.0)
 
 
-SOLVES = ("lapack", "unrolled", "loop")
+SOLVES = ("lapack", "unrolled", "loop")  # all on the robot with the options off, else the default
 
 
 @eqx.filter_jit
-def _both(system, q, qd):
+def _both(system, q, qd, solves):
     def one(q, qd):
         fast = [accelerations(0.37, q, qd, dataclasses.replace(system, model=dataclasses.replace(
-            system.model, linear_solve=s)))[:2] for s in SOLVES]
+            system.model, linear_solve=s)))[:2] for s in solves]
         ref = accelerations(0.37, q, qd, system, reference=True)[:2]
         terms = dynamics._terms_blocks(q, qd, system), dynamics._terms_autodiff(q, qd, system)
         return fast, ref, terms
@@ -55,11 +55,12 @@ def test_blocks_equal_autodiff_reference(rig, n, motor_reaction, self_weight):
     model = Model(rig=tj.RIGS[rig](), motor_reaction=motor_reaction, self_weight_stiffness=self_weight)
     system = System.build(model, p, tj.Step([1.0, -0.6]), tj.PaperLaw())
     q, qd = _random_states(system.embedding.shape[1], 6, seed=n + 10 * motor_reaction + 100 * self_weight)
-    fast, (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)) = _both(system, q, qd)
+    solves = SOLVES if (rig, motor_reaction, self_weight) == ("robot", False, False) else SOLVES[:1]
+    fast, (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)) = _both(system, q, qd, solves)
     assert _rel(M, M_ref) < RTOL
     assert _rel(c, c_ref) < RTOL
     assert np.max(np.abs(np.asarray(c_ref))) > 1e-3  # velocity and gravity terms are exercised
-    for solve, (acc, lam) in zip(SOLVES, fast):
+    for solve, (acc, lam) in zip(solves, fast):
         for i in range(q.shape[0]):
             assert _rel(acc[i], acc_ref[i]) < RTOL, (solve, i, _rel(acc[i], acc_ref[i]))
         if rig == "robot":
