@@ -30,7 +30,9 @@ class ModalIntegrals(eqx.Module):
     mass: `int mu dx` [kg]; first: `int mu Phi dx`, `(n+1,)`; second:
     `int mu Phi Phi^T dx`, `(n+1, n+1)`; stiffness: `int EI W'' W''^T dx`, `(n, n)`;
     geometric: `int (int_x^L mu ds) W' W'^T dx`, `(n, n)` (self-weight stiffness per
-    unit `g cos theta`); slope_at_patch: `W'(L_p)`, `(n,)`; tip: `W(L)`, `(n,)`.
+    unit `g cos theta`); slope_at_patch: `W'(L_p)`, `(n,)`; tip: `W(L)`, `(n,)`;
+    tip_slope: `W'(L)`, `(n,)`; gauge_curvature: `W''(x_gauge)` on the bare beam, `(n,)`
+    (the last two feed the sensors, `sensors.py`).
     """
 
     mass: Float[Array, ""]
@@ -40,6 +42,8 @@ class ModalIntegrals(eqx.Module):
     geometric: Float[Array, "n n"]
     slope_at_patch: Float[Array, " n"]
     tip: Float[Array, " n"]
+    tip_slope: Float[Array, " n"]
+    gauge_curvature: Float[Array, " n"]
 
     @property
     def modal_mass(self) -> Float[Array, "n n"]:
@@ -66,12 +70,12 @@ def modal_integrals(params: Params, basis: AbstractBasis, n_quad: int = N_QUAD) 
     # Weight of the beam above x per unit g: int_x^L mu ds.
     mu_above = beam_mu(params) * (params.L - x) + patch_mu(params) * jnp.maximum(params.L_p - x, 0.0)
 
-    # One vmap over the nodes and the two points needed (L_p, L): a basis whose shapes
-    # need a root solve (the stepped one) traces it once, not three times.
-    points = jnp.concatenate([x, jnp.stack([params.L_p, params.L])])
+    # One vmap over the nodes and the three points needed (L_p, L, x_gauge): a basis whose
+    # shapes need a root solve (the stepped one) traces it once, not four times.
+    points = jnp.concatenate([x, jnp.stack([params.L_p, params.L, params.x_gauge])])
     W_all, dW_all, ddW_all = jax.vmap(lambda xi: basis.shapes(params, n, xi))(points)
-    W, dW, ddW = W_all[:-2], dW_all[:-2], ddW_all[:-2]  # (Q, n) each
-    dW_Lp, W_L = dW_all[-2], W_all[-1]
+    W, dW, ddW = W_all[:-3], dW_all[:-3], ddW_all[:-3]  # (Q, n) each
+    dW_Lp, W_L, dW_L, ddW_gauge = dW_all[-3], W_all[-2], dW_all[-2], ddW_all[-1]
     Phi = jnp.concatenate([x[:, None], W], axis=1)  # (Q, n+1)
 
     wmu = w * mu
@@ -83,4 +87,6 @@ def modal_integrals(params: Params, basis: AbstractBasis, n_quad: int = N_QUAD) 
         geometric=(dW * (w * mu_above)[:, None]).T @ dW,
         slope_at_patch=dW_Lp,
         tip=W_L,
+        tip_slope=dW_L,
+        gauge_curvature=ddW_gauge,
     )

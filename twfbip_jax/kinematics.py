@@ -29,26 +29,43 @@ def pivot_position(q, p: Params, j: int, offset: float = 1.0):
     return jnp.stack([q[0], q[1], 0.0 * q[0]]) + offset * SIDES[j] * p.a * e_r
 
 
+def tilted_frame(q, j: int) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+    """Beam j's undeformed axis `sin(theta) e_f + cos(theta) e_Z` and its bending
+    direction `cos(theta) e_f - sin(theta) e_Z` (where `w_j > 0` points)."""
+    e_f, _ = heading_frame(q[2])
+    e_z = jnp.array([0.0, 0.0, 1.0])
+    theta = q[3 + j]
+    along = jnp.sin(theta) * e_f + jnp.cos(theta) * e_z
+    across = jnp.cos(theta) * e_f - jnp.sin(theta) * e_z
+    return along, across
+
+
 def beam_frame(q, n: int, j: int) -> Float[Array, "n1 3"]:
     """Rows `R_k(q)` such that beam j's point at x is `pivot_j + sum_k Phi_k(x) R_k`.
 
     With `Phi = (x, W_1..W_n)`: `R_0 = sin(theta) e_f + cos(theta) e_Z` carries the
     rigid tilt and `R_i = q_i (cos(theta) e_f - sin(theta) e_Z)` the bending (eqs 1-2).
     """
-    e_f, _ = heading_frame(q[2])
-    e_z = jnp.array([0.0, 0.0, 1.0])
-    theta = q[3 + j]
-    along = jnp.sin(theta) * e_f + jnp.cos(theta) * e_z
-    across = jnp.cos(theta) * e_f - jnp.sin(theta) * e_z
+    along, across = tilted_frame(q, j)
     modal = q[modal_slice(j, n)]
     return jnp.concatenate([along[None, :], modal[:, None] * across[None, :]], axis=0)
 
 
+def tip_position(q, p: Params, I: ModalIntegrals, j: int) -> Float[Array, "3"]:
+    """Beam j's tip `r_j(L)` in the ground frame (above the wheel axle; the constant r_w left out)."""
+    Phi_tip = jnp.concatenate([p.L[None], I.tip])
+    return pivot_position(q, p, j, 1.0) + Phi_tip @ beam_frame(q, p.n_modes, j)
+
+
+def forward_speed(q, q_dot):
+    """`X_dot cos phi + Y_dot sin phi`: the base midpoint's speed along its heading [m/s]."""
+    phi = q[2]
+    return q_dot[0] * jnp.cos(phi) + q_dot[1] * jnp.sin(phi)
+
+
 def wheel_spin_rate(q, q_dot, p: Params, j: int):
     """alpha_dot_j = (X_dot cos phi + Y_dot sin phi + 2 s_j a phi_dot) / r_w (eqs 8-9)."""
-    phi = q[2]
-    v_forward = q_dot[0] * jnp.cos(phi) + q_dot[1] * jnp.sin(phi)
-    return (v_forward + 2 * SIDES[j] * p.a * q_dot[2]) / p.r_w
+    return (forward_speed(q, q_dot) + 2 * SIDES[j] * p.a * q_dot[2]) / p.r_w
 
 
 def kinetic_energy(q, q_dot, p: Params, I: ModalIntegrals) -> Float[Array, ""]:

@@ -69,6 +69,24 @@ def _fixed_rows() -> list[Output]:
         Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4),
         Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4),
         Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4),
+        # The rig's sensors (docs/model.md, Sensors): gyros, encoders, strain gauges, tip accelerometers.
+        Output("phi_dot", "rad/s", "output", "yaw rate gyro, positive to the left", _coordinate("phi_dot"), 100.0),
+        Output("theta1_dot", "rad/s", "output", "tilt rate gyro of base 1, positive forward",
+               _coordinate("theta1_dot"), 100.0),
+        Output("theta2_dot", "rad/s", "output", "tilt rate gyro of base 2, positive forward",
+               _coordinate("theta2_dot"), 100.0),
+        Output("enc1", "rad", "output", "encoder of wheel 1: angle relative to base 1 since t = 0, positive rolling forward",
+               _column("encoder", 0), 1e5),
+        Output("enc2", "rad", "output", "encoder of wheel 2: angle relative to base 2 since t = 0, positive rolling forward",
+               _column("encoder", 1), 1e5),
+        Output("strain1", "-", "output", "surface strain of beam 1 at x_gauge, rear face, tension positive",
+               _column("strain", 0), 0.1),
+        Output("strain2", "-", "output", "surface strain of beam 2 at x_gauge, rear face, tension positive",
+               _column("strain", 1), 0.1),
+        Output("acc1_tip", "m/s^2", "output", "tip accelerometer of beam 1: specific force along the bending direction",
+               _column("tip_specific_force", 0), 1e4),
+        Output("acc2_tip", "m/s^2", "output", "tip accelerometer of beam 2: specific force along the bending direction",
+               _column("tip_specific_force", 1), 1e4),
         Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0)),
         Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1)),
         Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy),
@@ -80,16 +98,20 @@ def output_table(n: int) -> dict[str, Output]:
     """Every column of a run with `n` modes per beam, in the CSV's order.
 
     The contract's first columns (`t, X, Y, phi, theta1, theta2, w1_tip, w2_tip, Fs`),
-    then inputs, currents, torques and energy, then the modal coordinates (`q1_1`:
+    then inputs, currents, the sensors (gyro rates, encoders, strains, tip
+    accelerometers), torques and energy, then the modal coordinates (`q1_1`:
     beam 1, mode 1, in metres: the mode shapes are dimensionless with
     `|W_i(L)| = 2`, so `q1_1 = 1e-3` alone bends tip 1 by 2 mm; docs/model.md) and
-    every rate (`_dot`).
+    the other rates (`_dot`; the gyro rates come with the sensors).
     """
     rows = _fixed_rows()
+    measured = {row.name for row in rows}
     names = coordinate_names(n)
     rows += [Output(c, "m", "derived", f"modal coordinate {c}", _coordinate(c)) for c in names[5:]]
     rows += [
-        Output(f"{c}_dot", _unit_of(c, True), "derived", f"rate of {c}", _coordinate(f"{c}_dot")) for c in names
+        Output(f"{c}_dot", _unit_of(c, True), "derived", f"rate of {c}", _coordinate(f"{c}_dot"))
+        for c in names
+        if f"{c}_dot" not in measured
     ]
     return {row.name: row for row in rows}
 

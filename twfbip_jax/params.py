@@ -71,6 +71,8 @@ class Params(eqx.Module):
     `I_by` base tilt inertia [kg m^2], `I_bz` base yaw inertia [kg m^2].
     Motors (assumed): `R_a` armature resistance [ohm], `K_t` torque constant [N m/A],
     `K_B` back-EMF constant [V s/rad], `k_theta` gain of the paper's motor law [V/rad].
+    Sensors (assumed): `x_gauge` position of the strain gauges from the root [m], on the
+    bare beam (`L_p < x_gauge < L`; docs/model.md, Sensors).
     """
 
     L: Float[Array, ""] = positive_field("m")
@@ -98,6 +100,7 @@ class Params(eqx.Module):
     K_t: Float[Array, ""] = non_negative_field("N m/A")
     K_B: Float[Array, ""] = non_negative_field("V s/rad")
     k_theta: Float[Array, ""] = real_field("V/rad")
+    x_gauge: Float[Array, ""] = positive_field("m")
 
     def __check_init__(self):
         self.validate()
@@ -126,6 +129,11 @@ class Params(eqx.Module):
                 f"parameter 'L_p' (patch length {float(np.max(self.L_p))} m) must be shorter "
                 f"than 'L' (beam length {float(np.min(self.L))} m)"
             )
+        if np.any(np.asarray(self.x_gauge) <= np.asarray(self.L_p)) or np.any(np.asarray(self.x_gauge) >= np.asarray(self.L)):
+            raise ParameterError(
+                f"parameter 'x_gauge' (strain gauge at {float(np.max(self.x_gauge))} m) must lie on the bare beam, "
+                f"between the patch end 'L_p' ({float(np.max(self.L_p))} m) and the tip 'L' ({float(np.min(self.L))} m)"
+            )
 
     def admissible(self) -> Bool[Array, ""]:
         """Whether every field is finite and within its constraint, as a (traceable) array.
@@ -137,7 +145,8 @@ class Params(eqx.Module):
         for f in dataclasses.fields(self):
             value = jnp.asarray(getattr(self, f.name))
             ok = ok & jnp.all(jnp.isfinite(value) & f.metadata["constraint"].admits(value))
-        return ok & jnp.all(jnp.asarray(self.L_p) < jnp.asarray(self.L))
+        L_p, L, x_gauge = jnp.asarray(self.L_p), jnp.asarray(self.L), jnp.asarray(self.x_gauge)
+        return ok & jnp.all(L_p < L) & jnp.all((L_p < x_gauge) & (x_gauge < L))
 
     @property
     def n_modes(self) -> int:
@@ -161,6 +170,8 @@ class Params(eqx.Module):
             g=f(9.81), r_w=f(r_w), a=f(0.05), m_w=f(m_w), m_b=f(0.3),
             I_wy=f(m_w * r_w**2 / 2), I_wz=f(m_w * r_w**2 / 4), I_by=f(1e-3), I_bz=f(1e-3),
             R_a=f(5.0), K_t=f(0.02), K_B=f(0.02), k_theta=f(1e-2),
+            # 12 mm past the patch end: on the bare beam, where mode 1 strains it most.
+            x_gauge=f(0.05),
         )
 
     @staticmethod

@@ -64,7 +64,9 @@ class Clamped(AbstractRig):
     name: ClassVar[str] = "clamped"
     nonholonomic: ClassVar[bool] = False
     can_fall: ClassVar[bool] = False
-    zero_outputs: ClassVar[tuple[str, ...]] = ("X", "Y", "phi", "theta1", "theta2", "Fs")
+    zero_outputs: ClassVar[tuple[str, ...]] = (
+        "X", "Y", "phi", "theta1", "theta2", "Fs", "phi_dot", "theta1_dot", "theta2_dot", "enc1", "enc2",
+    )
 
     def embedding(self, n):
         return np.eye(n_coordinates(n))[:, 5:]
@@ -81,7 +83,7 @@ class Planar(AbstractRig):
     name: ClassVar[str] = "planar"
     nonholonomic: ClassVar[bool] = False
     can_fall: ClassVar[bool] = True
-    zero_outputs: ClassVar[tuple[str, ...]] = ("Y", "phi", "Fs")
+    zero_outputs: ClassVar[tuple[str, ...]] = ("Y", "phi", "Fs", "phi_dot")
 
     def embedding(self, n):
         N = n_coordinates(n)

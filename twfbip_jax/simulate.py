@@ -25,11 +25,12 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .coordinates import coordinate_names
 from .dynamics import System, accelerations, constraint_row, total_energy, vector_field
-from .kinematics import tip_deflection
+from .kinematics import forward_speed, tip_deflection
 from .model import Model
 from .options import DEFAULT_TILT_LIMIT, SolverOptions
 from .outputs import output_columns
 from .params import Params
+from .sensors import encoder_angles, gauge_strain, tip_specific_force
 from .state import full_state, reduce_state
 
 class SimulationError(RuntimeError):
@@ -65,7 +66,10 @@ class Simulation(eqx.Module):
     and rates; tip_deflection `(K, 2)` `w_j(L)` [m]; lateral_force `(K,)` `F_s`,
     positive to the left [N]; motor_voltage, motor_current, motor_torque `(K, 2)`
     [V, A, N m]; piezo_voltage `(K, 2)` [V]; energy `(K,)` `T + U` [J];
-    constraint `(K,)` `sin(phi) X_dot - cos(phi) Y_dot` [m/s]; valid `(K,)`;
+    constraint `(K,)` `sin(phi) X_dot - cos(phi) Y_dot` [m/s]; travel `(K,)` distance
+    rolled along the heading since t = 0 [m]; the sensors (`sensors.py`): strain `(K, 2)`
+    at `x_gauge` [-], tip_specific_force `(K, 2)` the tip accelerometers [m/s^2],
+    encoder `(K, 2)` wheel angle relative to the base since t = 0 [rad]; valid `(K,)`;
     fell: a base tilt passed `tilt_limit`; t_fall [s] (inf if not); n_steps.
     """
 
@@ -80,6 +84,10 @@ class Simulation(eqx.Module):
     piezo_voltage: Float[Array, "K 2"]
     energy: Float[Array, " K"]
     constraint: Float[Array, " K"]
+    travel: Float[Array, " K"]
+    strain: Float[Array, "K 2"]
+    tip_specific_force: Float[Array, "K 2"]
+    encoder: Float[Array, "K 2"]
     valid: Bool[Array, " K"]
     fell: Bool[Array, ""]
     t_fall: Float[Array, ""]
@@ -105,20 +113,43 @@ def initial_state(n: int, values: Mapping[str, float] | None = None, model: Mode
     return jnp.asarray(full_state((model or DEFAULT_MODEL).rig, n, values))
 
 
-def _outputs(system: System, t, y_r, valid):
+def _with_travel(t, y, system: System):
+    """The vector field on `(y_r, travel)`: the state and the distance rolled along the heading.
+
+    `travel` is the one nonholonomic quantity the encoders need (`sensors.encoder_angles`);
+    it feeds nothing back, so the step-size controller leaves it out of its error norm
+    (`_state_norm`) and the state's steps are those of the plain vector field. Its
+    quadrature by the same Runge-Kutta stages is as accurate as the state itself.
+    """
+    y_r, _ = y
+    k = y_r.shape[0] // 2
+    E = jnp.asarray(system.embedding)
+    return vector_field(t, y_r, system), forward_speed(E @ y_r[:k], E @ y_r[k:])
+
+
+def _state_norm(error):
+    return optx.rms_norm(error[0])
+
+
+def _outputs(system: System, q0, t, y_r, travel, valid):
     E = jnp.asarray(system.embedding)
     k = y_r.shape[0] // 2
     q_r, q_r_dot = y_r[:k], y_r[k:]
-    _, lam, extras = accelerations(t, q_r, q_r_dot, system)
-    q, q_dot = E @ q_r, E @ q_r_dot
+    q_r_ddot, lam, extras = accelerations(t, q_r, q_r_dot, system)
+    q, q_dot, q_ddot = E @ q_r, E @ q_r_dot, E @ q_r_ddot
+    p, I = system.params, system.integrals
     nan = jnp.nan
     out = dict(
         q=q,
         q_dot=q_dot,
-        tip_deflection=tip_deflection(q, system.params, system.integrals),
+        tip_deflection=tip_deflection(q, p, I),
         lateral_force=-lam,
         energy=total_energy(q, q_dot, system),
         constraint=constraint_row(q) @ q_dot,
+        travel=travel,
+        strain=gauge_strain(q, p, I),
+        tip_specific_force=tip_specific_force(q, q_dot, q_ddot, p, I),
+        encoder=encoder_angles(q, q0, travel, p),
         **extras,
     )
     return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, nan), out)
@@ -146,22 +177,23 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     event = None
     if options.tilt_limit is not None and model.rig.can_fall:
         def fallen(t, y, args, **kwargs):
-            q = E @ y[: y.shape[0] // 2]
+            y_r, _ = y
+            q = E @ y_r[: y_r.shape[0] // 2]
             return tilt_limit - jnp.max(jnp.abs(q[3:5]))
 
         # Without a root finder the run stops at the end of the step that crossed the limit.
         root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
         event = diffrax.Event(fallen, root_finder=root_finder)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        diffrax.ODETerm(_with_travel),
         options.solver,
         t0=jnp.zeros_like(t1),
         t1=t1,
         dt0=dt0,
-        y0=y0,
+        y0=(y0, jnp.zeros_like(t1)),
         args=system,
         saveat=diffrax.SaveAt(ts=ts, t1=True),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm),
         max_steps=options.max_steps,
         event=event,
         adjoint=options.adjoint,
@@ -173,17 +205,22 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     K = ts.shape[0]
     n_saved = jnp.sum(jnp.isfinite(sol.ts)) - 1
     t_end = sol.ts[n_saved]
-    y_end = sol.ys[n_saved]
-    ys = sol.ys[:K]
+    ys_all, travel_all = sol.ys
+    y_end, travel_end = ys_all[n_saved], travel_all[n_saved]
+    ys, travel = ys_all[:K], travel_all[:K]
     status = jnp.where(admissible, _status(sol.result), SolveStatus.INVALID_PARAMS)
     fell = status == SolveStatus.FELL
     valid = (jnp.arange(K) < n_saved) & admissible
     # Replace unsaved samples by the last state before evaluating outputs, so that
     # neither the forward values nor the gradients see diffrax's inf padding.
     ys_safe = jnp.where(valid[:, None], ys, y_end[None, :])
+    travel_safe = jnp.where(valid, travel, travel_end)
+    q0 = E @ y0[: y0.shape[0] // 2]
     # In chunks of samples: evaluating the outputs needs the accelerations (autodiff
     # temporaries of ~25 kB per sample at n = 2), which must not scale with K.
-    out = jax.lax.map(lambda a: _outputs(system, *a), (ts, ys_safe, valid), batch_size=min(K, OUTPUT_CHUNK))
+    out = jax.lax.map(
+        lambda a: _outputs(system, q0, *a), (ts, ys_safe, travel_safe, valid), batch_size=min(K, OUTPUT_CHUNK)
+    )
     return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], status
 
 
