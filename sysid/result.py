@@ -34,6 +34,7 @@ from twfbip_jax.constraints import NonNegative, Positive
 from twfbip_jax.params import Params
 
 from .experiment import Experiment
+from .fitted import settings_json
 from .residuals import Problem
 from .solvers import SolverOutput
 
@@ -217,6 +218,8 @@ class FitResult:
             },
             "params": self.params[0].to_dict() if n_logs == 1 else [p.to_dict() for p in self.params],
             "initial_state": self.initial_states,
+            # What rebuilds the simulation (`twfbip compare`): model, solver settings, inputs.
+            **settings_json(self.experiments[0]),
         }
         out["ci95"] = {k: _intervals(v) for k, v in ci95.items()}
         return _jsonable(out)

@@ -15,6 +15,7 @@ import math
 from typing import Sequence
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+PLOT_FORMATS = (".png", ".pdf", ".svg")
 
 
 class UsageError(Exception):
@@ -148,6 +149,22 @@ def add_solver_options(p: argparse.ArgumentParser, *, solver: str, rtol: float, 
                    help=f"step limit of one ODE solve (default {max_steps})")
     p.add_argument("--tilt-limit", type=tilt_limit_type, default=math.pi / 2, metavar="RAD",
                    help="stop when |theta_j| reaches it [rad] (default pi/2); 'none' never stops")
+
+
+def check_output_paths(files: dict[str, str | None], figures: Sequence[str] = ()) -> None:
+    """Every `{option: path}` given can be written (tried now, before the work); the
+    options in `figures` need a format matplotlib writes."""
+    from twfbip_jax.files import OutputPathError, check_writable
+
+    for option, path in files.items():
+        if path is None:
+            continue
+        try:
+            check_writable(path, option)
+        except OutputPathError as e:
+            raise UsageError(str(e)) from None
+        if option in figures and not path.lower().endswith(PLOT_FORMATS):
+            raise UsageError(f"{option} {path}: unsupported format; expected one of {', '.join(PLOT_FORMATS)}")
 
 
 def model_from_args(a: argparse.Namespace):

@@ -2,9 +2,12 @@
 
     twfbip fit LOG.csv [LOG2.csv ...] --rig {clamped,robot,planar} --free NAMES
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
-        [--out result.json] [--plot fit.png] [--solver {lm,adam}] [--starts K]
+        [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`).
+The residual analysis (`sysid.residual_analysis`, MATLAB's `resid`) goes into the
+JSON (`residual_analysis`, `adequate`) and `--resid`'s figure; when the residuals are
+not white or not independent of the inputs a warning line says so (exit status 0).
 Exit status: 0 fitted, 1 the fit failed (nothing written), 2 bad input (one line on
 stderr naming the file, row, column or parameter).
 """
@@ -18,15 +21,17 @@ import time
 
 import numpy as np
 
-from twfbip_jax.files import OutputPathError, check_writable, write_with_fallback
+from twfbip_jax.files import write_json, write_with_fallback
 from twfbip_jax.params import ParameterError, Params
-from twfbip_jax.policies import NoMotor, PaperLaw
 from twfbip_jax.state import STATE_NAME_PATTERN
 
 from sysid.experiment import FIT_OPTIONS, Experiment, ExperimentError
+from sysid.fitted import MOTOR_POLICIES
 from sysid.free import FreeParameterError, build_free
 from sysid.logs import LogError, load_log
 from sysid.plots import plot_fit
+from sysid.residual_analysis import analyse_logs
+from sysid.residual_plots import plot_residuals
 from sysid.residuals import FAILED_RESIDUAL, Problem
 from sysid.result import summarize
 from sysid.solvers import run_solver, start_points
@@ -40,12 +45,11 @@ from .args import (
     add_parameter_options,
     add_tolerance_options,
     assignments,
+    check_output_paths,
     int_at_least,
     model_from_args,
 )
 
-PLOT_FORMATS = (".png", ".pdf", ".svg")
-MOTOR_POLICIES = {"paper": PaperLaw, "none": NoMotor}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE", help="fixed initial state, e.g. theta1=0.05 (default rest)")
     p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically)")
     p.add_argument("--plot", metavar="fit.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
+    p.add_argument("--resid", metavar="resid.png",
+                   help="plot the residual analysis: autocorrelation and cross-correlation with each input (.png, .pdf, .svg)")
     p.add_argument("--solver", choices=("lm", "adam"), default="lm", help="optimiser: Levenberg-Marquardt (default) or Adam")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
     p.add_argument("--seed", type=int, default=0, help="seed of the extra starting points")
@@ -96,14 +102,7 @@ def _print_summary(result, file=None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    try:
-        for path, option in ((args.out, "--out"), (args.plot, "--plot")):
-            if path is not None:
-                check_writable(path, option)
-    except OutputPathError as e:
-        raise UsageError(str(e)) from None
-    if args.plot is not None and not args.plot.lower().endswith(PLOT_FORMATS):
-        raise UsageError(f"--plot {args.plot}: unsupported format; expected one of {', '.join(PLOT_FORMATS)}")
+    check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     sets = assignments(args.set, "--set")
     inits = assignments(args.init, "--init")
     y0 = assignments(args.y0, "--y0")
@@ -153,8 +152,17 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     result = summarize(problem, experiments, out)
     _print_summary(result)
+    analysis = analyse_logs(logs, result.simulated)
+    print(analysis.summary)
+    if not analysis.adequate:
+        print(f"twfbip fit: warning: the residuals say the model misses something: {analysis.reason}", file=sys.stderr)
     status = EXIT_OK
-    for path, write in ((args.out, result.write_json), (args.plot, lambda p: plot_fit(result, p))):
+    writers = (
+        (args.out, lambda p: write_json(p, {**result.to_json(), **analysis.to_json()})),
+        (args.plot, lambda p: plot_fit(result, p)),
+        (args.resid, lambda p: plot_residuals(analysis, p)),
+    )
+    for path, write in writers:
         if path and not write_with_fallback(write, path, "twfbip fit"):
             status = EXIT_FAILED
         elif path:

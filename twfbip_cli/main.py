@@ -16,6 +16,7 @@ COMMANDS = {
     "simulate": ("twfbip_cli.simulate", "run a scenario and write its CSV"),
     "modes": ("twfbip_cli.modes", "natural frequencies of the linearised system about upright rest"),
     "fit": ("twfbip_cli.fit", "identify parameters from CSV logs (sysid)"),
+    "compare": ("twfbip_cli.compare", "validate a fitted model on other logs: fit % and residual analysis"),
     "reproduce": ("twfbip_cli.reproduce", "the paper's section IV: figures and report"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
 }

@@ -1,0 +1,236 @@
+"""Residual analysis as MATLAB's `resid`: are the residuals white and independent of the inputs?
+
+For each output of each log, the residual `e = y - y_hat` (measured minus simulated,
+missing samples left out) is de-meaned and tested two ways at `CONFIDENCE` (99 %):
+
+- whiteness: the normalised autocorrelation `rho_ee(k)`, `k = 0..M`, with the band
+  `+- z / sqrt(N)`, and the Ljung-Box statistic `Q = N (N + 2) sum_k rho_ee(k)^2 / (N - k)`
+  against the chi-squared quantile with `M` degrees of freedom;
+- independence of each input `u` that varies: the normalised cross-correlation
+  `rho_eu(tau) = sum_t e(t + tau) u(t) / sqrt(sum e^2 sum u^2)`, `tau = -M..M`
+  (positive lags: the input leads), with the band `+- z sqrt(P / N)`,
+  `P = sum_|k|<=M rho_ee(k) rho_uu(k)` (Ljung, *System Identification*, 1999, sec. 16.6:
+  the variance of `rho_eu` when `e` and `u` are independent, as `resid` draws it;
+  `rho_ee` Bartlett-tapered here, so that a white residual gives `P` near 1 without
+  the noise of 2M sample correlations), and the joint statistic of all `2M + 1` lags,
+  `S = |proj_U e|^2 / sigma_e^2` with `U` the lagged input (`U[t, i] = u(t - tau_i)`):
+  chi-squared with `rank U` degrees of freedom when `e` is white and independent of
+  `u`. A smooth input makes neighbouring lags nearly equal, so counting lags outside
+  the band would overstate the evidence; `S` counts each direction once. (It assumes
+  a white `e`; when `e` is not, the whiteness test has failed already.)
+
+The model is judged adequate when every test passes. A model that misses dynamics
+leaves them in the residual: coloured, and correlated with the input that drives them.
+With `m` outputs and `k` inputs there are `m (k + 1)` tests, each wrong 1 % of the
+time for a right model. Missing samples are set to zero after de-meaning (they add
+nothing to the sums) and `N` counts the measured ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+from jaxtyping import Float
+from scipy.stats import chi2, norm
+
+MAX_LAG = 25  # MATLAB resid's default
+CONFIDENCE = 0.99
+Z = float(norm.ppf(0.5 + CONFIDENCE / 2))  # 2.576
+RANK_TOL = 1e-8  # relative singular value of the lagged inputs below which a direction is not tested
+
+
+@dataclass(frozen=True)
+class CorrelationTest:
+    """Correlations at `lags` with their band, the joint statistic and its threshold."""
+
+    lags: Float[np.ndarray, " L"]
+    values: Float[np.ndarray, " L"]
+    band: float
+    statistic: float
+    threshold: float
+    dof: int
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.statistic <= self.threshold)
+
+    @property
+    def outside(self) -> int:
+        """Lags (other than 0 for an autocorrelation) whose value leaves the band."""
+        off = np.abs(self.values) > self.band
+        return int(np.sum(off & (self.lags != 0))) if self.lags[0] == 0 else int(np.sum(off))
+
+    def to_json(self, verdict: str) -> dict:
+        return {
+            "lags": self.lags.astype(int).tolist(), "values": self.values.tolist(), "band": self.band,
+            "outside_band": self.outside, "statistic": self.statistic, "threshold": self.threshold,
+            "dof": self.dof, verdict: self.passed,
+        }
+
+
+@dataclass(frozen=True)
+class OutputResiduals:
+    """The tests of one output of one log."""
+
+    log: str
+    output: str
+    n_samples: int
+    autocorrelation: CorrelationTest
+    cross: dict[str, CorrelationTest] = field(default_factory=dict)
+
+    @property
+    def white(self) -> bool:
+        return self.autocorrelation.passed
+
+    @property
+    def independent(self) -> bool:
+        return all(c.passed for c in self.cross.values())
+
+    def problems(self) -> list[str]:
+        a = self.autocorrelation
+        found = []
+        if not a.passed:
+            found.append(f"{self.output} in {self.log} is not white (Ljung-Box Q = {a.statistic:.4g} > "
+                         f"{a.threshold:.4g}, {a.outside} of {MAX_LAG} lags outside the band)")
+        for name, c in self.cross.items():
+            if not c.passed:
+                found.append(f"{self.output} in {self.log} correlates with input {name} "
+                             f"(S = {c.statistic:.4g} > {c.threshold:.4g})")
+        return found
+
+
+@dataclass(frozen=True)
+class ResidualAnalysis:
+    """Every output's tests; `adequate` when all pass, `reason` says which did not."""
+
+    outputs: list[OutputResiduals]
+    max_lag: int = MAX_LAG
+
+    @property
+    def adequate(self) -> bool:
+        return all(o.white and o.independent for o in self.outputs)
+
+    @property
+    def reason(self) -> str:
+        return "; ".join(p for o in self.outputs for p in o.problems())
+
+    @property
+    def summary(self) -> str:
+        """One line: white and independent of the inputs, or what is not."""
+        level = f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags"
+        if self.adequate:
+            return f"residual analysis: white and independent of the inputs ({level}): no sign of missed dynamics"
+        return f"residual analysis: FAILED ({level}): {self.reason}: the model misses dynamics (or the noise is coloured)"
+
+    def to_json(self) -> dict:
+        return {
+            "residual_analysis": {
+                "max_lag": self.max_lag, "confidence": CONFIDENCE,
+                "white": all(o.white for o in self.outputs),
+                "independent": all(o.independent for o in self.outputs),
+                "summary": self.summary,
+                "outputs": [
+                    {"log": o.log, "output": o.output, "n_samples": o.n_samples,
+                     "autocorrelation": o.autocorrelation.to_json("white"),
+                     "cross_correlation": {k: c.to_json("independent") for k, c in o.cross.items()}}
+                    for o in self.outputs
+                ],
+            },
+            "adequate": self.adequate,
+            "adequate_reason": None if self.adequate else self.reason,
+        }
+
+
+def _centred(x: Float[np.ndarray, " K"]) -> tuple[Float[np.ndarray, " K"], int]:
+    ok = np.isfinite(x)
+    return np.where(ok, x - np.mean(x[ok]), 0.0), int(np.sum(ok))
+
+
+def _correlation(a, b, lags) -> Float[np.ndarray, " L"]:
+    """`sum_t a(t + tau) b(t) / sqrt(sum a^2 sum b^2)` for each lag `tau`."""
+    K = a.shape[0]
+    denom = np.sqrt(np.sum(a**2) * np.sum(b**2))
+    out = np.empty(len(lags))
+    for i, tau in enumerate(lags):
+        out[i] = np.dot(a[tau:], b[: K - tau]) if tau >= 0 else np.dot(a[: K + tau], b[-tau:])
+    return out / denom
+
+
+def autocorrelation_test(e: Float[np.ndarray, " K"], max_lag: int = MAX_LAG) -> CorrelationTest:
+    """Whiteness of one residual (NaN for a missing sample)."""
+    e, N = _centred(e)
+    lags = np.arange(max_lag + 1)
+    rho = _correlation(e, e, lags)
+    k = lags[1:]
+    Q = float(N * (N + 2) * np.sum(rho[1:] ** 2 / (N - k)))
+    return CorrelationTest(lags, rho, Z / np.sqrt(N), Q, float(chi2.ppf(CONFIDENCE, max_lag)), max_lag)
+
+
+def cross_correlation_test(
+    e: Float[np.ndarray, " K"], u: Float[np.ndarray, " K"], max_lag: int = MAX_LAG
+) -> CorrelationTest:
+    """Independence of one residual from one input (the input must vary)."""
+    mask = np.isfinite(e)
+    e, N = _centred(e)
+    u = np.where(mask, u - np.mean(u[mask]), 0.0)
+    lags = np.arange(-max_lag, max_lag + 1)
+    rho = _correlation(e, u, lags)
+    # The band's P, with rho_ee Bartlett-tapered: the truncated sample autocorrelation is
+    # noisy (about 1/sqrt(N) per lag), and 2M of them would make P noisy too.
+    rho_ee = _correlation(e, e, lags) * (1 - np.abs(lags) / (max_lag + 1))
+    rho_uu = _correlation(u, u, lags)
+    P = float(np.dot(rho_ee, rho_uu))
+    # The joint test regresses e on the lagged inputs U[t, i] = u(t - tau_i): for a white
+    # e independent of u, |proj_U e|^2 / sigma^2 is chi-squared with rank(U) degrees of
+    # freedom, whatever the colour of u (a smooth u makes neighbouring lags nearly
+    # collinear; the orthonormal basis of U's columns counts each direction once).
+    K = e.shape[0]
+    U = np.zeros((K, lags.size))
+    for i, tau in enumerate(lags):
+        if tau >= 0:
+            U[tau:, i] = u[: K - tau]
+        else:
+            U[:K + tau, i] = u[-tau:]
+    U[~mask] = 0.0
+    Q, sv, _ = np.linalg.svd(U, full_matrices=False)
+    basis = Q[:, sv > RANK_TOL * sv[0]]
+    S = float(np.sum((basis.T @ e) ** 2) / (np.sum(e**2) / N))
+    dof = int(basis.shape[1])
+    return CorrelationTest(lags, rho, Z * np.sqrt(max(P, 0.0) / N), S, float(chi2.ppf(CONFIDENCE, dof)), dof)
+
+
+def analyse_output(
+    log: str, output: str, residual: Float[np.ndarray, " K"], inputs: Mapping[str, Float[np.ndarray, " K"]],
+    max_lag: int = MAX_LAG,
+) -> OutputResiduals:
+    """Both tests for one output; inputs that stay constant carry no information and are skipped."""
+    cross = {
+        name: cross_correlation_test(residual, u, max_lag)
+        for name, u in inputs.items()
+        if np.ptp(u[np.isfinite(residual)]) > 0
+    }
+    N = int(np.sum(np.isfinite(residual)))
+    return OutputResiduals(log, output, N, autocorrelation_test(residual, max_lag), cross)
+
+
+def log_inputs(log) -> dict[str, Float[np.ndarray, " K"]]:
+    """A log's input columns by name (`V1, V2`, and `Va1, Va2` when logged)."""
+    inputs = {"V1": log.piezo[:, 0], "V2": log.piezo[:, 1]}
+    if log.motor is not None:
+        inputs.update(Va1=log.motor[:, 0], Va2=log.motor[:, 1])
+    return inputs
+
+
+def analyse_logs(
+    logs: Sequence, simulated: Sequence[Float[np.ndarray, "K m"]], max_lag: int = MAX_LAG
+) -> ResidualAnalysis:
+    """The analysis of logs against their simulated outputs (columns in each log's output order)."""
+    outputs = []
+    for log, sim in zip(logs, simulated):
+        inputs = log_inputs(log)
+        for j, name in enumerate(log.output_names):
+            residual = log.outputs[name] - np.asarray(sim)[:, j]
+            outputs.append(analyse_output(log.name, name, residual, inputs, max_lag))
+    return ResidualAnalysis(outputs, max_lag)

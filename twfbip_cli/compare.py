@@ -1,0 +1,108 @@
+"""`twfbip compare`: a fitted model against logs the fit did not use (MATLAB's `compare` and `resid`).
+
+    twfbip compare RESULT.json LOG.csv [LOG2.csv ...] [--json FILE.json] [--plot FILE.png]
+        [--resid FILE.png] [--y0 NAME=VALUE]...
+
+Simulates each log with the model the result file records (rig, basis, modes,
+switches, solver settings, input interpolation, motor policy, and the estimates with
+every fixed parameter), from rest unless `--y0` says otherwise, and prints the fit
+percent per log and output and the residual analysis' verdict in one line.
+Exit status: 0 compared (also when the residual analysis fails: a warning line says
+so), 1 a simulation failed (nothing written), 2 bad input (one line on stderr naming
+the file and what is wrong: a missing file, a malformed result, a log of another rig).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from twfbip_jax.files import write_json, write_with_fallback
+from twfbip_jax.simulate import SimulationError
+
+from sysid.experiment import ExperimentError
+from sysid.fitted import FittedModel, FittedModelError
+from sysid.logs import LogError, load_log
+from sysid.plots import response_figure, save_figure
+from sysid.residual_plots import plot_residuals
+from sysid.validation import Comparison, compare
+
+from .args import EXIT_FAILED, EXIT_OK, Parser, UsageError, assignments, check_output_paths
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog="twfbip compare",
+        description="Simulate a fitted model (a result file of `twfbip fit`) on other logs and report the fit "
+        "percent per output and the residual analysis (whiteness, independence of the inputs).",
+    )
+    p.add_argument("result", metavar="RESULT.json", help="result file of `twfbip fit --out`")
+    p.add_argument("logs", nargs="+", metavar="LOG.csv", help="logs to compare with (docs/log_format.md)")
+    p.add_argument("--json", metavar="FILE.json", help="write fit percent and residual analysis (JSON, atomically)")
+    p.add_argument("--plot", metavar="FILE.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
+    p.add_argument("--resid", metavar="FILE.png", help="plot the residual analysis (.png, .pdf, .svg)")
+    p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE",
+                   help="initial state of every log, e.g. theta1=0.05 (default rest)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def comparison_figure(c: Comparison):
+    rows = [
+        (log.name, name, log.t, log.outputs[name], sim[:, j], log.outputs[name] == log.outputs[name],
+         c.fit_percent_per_log[k][name])
+        for k, (log, sim) in enumerate(zip(c.logs, c.simulated))
+        for j, name in enumerate(log.output_names)
+    ]
+    return response_figure(rows, f"{c.fitted.path} on logs it was not fitted to")
+
+
+def _print_table(c: Comparison, file=None) -> None:
+    file = sys.stdout if file is None else file
+    print(f"{'log':<24} {'output':<12} {'fit %':>8}", file=file)
+    for log, row in zip(c.logs, c.fit_percent_per_log):
+        for name, pct in row.items():
+            print(f"{log.name:<24} {name:<12} {pct:8.2f}", file=file)
+    if len(c.logs) > 1:
+        for name, pct in c.fit_percent.items():
+            print(f"{'(all logs)':<24} {name:<12} {pct:8.2f}", file=file)
+    print(c.residuals.summary, file=file)
+
+
+def main(argv: list[str]) -> int:
+    """Entry point of `twfbip compare`; `argv` excludes the subcommand name."""
+    args = build_parser().parse_args(argv)
+    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    check_output_paths({"--json": args.json, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
+    y0 = assignments(args.y0, "--y0", json_values=False)
+    try:
+        fitted = FittedModel.load(args.result)
+        logs = [load_log(path) for path in args.logs]
+        # Built once here so that a log the rig cannot take is bad input, before any simulation.
+        for log in logs:
+            fitted.experiment(log, y0)
+    except (FittedModelError, LogError, ExperimentError) as e:
+        raise UsageError(str(e)) from None
+    say(f"simulating {len(logs)} log(s) with the model of {args.result} ({fitted.model.rig.name} rig, "
+        f"{fitted.model.basis_name} basis, {fitted.params.n_modes} modes); the first run compiles")
+    try:
+        result = compare(fitted, logs, y0)
+    except SimulationError as e:
+        print(f"twfbip compare: {e}; nothing written", file=sys.stderr)
+        return EXIT_FAILED
+    _print_table(result)
+    if not result.residuals.adequate:
+        print(f"twfbip compare: warning: the residuals say the model misses something: {result.residuals.reason}",
+              file=sys.stderr)
+    status = EXIT_OK
+    writers = (
+        (args.json, lambda p: write_json(p, result.to_json())),
+        (args.plot, lambda p: save_figure(comparison_figure(result), p)),
+        (args.resid, lambda p: plot_residuals(result.residuals, p)),
+    )
+    for path, write in writers:
+        if path and not write_with_fallback(write, path, "twfbip compare"):
+            status = EXIT_FAILED
+        elif path:
+            say(f"wrote {path}")
+    return status
