@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import numpy as np
+
 from twfbip_jax.files import write_json, write_with_fallback
 from twfbip_jax.simulate import SimulationError
 
@@ -49,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def comparison_figure(c: Comparison):
     rows = [
-        (log.name, name, log.t, log.outputs[name], sim[:, j], log.outputs[name] == log.outputs[name],
+        (log.name, name, log.t, log.outputs[name], sim[:, j], np.isfinite(log.outputs[name]),
          c.fit_percent_per_log[k][name])
         for k, (log, sim) in enumerate(zip(c.logs, c.simulated))
         for j, name in enumerate(log.output_names)

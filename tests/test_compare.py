@@ -1,0 +1,180 @@
+"""`twfbip compare` and the residual analysis of `fit`, on logs made by another path than the fitter.
+
+The logs are simulated with analytic inputs (`tj.LinearChirp`, `tj.Step`) at tight
+tolerance on the clamped rig with the stepped basis at n = 2, sampled at 1 kHz (where
+the fitter's pchip reading of the sampled inputs is off by 1e-4 of each output's
+spread), with 1.5 % noise, and written with `sysid.logs.write_log`. One log is
+fitted; `compare` runs the result on the other, made with steps instead of a chirp.
+A fit with n = 1 misses the second mode (43 Hz), which the chirp drives: its
+residuals are not white.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from sysid.logs import write_log
+from twfbip_cli.main import main as twfbip
+
+NOISE = 0.015
+FS, T = 1000.0, 0.6
+OUTPUTS = ("w1_tip", "acc2_tip")  # a deflection and one of the new sensors
+TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13, max_steps=100_000)
+MODEL = tj.Model(rig=tj.Clamped(), basis=tj.SteppedBasis())
+
+
+def _truth():
+    p0 = tj.Params.paper(2)
+    return p0.replace(zeta=np.asarray(p0.zeta) * np.array([[1.4, 1.3], [1.5, 1.35]]),
+                      gamma=np.asarray(p0.gamma) * np.array([0.8, 0.85]))
+
+
+def _make_log(path, signal, seed):
+    t = np.arange(int(T * FS) + 1) / FS
+    sim = tj.simulate(_truth(), signal, tj.NoMotor(), model=MODEL, options=TIGHT, ts=t)
+    clean = np.asarray(tj.output_columns(sim, OUTPUTS))
+    rng = np.random.default_rng(seed)
+    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    piezo = np.asarray(jax.vmap(signal)(jnp.asarray(t)))
+    write_log(path, t, {name: noisy[:, j] for j, name in enumerate(OUTPUTS)}, piezo=piezo)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("compare")
+    chirp = _make_log(folder / "chirp.csv", tj.LinearChirp(jnp.array([1.0, 0.8]), 2.0, 60.0, T), seed=3)
+    # Held out: steps of other sizes at other times (between samples), not a sweep.
+    steps = _make_log(folder / "steps.csv", tj.Step(jnp.array([1.5, -1.0]), 0.1005), seed=4)
+    return folder, chirp, steps
+
+
+def _fit(folder, log, modes, name, capsys):
+    out, resid = folder / f"{name}.json", folder / f"{name}_resid.png"
+    rc = twfbip(["fit", log, "--rig", "clamped", "--basis", "stepped", "--modes", str(modes), "--free", "zeta,gamma",
+                 "--policy", "none", "--out", str(out), "--resid", str(resid), "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    return json.loads(out.read_text()), resid, cap
+
+
+def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsys):
+    folder, chirp, steps = logs
+    data, resid_png, cap = _fit(folder, chirp, 2, "n2", capsys)
+    ra = data["residual_analysis"]
+    stats = [(o["output"], o["autocorrelation"]["statistic"], o["autocorrelation"]["threshold"],
+              {k: (c["statistic"], c["threshold"]) for k, c in o["cross_correlation"].items()}) for o in ra["outputs"]]
+    print("right model (n = 2):", data["fit_percent"], stats)
+    assert data["adequate"] is True and data["adequate_reason"] is None, data["adequate_reason"]
+    assert ra["white"] and ra["independent"]
+    assert "white and independent of the inputs" in cap.out and "warning" not in cap.err
+    assert data["model"] == {"rig": "clamped", "basis": "stepped", "n_modes": 2, "motor_reaction": False,
+                             "self_weight_stiffness": False}
+    assert data["options"]["solver"] == "tsit5" and data["interpolation"] == "pchip" and data["motor_policy"] == "none"
+    auto = ra["outputs"][0]["autocorrelation"]
+    assert auto["lags"][0] == 0 and auto["values"][0] == pytest.approx(1.0) and len(auto["lags"]) == 26
+    assert set(ra["outputs"][0]["cross_correlation"]) == {"V1", "V2"}
+    assert resid_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    out_json, out_png = folder / "compare.json", folder / "compare.png"
+    rc = twfbip(["compare", str(folder / "n2.json"), steps, "--json", str(out_json), "--plot", str(out_png),
+                 "--resid", str(folder / "compare_resid.png"), "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    result = json.loads(out_json.read_text())
+    print("compare on the held-out step log:", result["fit_percent"], result["residual_analysis"]["summary"])
+    assert set(result["fit_percent"]) == set(OUTPUTS)
+    assert all(v > 90 for v in result["fit_percent"].values()), result["fit_percent"]
+    assert result["adequate"] is True, result["adequate_reason"]
+    assert "steps.csv" in cap.out and "w1_tip" in cap.out
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(folder.glob("*.tmp*"))
+
+
+def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):
+    folder, chirp, _ = logs
+    data, _, cap = _fit(folder, chirp, 1, "n1", capsys)
+    ra = data["residual_analysis"]
+    stats = [(o["output"], o["autocorrelation"]["statistic"], o["autocorrelation"]["threshold"]) for o in ra["outputs"]]
+    print("wrong model (n = 1):", data["fit_percent"], stats, data["adequate_reason"])
+    assert data["adequate"] is False
+    assert "not white" in data["adequate_reason"]
+    assert not ra["white"]
+    assert "FAILED" in cap.out
+    warnings = [line for line in cap.err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and warnings[0].startswith("twfbip fit: warning:")
+
+
+# --- bad input: one line, exit 2, before any simulation -------------------------------------
+
+def _result_file(path, **changes):
+    data = {
+        "model": {"rig": "clamped", "basis": "stepped", "n_modes": 2, "motor_reaction": False,
+                  "self_weight_stiffness": False},
+        "options": {"solver": "tsit5", "rtol": 1e-6, "atol": 1e-10, "max_steps": 100000},
+        "interpolation": "pchip", "motor_policy": "none", "params": tj.Params.paper(2).to_dict(),
+    }
+    for key, value in changes.items():
+        if value is None:
+            data.pop(key)
+        else:
+            data[key] = value
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "case, words",
+    [
+        ("missing_result", ["no-such.json", "no such file"]),
+        ("not_json", ["bad.json", "not a valid JSON"]),
+        ("no_model", ["old.json", "'model'", "refit"]),
+        ("bad_rig", ["'model'", "shaker"]),
+        ("bad_params", ["'params'", "m_w"]),
+        ("missing_log", ["no-log.csv", "no such file"]),
+        ("other_rig", ["robot.csv", "theta1", "clamped"]),
+    ],
+)
+def test_compare_bad_input_exits_2_with_one_line(case, words, tmp_path, capsys):
+    good = _result_file(tmp_path / "result.json")
+    t = np.linspace(0, 0.1, 11)
+    log = tmp_path / "log.csv"
+    write_log(log, t, {"w1_tip": np.zeros_like(t)}, piezo=np.zeros((11, 2)))
+    robot = tmp_path / "robot.csv"
+    write_log(robot, t, {"theta1": np.zeros_like(t), "w1_tip": np.zeros_like(t)}, piezo=np.zeros((11, 2)))
+    (tmp_path / "bad.json").write_text("{not json")
+    argv = {
+        "missing_result": [str(tmp_path / "no-such.json"), str(log)],
+        "not_json": [str(tmp_path / "bad.json"), str(log)],
+        "no_model": [_result_file(tmp_path / "old.json", model=None), str(log)],
+        "bad_rig": [_result_file(tmp_path / "rig.json", model={"rig": "shaker", "basis": "stepped", "n_modes": 2,
+                                                              "motor_reaction": False, "self_weight_stiffness": False}),
+                    str(log)],
+        "bad_params": [_result_file(tmp_path / "p.json", params={**tj.Params.paper(2).to_dict(), "m_w": -1.0}), str(log)],
+        "missing_log": [good, str(tmp_path / "no-log.csv")],
+        "other_rig": [good, str(robot)],
+    }[case]
+    assert twfbip(["compare", *argv]) == 2
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1, cap.err
+    assert lines[0].startswith("twfbip compare")
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert cap.out == ""
+
+
+def test_compare_usage_errors(tmp_path, capsys):
+    good = _result_file(tmp_path / "result.json")
+    assert twfbip(["compare", good]) == 2  # no log
+    assert twfbip(["compare", good, "x.csv", "--plot", str(tmp_path / "fig.bmp")]) == 2
+    assert twfbip(["compare", good, "x.csv", "--json", "/no/such/folder/c.json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("twfbip compare") for line in err)
+    assert "fig.bmp" in err[1] and "folder" in err[2]
