@@ -38,7 +38,7 @@ from scipy.stats import chi2, norm
 MAX_LAG = 25  # MATLAB resid's default
 CONFIDENCE = 0.99
 Z = float(norm.ppf(0.5 + CONFIDENCE / 2))  # 2.576
-RANK_TOL = 1e-8  # relative singular value of the lagged inputs below which a direction is not tested
+RANK_TOL = 1e-10  # relative eigenvalue of the lagged inputs' Gram matrix below which a direction is not tested
 
 
 @dataclass(frozen=True)
@@ -194,10 +194,13 @@ def cross_correlation_test(
         else:
             U[:K + tau, i] = u[-tau:]
     U[~mask] = 0.0
-    Q, sv, _ = np.linalg.svd(U, full_matrices=False)
-    basis = Q[:, sv > RANK_TOL * sv[0]]
-    S = float(np.sum((basis.T @ e) ** 2) / (np.sum(e**2) / N))
-    dof = int(basis.shape[1])
+    # |proj_U e|^2 = b^T G^+ b with G = U^T U, b = U^T e: a (2M+1)-square eigenproblem
+    # instead of an SVD of the K x (2M+1) matrix.
+    w, V = np.linalg.eigh(U.T @ U)
+    keep = w > RANK_TOL * w[-1]
+    b = V[:, keep].T @ (U.T @ e)
+    S = float(np.sum(b**2 / w[keep]) / (np.sum(e**2) / N))
+    dof = int(np.sum(keep))
     return CorrelationTest(lags, rho, Z * np.sqrt(max(P, 0.0) / N), S, float(chi2.ppf(CONFIDENCE, dof)), dof)
 
 
