@@ -167,6 +167,20 @@ def check_output_paths(files: dict[str, str | None], figures: Sequence[str] = ()
             raise UsageError(f"{option} {path}: unsupported format; expected one of {', '.join(PLOT_FORMATS)}")
 
 
+def write_results(writers, who: str, say) -> int:
+    """Each `(path, write)` whose path was given, through `files.write_with_fallback`;
+    `EXIT_FAILED` when one could not be written where asked, else `EXIT_OK`."""
+    from twfbip_jax.files import write_with_fallback
+
+    status = EXIT_OK
+    for path, write in writers:
+        if path and not write_with_fallback(write, path, who):
+            status = EXIT_FAILED
+        elif path:
+            say(f"wrote {path}")
+    return status
+
+
 def model_from_args(a: argparse.Namespace):
     from twfbip_jax.model import Model
 

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from twfbip_jax.files import write_json, write_with_fallback
+from twfbip_jax.files import write_json
 from twfbip_jax.simulate import SimulationError
 
 from sysid.experiment import ExperimentError
@@ -29,7 +29,7 @@ from sysid.plots import response_figure, save_figure
 from sysid.residual_plots import plot_residuals
 from sysid.validation import Comparison, compare
 
-from .args import EXIT_FAILED, EXIT_OK, Parser, UsageError, assignments, check_output_paths
+from .args import EXIT_FAILED, Parser, UsageError, assignments, check_output_paths, write_results
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,15 +96,9 @@ def main(argv: list[str]) -> int:
     if not result.residuals.adequate:
         print(f"twfbip compare: warning: the residuals say the model misses something: {result.residuals.reason}",
               file=sys.stderr)
-    status = EXIT_OK
     writers = (
         (args.json, lambda p: write_json(p, result.to_json())),
         (args.plot, lambda p: save_figure(comparison_figure(result), p)),
         (args.resid, lambda p: plot_residuals(result.residuals, p)),
     )
-    for path, write in writers:
-        if path and not write_with_fallback(write, path, "twfbip compare"):
-            status = EXIT_FAILED
-        elif path:
-            say(f"wrote {path}")
-    return status
+    return write_results(writers, "twfbip compare", say)

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from twfbip_jax.files import write_json, write_with_fallback
+from twfbip_jax.files import write_json
 from twfbip_jax.params import ParameterError, Params
 from twfbip_jax.state import STATE_NAME_PATTERN
 
@@ -38,7 +38,6 @@ from sysid.solvers import run_solver, start_points
 
 from .args import (
     EXIT_FAILED,
-    EXIT_OK,
     Parser,
     UsageError,
     add_model_options,
@@ -46,6 +45,7 @@ from .args import (
     add_tolerance_options,
     assignments,
     check_output_paths,
+    write_results,
     int_at_least,
     model_from_args,
 )
@@ -156,18 +156,12 @@ def run(args: argparse.Namespace) -> int:
     print(analysis.summary)
     if not analysis.adequate:
         print(f"twfbip fit: warning: the residuals say the model misses something: {analysis.reason}", file=sys.stderr)
-    status = EXIT_OK
     writers = (
         (args.out, lambda p: write_json(p, {**result.to_json(), **analysis.to_json()})),
         (args.plot, lambda p: plot_fit(result, p)),
         (args.resid, lambda p: plot_residuals(analysis, p)),
     )
-    for path, write in writers:
-        if path and not write_with_fallback(write, path, "twfbip fit"):
-            status = EXIT_FAILED
-        elif path:
-            say(f"wrote {path}")
-    return status
+    return write_results(writers, "twfbip fit", say)
 
 
 def main(argv: list[str]) -> int:

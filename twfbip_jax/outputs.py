@@ -51,6 +51,15 @@ def _unit_of(coordinate: str, rate: bool) -> str:
     return f"{base}/s" if rate else base
 
 
+def _per_side(name: str, unit: str, description: str, field: str | None, limit: float) -> list[Output]:
+    """The two sides' columns of one sensor (`{j}` is the side); `field` of `Simulation`, or a rate."""
+    return [
+        Output(name.format(j=j + 1), unit, "output", description.format(j=j + 1),
+               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit)
+        for j in range(2)
+    ]
+
+
 def _fixed_rows() -> list[Output]:
     rows = [Output("t", "s", "time", "sample time", lambda sim: sim.t)]
     rows += [
@@ -71,22 +80,14 @@ def _fixed_rows() -> list[Output]:
         Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4),
         # The rig's sensors (docs/model.md, Sensors): gyros, encoders, strain gauges, tip accelerometers.
         Output("phi_dot", "rad/s", "output", "yaw rate gyro, positive to the left", _coordinate("phi_dot"), 100.0),
-        Output("theta1_dot", "rad/s", "output", "tilt rate gyro of base 1, positive forward",
-               _coordinate("theta1_dot"), 100.0),
-        Output("theta2_dot", "rad/s", "output", "tilt rate gyro of base 2, positive forward",
-               _coordinate("theta2_dot"), 100.0),
-        Output("enc1", "rad", "output", "encoder of wheel 1: angle relative to base 1 since t = 0, positive rolling forward",
-               _column("encoder", 0), 1e5),
-        Output("enc2", "rad", "output", "encoder of wheel 2: angle relative to base 2 since t = 0, positive rolling forward",
-               _column("encoder", 1), 1e5),
-        Output("strain1", "-", "output", "surface strain of beam 1 at x_gauge, rear face, tension positive",
-               _column("strain", 0), 0.1),
-        Output("strain2", "-", "output", "surface strain of beam 2 at x_gauge, rear face, tension positive",
-               _column("strain", 1), 0.1),
-        Output("acc1_tip", "m/s^2", "output", "tip accelerometer of beam 1: specific force along the bending direction",
-               _column("tip_specific_force", 0), 1e4),
-        Output("acc2_tip", "m/s^2", "output", "tip accelerometer of beam 2: specific force along the bending direction",
-               _column("tip_specific_force", 1), 1e4),
+    ]
+    rows += _per_side("theta{j}_dot", "rad/s", "tilt rate gyro of base {j}, positive forward", None, 100.0)
+    rows += _per_side("enc{j}", "rad", "encoder of wheel {j}: angle relative to base {j} since t = 0, positive rolling "
+                      "forward", "encoder", 1e5)
+    rows += _per_side("strain{j}", "-", "surface strain of beam {j} at x_gauge, rear face, tension positive", "strain", 0.1)
+    rows += _per_side("acc{j}_tip", "m/s^2", "tip accelerometer of beam {j}: specific force along the bending direction",
+                      "tip_specific_force", 1e4)
+    rows += [
         Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0)),
         Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1)),
         Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy),
