@@ -5,8 +5,9 @@ that `twfbip simulate` writes, the columns a test log may hold (`sysid.logs`), t
 fitter's simulated outputs and the plots' axis units. A new sensor is one new row.
 
 Roles: `time`; `input` (voltages the rig applies: read from a log as inputs);
-`output` (what a rig measures: a log's fitted columns); `derived` (computed, not
-measured: torques, energy, modal coordinates, rates).
+`output` (what a rig measures: a log's fitted columns, the sensors of
+docs/model.md among them); `derived` (computed, not measured: torques, energy, modal
+coordinates, the rates no gyro reads).
 """
 
 from __future__ import annotations
