@@ -70,7 +70,8 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     ra = data["residual_analysis"]
     stats = [(o["output"], o["autocorrelation"]["statistic"], o["autocorrelation"]["threshold"],
               {k: (c["statistic"], c["threshold"]) for k, c in o["cross_correlation"].items()}) for o in ra["outputs"]]
-    print("right model (n = 2):", data["fit_percent"], stats)
+    with capsys.disabled():
+        print("\nright model (n = 2):", data["fit_percent"], stats)
     assert data["adequate"] is True and data["adequate_reason"] is None, data["adequate_reason"]
     assert ra["white"] and ra["independent"]
     assert "white and independent of the inputs" in cap.out and "warning" not in cap.err
@@ -88,7 +89,10 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     result = json.loads(out_json.read_text())
-    print("compare on the held-out step log:", result["fit_percent"], result["residual_analysis"]["summary"])
+    held_out = [(o["output"], o["autocorrelation"]["statistic"],
+                 {k: c["statistic"] for k, c in o["cross_correlation"].items()}) for o in result["residual_analysis"]["outputs"]]
+    with capsys.disabled():
+        print("compare on the held-out step log:", result["fit_percent"], held_out, result["residual_analysis"]["summary"])
     assert set(result["fit_percent"]) == set(OUTPUTS)
     assert all(v > 90 for v in result["fit_percent"].values()), result["fit_percent"]
     assert result["adequate"] is True, result["adequate_reason"]
@@ -102,7 +106,8 @@ def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):
     data, _, cap = _fit(folder, chirp, 1, "n1", capsys)
     ra = data["residual_analysis"]
     stats = [(o["output"], o["autocorrelation"]["statistic"], o["autocorrelation"]["threshold"]) for o in ra["outputs"]]
-    print("wrong model (n = 1):", data["fit_percent"], stats, data["adequate_reason"])
+    with capsys.disabled():
+        print("\nwrong model (n = 1):", data["fit_percent"], stats, data["adequate_reason"])
     assert data["adequate"] is False
     assert "not white" in data["adequate_reason"]
     assert not ra["white"]
