@@ -17,9 +17,16 @@ from .free import FreeElement, FreeParameterError, FreeParameters, build_free, p
 from .inputs import LogInput
 from .logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_log
 from .residuals import Problem, residual_jacobian, residual_vector
+from .adam import adam
+from .identifiability import Combination, Identifiability, analyse
+from twfbip_jax.files import json_safe
+from .lm import ForwardJacobian, Status, gauss_newton_distance, levenberg_marquardt
+from .multistart import start_points
+from .progress import Progress
+from .result import FitResult, fit_percent, summarize
+from .solution import SolverOutput
+from .solvers import SOLVERS, run_solver
 from .residual_analysis import ResidualAnalysis, analyse_logs
-from .result import FitResult, Identifiability, analyse, fit_percent, summarize
-from .solvers import SOLVERS, SolverOutput, adam, levenberg_marquardt, run_solver, start_points
 from .validation import Comparison, compare
 
 __all__ = [
@@ -27,7 +34,9 @@ __all__ = [
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
     "LogInput", "INPUT_COLUMNS", "OUTPUT_COLUMNS", "Log", "LogError", "load_log", "write_log",
     "Problem", "residual_jacobian", "residual_vector",
-    "FitResult", "Identifiability", "analyse", "fit_percent", "summarize",
-    "SOLVERS", "SolverOutput", "adam", "levenberg_marquardt", "run_solver", "start_points",
+    "Combination", "Identifiability", "analyse", "json_safe",
+    "FitResult", "fit_percent", "summarize",
+    "SOLVERS", "SolverOutput", "run_solver", "start_points", "Progress",
+    "ForwardJacobian", "Status", "gauss_newton_distance", "levenberg_marquardt", "adam",
     "FittedModel", "FittedModelError", "ResidualAnalysis", "analyse_logs", "Comparison", "compare",
 ]

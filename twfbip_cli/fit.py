@@ -44,12 +44,12 @@ from .args import (
     add_parameter_options,
     add_tolerance_options,
     assignments,
+    check_modes,
     check_output_paths,
-    write_results,
     int_at_least,
     model_from_args,
+    write_results,
 )
-
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plot the residual analysis: autocorrelation and cross-correlation with each input (.png, .pdf, .svg)")
     p.add_argument("--solver", choices=("lm", "adam"), default="lm", help="optimiser: Levenberg-Marquardt (default) or Adam")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
-    p.add_argument("--seed", type=int, default=0, help="seed of the extra starting points")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
     p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
     p.add_argument("--policy", choices=tuple(MOTOR_POLICIES), default="paper",
                    help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered")
@@ -115,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
     model = model_from_args(args)
     options = dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol)
+    check_modes(args.modes, sets)
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
         logs = [load_log(path) for path in args.logs]

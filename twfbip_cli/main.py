@@ -8,9 +8,11 @@ runtime failure exits 1 (nothing written), Ctrl-C exits 130 with one line
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+import traceback
 
-from .args import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
+from .args import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
 
 COMMANDS = {
     "simulate": ("twfbip_cli.simulate", "run a scenario and write its CSV"),
@@ -18,11 +20,33 @@ COMMANDS = {
     "fit": ("twfbip_cli.fit", "identify parameters from CSV logs (sysid)"),
     "compare": ("twfbip_cli.compare", "validate a fitted model on other logs: fit % and residual analysis"),
     "reproduce": ("twfbip_cli.reproduce", "the paper's section IV: figures and report"),
+    "montecarlo": ("twfbip_cli.montecarlo", "Monte Carlo of a scenario over parameter draws (or a fit's covariance)"),
+    "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
 }
 USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
     f"  {name:<10} {text}\n" for name, (_, text) in COMMANDS.items()
 )
+
+
+def _use_compilation_cache() -> None:
+    """JAX's persistent compilation cache, so that a second run skips XLA's compile.
+
+    `TWFBIP_CACHE_DIR` sets the folder (default `~/.cache/twfbip-jax`);
+    `TWFBIP_NO_CACHE=1` turns it off (the tests do, to leave the home folder alone).
+    """
+    if os.environ.get("TWFBIP_NO_CACHE"):
+        return
+    # equinox's runtime checks are host callbacks, which make an executable uncacheable;
+    # as NaN instead they still fail the run (every command checks for non-finite
+    # results and the solver's status), so the compiled solve can be cached.
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import jax
+
+    folder = os.environ.get("TWFBIP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if command not in COMMANDS:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
+        if not (rest and rest[0] in ("-h", "--help")):
+            _use_compilation_cache()
         module = importlib.import_module(COMMANDS[command][0])
         return module.main(rest)
     except UsageError as e:
@@ -51,6 +77,24 @@ def main(argv: list[str] | None = None) -> int:
         # Every writer is atomic, so an interrupt leaves old files whole and no partial ones.
         print(f"twfbip {command}: interrupted; no partial files written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # The reader stopped early (`twfbip simulate ... | head`): not an error of ours.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    except MemoryError:
+        print(f"twfbip {command}: out of memory; nothing written (use fewer samples, modes or draws)", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as e:  # a failure no check foresaw: still one line, the traceback on request
+        if os.environ.get("TWFBIP_DEBUG"):
+            traceback.print_exc()
+        text = " ".join(str(e).split())
+        if "RESOURCE_EXHAUSTED" in text:
+            print(f"twfbip {command}: out of memory in the compiled computation; nothing written "
+                  "(use fewer samples, modes or draws)", file=sys.stderr)
+        else:
+            print(f"twfbip {command}: internal error ({type(e).__name__}: {text[:300]}); nothing written; "
+                  "please report it (TWFBIP_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":
