@@ -144,7 +144,7 @@ def fitted_growth(run: RobotRun, window=(1.0, 2.5)) -> dict:
 
 
 def _unit_suffix(unit: str) -> str:
-    return unit.replace(" ", "").replace("/", "_per_")
+    return unit.replace(" ", "").replace("/", "_per_").replace("^", "")
 
 
 def run_columns(run: RobotRun) -> dict[str, np.ndarray]:
