@@ -12,6 +12,7 @@ docs/log_format.md.
 """
 
 from .experiment import FIT_OPTIONS, Experiment, ExperimentError, simulated_outputs
+from .fitted import FittedModel, FittedModelError
 from .free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
 from .adequacy import adequacy
 from .grid import GridCheck, check_grid
@@ -28,6 +29,8 @@ from .progress import Progress
 from .result import FitResult, fit_percent, summarize
 from .solution import SolverOutput
 from .solvers import SOLVERS, run_solver
+from .residual_analysis import ResidualAnalysis, analyse_logs
+from .validation import Comparison, compare
 from .sidecar import Sidecar, SidecarError, load_sidecar
 
 __all__ = [
@@ -41,4 +44,5 @@ __all__ = [
     "FitResult", "fit_percent", "summarize",
     "SOLVERS", "SolverOutput", "run_solver", "start_points", "Progress",
     "ForwardJacobian", "Status", "gauss_newton_distance", "levenberg_marquardt", "adam",
+    "FittedModel", "FittedModelError", "ResidualAnalysis", "analyse_logs", "Comparison", "compare",
 ]

@@ -30,7 +30,16 @@ def low_fit_percent(result) -> list[str]:
     return reasons
 
 
-CHECKS: list[Callable] = [low_fit_percent]
+def residuals_not_white(result) -> list[str]:
+    """The residual analysis (`residual_analysis.py`): residuals that are not white or that
+    correlate with an input say the model misses dynamics."""
+    ra = result.extra.get("residual_analysis")
+    if ra is None or (ra["white"] and ra["independent"]):
+        return []
+    return [ra["summary"]]
+
+
+CHECKS: list[Callable] = [low_fit_percent, residuals_not_white]
 
 
 def adequacy(result, checks: list[Callable] | None = None) -> dict:

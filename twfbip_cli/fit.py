@@ -3,11 +3,13 @@
     twfbip fit LOG.csv [LOG2.csv ...] --rig {clamped,robot,planar} --free NAMES
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
         [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
-        [--out result.json] [--plot fit.png] [--solver {lm,adam}] [--starts K]
+        [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
-behaviours, units and noise (`sysid.sidecar`); the options override it. Exit
+behaviours, units and noise (`sysid.sidecar`); the options override it. The residual
+analysis (`sysid.residual_analysis`, MATLAB's `resid`) goes into the JSON
+(`residual_analysis`) and `--resid`'s figure; it is one of the adequacy checks. Exit
 status: 0 fitted (an inadequate fit warns and is still written), 1 the fit failed
 (nothing written), 2 bad input (one line on stderr naming the file, row, column,
 key or parameter).
@@ -22,20 +24,20 @@ import time
 
 import numpy as np
 
-from twfbip_jax.files import OutputPathError, check_writable, write_with_fallback
 from twfbip_jax.params import ParameterError, Params
-from twfbip_jax.policies import NoMotor, PaperLaw
-from twfbip_jax.state import STATE_NAME_PATTERN
-
 from twfbip_jax.signals import INTERSAMPLE
+from twfbip_jax.state import STATE_NAME_PATTERN
 
 from sysid.adequacy import adequacy
 from sysid.experiment import FIT_OPTIONS, STEPS, Experiment, ExperimentError
+from sysid.fitted import MOTOR_POLICIES
 from sysid.free import FreeParameterError, build_free, split_names
 from sysid.grid import check_grid
 from sysid.logs import OUTPUT_COLUMNS, LogError, load_log
 from sysid.noise import fit_noise
 from sysid.plots import plot_fit
+from sysid.residual_analysis import analyse_logs
+from sysid.residual_plots import plot_residuals
 from sysid.residuals import Problem
 from sysid.result import summarize
 from sysid.sidecar import SidecarError, load_sidecar
@@ -43,7 +45,6 @@ from sysid.solvers import run_solver, start_points
 
 from .args import (
     EXIT_FAILED,
-    EXIT_OK,
     Parser,
     UsageError,
     add_model_options,
@@ -51,12 +52,11 @@ from .args import (
     add_tolerance_options,
     assignments,
     check_modes,
+    check_output_paths,
     int_at_least,
     model_from_args,
+    write_results,
 )
-
-PLOT_FORMATS = (".png", ".pdf", ".svg")
-MOTOR_POLICIES = {"paper": PaperLaw, "none": NoMotor}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE", help="fixed initial state, e.g. theta1=0.05 (default rest)")
     p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically)")
     p.add_argument("--plot", metavar="fit.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
+    p.add_argument("--resid", metavar="resid.png",
+                   help="plot the residual analysis: autocorrelation and cross-correlation with each input (.png, .pdf, .svg)")
     p.add_argument("--solver", choices=("lm", "adam"), default="lm", help="optimiser: Levenberg-Marquardt (default) or Adam")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
@@ -118,14 +120,7 @@ def _print_summary(result, file=None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    try:
-        for path, option in ((args.out, "--out"), (args.plot, "--plot")):
-            if path is not None:
-                check_writable(path, option)
-    except OutputPathError as e:
-        raise UsageError(str(e)) from None
-    if args.plot is not None and not args.plot.lower().endswith(PLOT_FORMATS):
-        raise UsageError(f"--plot {args.plot}: unsupported format; expected one of {', '.join(PLOT_FORMATS)}")
+    check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     sets = assignments(args.set, "--set")
     inits = assignments(args.init, "--init")
     y0 = assignments(args.y0, "--y0")
@@ -194,26 +189,29 @@ def run(args: argparse.Namespace) -> int:
               "(try --max-steps, --init closer to the solution, or --starts)", file=sys.stderr)
         return EXIT_FAILED
     result = summarize(problem, experiments, out)
-    result = with_reports(result, problem, experiments, noise_model)
+    analysis = analyse_logs(logs, result.simulated)
+    result = with_reports(result, problem, experiments, noise_model, analysis)
     _print_summary(result)
+    print(analysis.summary)
     for reason in result.extra["adequacy"]["reasons"]:
         print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
-    status = EXIT_OK
-    for path, write in ((args.out, result.write_json), (args.plot, lambda p: plot_fit(result, p))):
-        if path and not write_with_fallback(write, path, "twfbip fit"):
-            status = EXIT_FAILED
-        elif path:
-            say(f"wrote {path}")
-    return status
+    writers = (
+        (args.out, result.write_json),
+        (args.plot, lambda p: plot_fit(result, p)),
+        (args.resid, lambda p: plot_residuals(analysis, p)),
+    )
+    return write_results(writers, "twfbip fit", say)
 
 
-def with_reports(result, problem, experiments, noise_model):
-    """The result with the noise model, the steps and the adequacy in its JSON."""
+def with_reports(result, problem, experiments, noise_model, analysis):
+    """The result with the noise model, the steps, the residual analysis and the adequacy in its JSON."""
     residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
     extra = {"noise": noise_model.to_json(residuals), "iterations_per_round": noise_model.iterations,
-             "steps": [check_grid(e)[1].to_json() for e in experiments]}
+             "steps": [check_grid(e)[1].to_json() for e in experiments],
+             "residual_analysis": analysis.to_json()["residual_analysis"]}
     result = dataclasses.replace(result, extra=extra)
-    return dataclasses.replace(result, extra={**extra, "adequacy": adequacy(result)})
+    verdict = adequacy(result)
+    return dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
 
 
 def _output_names(text: str | None) -> tuple[str, ...] | None:
