@@ -1,15 +1,18 @@
-"""A balancing controller: LQR on the linearisation about upright rest.
+"""LQR design on the linearisation about upright rest: balancing, with or without the patches.
 
 The open-loop robot falls (the tilt modes grow at about 3.25 1/s). `lqr_gain` solves
 the continuous algebraic Riccati equation through the stable invariant subspace of
-the Hamiltonian matrix; `balancing_controller` designs on the robot's linearisation
-with the motor voltages as inputs and returns a `LinearFeedback` policy in full
-coordinates. The lateral position `Y` is left out of the design: at upright rest it
-is a pure integrator of `Y_dot`, which the no-slip constraint holds at zero, so no
-input can move it (the robot must turn to get there).
+the Hamiltonian matrix; `lqr_controller` designs on the robot's linearisation with
+the motor voltages (and optionally the piezo voltages) as inputs and returns a
+`LinearFeedback` policy in full coordinates. The lateral position `Y` is left out of
+the design: at upright rest it is a pure integrator of `Y_dot`, which the no-slip
+constraint holds at zero, so no input can move it (the robot must turn to get there).
 """
 
 from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
@@ -19,7 +22,10 @@ from .coordinates import coordinate_names, n_coordinates
 from .linearize import linearize
 from .model import Model
 from .params import Params
-from .policies import LinearFeedback
+from .policies import INPUTS, MOTOR_INPUTS, LinearFeedback
+
+# Voltage limits [V] of the saturation: a 12 V motor supply and a +-100 V piezo amplifier.
+DEFAULT_LIMITS_V = {"V1": 100.0, "V2": 100.0, "Va1": 12.0, "Va2": 12.0}
 
 
 def lqr_gain(A, B, Q, R) -> Float[Array, "m s"]:
@@ -39,6 +45,100 @@ def lqr_gain(A, B, Q, R) -> Float[Array, "m s"]:
     return jnp.asarray(Rinv_Bt @ (P + P.T) / 2)
 
 
+@dataclass(frozen=True)
+class LQRWeights:
+    """Diagonal LQR weights (per SI unit squared).
+
+    tilt on `theta_j^2` [1/rad^2]; travel on `X^2` and `phi^2`; rate on every rigid
+    rate squared; modal on `q_ji^2` and modal_rate on `q_ji_dot^2` (the beams: small
+    unless the patches damp them); motor_voltage on `V_aj^2` and piezo_voltage on
+    `V_j^2` [1/V^2].
+    """
+
+    tilt: float = 1e4
+    travel: float = 1.0
+    rate: float = 1.0
+    modal: float = 1e-2
+    modal_rate: float = 1e-6
+    motor_voltage: float = 1.0
+    piezo_voltage: float = 1e-4
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "LQRWeights":
+        """Weights from a `{name: number}` mapping (e.g. a `--weights` JSON file); unknown names are an error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - names
+        if unknown:
+            raise ValueError(f"unknown LQR weight(s) {sorted(unknown)}; valid: {', '.join(sorted(names))}")
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"LQR weight {k} must be a finite number >= 0, got {v!r}")
+        return cls(**{k: float(v) for k, v in values.items()})
+
+    def state_diagonal(self, n: int) -> np.ndarray:
+        """The diagonal of `Q` over the full state `(q, q_dot)`."""
+        q, rates = [], []
+        for name in coordinate_names(n):
+            if name.startswith("theta"):
+                q.append(self.tilt)
+                rates.append(self.rate)
+            elif name in ("X", "Y", "phi"):
+                q.append(self.travel)
+                rates.append(self.rate)
+            else:
+                q.append(self.modal)
+                rates.append(self.modal_rate)
+        return np.asarray(q + rates)
+
+    def input_diagonal(self, inputs) -> np.ndarray:
+        return np.asarray([self.piezo_voltage if u in ("V1", "V2") else self.motor_voltage for u in inputs])
+
+
+# Tracking needs a stiffer position loop than balancing in place: the along-track
+# error is the integral of the speed error, and its weight sets how fast it is removed.
+TRACKING_WEIGHTS = LQRWeights(travel=100.0)
+
+
+def designed_states(n: int) -> list[int]:
+    """The state indices an LQR design uses: all but `Y` (uncontrollable at rest)."""
+    return [k for k in range(2 * n_coordinates(n)) if k != 1]
+
+
+def linear_model(params: Params, inputs=MOTOR_INPUTS, *, motor_reaction: bool = False):
+    """`(A, B)` of the robot about upright rest, `B` restricted to the named inputs (numpy)."""
+    A, B = linearize(params, Model(motor_reaction=motor_reaction))
+    cols = [INPUTS.index(u) for u in inputs]
+    return np.asarray(A), np.asarray(B)[:, cols]
+
+
+def lqr_controller(
+    params: Params,
+    weights: LQRWeights = LQRWeights(),
+    *,
+    with_piezo: bool = False,
+    limits_V: dict | None = None,
+    smooth: bool = False,
+    motor_reaction: bool = False,
+    linear: tuple | None = None,
+) -> LinearFeedback:
+    """LQR feedback that holds the robot upright, from the motors (and the patches with `with_piezo`).
+
+    The inputs saturate at `limits_V` (default `DEFAULT_LIMITS_V`); `linear` passes a
+    precomputed `linear_model(params, INPUTS)` to skip the linearisation.
+    """
+    n = params.n_modes
+    inputs = INPUTS if with_piezo else MOTOR_INPUTS
+    A, B_all = linear_model(params, INPUTS, motor_reaction=motor_reaction) if linear is None else linear
+    B = B_all[:, [INPUTS.index(u) for u in inputs]]
+    keep = designed_states(n)
+    Q = np.diag(weights.state_diagonal(n)[keep])
+    K_k = lqr_gain(A[np.ix_(keep, keep)], B[keep], Q, np.diag(weights.input_diagonal(inputs)))
+    K = np.zeros((len(inputs), 2 * n_coordinates(n)))
+    K[:, keep] = np.asarray(K_k)
+    limits = {**DEFAULT_LIMITS_V, **(limits_V or {})}
+    return LinearFeedback(K, inputs=inputs, limits=[limits[u] for u in inputs], smooth=smooth)
+
+
 def balancing_controller(
     params: Params,
     *,
@@ -48,31 +148,19 @@ def balancing_controller(
     voltage_weight: float = 1.0,
     motor_reaction: bool = False,
 ) -> LinearFeedback:
-    """LQR motor-voltage feedback that holds the robot upright (robot rig).
+    """LQR motor-voltage feedback that holds the robot upright (robot rig), without saturation.
 
     Weights: `tilt_weight` on `theta_j^2` [1/rad^2], `travel_weight` on `X^2` and
     `phi^2`, `rate_weight` on every rate squared, `voltage_weight` on `V_aj^2` [1/V^2];
     modal coordinates get a small weight so that the beams are not fought.
     """
-    n = params.n_modes
-    N = n_coordinates(n)
-    A, B = linearize(params, Model(motor_reaction=motor_reaction))
-    A, B = np.asarray(A), np.asarray(B)[:, 2:]  # motor voltages only
-    keep = [k for k in range(2 * N) if k != 1]  # drop Y (uncontrollable integrator)
-    A_k, B_k = A[np.ix_(keep, keep)], B[keep]
-    names = coordinate_names(n)
-    weights = []
-    for k in keep:
-        name = names[k % N]
-        if k >= N:
-            weights.append(rate_weight)
-        elif name.startswith("theta"):
-            weights.append(tilt_weight)
-        elif name in ("X", "phi"):
-            weights.append(travel_weight)
-        else:
-            weights.append(1e-6 * tilt_weight)
-    K_k = lqr_gain(A_k, B_k, np.diag(weights), voltage_weight * np.eye(2))
-    K = np.zeros((2, 2 * N))
-    K[:, keep] = np.asarray(K_k)
-    return LinearFeedback(K)
+    w = LQRWeights(tilt=tilt_weight, travel=travel_weight, rate=rate_weight, modal=1e-6 * tilt_weight,
+                   modal_rate=rate_weight, motor_voltage=voltage_weight)
+    return lqr_controller(params, w, limits_V={"Va1": np.inf, "Va2": np.inf}, motor_reaction=motor_reaction)
+
+
+def closed_loop_matrix(A, B, policy: LinearFeedback) -> np.ndarray:
+    """`A - B K` of a linear feedback on `(A, B)` with all four inputs' columns in `B` (unsaturated)."""
+    B = np.asarray(B)
+    cols = [INPUTS.index(u) for u in policy.inputs] if B.shape[1] == 4 else slice(None)
+    return np.asarray(A) - B[:, cols] @ np.asarray(policy.gain)

@@ -72,8 +72,10 @@ def constraint_row(q) -> Float[Array, " N"]:
 def inputs(t, q, q_dot, system: System):
     """Piezo and motor voltages as the rig applies them."""
     rig = system.model.rig
-    V_piezo = rig.tie_inputs(system.piezo(t))
-    V_a = rig.tie_inputs(system.motor(t, q, q_dot, system.params))
+    # A feedback policy may drive the patches too (active damping): added to the signal.
+    V_feedback, V_a = system.motor.voltages(t, q, q_dot, system.params)
+    V_piezo = rig.tie_inputs(system.piezo(t) + V_feedback)
+    V_a = rig.tie_inputs(V_a)
     return V_piezo, V_a
 
 

@@ -8,14 +8,35 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .params import Params
 from .policies import AbstractPolicy, PaperLaw
-from .signals import AbstractSignal, LinearChirp, Step, Zero
+from .signals import AbstractSignal, LinearChirp, Ramp, Step, Zero
 
 # Sweep band: covers the first two clamped-beam modes at the defaults
 # (about 6 Hz and 38 Hz for n = 2) with margin on both sides.
 SWEEP_F0_HZ = 1.0
 SWEEP_F1_HZ = 50.0
 SWEEP_AMPLITUDE_V = 1.0
+
+
+@dataclass(frozen=True)
+class DriveCommand:
+    """The drive scenario's command: ramp to `speed` [m/s] over `ramp_s`, then at `turn_at`
+    [s] ramp the yaw rate to `yaw_rate` [rad/s] over `ramp_s`, while balancing."""
+
+    speed: float = 0.3
+    yaw_rate: float = 0.5
+    turn_at: float = 4.0
+    ramp_s: float = 0.5
+
+    def signal(self) -> AbstractSignal:
+        """`(forward speed, yaw rate)` as a two-channel signal (`tracking.py`)."""
+        return Ramp([self.speed, 0.0], 0.0, self.ramp_s) + Ramp([0.0, self.yaw_rate], self.turn_at, self.ramp_s)
+
+    def heading(self, t: float) -> float:
+        """The commanded heading at `t` [rad] (the integral of the yaw-rate ramp)."""
+        tau = max(t - self.turn_at, 0.0)
+        return self.yaw_rate * (tau - self.ramp_s / 2 if tau >= self.ramp_s else tau**2 / (2 * self.ramp_s))
 
 
 @dataclass(frozen=True)
@@ -33,11 +54,26 @@ class Scenario:
             return Step([1.0, 0.9])
         if self.name == "sweep":
             return LinearChirp(SWEEP_AMPLITUDE_V, SWEEP_F0_HZ, SWEEP_F1_HZ, duration=t1)
+        if self.name == "drive":
+            return Zero()
         raise AssertionError(self.name)
 
-    def motor(self) -> AbstractPolicy:
-        # The paper's eq 46 in every scenario; at rest it gives 0 V.
-        return PaperLaw()
+    def motor(self, params: Params | None = None, t1: float | None = None,
+              drive: DriveCommand | None = None) -> AbstractPolicy:
+        """The motor policy: the paper's eq 46 (at rest it gives 0 V); for `drive` the LQR
+        tracking controller designed on `params` for the command over `[0, t1]`."""
+        if self.name != "drive":
+            return PaperLaw()
+        from .control import TRACKING_WEIGHTS, linear_model, lqr_controller
+        from .policies import INPUTS
+        from .tracking import tracking_controller
+
+        if params is None:
+            raise ValueError("the drive scenario designs its controller on the parameters: pass params")
+        linear = linear_model(params, INPUTS)
+        feedback = lqr_controller(params, TRACKING_WEIGHTS, linear=linear)
+        t1 = self.default_t1 if t1 is None else t1
+        return tracking_controller(feedback, linear, params.n_modes, (drive or DriveCommand()).signal(), t1)
 
 
 SCENARIOS = {
@@ -49,6 +85,8 @@ SCENARIOS = {
         f"linear chirp {SWEEP_F0_HZ:g}-{SWEEP_F1_HZ:g} Hz, {SWEEP_AMPLITUDE_V:g} V on both patches over [0, t1] (Figs 4-5)",
         20.0,
     ),
+    "drive": Scenario("drive", "LQR balancing while tracking a forward speed, then a yaw rate (--speed, --yaw-rate, "
+                      "--turn-at; docs/control.md)", 10.0),
 }
 
 

@@ -52,6 +52,21 @@ class Step(AbstractSignal):
         return jnp.where(t >= self.t0, self.amplitude, 0.0)
 
 
+class Ramp(AbstractSignal):
+    """`amplitude * clip((t - t0) / duration, 0, 1)`: a ramp from 0 at t0 that holds at `amplitude`."""
+
+    amplitude: Float[Array, "2"]
+    t0: Float[Array, ""]
+    duration: Float[Array, ""]
+
+    def __init__(self, amplitude, t0=0.0, duration=1.0):
+        self.amplitude = _pair(amplitude)
+        self.t0, self.duration = (jnp.asarray(v, dtype=float) for v in (t0, duration))
+
+    def __call__(self, t):
+        return self.amplitude * jnp.clip((t - self.t0) / self.duration, 0.0, 1.0)
+
+
 class _AbstractChirp(AbstractSignal):
     """A sweep from `f0` to `f1` [Hz] over `duration` T [s] starting at `t0`; zero outside."""
 
