@@ -22,6 +22,7 @@ COMMANDS = {
     "montecarlo": ("twfbip_cli.montecarlo", "Monte Carlo of a scenario over parameter draws (or a fit's covariance)"),
     "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
+    "control": ("twfbip_cli.control", "design (LQR) or gradient-tune a feedback controller; write gains.json"),
 }
 USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
     f"  {name:<10} {text}\n" for name, (_, text) in COMMANDS.items()

@@ -44,7 +44,28 @@ def build_parser() -> argparse.ArgumentParser:
                         "beam j's tip deflection is sum_i W_i(L) qj_i with W_i(L) = +-2 (docs/model.md)")
     add_solver_options(p, solver="dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
     p.add_argument("--out", default=None, metavar="FILE.csv", help="output CSV (default: standard output)")
+    drive = p.add_argument_group("drive scenario (docs/control.md)")
+    drive.add_argument("--speed", type=float, default=None, metavar="M_PER_S", help="forward speed (default 0.3 m/s)")
+    drive.add_argument("--yaw-rate", type=float, default=None, metavar="RAD_PER_S", help="yaw rate of the turn (default 0.5 rad/s)")
+    drive.add_argument("--turn-at", type=positive_float, default=None, metavar="SECONDS", help="start of the turn (default 4 s)")
+    p.add_argument("--policy", default=None, metavar="GAINS.json",
+                   help="motor (and piezo) voltages from a linear feedback file (twfbip control; docs/control.md) "
+                        "in place of the scenario's motor law")
     return p
+
+
+def drive_command(a):
+    """The drive scenario's command from `--speed --yaw-rate --turn-at` (`UsageError` if given elsewhere)."""
+    import math
+
+    from twfbip_jax.scenarios import DriveCommand
+
+    given = {k: v for k, v in (("speed", a.speed), ("yaw_rate", a.yaw_rate), ("turn_at", a.turn_at)) if v is not None}
+    if given and a.scenario != "drive":
+        raise UsageError(f"--{next(iter(given)).replace('_', '-')} applies to --scenario drive only")
+    if any(not math.isfinite(v) for v in given.values()):
+        raise UsageError("--speed and --yaw-rate must be finite")
+    return DriveCommand(**given)
 
 
 def _cell(v: float) -> str:
@@ -118,8 +139,22 @@ def main(argv: list[str]) -> int:
         y0 = tj.full_state(model.rig, n, assignments(a.init, "--init", json_values=False))
     except tj.StateError as e:
         raise UsageError(f"--init: {e}") from None
+    command = drive_command(a)
+    if a.policy is not None:
+        from twfbip_jax.gains import load_policy
+
+        try:
+            motor = load_policy(a.policy, n)
+        except ValueError as e:
+            raise UsageError(f"--policy {e}") from None
+    elif a.scenario == "drive":
+        if not model.rig.nonholonomic:
+            raise UsageError("--scenario drive: the tracking controller needs --rig robot")
+        motor = scenario.motor(params, t1, command)
+    else:
+        motor = scenario.motor()
     try:
-        sim = tj.simulate(params, scenario.piezo(t1), scenario.motor(), model=model, options=options,
+        sim = tj.simulate(params, scenario.piezo(t1), motor, model=model, options=options,
                           t1=t1, n_samples=a.samples, y0=y0)
     except tj.SimulationError as e:
         print(f"twfbip simulate: {e}", file=sys.stderr)

@@ -1,0 +1,166 @@
+"""`twfbip control`: design (`lqr`) or gradient-tune (`tune`) a linear feedback and write gains.json."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from .args import (
+    EXIT_OK,
+    Parser,
+    UsageError,
+    add_parameter_options,
+    add_tolerance_options,
+    assignments,
+    int_at_least,
+    modes_type,
+    params_from_args,
+    positive_float,
+)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--modes", type=modes_type, default=None, metavar="N", help="bending modes per beam (default 2)")
+    add_parameter_options(p)
+    p.add_argument("--with-piezo", action="store_true", help="the piezo patches are inputs too (active beam damping)")
+    p.add_argument("--weights", default=None, metavar="FILE.json",
+                   help="LQR weights {tilt, travel, rate, modal, modal_rate, motor_voltage, piezo_voltage} (docs/control.md)")
+    p.add_argument("--limit", action="append", default=[], metavar="INPUT=VOLTS",
+                   help="saturation of an input (Va1, Va2, V1, V2; defaults 12 V motors, 100 V patches)")
+    p.add_argument("--out", required=True, metavar="GAINS.json", help="the gains file to write")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="twfbip control", description="Design or tune a linear feedback; write gains.json (docs/control.md).")
+    sub = p.add_subparsers(dest="action", required=True, parser_class=Parser)
+    lqr = sub.add_parser("lqr", help="LQR on the linearisation about upright rest")
+    _common(lqr)
+    tune = sub.add_parser("tune", help="start from the LQR, tune the gain by gradient descent through the simulation")
+    _common(tune)
+    tune.add_argument("--steps", type=int_at_least(1), default=20, help="Adam iterations (default 20)")
+    tune.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam step on relative gain changes")
+    tune.add_argument("--t1", type=positive_float, default=2.0, metavar="SECONDS", help="horizon of each run (default 2 s)")
+    tune.add_argument("--samples", type=int_at_least(2), default=41, metavar="K", help="cost samples per run (default 41)")
+    tune.add_argument("--tilts", default="0.05,0.1", metavar="RAD,...", help="initial tilts of the training runs")
+    tune.add_argument("--held-out", default="0.07,0.12", metavar="RAD,...", help="initial tilts of the held-out runs")
+    tune.add_argument("--vary", action="append", default=[], metavar="SPEC",
+                      help="parameter draws per run, NAME~DIST(a,b) (as twfbip montecarlo)")
+    tune.add_argument("--seed", type=int, default=0)
+    tune.add_argument("--plot", default=None, metavar="FILE.png", help="the cost curve figure")
+    tune.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_tolerance_options(tune, rtol=1e-7, atol=1e-9)
+    return p
+
+
+def _floats(text: str, option: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"{option}: expected numbers separated by commas, got {text!r}") from None
+    if not values or not all(np.isfinite(values)):
+        raise UsageError(f"{option}: expected finite numbers, got {text!r}")
+    return values
+
+
+def _design(a, params, *, smooth: bool):
+    from twfbip_jax.control import LQRWeights, lqr_controller
+
+    weights = LQRWeights()
+    if a.weights:
+        try:
+            with open(a.weights, encoding="utf-8") as fh:
+                weights = LQRWeights.from_dict(json.load(fh))
+        except (OSError, json.JSONDecodeError, ValueError) as e:
+            raise UsageError(f"--weights {a.weights}: {e}") from None
+    limits = assignments(a.limit, "--limit", json_values=False)
+    if not set(limits) <= {"V1", "V2", "Va1", "Va2"} or any(v <= 0 for v in limits.values()):
+        raise UsageError("--limit: expected Va1, Va2, V1 or V2 = a voltage > 0")
+    try:
+        return lqr_controller(params, weights, with_piezo=a.with_piezo, limits_V=limits, smooth=smooth), weights
+    except ValueError as e:
+        raise UsageError(f"LQR design failed: {e}") from None
+
+
+def main(argv: list[str]) -> int:
+    a = build_parser().parse_args(argv)
+    from twfbip_jax.files import OutputPathError, check_writable
+
+    try:
+        check_writable(a.out, "--out")
+        if getattr(a, "plot", None):
+            check_writable(a.plot, "--plot")
+    except OutputPathError as e:
+        raise UsageError(str(e)) from None
+    params = params_from_args(a)
+    n = params.n_modes
+    if a.action == "lqr":
+        return _lqr(a, params, n)
+    return _tune(a, params, n)
+
+
+def _lqr(a, params, n) -> int:
+    import dataclasses
+
+    from twfbip_jax.control import closed_loop_matrix, linear_model
+    from twfbip_jax.gains import save_policy
+    from twfbip_jax.policies import INPUTS
+
+    policy, weights = _design(a, params, smooth=False)
+    eig = np.linalg.eigvals(closed_loop_matrix(*linear_model(params, INPUTS), policy))
+    slowest = float(np.max(eig.real[np.abs(eig) > 1e-9]))
+    save_policy(a.out, policy, n, design={"method": "lqr", "weights": dataclasses.asdict(weights),
+                                          "slowest_closed_loop_rate_per_s": -slowest})
+    print(f"wrote {a.out}: LQR on {', '.join(policy.inputs)}, slowest closed-loop decay {-slowest:.3g} 1/s")
+    return EXIT_OK
+
+
+def _tune(a, params, n) -> int:
+    from twfbip_jax.distributions import Vary
+    from twfbip_jax.gains import save_policy
+    from twfbip_jax.options import SolverOptions
+    from twfbip_jax.tuning import make_batch, tune
+
+    try:
+        varies = [Vary.parse(v) for v in a.vary]
+    except ValueError as e:
+        raise UsageError(f"--vary: {e}") from None
+    start, _ = _design(a, params, smooth=True)  # smooth saturation: the cost is differentiable
+    train = make_batch(params, _floats(a.tilts, "--tilts"), a.seed, varies)
+    held = make_batch(params, _floats(a.held_out, "--held-out"), a.seed + 1, varies)
+    options = SolverOptions(rtol=a.rtol, atol=a.atol)
+    bar = None
+    if not a.quiet:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=a.steps, desc="tune", unit="step", file=sys.stderr)
+    progress = None if bar is None else (lambda i, c: (bar.update(1), bar.set_postfix(cost=f"{c:.4g}")))
+    result = tune(start, train, t1=a.t1, n_samples=a.samples, options=options, steps=a.steps,
+                  learning_rate=a.learning_rate, held_out=held, progress=progress)
+    if bar is not None:
+        bar.close()
+    save_policy(a.out, result.policy, n, design={"method": "gradient_tuned", "costs": result.costs,
+                                                 "held_out_start": result.held_out[0], "held_out_tuned": result.held_out[1]})
+    if a.plot:
+        _plot(a.plot, result)
+    print(f"wrote {a.out}: cost {result.costs[0]:.4g} -> {min(result.costs):.4g} (train), "
+          f"{result.held_out[0]:.4g} -> {result.held_out[1]:.4g} (held out)")
+    return EXIT_OK
+
+
+def _plot(path: str, result) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.semilogy(result.costs, marker="o")
+    ax.set_xlabel("iteration [-]")
+    ax.set_ylabel("training cost [-]")
+    ax.set_title("gradient tuning of the feedback gain")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
