@@ -96,7 +96,7 @@ class LQRWeights:
 
 # Tracking needs a stiffer position loop than balancing in place: the along-track
 # error is the integral of the speed error, and its weight sets how fast it is removed.
-TRACKING_WEIGHTS = LQRWeights(travel=100.0)
+TRACKING_WEIGHTS = LQRWeights(travel=1e4, rate=100.0)
 
 
 def designed_states(n: int) -> list[int]:

@@ -8,7 +8,9 @@ path in the body frame (along-track distance, heading, forward speed, yaw rate),
 so that the LQR's position weight acts as integral action on the speed error, and
 adds the steady-state inputs of the linear model (the back-EMF voltage of the
 commanded wheel speeds) as feed-forward, so the speed is reached without lag. The
-lateral offset from the path is not fed back (uncontrollable in the linear design).
+lateral offset from the path is uncontrollable in the linear design; it is steered
+out through the heading (`phi_r - lateral_gain * offset`), because a robot on an arc
+parallel to the path's would need another speed to keep its along-track place.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from .policies import INPUTS, AbstractPolicy, LinearFeedback, saturate
 from .signals import AbstractSignal
 
 REFERENCE_DT = 1e-3  # s: grid of the integrated reference path (trapezoid, error ~ dt^2)
+LATERAL_GAIN = 2.0  # rad/m: heading correction per metre of lateral offset (decays at speed x gain 1/s)
 
 
 def steady_state(A, B, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,6 +75,7 @@ class TrackingController(AbstractPolicy):
     path: Float[Array, "K 6"]
     steady: Float[Array, "M 2"]
     feedforward: Float[Array, "m 2"]
+    lateral_gain: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(LATERAL_GAIN), converter=jnp.asarray)
 
     def reference(self, t) -> Float[Array, "5"]:
         """`(X_r, Y_r, phi_r, v, omega)` at `t` (held after the table's end)."""
@@ -82,8 +86,9 @@ class TrackingController(AbstractPolicy):
         X_r, Y_r, phi_r, v, w = self.reference(t)
         c, s = jnp.cos(q[2]), jnp.sin(q[2])
         along = c * (q[0] - X_r) + s * (q[1] - Y_r)
+        offset = -jnp.sin(phi_r) * (q[0] - X_r) + jnp.cos(phi_r) * (q[1] - Y_r)  # left of the path: > 0
         forward, lateral = c * q_dot[0] + s * q_dot[1], -s * q_dot[0] + c * q_dot[1]
-        e_q = q.at[0].set(along).at[1].set(0.0).at[2].set(q[2] - phi_r)
+        e_q = q.at[0].set(along).at[1].set(0.0).at[2].set(q[2] - phi_r + self.lateral_gain * offset)
         e_qd = q_dot.at[0].set(forward).at[1].set(lateral)
         cmd = jnp.stack([v, w])
         return jnp.concatenate([e_q, e_qd]) - self.steady @ cmd, cmd
