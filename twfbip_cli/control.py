@@ -121,7 +121,7 @@ def _tune(a, params, n) -> int:
     from twfbip_jax.distributions import Vary
     from twfbip_jax.gains import save_policy
     from twfbip_jax.options import SolverOptions
-    from twfbip_jax.tuning import make_batch, tune
+    from twfbip_jax.tuning import BatchCost, make_batch, tune
 
     try:
         varies = [Vary.parse(v) for v in a.vary]
@@ -137,8 +137,8 @@ def _tune(a, params, n) -> int:
 
         bar = tqdm(total=a.steps, desc="tune", unit="step", file=sys.stderr)
     progress = None if bar is None else (lambda i, c: (bar.update(1), bar.set_postfix(cost=f"{c:.4g}")))
-    result = tune(start, train, t1=a.t1, n_samples=a.samples, options=options, steps=a.steps,
-                  learning_rate=a.learning_rate, held_out=held, progress=progress)
+    cost = BatchCost(start, t1=a.t1, n_samples=a.samples, options=options)
+    result = tune(cost, train, steps=a.steps, learning_rate=a.learning_rate, held_out=held, progress=progress)
     if bar is not None:
         bar.close()
     save_policy(a.out, result.policy, n, design={"method": "gradient_tuned", "costs": result.costs,

@@ -26,6 +26,7 @@ from .options import SolverOptions
 from .params import Params
 from .policies import NoMotor
 from .signals import Zero
+from .state import full_state
 from .simulate import DEFAULT_MODEL, DEFAULT_OPTIONS, Simulation, SimulationError, simulate
 
 
@@ -68,18 +69,19 @@ def _sharded_runner(devices: tuple, model: Model, options: SolverOptions, t1, n_
     # conversion); the fall is then reported at the end of the crossing step.
     options = dataclasses.replace(options, locate_fall=False)
 
-    def run_one(p, piezo, motor):
-        sim = simulate(p, piezo, motor, model=model, options=options, t1=t1, n_samples=n_samples, check=False)
+    def run_one(p, piezo, motor, y0):
+        sim = simulate(p, piezo, motor, model=model, options=options, t1=t1, n_samples=n_samples, y0=y0, check=False)
         # A run either succeeded or fell; anything else is a solver failure the caller reports.
         ok = jnp.all(sim.valid) | sim.fell
         return reduce(sim, p), ok
 
-    def run_shard(params, piezo, motor):
-        return jax.vmap(run_one, in_axes=(0, None, None))(params, piezo, motor)
+    def run_shard(params, piezo, motor, y0):
+        return jax.vmap(run_one, in_axes=(0, None, None, None))(params, piezo, motor, y0)
 
     spec = PartitionSpec("draws")
     sharded = jax.shard_map(
-        run_shard, mesh=mesh, in_specs=(spec, PartitionSpec(), PartitionSpec()), out_specs=spec, check_vma=False
+        run_shard, mesh=mesh, in_specs=(spec, PartitionSpec(), PartitionSpec(), PartitionSpec()), out_specs=spec,
+        check_vma=False,
     )
     return mesh, jax.jit(sharded)
 
@@ -97,6 +99,7 @@ def simulate_ensemble(
     n_devices: int | None = None,
     progress: bool = True,
     reduce: Callable | None = None,
+    y0=None,
 ):
     """Run every draw of a stacked `params` (`sample_params`, `draw_params`, `stack_params`).
 
@@ -110,6 +113,9 @@ def simulate_ensemble(
     on its local devices and every process receives the whole result, in draw order
     (`distributed.py`). The draws are the caller's, made once from a seed, so the
     result does not depend on the number of devices or processes.
+
+    `y0`: the initial state of every draw (a full state or a dict of named entries, as
+    `simulate`'s; default rest), a runtime value.
 
     Runs that fail in the solver raise `SimulationError`; runs that fall are kept.
     """
@@ -136,7 +142,9 @@ def simulate_ensemble(
 
         mine = tqdm(mine, desc=f"ensemble ({n_total} draws, {n_devices} device(s)"
                     + (f", process {me + 1}/{n_proc}" if n_proc > 1 else "") + ")", unit="chunk")
-    inputs = jax.device_put((piezo, motor), NamedSharding(mesh, PartitionSpec()))
+    # A full state: the no-slip and rig checks of `full_state` run here, on the host.
+    y0 = jnp.asarray(full_state(model.rig, params.n_modes, y0) if y0 is None or isinstance(y0, dict) else y0)
+    inputs = jax.device_put((piezo, motor, y0), NamedSharding(mesh, PartitionSpec()))
     pieces = []
     for c in mine:
         # Pad with the last draw (the last chunk, and the chunks past the end of an uneven share).

@@ -79,10 +79,6 @@ def make_batch(params: Params, tilts, seed: int = 0, varies=()) -> Batch:
     return Batch(jnp.asarray(y0), stacked)
 
 
-def _gain(theta, K0, scale):
-    return K0 + theta * scale
-
-
 def gain_scale(K0) -> np.ndarray:
     """Per-entry scale of the tuning coordinates: `|K0|` plus a floor per row, zero on the `Y` columns."""
     K0 = np.asarray(K0)
@@ -92,20 +88,47 @@ def gain_scale(K0) -> np.ndarray:
     return scale
 
 
-def batch_cost_fn(start: LinearFeedback, *, t1: float, n_samples: int, options: SolverOptions,
-                  weights: CostWeights = CostWeights(), piezo=None) -> Callable:
-    """`cost(theta, batch)`: the mean run cost of the feedback with gain `K0 + theta * scale` (jit it once)."""
-    K0, scale = jnp.asarray(start.gain), jnp.asarray(gain_scale(start.gain))
+class BatchCost(eqx.Module):
+    """`cost(theta, batch)`: the mean run cost of `start` with its gain set to `K0 + theta * scale`.
 
-    def one(policy, p, y0):
-        sim = simulate(p, piezo, policy, options=options, t1=t1, n_samples=n_samples, y0=y0, check=False)
-        return run_cost(sim, weights, t1)
+    A module, so that `value` and `value_and_grad` (compiled once per structure) are shared
+    by every `BatchCost` of the same horizon, samples, options and weights.
+    """
 
-    def cost(theta, batch: Batch):
-        policy = eqx.tree_at(lambda f: f.gain, start, _gain(theta, K0, scale))
-        return jnp.mean(jax.vmap(one, in_axes=(None, 0, 0))(policy, batch.params, batch.y0))
+    start: LinearFeedback
+    scale: Float[Array, "m M"]
+    options: SolverOptions
+    t1: float = eqx.field(static=True)
+    n_samples: int = eqx.field(static=True)
+    weights: CostWeights = eqx.field(static=True)
 
-    return cost
+    def __init__(self, start: LinearFeedback, *, t1: float, n_samples: int, options: SolverOptions,
+                 weights: CostWeights = CostWeights()):
+        self.start, self.scale = start, jnp.asarray(gain_scale(start.gain))
+        self.options, self.t1, self.n_samples, self.weights = options, float(t1), int(n_samples), weights
+
+    def policy(self, theta) -> LinearFeedback:
+        return eqx.tree_at(lambda f: f.gain, self.start, self.start.gain + theta * self.scale)
+
+    def __call__(self, theta, batch: Batch) -> Float[Array, ""]:
+        policy = self.policy(theta)
+
+        def one(p, y0):
+            sim = simulate(p, None, policy, options=self.options, t1=self.t1, n_samples=self.n_samples, y0=y0,
+                           check=False)
+            return run_cost(sim, self.weights, self.t1)
+
+        return jnp.mean(jax.vmap(one)(batch.params, batch.y0))
+
+
+@eqx.filter_jit
+def cost_value(cost: BatchCost, theta, batch: Batch):
+    return cost(theta, batch)
+
+
+@eqx.filter_jit
+def cost_value_and_grad(cost: BatchCost, theta, batch: Batch):
+    return jax.value_and_grad(cost)(theta, batch)
 
 
 @dataclass
@@ -116,21 +139,18 @@ class TuneResult:
     best_iteration: int
 
 
-def tune(start: LinearFeedback, train: Batch, *, t1: float, n_samples: int, options: SolverOptions,
-         weights: CostWeights = CostWeights(), steps: int = 20, learning_rate: float = 0.05,
+def tune(cost: BatchCost, train: Batch, *, steps: int = 20, learning_rate: float = 0.05,
          held_out: Batch | None = None, progress: Callable | None = None) -> TuneResult:
-    """Adam on the gain from `start` (the LQR); returns the best iterate on `train`.
+    """Adam on the gain of `cost.start` (the LQR); returns the best iterate on `train`.
 
     `progress(i, cost)` is called after every iteration (a progress bar).
     """
-    cost = batch_cost_fn(start, t1=t1, n_samples=n_samples, options=options, weights=weights)
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(cost))
     opt = optax.adam(learning_rate)
-    theta = jnp.zeros_like(start.gain)
+    theta = jnp.zeros_like(cost.start.gain)
     state = opt.init(theta)
     costs, best = [], (np.inf, theta, 0)
     for i in range(steps):
-        c, g = value_and_grad(theta, train)
+        c, g = cost_value_and_grad(cost, theta, train)
         c = float(c)
         costs.append(c)
         if c < best[0]:
@@ -140,10 +160,7 @@ def tune(start: LinearFeedback, train: Batch, *, t1: float, n_samples: int, opti
         g = jnp.where(jnp.isfinite(g), g, 0.0)  # a diverged run's NaN must not poison the gain
         updates, state = opt.update(g, state)
         theta = optax.apply_updates(theta, updates)
-    K0, scale = jnp.asarray(start.gain), jnp.asarray(gain_scale(start.gain))
-    tuned = eqx.tree_at(lambda f: f.gain, start, _gain(best[1], K0, scale))
     scores = (np.nan, np.nan)
     if held_out is not None:
-        forward = eqx.filter_jit(cost)
-        scores = (float(forward(jnp.zeros_like(theta), held_out)), float(forward(best[1], held_out)))
-    return TuneResult(tuned, costs, scores, best[2])
+        scores = tuple(float(cost_value(cost, th, held_out)) for th in (jnp.zeros_like(theta), best[1]))
+    return TuneResult(cost.policy(best[1]), costs, scores, best[2])
