@@ -24,6 +24,12 @@ def paper2():
 
 
 @pytest.fixture(scope="session")
+def paper1():
+    """One mode per beam: the control tests' size (their compiles are the cost)."""
+    return tj.Params.paper(1)
+
+
+@pytest.fixture(scope="session")
 def straight_run(paper2):
     """The straight scenario, 2 s, tight tolerances (shared: one compile)."""
     return tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=101, options=TIGHT)

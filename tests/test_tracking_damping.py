@@ -13,11 +13,6 @@ OPTIONS = tj.SolverOptions(rtol=1e-7, atol=1e-9)
 
 
 @pytest.fixture(scope="module")
-def paper1():
-    return tj.Params.paper(1)
-
-
-@pytest.fixture(scope="module")
 def linear1(paper1):
     return linear_model(paper1, INPUTS)
 

@@ -4,7 +4,8 @@ Physics: `kinematics` (positions, energies), `forces`, `basis` (modes), `integra
 Structure: `params`, `constraints`, `coordinates`, `rigs`, `model`, `state`, `outputs`.
 Numerics: `dynamics` (equations of motion by autodiff), `options`, `simulate`
 (diffrax), `ensemble` (batches over devices), `linearize`, `spectrum`.
-Inputs: `signals`, `policies`, `scenarios`, `control`. Files: `files`.
+Inputs: `signals`, `policies`, `scenarios`. Control: `control`, `controllability`,
+`tracking`, `tuning`, `gains` (docs/control.md). Files: `files`.
 docs/architecture.md maps the layers.
 """
 
@@ -20,7 +21,12 @@ from .basis import (
     UniformBasis as UniformBasis,
     uniform_beta_L as uniform_beta_L,
 )
-from .control import balancing_controller as balancing_controller, lqr_gain as lqr_gain
+from .control import (
+    LQRWeights as LQRWeights,
+    balancing_controller as balancing_controller,
+    lqr_controller as lqr_controller,
+    lqr_gain as lqr_gain,
+)
 from .coordinates import coordinate_names as coordinate_names, state_names as state_names
 from .dynamics import (
     System as System,
@@ -76,6 +82,7 @@ from .scenarios import SCENARIOS as SCENARIOS, Scenario as Scenario, get_scenari
 from .signals import (
     AbstractSignal as AbstractSignal,
     LinearChirp as LinearChirp,
+    Ramp as Ramp,
     Sampled as Sampled,
     Step as Step,
     SumSignal as SumSignal,
