@@ -32,7 +32,8 @@ def controllability_rank(A, B, *, rel_tol: float = 1e-9) -> int:
 
 def modal_controllability(A, B, n: int, inputs=INPUTS) -> list[dict]:
     """One row per eigenvalue (one per complex pair): `eigenvalue`, `freq_hz`, `damping`,
-    `state` (the state with the largest share of the right eigenvector), and `gain`:
+    `largest_state` (the largest entry of the right eigenvector, in SI units: the beam
+    coordinates are micrometres, so read the beam modes by their frequency), and `gain`:
     `{input: |w_i^T b|}` with the eigenvector scaled to unit length."""
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     lam, V = np.linalg.eig(A)
@@ -48,7 +49,7 @@ def modal_controllability(A, B, n: int, inputs=INPUTS) -> list[dict]:
             "eigenvalue": complex(lam[i]),
             "freq_hz": float(lam[i].imag / (2 * np.pi)),
             "damping": float(-lam[i].real / wn) if wn > 0 else 0.0,
-            "state": names[int(np.argmax(np.abs(V[:, i])))],
+            "largest_state": names[int(np.argmax(np.abs(V[:, i])))],
             "gain": {u: float(abs(W[i] @ B[:, k])) for k, u in enumerate(inputs)},
         })
     return rows
