@@ -64,6 +64,24 @@ class Step(AbstractSignal):
         return jnp.atleast_1d(self.t0)
 
 
+class Ramp(AbstractSignal):
+    """`amplitude * clip((t - t0) / duration, 0, 1)`: a ramp from 0 at t0 that holds at `amplitude`."""
+
+    amplitude: Float[Array, "2"]
+    t0: Float[Array, ""]
+    duration: Float[Array, ""]
+
+    def __init__(self, amplitude, t0=0.0, duration=1.0):
+        self.amplitude = _pair(amplitude)
+        self.t0, self.duration = (jnp.asarray(v, dtype=float) for v in (t0, duration))
+
+    def __call__(self, t):
+        return self.amplitude * jnp.clip((t - self.t0) / self.duration, 0.0, 1.0)
+
+    def jump_times(self):
+        return jnp.stack([self.t0, self.t0 + self.duration])  # the slope's kinks
+
+
 class _AbstractChirp(AbstractSignal):
     """A sweep from `f0` to `f1` [Hz] over `duration` T [s] starting at `t0`; zero outside."""
 
