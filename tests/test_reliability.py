@@ -100,7 +100,8 @@ def test_binary_file_gives_a_short_line(tmp_path):
     path.write_bytes(b"\0" * 8192)
     proc = twfbip("fit", str(path), "--rig", "clamped", "--free", "gamma")
     assert_clean_failure(proc, 2, "nul.csv")
-    assert len(proc.stderr) < 400
+    # The bad "column name" is quoted by a short prefix; the rest of the line lists the valid columns.
+    assert "\\x00" * 41 not in proc.stderr and len(proc.stderr) < 1000
 
 
 def test_interrupt_exits_130_with_one_line(tmp_path, old_result):
