@@ -32,7 +32,8 @@ SCRIPT = textwrap.dedent(
                                                 ensemble._keep_simulation)
         put = lambda x, spec: jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
         chunk = put(jax.tree_util.tree_map(lambda x: x[np.arange(64 * k) % 6], draws), jax.P("draws"))
-        return runner.lower(chunk, *put(inputs, jax.P())).as_text()
+        y0 = tj.full_state(tj.Robot(), 1, {})
+        return runner.lower(chunk, *put((*inputs, y0), jax.P())).as_text()
     assert "lapack" not in hlo(2) and "lapack" in hlo(1)
     print("ok")
     """
