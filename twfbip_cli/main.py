@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 import traceback
 
@@ -50,7 +51,24 @@ def _use_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def _exit_on_interrupt(command: str) -> None:
+    """Ctrl-C ends the process at once with one line and status 130.
+
+    A KeyboardInterrupt can land inside a callback that swallows it (jaxlib's GC hook
+    prints "Exception ignored" and the fit goes on), so the console entry point
+    handles the signal itself. Nothing is half-written: results go through
+    `files.atomic_path`, and the work before them writes nothing.
+    """
+
+    def handler(signum, frame):
+        print(f"twfbip {command}: interrupted; no partial files written", file=sys.stderr, flush=True)
+        os._exit(EXIT_INTERRUPTED)
+
+    signal.signal(signal.SIGINT, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
+    console = argv is None  # the `twfbip` command itself, not a caller in Python
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in ("-h", "--help"):
         sys.stdout.write(USAGE)
@@ -59,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"twfbip: expected a command: {', '.join(COMMANDS)} (twfbip --help)", file=sys.stderr)
         return EXIT_USAGE
     command, rest = argv[0], argv[1:]
+    if console:
+        _exit_on_interrupt(command)
     try:
         if command not in COMMANDS:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
