@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment, simulated_outputs
+from sysid.experiment import Experiment
 from sysid.free import build_free
 from sysid.lm import levenberg_marquardt
 from sysid.logs import Log
@@ -42,7 +42,7 @@ def make_log(duration: float, rate: float, seed: int) -> tuple[Log, np.ndarray]:
     blank = Log("synthetic.csv", t, piezo, None, {n: np.zeros_like(t) for n in outputs})
     tight = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13, max_steps=100_000)
     sim = Experiment(blank, model=CLAMPED, options=tight).simulate(truth, check=True)
-    clean = np.asarray(simulated_outputs(sim, outputs))
+    clean = np.asarray(tj.output_columns(sim, outputs))
     rng = np.random.default_rng(seed)
     measured = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
     log = Log("synthetic.csv", t, piezo, None, {n: measured[:, j] for j, n in enumerate(outputs)})

@@ -11,7 +11,7 @@ The command line is `twfbip fit` (`twfbip_cli.fit`); the log format is in
 docs/log_format.md.
 """
 
-from .experiment import FIT_OPTIONS, Experiment, ExperimentError, simulated_outputs
+from .experiment import FIT_OPTIONS, Experiment, ExperimentError
 from .fitted import FittedModel, FittedModelError
 from .free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
 from .adequacy import adequacy
@@ -34,7 +34,7 @@ from .validation import Comparison, compare
 from .sidecar import Sidecar, SidecarError, load_sidecar
 
 __all__ = [
-    "FIT_OPTIONS", "Experiment", "ExperimentError", "simulated_outputs",
+    "FIT_OPTIONS", "Experiment", "ExperimentError",
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
     "adequacy", "GridCheck", "check_grid", "channel_kinds", "step_warnings",
     "NoiseModel", "first_guess", "fit_noise", "Sidecar", "SidecarError", "load_sidecar",

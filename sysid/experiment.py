@@ -18,11 +18,11 @@ from typing import Any, Mapping
 
 import diffrax
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Float
 
 from twfbip_jax.model import Model
 from twfbip_jax.options import SolverOptions
-from twfbip_jax.outputs import MEASURED_OUTPUTS, output_columns
+from twfbip_jax.outputs import MEASURED_OUTPUTS
 from twfbip_jax.params import Params
 from twfbip_jax.policies import AbstractPolicy, GivenVoltages, PaperLaw
 from twfbip_jax.simulate import Simulation, simulate
@@ -44,11 +44,6 @@ STEPS = ("grid", "adaptive")
 
 class ExperimentError(ValueError):
     """An experiment's settings do not fit its log or rig."""
-
-
-def simulated_outputs(sim: Simulation, names: tuple[str, ...]) -> Float[Array, "K m"]:
-    """The log's output columns from a simulation, in the order of `names`."""
-    return output_columns(sim, names)
 
 
 @dataclass(frozen=True, eq=False)

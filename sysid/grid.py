@@ -28,7 +28,9 @@ import numpy as np
 from twfbip_jax.options import SolverOptions, step_grid
 from twfbip_jax.signals import join_jump_times
 
-from .experiment import Experiment, simulated_outputs
+from twfbip_jax.outputs import output_columns
+
+from .experiment import Experiment
 
 MAX_SUBSTEPS = 64
 REFERENCE_FACTOR = 1e-2  # tolerances of the adaptive reference, relative to the fit's
@@ -51,7 +53,7 @@ class GridCheck:
 
 def _outputs(experiment: Experiment, options: SolverOptions) -> tuple[np.ndarray, int]:
     sim = experiment.simulate(experiment.params, options=options)
-    return np.asarray(simulated_outputs(sim, experiment.log.output_names)), int(sim.n_steps)
+    return np.asarray(output_columns(sim, experiment.log.output_names)), int(sim.n_steps)
 
 
 @functools.cache

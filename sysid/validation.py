@@ -15,7 +15,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from jaxtyping import Float
 
-from .experiment import Experiment, simulated_outputs
+from twfbip_jax.outputs import output_columns
+
+from .experiment import Experiment
 from .fitted import FittedModel
 from .logs import Log
 from .residual_analysis import ResidualAnalysis, analyse_logs
@@ -55,7 +57,7 @@ def compare(fitted: FittedModel, logs: Sequence[Log], y0: Mapping[str, float] | 
     pooled: dict[str, tuple[list, list]] = {}
     for exp in experiments:
         names = exp.log.output_names
-        sim = np.asarray(simulated_outputs(exp.simulate(fitted.params, check=True), names))
+        sim = np.asarray(output_columns(exp.simulate(fitted.params, check=True), names))
         simulated.append(sim)
         per_log.append({name: fit_percent(exp.log.outputs[name], sim[:, j]) for j, name in enumerate(names)})
         for j, name in enumerate(names):

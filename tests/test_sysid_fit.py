@@ -48,9 +48,9 @@ def synthetic(path, t, piezo, motor, outputs, rig, truth, seed, missing=0.0):
     """Simulate `truth` through the same input interpolation the fit uses; add noise."""
     blank = Log(path, t, piezo, motor, {name: np.zeros_like(t) for name in outputs})
     sim = Experiment(blank, model=RIGS[rig], options=TIGHT).simulate(truth, check=True)
-    from sysid.experiment import simulated_outputs
+    from twfbip_jax.outputs import output_columns
 
-    clean = np.asarray(simulated_outputs(sim, tuple(outputs)))
+    clean = np.asarray(output_columns(sim, tuple(outputs)))
     rng = np.random.default_rng(seed)
     sigma = NOISE * clean.std(axis=0)
     measured = clean + rng.normal(size=clean.shape) * sigma
