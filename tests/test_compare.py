@@ -55,10 +55,10 @@ def logs(tmp_path_factory):
     return folder, chirp, steps
 
 
-def _fit(folder, log, modes, name, capsys):
+def _fit(folder, log, modes, name, capsys, *extra):
     out, resid = folder / f"{name}.json", folder / f"{name}_resid.png"
     rc = twfbip(["fit", log, "--rig", "clamped", "--basis", "stepped", "--modes", str(modes), "--free", "zeta,gamma",
-                 "--policy", "none", "--out", str(out), "--resid", str(resid), "--quiet"])
+                 "--policy", "none", "--out", str(out), "--resid", str(resid), "--quiet", *extra])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     return json.loads(out.read_text()), resid, cap
@@ -103,7 +103,10 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
 
 def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):
     folder, chirp, _ = logs
-    data, _, cap = _fit(folder, chirp, 1, "n1", capsys)
+    # The missing mode leaves residuals 16 times the noise: at the default rtol 1e-6 the
+    # adaptive solve's jitter hides the last steps' decrease and the fit stalls (the
+    # error then says to tighten --rtol), so this fit runs at the tolerance it asks for.
+    data, _, cap = _fit(folder, chirp, 1, "n1", capsys, "--rtol", "1e-9", "--atol", "1e-13")
     ra = data["residual_analysis"]
     stats = [(o["output"], o["autocorrelation"]["statistic"], o["autocorrelation"]["threshold"]) for o in ra["outputs"]]
     with capsys.disabled():
@@ -113,7 +116,8 @@ def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):
     assert not ra["white"]
     assert "FAILED" in cap.out
     warnings = [line for line in cap.err.splitlines() if "warning" in line]
-    assert len(warnings) == 1 and warnings[0].startswith("twfbip fit: warning:")
+    assert warnings and all(w.startswith("twfbip fit: warning: inadequate fit: ") for w in warnings), warnings
+    assert sum("residual analysis: FAILED" in w for w in warnings) == 1
 
 
 # --- bad input: one line, exit 2, before any simulation -------------------------------------

@@ -185,8 +185,14 @@ def run(args: argparse.Namespace) -> int:
               "simulated robot fell); no result written", file=sys.stderr)
         return EXIT_FAILED
     if not out.converged:
-        print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written "
-              "(try --max-steps, --init closer to the solution, or --starts)", file=sys.stderr)
+        # A stall means no nearby point has a lower cost at the solver's accuracy: on a
+        # model that misses dynamics the residuals are large and the adaptive solve's
+        # jitter (relative 1e-3 of the cost at rtol 1e-6) hides the step's decrease.
+        hint = (f"the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try --rtol 1e-9 "
+                "--atol 1e-13" if out.message.startswith("stalled") else
+                "try --max-steps, --init closer to the solution, or --starts")
+        print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written ({hint})",
+              file=sys.stderr)
         return EXIT_FAILED
     result = summarize(problem, experiments, out)
     analysis = analyse_logs(logs, result.simulated)

@@ -13,6 +13,12 @@ import signal
 import sys
 import traceback
 
+# Before numpy or jaxlib load OpenBLAS: XLA runs independent LAPACK calls (the sharded
+# ensemble's two shards, say) on several of its own threads, and OpenBLAS's own
+# thread pool on top of them deadlocked there (docs/errors.md). One OpenBLAS thread
+# per XLA thread; the caller can still ask for more.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from .args import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
 
 COMMANDS = {
