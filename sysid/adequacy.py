@@ -39,7 +39,31 @@ def residuals_not_white(result) -> list[str]:
     return [ra["summary"]]
 
 
-CHECKS: list[Callable] = [low_fit_percent, residuals_not_white]
+#: Standard deviations of the chi-square statistic above its mean beyond which residuals
+#: are too large for a given sigma: at 4, a right model with the right sigma trips it
+#: about once in 30,000 outputs.
+NOISE_TOLERANCE_SD = 4.0
+
+
+def residuals_exceed_given_noise(result) -> list[str]:
+    """Outputs with a given sigma whose residuals are larger than that noise: the standard
+    errors come from the sigmas, so they would be too small (the model misses something,
+    or the sigma is too small). Mean r^2 / sigma^2 of K samples of white noise is 1 with a
+    standard deviation sqrt(2 / K)."""
+    reasons = []
+    for log in result.extra.get("noise", []):
+        for name, n in log.items():
+            if n.get("source") != "given" or "rms_ratio" not in n:
+                continue
+            limit = 1.0 + NOISE_TOLERANCE_SD * math.sqrt(2.0 / max(n.get("samples", 1), 1))
+            if n["rms_ratio"] ** 2 > limit:
+                reasons.append(f"residuals of {name} are {n['rms_ratio']:.3g} times its given noise sigma "
+                               f"({n['sigma']:.3g} {n['unit']}): the standard errors, computed from that sigma, "
+                               "are too small (the model misses dynamics, or the sigma is too small)")
+    return reasons
+
+
+CHECKS: list[Callable] = [low_fit_percent, residuals_not_white, residuals_exceed_given_noise]
 
 
 def adequacy(result, checks: list[Callable] | None = None) -> dict:

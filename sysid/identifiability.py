@@ -1,8 +1,11 @@
 """Identifiability at an estimate: which parameters the data determine, and how well.
 
 Uncertainties follow the Gauss-Newton approximation: with the Jacobian `J` of the
-scaled residuals in the physical parameters and the residual variance
-`s^2 = sum r^2 / (m - rank)`, the covariance is `s^2 (J^T J)^-1`; 95 % intervals are
+weighted residuals (divided by each output's noise sigma) in the physical
+parameters, the covariance is `(J^T J)^-1` when those sigmas are the noise model's
+(given, or maximum-likelihood estimates: the command line's fit), and `s^2 (J^T J)^-1`
+with the residual variance `s^2 = sum r^2 / (m - rank)` when they are only a first
+guess (`scale_by_residuals`, the library default); 95 % intervals are
 `estimate +- 1.96 stderr` (normal quantile: logs have thousands of samples).
 
 Identifiability is judged on `J` in relative coordinates (`d theta / theta`) with
@@ -130,8 +133,13 @@ def _rref(C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 def analyse(
     J_z: Float[np.ndarray, "M p"], r: Float[np.ndarray, " M"], n_samples: int, values: Float[np.ndarray, " p"],
     dvalues_dz: Float[np.ndarray, " p"], labels: Sequence[str], log_space: Sequence[bool] | None = None,
+    scale_by_residuals: bool = True,
 ) -> tuple[Float[np.ndarray, " p"], Float[np.ndarray, "p p"], Identifiability, float]:
     """Standard errors, correlation, identifiability and residual variance at an estimate.
+
+    `scale_by_residuals=False`: the residuals are weighted by the noise model's sigmas,
+    whose covariance is `(J^T J)^-1` as it stands; the residual variance is still
+    returned (about 1 when the model and the sigmas are right).
 
     `log_space[i]`: parameter i is fitted in log space (combinations of such
     parameters are given as products of powers); default: every positive value.
@@ -155,7 +163,7 @@ def analyse(
     variance = float(np.sum(r**2) / dof)
     # Covariance in normalised coordinates from the well-determined directions only.
     keep = ~weak
-    cov_n = (Vt[keep].T / S[keep] ** 2) @ Vt[keep] * variance
+    cov_n = (Vt[keep].T / S[keep] ** 2) @ Vt[keep] * (variance if scale_by_residuals else 1.0)
     cov_rel = cov_n / np.outer(np.where(dead, 1.0, norms), np.where(dead, 1.0, norms))
     involved = np.zeros(p, bool)
     if weak.any():

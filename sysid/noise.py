@@ -76,18 +76,25 @@ class NoiseModel:
     def rounds(self) -> int:
         return len(self.iterations)
 
-    def to_json(self, residuals: Sequence[Float[np.ndarray, "K m"]]) -> list[dict]:
-        """Per log `{output: {sigma, unit, source, floor, at_floor, cost_share}}`; `residuals`
-        are each log's weighted residuals (`r / sigma`), masked samples zero."""
+    def to_json(self, residuals: Sequence[Float[np.ndarray, "K m"]],
+                masks: Sequence[Float[np.ndarray, "K m"]] | None = None) -> list[dict]:
+        """Per log `{output: {sigma, unit, source, floor, at_floor, cost_share, rms_ratio}}`;
+        `residuals` are each log's weighted residuals (`r / sigma`), masked samples zero
+        (`masks`: which samples are data; default all). `rms_ratio` is the residuals' RMS
+        in sigmas: about 1 when the model and the sigma are right."""
         total = sum(float(np.sum(np.asarray(r) ** 2)) for r in residuals) or 1.0
         table = output_table(1)
+        masks = [np.ones(np.shape(r), bool) for r in residuals] if masks is None else masks
         logs = []
-        for names, sigma, given, floor, r in zip(self.names, self.sigma, self.given, self.floor, residuals):
-            share = np.sum(np.asarray(r) ** 2, axis=0) / total
+        for names, sigma, given, floor, r, mask in zip(self.names, self.sigma, self.given, self.floor, residuals, masks):
+            r = np.asarray(r)
+            share = np.sum(r**2, axis=0) / total
+            rms = np.sqrt(np.sum(np.where(mask, r, 0.0) ** 2, axis=0) / np.maximum(np.sum(mask, axis=0), 1))
             logs.append({
                 n: {"sigma": float(sigma[j]), "unit": table[n].unit, "source": "given" if given[j] else "estimated",
                     "floor": float(floor[j]), "at_floor": bool(not given[j] and sigma[j] <= floor[j]),
-                    "cost_share": float(share[j])}
+                    "cost_share": float(share[j]), "rms_ratio": float(rms[j]),
+                    "samples": int(np.sum(mask[:, j]))}
                 for j, n in enumerate(names)
             })
         return logs

@@ -66,6 +66,8 @@ class FitResult:
     experiments: Sequence[Experiment]
     simulated: list[Float[np.ndarray, "K m"]]
     start_costs: list[float] = field(default_factory=list)
+    #: What scales the covariance: "noise sigmas" (as they are) or "residual variance".
+    covariance_from: str = "residual variance"
     #: Further JSON keys from outside this module (noise model, steps, adequacy).
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -123,6 +125,7 @@ class FitResult:
             "fit_percent_per_log": self.fit_percent_per_log,
             "cost": self.cost,
             "residual_variance": self.residual_variance,
+            "covariance_from": self.covariance_from,
             "n_samples": self.n_samples,
             "iterations": self.iterations,
             "converged": self.converged,
@@ -157,15 +160,23 @@ def _intervals(x):
     return [_intervals(v) for v in a]
 
 
-def summarize(problem: Problem, experiments: Sequence[Experiment], out: SolverOutput) -> FitResult:
-    """The `FitResult` at the solver's final point."""
+def summarize(
+    problem: Problem, experiments: Sequence[Experiment], out: SolverOutput, *, noise_model: bool = False,
+) -> FitResult:
+    """The `FitResult` at the solver's final point.
+
+    `noise_model`: the problem's sigmas are the noise model's (`noise.fit_noise`: given
+    or re-estimated until they settled), so the standard errors come from them alone;
+    otherwise (a first guess) they are scaled by the residual variance.
+    """
     free = problem.free
     z = jnp.asarray(out.z)
     values = np.asarray(free.values(z))
     dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
     n_samples = problem.n_samples
     log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
-    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels, log_space)
+    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels, log_space,
+                                            scale_by_residuals=not noise_model)
     per_log, pooled_y, pooled_yhat = [], {}, {}
     for data, sim in zip(problem.experiments, out.simulated):
         meas = np.where(np.asarray(data.mask), np.asarray(data.measured), np.nan)
@@ -185,6 +196,7 @@ def summarize(problem: Problem, experiments: Sequence[Experiment], out: SolverOu
         labels=free.labels, values=values, stderr=stderr, correlation=corr, identifiability=ident,
         cost=out.cost, residual_variance=variance, n_samples=n_samples, iterations=out.iterations,
         converged=out.converged, message=out.message, solver=out.solver, fit_percent=pooled,
+        covariance_from="noise sigmas" if noise_model else "residual variance",
         fit_percent_per_log=per_log, params=params, initial_states=states, problem=problem,
         experiments=experiments, simulated=out.simulated, start_costs=out.start_costs,
     )

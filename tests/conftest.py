@@ -7,9 +7,10 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 # Two pytest workers share two cores. Worker processes crashed (SIGSEGV, SIGABRT) inside
-# XLA compiles late in a full run, never in a file run alone: races are the suspects,
-# so XLA's parallel code generation and OpenBLAS's own thread pool (under XLA's
-# threads) are both off here; neither buys time on two busy cores.
+# XLA compiles late in a full run, never in a file run alone; the cause is not known
+# and races are the suspects, so XLA's parallel code generation and OpenBLAS's own
+# thread pool (under XLA's threads) are both off here (docs/errors.md); neither buys
+# time on two busy cores.
 if "--xla_cpu_parallel_codegen_split_count" not in os.environ["XLA_FLAGS"]:
     os.environ["XLA_FLAGS"] += " --xla_cpu_parallel_codegen_split_count=1"
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -35,12 +35,17 @@ def _truth():
                       gamma=np.asarray(p0.gamma) * np.array([0.8, 0.85]))
 
 
+SIGMAS = {}  # the noise sigma of each output of each log written, by file name
+
+
 def _make_log(path, signal, seed):
     t = np.arange(int(T * FS) + 1) / FS
     sim = tj.simulate(_truth(), signal, tj.NoMotor(), model=MODEL, options=TIGHT, ts=t)
     clean = np.asarray(tj.output_columns(sim, OUTPUTS))
     rng = np.random.default_rng(seed)
-    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    sigma = NOISE * clean.std(axis=0)
+    noisy = clean + rng.normal(size=clean.shape) * sigma
+    SIGMAS[path.name] = dict(zip(OUTPUTS, sigma))
     piezo = np.asarray(jax.vmap(signal)(jnp.asarray(t)))
     write_log(path, t, {name: noisy[:, j] for j, name in enumerate(OUTPUTS)}, piezo=piezo)
     return str(path)
@@ -99,6 +104,22 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     assert "steps.csv" in cap.out and "w1_tip" in cap.out
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(folder.glob("*.tmp*"))
+
+    # Given sigmas set the standard errors as they are. Given at half the true noise, the
+    # residuals are twice the sigma: the standard errors halve (with estimated sigmas they
+    # come out at the true noise) and the fit is flagged, since those errors are too small.
+    half = [f"--noise={name}={float(sigma) / 2!r}" for name, sigma in SIGMAS["chirp.csv"].items()]
+    given, _, cap = _fit(folder, chirp, 2, "n2_given", capsys, *half)
+    assert data["covariance_from"] == given["covariance_from"] == "noise sigmas"
+    for name in ("zeta", "gamma"):
+        ratio = np.asarray(given["stderr"][name], float) / np.asarray(data["stderr"][name], float)
+        np.testing.assert_allclose(ratio, 0.5, rtol=0.1)
+    noise = given["noise"][0]
+    assert {n["source"] for n in noise.values()} == {"given"}
+    assert all(1.8 < n["rms_ratio"] < 2.2 for n in noise.values()), noise
+    assert given["adequate"] is False
+    assert sum("times its given noise sigma" in r for r in given["adequacy"]["reasons"]) == 2
+    assert "times its given noise sigma" in cap.err
 
 
 def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):

@@ -233,6 +233,37 @@ def test_analyse_matches_gauss_newton_covariance():
     assert ident.status == "ok" and ident.rank == 3
 
 
+def test_analyse_with_noise_sigmas_is_not_rescaled():
+    # Residuals already divided by the noise model's sigmas: the covariance is (J^T J)^-1
+    # whatever their size; the residual variance is still reported.
+    rng = np.random.default_rng(2)
+    J = rng.normal(size=(200, 2))
+    r = rng.normal(size=200) * 3.0
+    values, dz = np.array([1.0, 2.0]), np.array([1.0, 0.5])
+    stderr, _, _, variance = analyse(J, r, 200, values, dz, ["a", "b"], scale_by_residuals=False)
+    J_theta = J / dz
+    np.testing.assert_allclose(stderr, np.sqrt(np.diag(np.linalg.inv(J_theta.T @ J_theta))), rtol=1e-10)
+    assert variance == pytest.approx(np.sum(r**2) / 198)
+    scaled, _, _, _ = analyse(J, r, 200, values, dz, ["a", "b"])
+    np.testing.assert_allclose(scaled, stderr * np.sqrt(variance), rtol=1e-10)
+
+
+def test_adequacy_flags_residuals_larger_than_a_given_sigma():
+    from types import SimpleNamespace
+
+    from sysid.adequacy import residuals_exceed_given_noise
+
+    def result(ratio, source, samples=600):
+        noise = {"w1_tip": {"sigma": 1e-6, "unit": "m", "source": source, "rms_ratio": ratio, "samples": samples}}
+        return SimpleNamespace(extra={"noise": [noise]})
+
+    # 1 + 4 sqrt(2/600) = 1.23 in r^2: an RMS ratio of 1.1 (1.21) passes, 1.12 (1.25) fails.
+    assert residuals_exceed_given_noise(result(1.1, "given")) == []
+    (reason,) = residuals_exceed_given_noise(result(1.12, "given"))
+    assert "w1_tip" in reason and "1.12 times its given noise sigma" in reason
+    assert residuals_exceed_given_noise(result(5.0, "estimated")) == []
+
+
 def test_analyse_names_the_parameters_of_a_null_direction():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(2, 300))

@@ -167,8 +167,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(e)) from None
     for exp in experiments:
         grid = check_grid(exp)[1]
-        say(f"{exp.log.path}: " + (f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all, "
-                                   f"{grid.error_ratio:.2g} of the tolerance from the adaptive solve)"
+        say(f"{exp.log.path}: " + (f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; "
+                                   f"off a 1e4 times tighter solve by {grid.error_ratio:.2g} tolerances, the "
+                                   f"adaptive solve by {grid.adaptive_error_ratio:.2g})"
                                    if grid.substeps else "adaptive steps"))
     z0 = start_points(len(free), args.starts, seed=args.seed)
     solver_name = {"lm": "Levenberg-Marquardt", "adam": "Adam"}[args.solver]
@@ -194,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written ({hint})",
               file=sys.stderr)
         return EXIT_FAILED
-    result = summarize(problem, experiments, out)
+    result = summarize(problem, experiments, out, noise_model=True)
     analysis = analyse_logs(logs, result.simulated)
     result = with_reports(result, problem, experiments, noise_model, analysis)
     _print_summary(result)
@@ -212,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
 def with_reports(result, problem, experiments, noise_model, analysis):
     """The result with the noise model, the steps, the residual analysis and the adequacy in its JSON."""
     residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
-    extra = {"noise": noise_model.to_json(residuals), "iterations_per_round": noise_model.iterations,
+    extra = {"noise": noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments]), "iterations_per_round": noise_model.iterations,
              "steps": [check_grid(e)[1].to_json() for e in experiments],
              "residual_analysis": analysis.to_json()["residual_analysis"]}
     result = dataclasses.replace(result, extra=extra)

@@ -13,10 +13,10 @@ import signal
 import sys
 import traceback
 
-# Before numpy or jaxlib load OpenBLAS: XLA runs independent LAPACK calls (the sharded
-# ensemble's two shards, say) on several of its own threads, and OpenBLAS's own
-# thread pool on top of them deadlocked there (docs/errors.md). One OpenBLAS thread
-# per XLA thread; the caller can still ask for more.
+# Before numpy or jaxlib load OpenBLAS (jaxlib's LAPACK kernels are scipy's): XLA
+# already calls those kernels from its own threads, one per core, and OpenBLAS's own
+# pool under each of them only oversubscribes the cores (docs/errors.md). The caller
+# can still ask for more.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .args import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
