@@ -6,14 +6,6 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # Two host devices, so that the ensemble tests exercise shard_map; set before JAX starts.
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
-# Two pytest workers share two cores. Worker processes crashed (SIGSEGV, SIGABRT) inside
-# XLA compiles late in a full run, never in a file run alone; the cause is not known
-# and races are the suspects, so XLA's parallel code generation and OpenBLAS's own
-# thread pool (under XLA's threads) are both off here (docs/errors.md); neither buys
-# time on two busy cores.
-if "--xla_cpu_parallel_codegen_split_count" not in os.environ["XLA_FLAGS"]:
-    os.environ["XLA_FLAGS"] += " --xla_cpu_parallel_codegen_split_count=1"
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # The CLI's persistent compilation cache stays off in tests (no writes to the home folder).
 os.environ.setdefault("TWFBIP_NO_CACHE", "1")
@@ -21,6 +13,36 @@ os.environ.setdefault("TWFBIP_NO_CACHE", "1")
 import pytest
 
 import twfbip_jax as tj
+
+# Every compiled XLA executable holds about six memory mappings (its code and data), and
+# JAX keeps every executable it compiled. A pytest worker running many files in one
+# process reached 61,000 mappings, against Linux's default vm.max_map_count of 65,530:
+# the next compile's mmap failed and the worker died in XLA (SIGSEGV or SIGABRT, in
+# whichever test was compiling; never in a file run alone). Past MAX_MAPPINGS, the
+# compiled functions are dropped between test files (`jax.clear_caches` unmaps them);
+# below it they stay shared across files.
+MAX_MAPPINGS = 25_000
+
+
+def _mappings() -> int:
+    try:
+        with open("/proc/self/maps") as fh:
+            return sum(1 for _ in fh)
+    except OSError:  # not Linux
+        return 0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _bounded_mappings():
+    yield
+    if _mappings() > MAX_MAPPINGS:
+        import gc
+
+        import jax
+
+        jax.clear_caches()
+        gc.collect()
+
 
 # Tight tolerances shared by the reference runs (one compiled solve for all of them).
 TIGHT = tj.SolverOptions(rtol=1e-10, atol=1e-12)
