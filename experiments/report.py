@@ -20,6 +20,9 @@ FIGURES = [
     ("fig09_tilt_turn.png", "Fig 9: turn, base tilts"),
     ("fig10_heading.png", "Fig 10: turn, heading"),
     ("fig11_path_xy.png", "Fig 11: turn, path in the X-Y plane"),
+    ("fig12_closed_loop_straight.png", "Fig 12: straight run under the tracking controller, X, speed, tilts, motor voltages"),
+    ("fig13_closed_loop_turn.png", "Fig 13: turn under the tracking controller, heading, yaw rate, tilts, motor voltages"),
+    ("fig14_closed_loop_path_xy.png", "Fig 14: both closed-loop runs, paths in the X-Y plane in metres, to scale"),
 ]
 
 
@@ -228,6 +231,17 @@ def headline_lines(summary: dict) -> list[str]:
             f"X = {_mm(d['early']['X_m'])}, max |theta| = {max(d['early']['max_abs_tilt_rad']):.5f} rad, "
             f"heading = {_mrad(d['early']['heading_rad'])}"
         )
+    for name, d in summary.get("closed_loop", {}).items():
+        if name not in ("straight", "turn"):
+            continue
+        fall = f"falls at t = {d['t_fall_s']:.3f} s" if d["fell"] else f"no fall up to {d['t1_s']:g} s"
+        out.append(f"{name}, tracking controller: {fall}; final X = {_m(d['final_X_m'])}, Y = {_m(d['final_Y_m'])}, "
+                   f"heading turned {d['heading_turned_rad']:.4f} rad (commanded {d['commanded_heading_rad']:.4f}), "
+                   f"max |theta| = {d['peak_tilt_rad']:.4f} rad")
+    if "control_compare" in summary:
+        cc = summary["control_compare"]
+        out.append("controllers, stays up over " + f"{cc['settings']['n_draws']} draws: "
+                   + ", ".join(f"{k} {v:.3g}" for k, v in cc["stays_up"].items()))
     return out
 
 
@@ -281,6 +295,124 @@ def _runs_prose(summary: dict) -> str:
     )
     parts.append(_heading_prose(tu))
     return " ".join(parts)
+
+
+def _m(x) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.3f} m"
+
+
+def _closed_fall(d: dict) -> str:
+    return f"**yes**, at t = {d['t_fall_s']:.3f} s" if d["fell"] else f"no (horizon {d['t1_s']:g} s)"
+
+
+def closed_loop_section(summary: dict) -> list[str]:
+    """The straight run and the turn under the tracking controller: table, figures, prose (markdown lines)."""
+    cl = summary["closed_loop"]
+    st, tu = cl["straight"], cl["turn"]
+    cs, ct = st["command"], tu["command"]
+    err = tu["heading_error_percent"]
+
+    def both(key, fmt):
+        return f"| {fmt(st[key])} | {fmt(tu[key])} |"
+
+    rows = [
+        "| quantity | straight run, closed loop | turn, closed loop |",
+        "|---|---|---|",
+        f"| command | {cs['speed_m_per_s']:g} m/s (ramp {cs['ramp_s']:g} s) | {ct['speed_m_per_s']:g} m/s, then "
+        f"{ct['yaw_rate_rad_per_s']:g} rad/s from t = {ct['turn_at_s']:g} s (ramps {ct['ramp_s']:g} s) |",
+        f"| falls | {_closed_fall(st)} | {_closed_fall(tu)} |",
+        f"| final X, Y (t = {st['t_last_sample_s']:g} s / {tu['t_last_sample_s']:g} s) | {_m(st['final_X_m'])}, "
+        f"{_m(st['final_Y_m'])} | {_m(tu['final_X_m'])}, {_m(tu['final_Y_m'])} |",
+        f"| reference X_r, Y_r there | {_m(st['reference_final_X_m'])}, {_m(st['reference_final_Y_m'])} | "
+        f"{_m(tu['reference_final_X_m'])}, {_m(tu['reference_final_Y_m'])} |",
+        "| distance to the reference point " + both("final_distance_to_reference_m", lambda x: f"{x * 1e3:.3g} mm"),
+        "| distance rolled along the heading " + both("distance_rolled_m", _m),
+        "| forward speed at the end " + both("final_speed_m_per_s", lambda x: f"{x:.4f} m/s"),
+        f"| heading turned (commanded) | {st['heading_turned_rad']:.3g} rad (0) | {tu['heading_turned_rad']:.4f} rad, "
+        f"{math.degrees(tu['heading_turned_rad']):.1f}° ({tu['commanded_heading_rad']:.4f} rad"
+        + (f", error {err:+.2g} %" if err is not None else "") + ") |",
+        "| peak tilt max \\|θ_j\\| " + both("peak_tilt_rad", lambda x: f"{x:.4f} rad ({math.degrees(x):.2f}°)"),
+        "| max tip deflection \\|w1\\|, \\|w2\\| | "
+        + " | ".join(f"{_um(d['max_abs_tip_deflection_m'][0])}, {_um(d['max_abs_tip_deflection_m'][1])}" for d in (st, tu))
+        + " |",
+        "| max motor voltage \\|V_a\\| " + both("max_abs_motor_voltage_V", lambda x: f"{x:.3f} V"),
+        "| solver steps " + both("n_steps", str),
+    ]
+    verdict = []
+    for name, d in (("straight run", st), ("turn", tu)):
+        if d["fell"]:
+            verdict.append(f"In the {name} the robot **falls** at t = {d['t_fall_s']:.3f} s.")
+    if not verdict:
+        verdict.append("Neither run falls.")
+    prose = (
+        "The same patch steps as the paper's runs (Figs 6-11), with the paper's motor law replaced by the tracking "
+        f"controller of `twfbip simulate --scenario drive` ({cl['controller']}: docs/control.md, *Tracking*). "
+        f"In the straight run the robot drives {_m(st['final_X_m'])} in X in {st['t_last_sample_s']:g} s "
+        f"(the reference: {_m(st['reference_final_X_m'])}) while it balances, leaning at most "
+        f"{st['peak_tilt_rad']:.4f} rad; in the turn it drives {ct['speed_m_per_s']:g} m/s, turns from "
+        f"t = {ct['turn_at_s']:g} s and its heading turns {tu['heading_turned_rad']:.4f} rad against "
+        f"{tu['commanded_heading_rad']:.4f} rad commanded. " + " ".join(verdict)
+        + " The open-loop runs move millimetres before they fall (Figs 8 and 11); these move metres."
+    )
+    return [
+        "## Under the controller: the straight run and the turn while balancing",
+        "",
+        "\n".join(rows),
+        "",
+        prose,
+        "",
+        f"- **Fig 12** (`{FIGURES[8][0]}`): the straight run under the controller: (a) X [m] against the reference, "
+        "(b) forward speed against the command, (c) base tilts, (d) motor voltages.",
+        f"- **Fig 13** (`{FIGURES[9][0]}`): the turn under the controller: (a) heading against the commanded heading, "
+        "(b) yaw rate against the command, (c) base tilts, (d) motor voltages.",
+        f"- **Fig 14** (`{FIGURES[10][0]}`): the paths of both closed-loop runs in the X-Y plane, in metres and to "
+        "scale, with the reference paths dashed.",
+        "",
+        f"![Fig 12]({FIGURES[8][0]})",
+        "",
+        f"![Fig 13]({FIGURES[9][0]})",
+        "",
+        f"![Fig 14]({FIGURES[10][0]})",
+        "",
+    ]
+
+
+def _spread_text(spread: dict) -> str:
+    names = {"K_t": "K_t", "R_a": "R_a", "zeta": "every ζ", "m_w": "m_w", "m_b": "m_b"}
+    return ", ".join(f"{names.get(k, k)} ±{v:g} %" for k, v in spread.items())
+
+
+def control_compare_section(summary: dict) -> list[str]:
+    """The controllers compared (experiments.control_compare): table, robustness, worst draws (markdown lines)."""
+    cc = summary["control_compare"]
+    c = cc["settings"]
+    lines = [
+        "## Controllers compared (experiments.control_compare)",
+        "",
+        f"From θ1 = θ2 = {c['tilt_rad']:g} rad at rest, {c['t1_s']:g} s, {c['n_samples']} samples, n = {c['n_modes']} "
+        f"mode per beam, {c['solver']}. The row is the nominal parameters (`Params.paper({c['n_modes']})`); "
+        f"`stays_up` is the fraction of {c['n_draws']} parameter draws (uniform, independent: {_spread_text(c['spread_percent'])} "
+        f"about the nominal values; seed {c['seed']}) that do not fall within {c['t1_s']:g} s. Settling: every later "
+        "|θ_j| below 5 % of the start's largest tilt (nan: it fell). "
+        + ("The gradient-tuned gain is that of `" + c["gains_file"] + "`." if c.get("gains_file") else
+           "No gradient-tuned gain here: `twfbip reproduce --gains FILE.json` (from `twfbip control tune`) adds it."),
+        "",
+        cc["markdown_table"],
+        "",
+        "Worst draw per controller (the first that fell, else the largest peak tilt, the latest settling among "
+        "equal peaks; the drawn values; draws are numbered from 0):",
+        "",
+    ]
+    labels = list(next(iter(cc["worst"].values()))["params"])
+    lines += ["| controller | draw | fell | peak tilt [rad] | settling [s] | " + " | ".join(labels) + " |",
+              "|" + "---|" * (5 + len(labels))]
+    for name, w in cc["worst"].items():
+        settle = "—" if w["settling_s"] is None else f"{w['settling_s']:.3g}"
+        lines.append(f"| {name} | {w['draw']} | {'yes' if w['fell'] else 'no'} | {w['peak_tilt_rad']:.4g} | {settle} | "
+                     + " | ".join(f"{w['params'][k]:.4g}" for k in labels) + " |")
+    lines += ["", "In the ensemble the fall is reported at the end of the solver step that crossed π/2, so a "
+              "fallen run's peak tilt can exceed π/2 a little; the nominal row of a law that falls says the same.", ""]
+    return lines
 
 
 def render(summary: dict, convergence_md: str | None = None) -> str:
@@ -375,6 +507,8 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "",
         _runs_prose(summary),
         "",
+        *(closed_loop_section(summary) if "closed_loop" in summary else []),
+        *(control_compare_section(summary) if "control_compare" in summary else []),
         "## Horizons: what was chosen and why",
         "",
         "The paper gives no sweep duration, no horizon and no tolerances (and its figures are not in the source "
@@ -407,6 +541,8 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
           "plots, in its units (column names end in the unit: `t_s`, `phi_mrad`) |" for name, what in FIGURES],
         "| [straight.csv](straight.csv), [turn.csv](turn.csv) | all coordinates and rates, tip deflections, voltages, "
         "torques, F_s; empty after the fall. `qj_i` are the modal coordinates of beam j [m] |",
+        *(["| [straight_closed_loop.csv](straight_closed_loop.csv), [turn_closed_loop.csv](turn_closed_loop.csv) | "
+           "the same columns for the closed-loop runs (Figs 12-14) |"] if "closed_loop" in summary else []),
         *(["| [convergence.png](convergence.png) | convergence in the number of modes (experiments.convergence) |"]
           if summary.get("convergence") is not None else []),
         "| [summary.json](summary.json) | every number of this report, machine-readable |",
@@ -414,7 +550,10 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         MODAL_NOTE,
         "",
         f"Wall time: sweep {summary['timing_s']['sweep_s']:.1f} s, straight run {summary['timing_s']['straight_s']:.1f} s, "
-        f"turn {summary['timing_s']['turn_s']:.1f} s (compiles included).",
+        f"turn {summary['timing_s']['turn_s']:.1f} s"
+        + (f", closed-loop runs {summary['timing_s']['closed_loop_s']:.1f} s, controller comparison "
+           f"{summary['timing_s']['control_compare_s']:.1f} s" if "closed_loop_s" in summary["timing_s"] else "")
+        + " (compiles included).",
         "",
     ]
     return "\n".join(md)

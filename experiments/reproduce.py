@@ -1,8 +1,9 @@
 """The paper's section IV on disk (the job behind `twfbip reproduce`).
 
-Runs the frequency sweep (clamped rig and robot), the straight run and the turn,
-with a progress line per stage, and writes into a folder the eight figures
-`fig04_*.png` .. `fig11_*.png`, the raw series of each scenario as CSV,
+Runs the frequency sweep (clamped rig and robot), the straight run and the turn
+(open loop, as the paper; and again under the tracking controller, driving while it
+balances), and the controller comparison, with a progress line per stage, and writes
+into a folder the figures `fig04_*.png` .. `fig14_*.png`, the raw series of each scenario as CSV,
 `report.md` (settings, natural frequencies three ways, headline numbers, figures
 linked) and `summary.json` (the same numbers, machine-readable). Every file is
 written atomically. The command line is `twfbip_cli/reproduce.py`.
@@ -60,17 +61,51 @@ def convergence_section(out: Path, settings: Settings) -> tuple[str, dict]:
     return markdown, data
 
 
-def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") -> dict:
-    """Run every scenario into `out_dir`; returns the summary also written to `summary.json`."""
+def control_section(settings: Settings, tuned=None, gains_file: str | None = None, progress=None) -> dict:
+    """The controllers compared (`experiments.control_compare`) at `settings.compare_*`: the
+    nominal row, the fraction of parameter draws that stay up and the worst draw per controller.
+
+    `tuned`: a `LinearFeedback` read from a gains file (`gains_file` its name), compared too.
+    """
+    import twfbip_jax as tj
+
+    from . import control_compare
+
+    params = tj.Params.paper(settings.compare_n_modes)
+    controllers = control_compare.default_controllers(params, tuned)
+    n = settings.compare_draws
+    if progress:
+        progress(f"controllers compared: {len(controllers)} controllers x ({n} parameter draws + nominal), "
+                 f"n = {settings.compare_n_modes}, {settings.compare_t1:g} s from {settings.compare_tilt:g} rad")
+    names = list(controllers)
+
+    def each(name):
+        if not settings.quick:
+            print(f"  control comparison: {name} ({names.index(name) + 1}/{len(names)}), {n + 1} runs", flush=True)
+
+    result = control_compare.study(params, controllers, n, tilt=settings.compare_tilt, t1=settings.compare_t1,
+                                   n_samples=settings.compare_samples, progress=each)
+    result["settings"]["gains_file"] = gains_file
+    result["markdown_table"] = control_compare.markdown_table(result["rows"], result["stays_up"])
+    return result
+
+
+def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce", tuned=None,
+              gains_file: str | None = None) -> dict:
+    """Run every scenario into `out_dir`; returns the summary also written to `summary.json`.
+
+    `tuned` (a `LinearFeedback` of `settings.compare_n_modes` modes, from `gains_file`) joins the
+    controller comparison.
+    """
     from . import derived, report
-    from .straight import run_straight
+    from .straight import run_straight, run_straight_closed_loop
     from .sweep import run_sweep
-    from .turn import run_turn
+    from .turn import plot_closed_loop_paths, run_turn, run_turn_closed_loop
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with_convergence = not settings.quick
-    progress = Progress(total=6 + int(with_convergence))
+    progress = Progress(total=9 + int(with_convergence))
     params = params_for(settings)
     timing = {}
     t0 = progress.elapsed()
@@ -82,6 +117,15 @@ def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") ->
     t0 = progress.elapsed()
     turn = run_turn(params, out, settings, progress=progress)
     timing["turn_s"] = progress.elapsed() - t0
+    t0 = progress.elapsed()
+    straight_cl, run_s, ref_s = run_straight_closed_loop(params, out, settings, progress=progress)
+    turn_cl, run_t, ref_t = run_turn_closed_loop(params, out, settings, progress=progress)
+    paths = plot_closed_loop_paths({"straight": (run_s, ref_s), "turn": (run_t, ref_t)},
+                                   out / "fig14_closed_loop_path_xy.png")
+    timing["closed_loop_s"] = progress.elapsed() - t0
+    t0 = progress.elapsed()
+    control = control_section(settings, tuned, gains_file, progress=progress)
+    timing["control_compare_s"] = progress.elapsed() - t0
     convergence_md, convergence_data = None, None
     if with_convergence:
         t0 = progress.elapsed()
@@ -100,6 +144,10 @@ def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce") ->
         "sweep": sweep,
         "straight": straight,
         "turn": turn,
+        "closed_loop": {"straight": straight_cl, "turn": turn_cl, "files": [paths.name],
+                        "controller": "`TrackingController`, the drive scenario's balancing LQR with "
+                                      "`TRACKING_WEIGHTS`, on the motors"},
+        "control_compare": control,
         "timing_s": timing,
         "convergence": convergence_data,
     }

@@ -78,6 +78,70 @@ def run_scenario(params: tj.Params, name: str, settings: Settings) -> RobotRun:
     return RobotRun(scenario=name, description=sc.description, t1=settings.run_t1, sim=host)
 
 
+def run_tracking(params: tj.Params, name: str, settings: Settings) -> tuple[RobotRun, np.ndarray]:
+    """The scenario `name` (`straight` or `turn`: the paper's patch steps) with the tracking
+    controller on the motors (the `drive` scenario's: a balancing LQR tracking the command
+    `settings.drive_command`), and the reference path `(t, X_r, Y_r, phi_r, v, omega)`.
+
+    Both runs have one horizon and one command structure (the straight run's yaw rate is
+    zero), so they share one compiled solve.
+    """
+    sc = tj.get_scenario(name)
+    t1 = settings.drive_t1
+    command = settings.drive_command(turn=name == "turn")
+    motor = tj.get_scenario("drive").motor(params, t1, command)
+    sim = tj.simulate(
+        params, shared_robot_input(sc.piezo(t1)), motor, model=settings.model("robot"),
+        options=settings.options(), t1=t1, n_samples=settings.drive_samples,
+    )
+    host = jax.tree_util.tree_map(np.asarray, sim)
+    what = (f"{sc.description.split(', paper')[0]}; the tracking controller on the motors: "
+            f"{command.speed:g} m/s" + (f", yaw rate {command.yaw_rate:g} rad/s from t = {command.turn_at:g} s"
+                                        if command.yaw_rate else ""))
+    return RobotRun(scenario=f"{name}_closed_loop", description=what, t1=t1, sim=host), np.asarray(motor.path)
+
+
+def tracking_headline(run: RobotRun, reference: np.ndarray, command) -> dict:
+    """The numbers the report gives for a closed-loop run: where it went, how far it turned
+    against the command, how far it leaned, and whether it fell."""
+    ok = run.valid
+    last = int(np.flatnonzero(ok)[-1])
+    t_last = float(run.t[last])
+    X, Y, phi = (run.coordinate(c) for c in ("X", "Y", "phi"))
+    X_r, Y_r = (float(np.interp(t_last, reference[:, 0], reference[:, k])) for k in (1, 2))
+    commanded = float(command.heading(t_last))
+    turned = float(phi[last] - phi[0])
+    forward = np.cos(phi) * run.coordinate("X_dot") + np.sin(phi) * run.coordinate("Y_dot")
+    tilt = run.q[:, 3:5]
+    return {
+        "scenario": run.scenario,
+        "description": run.description,
+        "t1_s": run.t1,
+        "n_samples": int(run.t.size),
+        "n_steps": run.n_steps,
+        "fell": run.fell,
+        "t_fall_s": run.t_fall if run.fell else None,
+        "t_last_sample_s": t_last,
+        "command": {"speed_m_per_s": command.speed, "yaw_rate_rad_per_s": command.yaw_rate,
+                    "turn_at_s": command.turn_at, "ramp_s": command.ramp_s},
+        "final_X_m": float(X[last]),
+        "final_Y_m": float(Y[last]),
+        "reference_final_X_m": X_r,
+        "reference_final_Y_m": Y_r,
+        "final_distance_to_reference_m": float(np.hypot(X[last] - X_r, Y[last] - Y_r)),
+        "distance_rolled_m": float(run.travel[last]),
+        "final_speed_m_per_s": float(forward[last]),
+        "final_heading_rad": float(phi[last]),
+        "heading_turned_rad": turned,
+        "commanded_heading_rad": commanded,
+        "heading_error_percent": 100 * (turned - commanded) / commanded if commanded else None,
+        "max_abs_tilt_rad": [float(np.max(np.abs(tilt[ok, j]))) for j in range(2)],
+        "peak_tilt_rad": float(np.max(np.abs(tilt[ok]))),
+        "max_abs_tip_deflection_m": [float(np.max(np.abs(run.tip_deflection[ok, j]))) for j in range(2)],
+        "max_abs_motor_voltage_V": float(np.max(np.abs(run.motor_voltage[ok]))),
+    }
+
+
 def _at(run: RobotRun, values: np.ndarray, t: float) -> float:
     """Value at time t (linear interpolation over the valid samples); NaN after the fall."""
     ok = run.valid

@@ -29,6 +29,11 @@ class Settings:
     run_t1, run_samples: horizon and samples of the straight run and the turn
     (and the sample count of every robot run).
     early_t: the time at which the runs are also summarised before the fall [s].
+    drive_*: the closed-loop straight run and turn (the paper's patch steps, the tracking
+    controller of `twfbip_jax.tracking` on the motors): horizon, samples, commanded speed
+    [m/s], yaw rate [rad/s] of the turn, its start [s] and the ramps [s] (`DriveCommand`).
+    compare_*: the controller comparison (`experiments.control_compare`): modes per beam,
+    parameter draws, horizon, samples and the initial tilt of both bases [rad].
     """
 
     n_modes: int = 2
@@ -46,11 +51,23 @@ class Settings:
     run_t1: float = 4.0
     run_samples: int = 4001
     early_t: float = 2.0
+    drive_t1: float = 10.0
+    drive_samples: int = 1001
+    drive_speed: float = 0.3
+    drive_yaw_rate: float = 0.5
+    drive_turn_at: float = 4.0
+    drive_ramp_s: float = 0.5
+    compare_n_modes: int = 1
+    compare_draws: int = 256
+    compare_t1: float = 10.0
+    compare_samples: int = 1001
+    compare_tilt: float = 0.1
 
     @classmethod
     def make(cls, n_modes: int = 2, quick: bool = False, basis: str = "uniform") -> "Settings":
         if quick:
-            return cls(n_modes=n_modes, quick=True, basis=basis, clamped_chirp_s=8.0, clamped_tail_s=2.0)
+            return cls(n_modes=n_modes, quick=True, basis=basis, clamped_chirp_s=8.0, clamped_tail_s=2.0,
+                       compare_draws=8, compare_t1=4.0, compare_samples=401)
         return cls(n_modes=n_modes, quick=False, basis=basis)
 
     def options(self) -> SolverOptions:
@@ -59,6 +76,12 @@ class Settings:
 
     def model(self, rig: str) -> Model:
         return Model.from_names(rig, self.basis)
+
+    def drive_command(self, turn: bool):
+        """The tracking controller's command: the set speed, and for the turn the yaw rate from `drive_turn_at`."""
+        from twfbip_jax.scenarios import DriveCommand
+
+        return DriveCommand(self.drive_speed, self.drive_yaw_rate if turn else 0.0, self.drive_turn_at, self.drive_ramp_s)
 
     def describe_solver(self) -> str:
         return f"{self.solver}, rtol = {self.rtol:g}, atol = {self.atol:g}, {self.basis} modal basis"

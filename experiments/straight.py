@@ -135,3 +135,80 @@ def run_straight(params: tj.Params, out_dir, settings: Settings, progress=None) 
     summary["growth_rate_per_s"] = sigma
     summary["files"] = [p.name for p in files]
     return summary
+
+
+MRAD = 1e3
+
+
+def closed_loop_panels(axes, run: RobotRun, reference: np.ndarray) -> dict:
+    """Tilts [mrad] and motor voltages [V] of a closed-loop run, in `axes` (two panels); their CSV columns."""
+    t, tilt, Va = plotting.finite_until(run.t, run.valid, run.q[:, 3:5], run.motor_voltage)
+    a, b = axes
+    plotting.beam_lines(a, t, MRAD * tilt)
+    a.set_xlim(0, run.t1)
+    a.set_xlabel("time t [s]")
+    a.set_ylabel("base tilt $\\theta_j$ [mrad]")
+    a.set_title("tilts: the robot balances (positive: leans forward)")
+    a.legend(["$\\theta_1$, base 1 (right)", "$\\theta_2$, base 2 (left)"], loc="upper right")
+    for j in range(2):
+        b.plot(t, Va[:, j], linewidth=1.2, color=plotting.BEAM_STYLE[j]["color"],
+               linestyle=plotting.BEAM_STYLE[j]["linestyle"], label=f"$V_{{a{j + 1}}}$, motor {j + 1}")
+    b.set_xlim(0, run.t1)
+    b.set_xlabel("time t [s]")
+    b.set_ylabel("motor voltage $V_{aj}$ [V]")
+    b.set_title("motor voltages (limit 12 V)")
+    b.legend(loc="upper right")
+    return {"theta1_mrad": MRAD * tilt[:, 0], "theta2_mrad": MRAD * tilt[:, 1], "Va1_V": Va[:, 0], "Va2_V": Va[:, 1]}
+
+
+def forward_speed(run: RobotRun) -> np.ndarray:
+    phi = run.coordinate("phi")
+    return np.cos(phi) * run.coordinate("X_dot") + np.sin(phi) * run.coordinate("Y_dot")
+
+
+def plot_closed_loop_straight(run: RobotRun, reference: np.ndarray, path: Path) -> Path:
+    """Fig 12: the straight run under the tracking controller: X and speed against the command, tilts, voltages."""
+    fig, axes = plotting.figure(2, 2, height=7.0, width=11.0)
+    t, X, v = plotting.finite_until(run.t, run.valid, run.coordinate("X"), forward_speed(run))
+    X_r = np.interp(t, reference[:, 0], reference[:, 1])
+    v_r = np.interp(t, reference[:, 0], reference[:, 4])
+    a = axes[0, 0]
+    a.plot(t, X, color="tab:green", linewidth=1.6, label="X (robot centre)")
+    a.plot(t, X_r, color="k", linewidth=0.9, linestyle="--", label="reference $X_r$ (command integrated)")
+    a.set_xlim(0, run.t1)
+    a.set_xlabel("time t [s]")
+    a.set_ylabel("displacement X [m]")
+    a.set_title(f"(a) X: {X[-1]:.2f} m at t = {t[-1]:g} s")
+    a.legend(loc="upper left")
+    b = axes[0, 1]
+    b.plot(t, v, color="tab:green", linewidth=1.4, label="forward speed")
+    b.plot(t, v_r, color="k", linewidth=0.9, linestyle="--", label="command")
+    b.set_xlim(0, run.t1)
+    b.set_xlabel("time t [s]")
+    b.set_ylabel("forward speed [m/s]")
+    b.set_title("(b) forward speed against the command")
+    b.legend(loc="lower right")
+    data = closed_loop_panels((axes[1, 0], axes[1, 1]), run, reference)
+    axes[1, 0].set_title("(c) " + axes[1, 0].get_title())
+    axes[1, 1].set_title("(d) " + axes[1, 1].get_title())
+    fig.suptitle("Fig 12 - straight run ($V_1 = V_2 = 1$ V steps) under the tracking controller: "
+                 "the robot drives while it balances" + (" - it falls" if run.fell else ""))
+    return output.save_figure(fig, path, {"t_s": t, "X_m": X, "X_ref_m": X_r, "speed_m_per_s": v,
+                                          "speed_ref_m_per_s": v_r, **data, **fall_column(run)})
+
+
+def run_straight_closed_loop(params: tj.Params, out_dir, settings: Settings, progress=None):
+    """The straight run under the tracking controller: Fig 12 and `straight_closed_loop.csv`;
+    returns its headline numbers, the run and its reference path."""
+    from .runs import run_tracking, tracking_headline
+
+    out = Path(out_dir)
+    if progress:
+        progress(f"straight run under the tracking controller: {settings.drive_speed:g} m/s, "
+                 f"{settings.drive_t1:g} s horizon, {settings.drive_samples} samples")
+    run, reference = run_tracking(params, "straight", settings)
+    files = [plot_closed_loop_straight(run, reference, out / "fig12_closed_loop_straight.png"),
+             output.write_csv(out / "straight_closed_loop.csv", run_columns(run))]
+    summary = tracking_headline(run, reference, settings.drive_command(turn=False))
+    summary["files"] = [p.name for p in files]
+    return summary, run, reference

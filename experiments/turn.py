@@ -142,3 +142,91 @@ def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> d
     summary["heading"] = heading_course(run)
     summary["files"] = [p.name for p in files]
     return summary
+
+
+def plot_closed_loop_turn(run: RobotRun, reference: np.ndarray, command, path: Path) -> Path:
+    """Fig 13: the turn under the tracking controller: heading and yaw rate against the command, tilts, voltages."""
+    from .straight import closed_loop_panels
+
+    fig, axes = plotting.figure(2, 2, height=7.0, width=11.0)
+    t, phi, w = plotting.finite_until(run.t, run.valid, run.coordinate("phi"), run.coordinate("phi_dot"))
+    phi_r = np.interp(t, reference[:, 0], reference[:, 3])
+    w_r = np.interp(t, reference[:, 0], reference[:, 5])
+    a = axes[0, 0]
+    a.plot(t, phi, color="tab:purple", linewidth=1.6, label="heading $\\varphi$")
+    a.plot(t, phi_r, color="k", linewidth=0.9, linestyle="--", label="commanded heading")
+    a.axvline(command.turn_at, color="0.5", linewidth=0.8, linestyle=":", label=f"turn starts, t = {command.turn_at:g} s")
+    a.set_xlim(0, run.t1)
+    a.set_xlabel("time t [s]")
+    a.set_ylabel("heading $\\varphi$ [rad]")
+    a.set_title(f"(a) heading: turned {phi[-1] - phi[0]:.3f} rad ({np.degrees(phi[-1] - phi[0]):.0f}°), "
+                f"commanded {command.heading(float(t[-1])):.3f} rad")
+    a.legend(loc="upper left")
+    b = axes[0, 1]
+    b.plot(t, w, color="tab:purple", linewidth=1.4, label="yaw rate $\\dot\\varphi$")
+    b.plot(t, w_r, color="k", linewidth=0.9, linestyle="--", label="command")
+    b.set_xlim(0, run.t1)
+    b.set_xlabel("time t [s]")
+    b.set_ylabel("yaw rate $\\dot\\varphi$ [rad/s]")
+    b.set_title("(b) yaw rate against the command (positive: to the left)")
+    b.legend(loc="upper left")
+    data = closed_loop_panels((axes[1, 0], axes[1, 1]), run, reference)
+    axes[1, 0].set_title("(c) " + axes[1, 0].get_title())
+    axes[1, 1].set_title("(d) " + axes[1, 1].get_title() + "; they differ in the turn")
+    fig.suptitle(f"Fig 13 - {TITLE} under the tracking controller: {command.speed:g} m/s, then "
+                 f"{command.yaw_rate:g} rad/s from t = {command.turn_at:g} s" + (" - it falls" if run.fell else ""))
+    return output.save_figure(fig, path, {"t_s": t, "phi_rad": phi, "phi_ref_rad": phi_r, "phi_dot_rad_per_s": w,
+                                          "phi_dot_ref_rad_per_s": w_r, **data, **fall_column(run)})
+
+
+def plot_closed_loop_paths(runs: dict, path: Path) -> Path:
+    """Fig 14: the paths in the X-Y plane [m, to scale] of the closed-loop runs and their references."""
+    fig, axes = plotting.figure(1, 1, height=6.0, width=8.0)
+    a = axes[0, 0]
+    data = {}
+    colors = {"straight": "tab:green", "turn": "tab:purple"}
+    # The turn first: the straight run, drawn over it, shows where the two share their first metres.
+    for name, (run, reference) in sorted(runs.items(), key=lambda item: item[0] != "turn"):
+        t, X, Y = plotting.finite_until(run.t, run.valid, run.coordinate("X"), run.coordinate("Y"))
+        a.plot(X, Y, color=colors[name], linewidth=2.0, label=f"{name} run, robot centre")
+        a.plot(reference[:, 1], reference[:, 2], color="k", linewidth=0.8, linestyle="--",
+               label="reference paths (command integrated)" if name == "turn" else None, zorder=3)
+        marks = np.arange(1.0, t[-1] + 1e-9, 1.0)
+        k = np.searchsorted(t, marks - 1e-9)
+        a.plot(X[k], Y[k], ".", color=colors[name], markersize=7)
+        for tm, x, y in zip(marks, X[k], Y[k]):
+            if name == "turn" and "straight" in runs and abs(y) < 0.02:
+                continue  # still on the straight run's line, whose marks are there
+            a.annotate(f"{tm:g} s", (x, y), textcoords="offset points", xytext=(4, 6 if name == "straight" else -12),
+                       fontsize=8, color=colors[name])
+        a.plot(X[-1], Y[-1], "s", color=colors[name], markersize=7)
+        data.update({f"{name}_t_s": t, f"{name}_X_m": X, f"{name}_Y_m": Y,
+                     f"{name}_ref_X_m": np.interp(t, reference[:, 0], reference[:, 1]),
+                     f"{name}_ref_Y_m": np.interp(t, reference[:, 0], reference[:, 2])})
+    a.plot(0.0, 0.0, "o", color="k", label="start, t = 0")
+    a.set_aspect("equal", adjustable="datalim")
+    a.set_xlabel("X [m]")
+    a.set_ylabel("Y [m] (positive: to the left)")
+    a.set_title("to scale; dots every 1 s, squares at the end")
+    a.legend(loc="best")
+    fig.suptitle("Fig 14 - the straight run and the turn under the tracking controller: paths in the X-Y plane\n"
+                 "(the open-loop runs of Figs 8 and 11 move millimetres before they fall)")
+    return output.save_figure(fig, path, data)
+
+
+def run_turn_closed_loop(params: tj.Params, out_dir, settings: Settings, progress=None):
+    """The turn under the tracking controller: Fig 13 and `turn_closed_loop.csv`; returns its
+    headline numbers, the run and its reference path."""
+    from .runs import run_tracking, tracking_headline
+
+    out = Path(out_dir)
+    command = settings.drive_command(turn=True)
+    if progress:
+        progress(f"turn under the tracking controller: {command.speed:g} m/s, then {command.yaw_rate:g} rad/s "
+                 f"from t = {command.turn_at:g} s, {settings.drive_t1:g} s horizon")
+    run, reference = run_tracking(params, "turn", settings)
+    files = [plot_closed_loop_turn(run, reference, command, out / "fig13_closed_loop_turn.png"),
+             output.write_csv(out / "turn_closed_loop.csv", run_columns(run))]
+    summary = tracking_headline(run, reference, command)
+    summary["files"] = [p.name for p in files]
+    return summary, run, reference

@@ -19,6 +19,7 @@ from experiments import output, plotting
 FIGURES = [
     "fig04_sweep_input.png", "fig05_spectrum.png", "fig06_tip_deflection.png", "fig07_tilt.png",
     "fig08_displacement_x.png", "fig09_tilt_turn.png", "fig10_heading.png", "fig11_path_xy.png",
+    "fig12_closed_loop_straight.png", "fig13_closed_loop_turn.png", "fig14_closed_loop_path_xy.png",
 ]
 # The unit a figure CSV's column name ends in (`t_s`, `phi_mrad`, `a_clamped_fft_w1_tip_um_per_V`).
 UNIT = re.compile(r"_(s|Hz|V|m|mm|um|rad|mrad|urad|um_per_V)$")

@@ -22,10 +22,11 @@ def reproduce_main(argv):
 FIGURES = [
     "fig04_sweep_input.png", "fig05_spectrum.png", "fig06_tip_deflection.png", "fig07_tilt.png",
     "fig08_displacement_x.png", "fig09_tilt_turn.png", "fig10_heading.png", "fig11_path_xy.png",
+    "fig12_closed_loop_straight.png", "fig13_closed_loop_turn.png", "fig14_closed_loop_path_xy.png",
 ]
 DATA = [
     "sweep_clamped.csv", "sweep_robot.csv", "spectrum_clamped.csv", "spectrum_robot.csv",
-    "straight.csv", "turn.csv", "report.md", "summary.json",
+    "straight.csv", "turn.csv", "report.md", "summary.json", "straight_closed_loop.csv", "turn_closed_loop.csv",
 ] + [name.replace(".png", ".csv") for name in FIGURES]
 
 
@@ -133,3 +134,77 @@ def test_bad_arguments_exit_2_with_one_line(capsys, tmp_path):
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert reproduce_main(["--help"]) == 0
     assert "--quick" in capsys.readouterr().out
+
+
+def test_closed_loop_runs_drive_and_turn_while_balancing(quick_run):
+    """Under the tracking controller the straight run drives metres and the turn turns as commanded."""
+    out, summary, report = quick_run
+    cl = summary["closed_loop"]
+    st, tu = cl["straight"], cl["turn"]
+    for d in (st, tu):
+        assert not d["fell"] and d["t_fall_s"] is None
+        assert d["t_last_sample_s"] == pytest.approx(d["t1_s"])
+        assert 0 < d["peak_tilt_rad"] < 0.2 and d["peak_tilt_rad"] == max(d["max_abs_tilt_rad"])
+        assert d["max_abs_motor_voltage_V"] <= 12.0 + 1e-9
+    # The straight run: drives its reference's X (tens of cm and more), straight ahead.
+    assert st["final_X_m"] > 0.5
+    assert st["final_X_m"] == pytest.approx(st["reference_final_X_m"], rel=0.05)
+    assert abs(st["final_Y_m"]) < 1e-6 and abs(st["heading_turned_rad"]) < 1e-6
+    assert st["final_speed_m_per_s"] == pytest.approx(st["command"]["speed_m_per_s"], rel=0.02)
+    # The turn: the heading turns by the commanded amount, within 5 %, and the robot leaves the X axis.
+    assert tu["command"]["yaw_rate_rad_per_s"] > 0 and tu["commanded_heading_rad"] > 1.0
+    assert tu["heading_turned_rad"] == pytest.approx(tu["commanded_heading_rad"], rel=0.05)
+    assert abs(tu["heading_error_percent"]) < 5
+    assert tu["final_Y_m"] > 0.3  # a left turn (phi > 0), metres from the straight run's line
+    # The numbers are those of the series written beside them.
+    series = _read_csv(out / "straight_closed_loop.csv")
+    assert series["valid"].all() and st["final_X_m"] == pytest.approx(series["X_m"][-1], rel=1e-12)
+    fig13 = _read_csv(out / "fig13_closed_loop_turn.csv")
+    assert tu["heading_turned_rad"] == pytest.approx(fig13["phi_rad"][-1] - fig13["phi_rad"][0], rel=1e-12)
+    fig14 = _read_csv(out / "fig14_closed_loop_path_xy.csv")
+    assert fig14["straight_X_m"][-1] == pytest.approx(st["final_X_m"]) and fig14["turn_Y_m"][-1] == pytest.approx(tu["final_Y_m"])
+    # The report says which figure is which and gives the summary's numbers.
+    section = report.split("## Under the controller")[1].split("\n## ")[0]
+    for name in ("fig12_closed_loop_straight.png", "fig13_closed_loop_turn.png", "fig14_closed_loop_path_xy.png"):
+        assert f"`{name}`" in section and f"]({name})" in section
+    assert f"drives {st['final_X_m']:.3f} m in X" in section
+    assert f"its heading turns {tu['heading_turned_rad']:.4f} rad against {tu['commanded_heading_rad']:.4f} rad" in section
+    assert "Neither run falls." in section
+
+
+def test_controller_comparison_is_in_the_summary_and_the_report(quick_run):
+    _, summary, report = quick_run
+    cc = summary["control_compare"]
+    s = cc["settings"]
+    assert s["n_draws"] == 8 and s["n_modes"] == 1 and s["gains_file"] is None  # quick mode: small
+    names = ["paper law", "LQR (motors)", "LQR (motors + patches)"]
+    assert list(cc["rows"]) == names == list(cc["stays_up"]) == list(cc["worst"])
+    # The paper's law falls from 0.1 rad, in every draw; both LQRs hold every draw up.
+    assert cc["rows"]["paper law"]["fell"] == 1 and cc["stays_up"]["paper law"] == 0
+    assert cc["worst"]["paper law"]["fell"] and cc["worst"]["paper law"]["draw"] == 0
+    for name in names[1:]:
+        r = cc["rows"][name]
+        assert r["fell"] == 0 and cc["stays_up"][name] == 1 and not cc["worst"][name]["fell"]
+        assert 0 < r["settling_s"] < s["t1_s"] and r["peak_tilt_rad"] == pytest.approx(s["tilt_rad"], rel=0.05)
+    assert cc["rows"]["LQR (motors)"]["peak_piezo_V"] == 0 < cc["rows"]["LQR (motors + patches)"]["peak_piezo_V"]
+    # The worst draw's values lie within the stated spread of the nominal parameters.
+    nominal = tj.Params.paper(1)
+    for w in cc["worst"].values():
+        assert {"K_t", "R_a", "m_w", "m_b", "zeta[0,0]", "zeta[1,0]"} <= set(w["params"])
+        for label, value in w["params"].items():
+            name = label.split("[")[0]
+            ref = np.asarray(getattr(nominal, name))[tuple(int(i) for i in label[len(name) + 1:-1].split(","))] \
+                if "[" in label else float(getattr(nominal, name))
+            assert abs(value / ref - 1) <= s["spread_percent"][name] / 100 + 1e-12, label
+    section = report.split("## Controllers compared")[1].split("\n## ")[0]
+    assert cc["markdown_table"] in section and "stays_up" in section
+    for name, w in cc["worst"].items():
+        assert f"| {name} | {w['draw']} | {'yes' if w['fell'] else 'no'} | {w['peak_tilt_rad']:.4g} |" in section
+
+
+def test_gains_file_errors_exit_2_before_any_run(capsys, tmp_path):
+    bad = tmp_path / "gains.json"
+    bad.write_text("{}")
+    assert reproduce_main(["--quick", "--gains", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--gains" in err[0] and "gains.json" in err[0]
