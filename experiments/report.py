@@ -305,6 +305,22 @@ def _closed_fall(d: dict) -> str:
     return f"**yes**, at t = {d['t_fall_s']:.3f} s" if d["fell"] else f"no (horizon {d['t1_s']:g} s)"
 
 
+def _closed_loop_settings(summary: dict, solver: str) -> list[str]:
+    """The closed-loop runs' rows of the settings table (none in an older summary)."""
+    if "closed_loop" not in summary:
+        return []
+    rows = []
+    for name, figs, steps in (("straight", "Figs 12, 14", "V1 = V2 = 1 V steps"),
+                              ("turn", "Figs 13-14", "V1 = 1 V, V2 = 0.9 V steps")):
+        d = summary["closed_loop"][name]
+        c = d["command"]
+        cmd = f"{c['speed_m_per_s']:g} m/s" + (f", {c['yaw_rate_rad_per_s']:g} rad/s from t = {c['turn_at_s']:g} s"
+                                                 if c["yaw_rate_rad_per_s"] else "")
+        rows.append(f"| {name}{' run' if name == 'straight' else ''}, closed loop ({figs}) | robot, tracking controller "
+                    f"({cmd}) | {steps} at t = 0 | {d['t1_s']:g} s | {d['n_samples']} | {solver} |")
+    return rows
+
+
 def closed_loop_section(summary: dict) -> list[str]:
     """The straight run and the turn under the tracking controller: table, figures, prose (markdown lines)."""
     cl = summary["closed_loop"]
@@ -411,7 +427,7 @@ def control_compare_section(summary: dict) -> list[str]:
         lines.append(f"| {name} | {w['draw']} | {'yes' if w['fell'] else 'no'} | {w['peak_tilt_rad']:.4g} | {settle} | "
                      + " | ".join(f"{w['params'][k]:.4g}" for k in labels) + " |")
     lines += ["", "In the ensemble the fall is reported at the end of the solver step that crossed π/2, so a "
-              "fallen run's peak tilt can exceed π/2 a little; the nominal row of a law that falls says the same.", ""]
+              "fallen run's peak tilt (the nominal row's too) can exceed π/2 a little.", ""]
     return lines
 
 
@@ -447,6 +463,7 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         f"(stops at the fall) | {st['n_samples']} | {solver} |",
         f"| turn (Figs 9-11) | robot, paper's motor law | V1 = 1 V, V2 = 0.9 V steps at t = 0 | {tu['t1_s']:g} s "
         f"(stops at the fall) | {tu['n_samples']} | {solver} |",
+        *_closed_loop_settings(summary, solver),
         "",
         "All runs start at rest, upright and undeformed. The paper's motor law is its eq 46, "
         f"`V_aj = {summary['params']['k_theta']:g} max(θ_j, 0)` V. A run stops when a base tilt reaches π/2 (the beam on the ground).",
