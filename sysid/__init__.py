@@ -4,7 +4,7 @@
     exp = Experiment(log, model=Model(rig=Clamped()))
     free = build_free("zeta,gamma", [exp])
     problem, out, noise = fit_noise(Problem.build([exp], free), [exp], start_points(len(free)), levenberg_marquardt)
-    result = summarize(problem, [exp], out)
+    result = summarize(problem, [exp], out, noise_model=True)  # stderr from the noise model's sigmas
     result.write_json("result.json")
 
 The command line is `twfbip fit` (`twfbip_cli.fit`); the log format is in

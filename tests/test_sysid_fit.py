@@ -88,7 +88,7 @@ def clamped():
     free = build_free("zeta,gamma", [exp])
     # Weighted by the noise model, as `twfbip fit` does (sigmas re-estimated until settled).
     problem, out, _ = fit_noise(Problem.build([exp], free), [exp], np.zeros((1, len(free))), levenberg_marquardt)
-    result = summarize(problem, [exp], out)
+    result = summarize(problem, [exp], out, noise_model=True)
     true_values = np.concatenate([np.asarray(truth.zeta).ravel(), np.asarray(truth.gamma)])
     return dict(truth=true_values, result=result, problem=problem, out=out, clean=clean, sigma=sigma, log=log)
 
@@ -189,7 +189,7 @@ def robot():
     exp = Experiment(log, model=RIGS["robot"])
     free = build_free("K_t,K_B,R_a", [exp])
     problem, out, _ = fit_noise(Problem.build([exp], free), [exp], np.zeros((1, len(free))), levenberg_marquardt)
-    return summarize(problem, [exp], out)
+    return summarize(problem, [exp], out, noise_model=True)
 
 
 def test_robot_rank_deficiency_of_K_t_with_R_a(robot):
