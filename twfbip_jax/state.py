@@ -133,3 +133,43 @@ def expand_state(rig: AbstractRig, n: int, y_r: Float[Array, " R"]) -> Float[Arr
     E = jnp.asarray(rig.embedding(n))
     k = E.shape[1]
     return jnp.concatenate([E @ y_r[:k], E @ y_r[k:]])
+
+
+def minimal_size(rig: AbstractRig, n: int) -> int:
+    """Length of `to_minimal`'s state: the rig's state less one rate per no-slip constraint."""
+    return 2 * rig.embedding(n).shape[1] - (1 if rig.nonholonomic else 0)
+
+
+def from_minimal(rig: AbstractRig, n: int, s: Float[Array, " D"]) -> Float[Array, " R"]:
+    """The rig's state `(q_r, q_r_dot)` from minimal coordinates, no-slip by construction.
+
+    On the robot the minimal rates replace `(X_dot, Y_dot)` by the forward speed `v`:
+    `X_dot = v cos(phi)`, `Y_dot = v sin(phi)`, so every `s` satisfies
+    `sin(phi) X_dot - cos(phi) Y_dot = 0` exactly (an estimated state cannot slip);
+    other rigs have no constraint and `s` is their state. Differentiable.
+    """
+    if not rig.nonholonomic:
+        return s
+    k = rig.embedding(n).shape[1]
+    phi, v = s[2], s[k]
+    return jnp.concatenate([s[:k], jnp.stack([v * jnp.cos(phi), v * jnp.sin(phi)]), s[k + 1:]])
+
+
+def to_minimal(rig: AbstractRig, n: int, y_r: Float[Array, " R"]) -> Float[Array, " D"]:
+    """Minimal coordinates of a rig state: on the robot `v = cos(phi) X_dot + sin(phi) Y_dot`,
+    the projection of the velocity on the heading (exact for a state that does not slip)."""
+    if not rig.nonholonomic:
+        return y_r
+    k = rig.embedding(n).shape[1]
+    phi = y_r[2]
+    v = jnp.cos(phi) * y_r[k] + jnp.sin(phi) * y_r[k + 1]
+    return jnp.concatenate([y_r[:k], v[None], y_r[k + 2:]])
+
+
+def minimal_names(rig: AbstractRig, n: int) -> list[str]:
+    """Names of the minimal coordinates (`v` for the robot's forward speed)."""
+    free = list(rig.free_names(n))
+    rates = [f"{c}_dot" for c in free]
+    if rig.nonholonomic:
+        rates = ["v"] + rates[2:]
+    return free + rates
