@@ -151,15 +151,19 @@ def _intervals(x):
     return [_intervals(v) for v in a]
 
 
-def summarize(problem: Problem, experiments: Sequence[Experiment], out: SolverOutput) -> FitResult:
-    """The `FitResult` at the solver's final point."""
+def summarize(problem: Problem, experiments: Sequence[Experiment], out: SolverOutput, *, nuisance: int = 0) -> FitResult:
+    """The `FitResult` at the solver's final point.
+
+    `nuisance`: unknowns estimated besides `out.z` and already eliminated from `out.J`
+    (multiple shooting's segment states): they take degrees of freedom from the residual variance.
+    """
     free = problem.free
     z = jnp.asarray(out.z)
     values = np.asarray(free.values(z))
     dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
     n_samples = problem.n_samples
     log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
-    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels, log_space)
+    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples - nuisance, values, dvalues, free.labels, log_space)
     per_log, pooled_y, pooled_yhat = [], {}, {}
     for data, sim in zip(problem.experiments, out.simulated):
         meas = np.where(np.asarray(data.mask), np.asarray(data.measured), np.nan)

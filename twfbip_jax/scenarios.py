@@ -16,6 +16,13 @@ from .signals import AbstractSignal, LinearChirp, Step, Zero
 SWEEP_F0_HZ = 1.0
 SWEEP_F1_HZ = 50.0
 SWEEP_AMPLITUDE_V = 1.0
+# Balance: the LQR (`control.balancing_controller`) as a digital controller, a motor
+# dither (unequal, so the robot also yaws) and piezo chirps through both beam modes.
+BALANCE_RATE_HZ = 200.0
+BALANCE_SATURATION_V = 12.0
+BALANCE_DITHER = dict(amplitude=(0.6, 0.3), f0=0.5, f1=15.0)
+BALANCE_PIEZO = dict(amplitude=(1.0, 0.8), f0=2.0, f1=60.0)
+BALANCE_START = (("theta1", 0.03), ("theta2", 0.02))
 
 
 @dataclass(frozen=True)
@@ -23,6 +30,10 @@ class Scenario:
     name: str
     description: str
     default_t1: float
+    #: Named initial state (`--init` overrides); empty: rest.
+    initial: tuple[tuple[str, float], ...] = ()
+    #: The motors follow a digital controller (`controller`), not `motor()`.
+    digital: bool = False
 
     def piezo(self, t1: float) -> AbstractSignal:
         if self.name == "rest":
@@ -31,9 +42,21 @@ class Scenario:
             return Step(1.0)
         if self.name == "turn":
             return Step([1.0, 0.9])
+        if self.name == "balance":
+            b = BALANCE_PIEZO
+            return LinearChirp(b["amplitude"], b["f0"], b["f1"], duration=t1)
         if self.name == "sweep":
             return LinearChirp(SWEEP_AMPLITUDE_V, SWEEP_F0_HZ, SWEEP_F1_HZ, duration=t1)
         raise AssertionError(self.name)
+
+    def controller(self, params, t1: float):
+        """The balance scenario's digital LQR with saturation and dither (`digital.DigitalController`)."""
+        from .control import balancing_controller
+        from .digital import DigitalController
+
+        d = BALANCE_DITHER
+        return DigitalController(balancing_controller(params), BALANCE_RATE_HZ, BALANCE_SATURATION_V,
+                                 LinearChirp(d["amplitude"], d["f0"], d["f1"], duration=t1))
 
     def motor(self) -> AbstractPolicy:
         # The paper's eq 46 in every scenario; at rest it gives 0 V.
@@ -48,6 +71,12 @@ SCENARIOS = {
         "sweep",
         f"linear chirp {SWEEP_F0_HZ:g}-{SWEEP_F1_HZ:g} Hz, {SWEEP_AMPLITUDE_V:g} V on both patches over [0, t1] (Figs 4-5)",
         20.0,
+    ),
+    "balance": Scenario(
+        "balance",
+        f"digital LQR at {BALANCE_RATE_HZ:g} Hz holds the robot from a small tilt; motor dither and 2-60 Hz "
+        "piezo chirps (identification from closed-loop logs)",
+        6.0, initial=BALANCE_START, digital=True,
     ),
 }
 

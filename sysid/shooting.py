@@ -1,0 +1,473 @@
+"""Multiple shooting: fit logs whose open-loop replay diverges (the balancing robot).
+
+Each log is cut into segments of `segment_s` seconds. Every segment starts from its
+own state, estimated with the parameters (the first segment's too), and is
+simulated only over its own span, so a growing tilt mode cannot carry an error
+from one end of the log to the other. Continuity comes back as residuals: the
+defect `F_k(s_k, z) - s_{k+1}` (simulated end of segment k minus the start of
+k+1, in units of each state's typical size) enters with a weight `penalty` that is
+raised (`PENALTIES`) until every defect is below `DEFECT_TOL`; at that weight the
+defects cost nothing measurable against the measurement residuals and the estimate
+is the single-shooting one with a free initial state (docs/shooting.md).
+
+Structure: segments are independent given the parameters, so all of them are
+simulated in one `vmap`, and each segment's Jacobian block is one `jacfwd` over its
+own state and the parameters (`d + p` tangents). `sysid.block_lm` solves the
+block-tridiagonal normal equations. States are minimal coordinates
+(`twfbip_jax.state.to_minimal`): on the robot the forward speed replaces
+`(X_dot, Y_dot)`, so no estimated state slips sideways.
+
+Starting states come from the data (`start_states`, the rule in docs/shooting.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from twfbip_jax.coordinates import coordinate_names, n_coordinates
+from twfbip_jax.digital import Held, integrate, simulation_at
+from twfbip_jax.dynamics import System
+from twfbip_jax.integrals import modal_integrals
+from twfbip_jax.kinematics import tip_deflection
+from twfbip_jax.model import Model
+from twfbip_jax.options import SolverOptions
+from twfbip_jax.outputs import output_columns
+from twfbip_jax.params import Params
+from twfbip_jax.policies import GivenVoltages
+from twfbip_jax.state import from_minimal, minimal_names, minimal_size, to_minimal
+
+from .block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
+from .experiment import Experiment
+from .free import FreeParameters
+from .inputs import LogInput, pchip_slopes
+from .lm import Status
+from .residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads
+from .solution import SolverOutput
+
+DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state's typical size
+PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
+SMOOTH_HALF_WIDTH_S = 0.005  # half-width of the local quadratic fit of the start states (at least 2 samples)
+# Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
+STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
+
+
+class ShootingError(ValueError):
+    """The logs or settings do not allow multiple shooting; the message says why."""
+
+
+class Segments(eqx.Module):
+    """Every segment of every log, stacked on a leading axis `N`."""
+
+    params: Params
+    piezo: LogInput
+    motor: eqx.Module
+    measured: Float[Array, "N K m"]
+    mask: Bool[Array, "N K m"]
+
+
+class ShootingProblem(eqx.Module):
+    """The multiple-shooting fit: segments, weights and the static structure."""
+
+    model: Model = eqx.field(static=True)
+    options: SolverOptions = eqx.field(static=True)
+    outputs: tuple[str, ...] = eqx.field(static=True)
+    hold: bool = eqx.field(static=True)
+    free: FreeParameters
+    segments: Segments
+    ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length
+    scale: Float[Array, " m"]  # output spreads
+    state_scale: Float[Array, " d"]
+    link: Float[Array, " N"]  # 1 where segment k+1 continues segment k, else 0
+    penalty: Float[Array, ""]
+
+    @property
+    def n_modes(self) -> int:
+        return int(np.shape(self.segments.params.zeta)[-1])
+
+    @property
+    def n_segments(self) -> int:
+        return int(self.link.shape[0])
+
+    @property
+    def state_size(self) -> int:
+        return minimal_size(self.model.rig, self.n_modes)
+
+    @property
+    def n_samples(self) -> int:
+        return int(np.sum(np.asarray(self.segments.mask)))
+
+
+@dataclass(frozen=True)
+class Layout:
+    """How one log is cut: `m` samples per segment, `n` segments, `padded` samples in all."""
+
+    m: int
+    n: int
+    K: int
+
+    @property
+    def padded(self) -> int:
+        return self.n * self.m + 1
+
+
+def layout(experiment: Experiment, segment_s: float) -> Layout:
+    t = experiment.times
+    dt = np.diff(t)
+    if t.size < 3 or not np.allclose(dt, dt.mean(), rtol=1e-6):
+        raise ShootingError(f"{experiment.log.path}: multiple shooting needs uniformly sampled logs")
+    m = int(round(segment_s / dt.mean()))
+    if m < 2:
+        raise ShootingError(f"--shooting {segment_s:g}: a segment needs at least 2 sample intervals "
+                            f"({2 * dt.mean():g} s at this log's rate)")
+    n = -(-(t.size - 1) // m)
+    return Layout(m, n, t.size)
+
+
+def _pad(a: np.ndarray, L: int, fill=None) -> np.ndarray:
+    extra = L - a.shape[0]
+    if extra <= 0:
+        return a[:L]
+    tail = np.repeat(a[-1:], extra, axis=0) if fill is None else np.full((extra,) + a.shape[1:], fill)
+    return np.concatenate([a, tail], axis=0)
+
+
+def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool) -> list[dict]:
+    """Per segment: its parameters, inputs and measured samples (local times from 0)."""
+    L, m = lay.padded, lay.m
+    dt = float(np.mean(np.diff(exp.times)))
+    t = np.arange(L) * dt
+    piezo = _pad(exp.log.piezo, L)
+    slopes = pchip_slopes(t, piezo) if exp.interpolation == "pchip" else np.zeros_like(piezo)
+    motor = None if exp.log.motor is None else _pad(exp.log.motor, L)
+    meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
+    local = t[: m + 1]
+    out = []
+    for k in range(lay.n):
+        sl = slice(k * m, k * m + m + 1)
+        pz = LogInput(t=jnp.asarray(local), values=jnp.asarray(piezo[sl]), slopes=jnp.asarray(slopes[sl]),
+                      kind=exp.interpolation, uniform=True)
+        if motor is None:
+            mo = exp.motor
+        elif hold:
+            mo = GivenVoltages(Held(jnp.asarray(local), jnp.asarray(motor[sl])))
+        else:
+            mo = GivenVoltages(LogInput.from_samples(local, motor[sl], exp.interpolation))
+        y = meas[sl].copy()
+        if k < lay.n - 1:
+            y[-1] = np.nan  # the shared end sample belongs to the next segment
+        out.append(dict(params=exp.params, piezo=pz, motor=mo, measured=y))
+    return out
+
+
+def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False) -> ShootingProblem:
+    """The multiple-shooting problem of `experiments` (same model, options, outputs, sample rate)."""
+    if any(e.is_state for e in free.elements):
+        raise ShootingError("with --shooting every segment's state is estimated: drop the y0.* free elements")
+    first = experiments[0]
+    for exp in experiments[1:]:
+        if exp.model != first.model or exp.options != first.options or exp.log.output_names != first.log.output_names:
+            raise ShootingError(f"{exp.log.path}: multiple shooting fits logs of one model with the same output columns")
+        if exp.params.n_modes != first.params.n_modes:
+            raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
+    if not isinstance(segment_s, (int, float)) or not segment_s > 0:
+        raise ShootingError(f"segment length must be > 0 s, got {segment_s!r}")
+    layouts = [layout(e, segment_s) for e in experiments]
+    if len({lay.m for lay in layouts}) > 1:
+        raise ShootingError("multiple shooting needs every log at the same sample rate")
+    names = first.log.output_names
+    rows, link = [], []
+    for exp, lay in zip(experiments, layouts):
+        rows += _segments_of(exp, lay, names, hold)
+        link += [1.0] * (lay.n - 1) + [0.0]
+    stack = lambda *xs: jnp.stack([jnp.asarray(x) for x in xs])
+    measured = np.stack([r["measured"] for r in rows])
+    mask = np.isfinite(measured)
+    segments = Segments(
+        params=jax.tree.map(stack, *[r["params"] for r in rows]),
+        piezo=jax.tree.map(stack, *[r["piezo"] for r in rows]),
+        motor=jax.tree.map(stack, *[r["motor"] for r in rows]),
+        measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask),
+    )
+    spreads = output_spreads(experiments)
+    m = layouts[0].m
+    dt = float(np.mean(np.diff(first.times)))
+    d = minimal_size(first.model.rig, first.params.n_modes)
+    return ShootingProblem(
+        model=first.model, options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
+        outputs=names, hold=hold, free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
+        scale=jnp.asarray([spreads[n] for n in names]), state_scale=jnp.ones(d), link=jnp.asarray(link),
+        penalty=jnp.asarray(PENALTIES[0]),
+    )
+
+
+def _segment(problem: ShootingProblem, s, z, seg: Segments):
+    """One segment from scaled minimal state `s`: scaled residual rows, scaled end state, outputs."""
+    rig, n = problem.model.rig, problem.n_modes
+    params = problem.free.params(seg.params, problem.free.values(z))
+    system = System.build(problem.model, params, seg.piezo, seg.motor)
+    y0 = from_minimal(rig, n, s * problem.state_scale)
+    # Held voltages jump at the samples: the solver stops there (exact hold).
+    jump = problem.ts if problem.hold else None
+    ys, y_end, _ = integrate(system, problem.options, y0, problem.ts, problem.ts[-1], jump)
+    out = output_columns(simulation_at(system, problem.ts, ys), problem.outputs)
+    r = (out - seg.measured) / problem.scale
+    r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, FAILED_RESIDUAL), 0.0)
+    return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out
+
+
+def linearise(s: Float[Array, "N d"], z: Float[Array, " p"], problem: ShootingProblem) -> tuple[Blocks, Array]:
+    """Residual and Jacobian blocks of every segment: one vmapped `jacfwd` over `(s_k, z)`."""
+    d = s.shape[1]
+
+    def one(s_k, seg):
+        def f(x):
+            r, end, out = _segment(problem, x[:d], x[d:], seg)
+            return (r, end), (r, end, out)
+
+        (Jr, Je), (r, end, out) = jax.jacfwd(f, has_aux=True)(jnp.concatenate([s_k, z]))
+        return Jr, Je, r, end, out
+
+    Jr, Je, r, end, out = jax.vmap(one)(s, problem.segments)
+    e = end - jnp.concatenate([s[1:], s[-1:]])
+    w = problem.link * problem.penalty
+    return Blocks(r=r, A=Jr[..., :d], B=Jr[..., d:], e=e, Phi=Je[..., :d], G=Je[..., d:], w=w), out
+
+
+# --- starting states from the data ----------------------------------------------------------
+
+
+def smoothed(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"], i: int, half: int) -> tuple[float, float]:
+    """Value and rate at sample `i` from a local quadratic least-squares fit over `i +- half`
+    (the finite samples only; NaN when fewer than 3)."""
+    lo, hi = max(0, i - half), min(t.size, i + half + 1)
+    tt, yy = t[lo:hi] - t[i], y[lo:hi]
+    ok = np.isfinite(yy)
+    if ok.sum() < 3:
+        return np.nan, np.nan
+    c = np.polyfit(tt[ok], yy[ok], 2)
+    return float(c[2]), float(c[1])
+
+
+def measurement_rows(model: Model, params: Params, names: tuple[str, ...]) -> tuple[list[str], np.ndarray]:
+    """The outputs that are linear in the state and their rows on the rig's state `(q_r, q_r_dot)`:
+    coordinates (`X`, `theta1`, ...) and tip deflections (`w_j = W(L) . q_j`); each gives a
+    value row and a rate row."""
+    n = params.n_modes
+    N = n_coordinates(n)
+    coords = coordinate_names(n)
+    E = model.rig.embedding(n)
+    tips = np.asarray(jax.jacfwd(lambda q: tip_deflection(q, params, modal_integrals(params, model.basis)))(jnp.zeros(N)))
+    used, rows = [], []
+    for name in names:
+        if name in coords:
+            row = np.eye(N)[coords.index(name)]
+        elif name in ("w1_tip", "w2_tip"):
+            row = tips[int(name[1]) - 1]
+        else:
+            continue
+        q_row = row @ E
+        if not np.any(q_row):
+            continue
+        used.append(name)
+        z = np.zeros_like(q_row)
+        rows += [np.concatenate([q_row, z]), np.concatenate([z, q_row])]
+    return used, np.array(rows).reshape(-1, 2 * E.shape[1])
+
+
+@eqx.filter_jit
+def _propagate(problem: ShootingProblem, z, targets, C, C_pinv, first, rest):
+    rig, n = problem.model.rig, problem.n_modes
+
+    def body(y_end_prev, xs):
+        seg, target, Ck, Pk, first_k = xs
+        y = jnp.where(first_k, rest, y_end_prev)
+        y = y + Pk @ (target - Ck @ y)  # minimal-norm change that matches the smoothed data
+        s = to_minimal(rig, n, y) / problem.state_scale
+        _, end, _ = _segment(problem, s, z, seg)
+        return from_minimal(rig, n, end * problem.state_scale), s
+
+    _, S = jax.lax.scan(body, rest, (problem.segments, targets, C, C_pinv, first))
+    return S
+
+
+def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float, z) -> np.ndarray:
+    """Minimal start states `(N, d)` [SI] by the rule of docs/shooting.md.
+
+    At each segment start: a propagated state (rest for a log's first segment, else the
+    end of simulating the previous segment from its own start, at the initial parameters),
+    changed by the least amount that makes every measured coordinate and tip deflection
+    and their rates equal to the smoothed data (local quadratic fit).
+    """
+    names = problem.outputs
+    used, rows = measurement_rows(problem.model, experiments[0].params, names)
+    targets, Cs, Ps, first = [], [], [], []
+    for exp in experiments:
+        lay = layout(exp, segment_s)
+        t = exp.times
+        half = max(2, int(round(SMOOTH_HALF_WIDTH_S / np.mean(np.diff(t)))))
+        for k in range(lay.n):
+            i = min(k * lay.m, t.size - 1)
+            vals = []
+            for name in used:
+                vals += list(smoothed(t, exp.log.outputs[name], i, half))
+            vals = np.asarray(vals)
+            ok = np.isfinite(vals)
+            C = np.where(ok[:, None], rows, 0.0)
+            targets.append(np.where(ok, vals, 0.0))
+            Cs.append(C)
+            Ps.append(np.linalg.pinv(C, rcond=1e-10))
+            first.append(k == 0)
+    R = rows.shape[1]
+    if not used:
+        targets, Cs, Ps = [np.zeros(1)] * len(first), [np.zeros((1, R))] * len(first), [np.zeros((R, 1))] * len(first)
+    unit = eqx.tree_at(lambda p: p.state_scale, problem, jnp.ones_like(problem.state_scale))
+    S = _propagate(unit, jnp.asarray(z), jnp.asarray(np.array(targets)), jnp.asarray(np.array(Cs)),
+                   jnp.asarray(np.array(Ps)), jnp.asarray(first), jnp.zeros(R))
+    return np.asarray(S)
+
+
+def state_scales(problem: ShootingProblem, S: np.ndarray) -> np.ndarray:
+    """Typical size of each minimal state (RMS over segments, with `STATE_FLOORS`)."""
+    names = minimal_names(problem.model.rig, problem.n_modes)
+    floors = []
+    for name in names:
+        modal = name.startswith("q")
+        rate = name.endswith("_dot") or name == "v"
+        floors.append(STATE_FLOORS[("modal" if modal else "rigid") + ("_rate" if rate else "")])
+    rms = np.sqrt(np.mean(np.asarray(S) ** 2, axis=0))
+    return np.maximum(rms, np.asarray(floors))
+
+
+# --- the fit --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ShootingFit:
+    """The result of `fit`: the problem at the final penalty, the solution, and per round
+    `(penalty, iterations, largest defect, cost, status)`."""
+
+    problem: ShootingProblem
+    solution: BlockSolution
+    rounds: list[tuple[float, int, float, float, Status]]
+    segment_s: float
+
+    @property
+    def max_defect(self) -> float:
+        return self.rounds[-1][2]
+
+    @property
+    def iterations(self) -> int:
+        return sum(r[1] for r in self.rounds)
+
+    @property
+    def converged(self) -> bool:
+        return self.rounds[-1][4] is Status.CONVERGED and self.max_defect < DEFECT_TOL
+
+
+def max_defect(b: Blocks) -> float:
+    e = np.abs(np.asarray(b.e)) * (np.asarray(b.w)[:, None] > 0)
+    return float(np.max(e)) if e.size else 0.0
+
+
+def fit(
+    experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False,
+    z0=None, max_steps: int = 100, tol: float = 0.1, penalties: Sequence[float] = PENALTIES,
+    defect_tol: float = DEFECT_TOL, progress=False,
+) -> ShootingFit:
+    """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`."""
+    problem = build(experiments, free, segment_s, hold=hold)
+    z = jnp.zeros(len(free)) if z0 is None else jnp.asarray(z0, float)
+    S = start_states(problem, experiments, segment_s, z)
+    scale = state_scales(problem, S)
+    problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
+    s = jnp.asarray(S / scale)
+    rounds = []
+    for mu in penalties:
+        problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(float(mu)))
+        sol = block_levenberg_marquardt(linearise, s, z, problem, n_samples=problem.n_samples, max_steps=max_steps,
+                                        tol=tol, progress=progress, desc=f"fit (multiple shooting, penalty {mu:g})")
+        status = Status(int(sol.status))
+        defect = max_defect(sol.blocks)
+        rounds.append((float(mu), int(sol.steps), defect, float(sol.cost), status))
+        s, z = sol.s, sol.z
+        if status is Status.FAILED or (status is Status.CONVERGED and defect < defect_tol):
+            break
+    return ShootingFit(problem, sol, rounds, float(segment_s))
+
+
+def stitched(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[np.ndarray]:
+    """Simulated outputs of every log at its own samples, each from its segment's start."""
+    out = np.asarray(fit.solution.aux)  # (N, m + 1, outputs)
+    logs, k0 = [], 0
+    for exp in experiments:
+        lay = layout(exp, fit.segment_s)
+        parts = [out[k0 + k, : lay.m] for k in range(lay.n)] + [out[k0 + lay.n - 1, lay.m:]]
+        logs.append(np.concatenate(parts)[: lay.K])
+        k0 += lay.n
+    return logs
+
+
+def solver_output(fit: ShootingFit, experiments: Sequence[Experiment]) -> tuple[SolverOutput, int]:
+    """A `SolverOutput` for `sysid.result.summarize` and the nuisance count (segment states).
+
+    Its `J` is a square root of the parameters' Schur complement (`J^T J = S`), so the
+    covariance `summarize` forms is that of the parameters with the states eliminated.
+    """
+    sol = fit.solution
+    S = parameter_information(sol.blocks)
+    lam, Q = np.linalg.eigh((S + S.T) / 2)
+    J = np.sqrt(np.maximum(lam, 0.0))[:, None] * Q.T
+    status = Status(int(sol.status))
+    message = status.message(tol=0.1, max_steps=0, distance=float(sol.distance))
+    message += (f"; multiple shooting, {fit.problem.n_segments} segments of {fit.segment_s:g} s, penalty "
+                f"{fit.rounds[-1][0]:g}, largest continuity defect {fit.max_defect:.2g} (tolerance {DEFECT_TOL:g})")
+    out = SolverOutput(
+        solver="lm", z=np.asarray(sol.z), cost=float(sol.cost), iterations=fit.iterations, converged=fit.converged,
+        message=message, r=np.asarray(sol.blocks.residuals()), J=J, simulated=stitched(fit, experiments),
+    )
+    return out, int(np.asarray(sol.s).size)
+
+
+def report(fit: ShootingFit) -> dict:
+    """The `shooting` entry of a result file (docs/shooting.md)."""
+    p = fit.problem
+    S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
+    names = minimal_names(p.model.rig, p.n_modes)
+    return {
+        "segment_s": fit.segment_s,
+        "segments": p.n_segments,
+        "state": names,
+        "segment_states": S.tolist(),
+        "state_scale": np.asarray(p.state_scale).tolist(),
+        "defect_tolerance": DEFECT_TOL,
+        "max_defect": fit.max_defect,
+        "rounds": [{"penalty": mu, "iterations": it, "max_defect": dmax, "cost": c, "status": st.name.lower()}
+                   for mu, it, dmax, c, st in fit.rounds],
+    }
+
+
+def summarize(fit: ShootingFit, experiments: Sequence[Experiment]):
+    """The `FitResult` of a multiple-shooting fit (standard errors with the states as nuisance values)."""
+    from .result import summarize as summarize_fit
+
+    out, nuisance = solver_output(fit, experiments)
+    problem = Problem.build(experiments, fit.problem.free)  # the logs' data, for fit percent and plots
+    result = summarize_fit(problem, experiments, out, nuisance=nuisance)
+    p = fit.problem
+    S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
+    names = [f"{c}" for c in p.model.rig.free_names(p.n_modes)]
+    starts, k0 = [], 0
+    for exp in experiments:
+        y = np.asarray(from_minimal(p.model.rig, p.n_modes, jnp.asarray(S[k0])))
+        k = len(names)
+        starts.append({**{c: float(v) for c, v in zip(names, y[:k])}, **{f"{c}_dot": float(v) for c, v in zip(names, y[k:])}})
+        k0 += layout(exp, fit.segment_s).n
+    return dataclasses.replace(result, initial_states=starts)
