@@ -18,6 +18,7 @@ import diffrax
 import numpy as np
 from jaxtyping import Array, Float
 
+from twfbip_jax.digital import DigitalController
 from twfbip_jax.model import Model
 from twfbip_jax.options import SolverOptions
 from twfbip_jax.outputs import MEASURED_OUTPUTS, output_columns
@@ -62,7 +63,7 @@ class Experiment:
     y0: Mapping[str, float] = field(default_factory=dict)
     options: SolverOptions = FIT_OPTIONS
     interpolation: str = "pchip"
-    motor: AbstractPolicy = field(default_factory=PaperLaw)
+    motor: AbstractPolicy | DigitalController = field(default_factory=PaperLaw)
 
     def __post_init__(self):
         if not isinstance(self.model, Model):
@@ -80,6 +81,7 @@ class Experiment:
                 )
         self.params  # validates the overrides and the number of modes now
         self.initial_state()
+        self.motor_policy()
 
     @property
     def rig(self) -> str:
@@ -106,7 +108,16 @@ class Experiment:
         return LogInput.from_samples(self.times, self.log.piezo, self.interpolation)
 
     def motor_policy(self) -> AbstractPolicy:
-        """The logged motor voltages when the log has them, else the experiment's policy."""
+        """The logged motor voltages when the log has them, else the experiment's policy.
+
+        A digital controller (`--policy gains.json`) closes the loop in the simulation
+        instead, whatever the log's `Va` columns say (docs/shooting.md), bound to the log's samples.
+        """
+        if isinstance(self.motor, DigitalController):
+            try:
+                return self.motor.bind(self.times)
+            except ValueError as e:
+                raise ExperimentError(f"{self.log.path}: {e}") from None
         if self.log.motor is not None:
             return GivenVoltages(LogInput.from_samples(self.times, self.log.motor, self.interpolation))
         return self.motor

@@ -3,6 +3,7 @@
     twfbip fit LOG.csv [LOG2.csv ...] --rig {clamped,robot,planar} --free NAMES
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
         [--out result.json] [--plot fit.png] [--solver {lm,adam}] [--starts K]
+        [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`).
 Exit status: 0 fitted, 1 the fit failed (nothing written), 2 bad input (one line on
@@ -18,7 +19,8 @@ import time
 
 import numpy as np
 
-from twfbip_jax.files import OutputPathError, check_writable, write_with_fallback
+from twfbip_jax.digital import DigitalController, load_controller
+from twfbip_jax.files import OutputPathError, check_writable, write_json, write_with_fallback
 from twfbip_jax.params import ParameterError, Params
 from twfbip_jax.policies import NoMotor, PaperLaw
 from twfbip_jax.state import STATE_NAME_PATTERN
@@ -42,6 +44,7 @@ from .args import (
     assignments,
     int_at_least,
     model_from_args,
+    positive_float,
 )
 
 PLOT_FORMATS = (".png", ".pdf", ".svg")
@@ -69,8 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
     p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
-    p.add_argument("--policy", choices=tuple(MOTOR_POLICIES), default="paper",
-                   help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered")
+    p.add_argument("--policy", default="paper", metavar="{paper,none,GAINS.json}",
+                   help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered; a gains "
+                        "file (docs/shooting.md) closes the loop with that digital controller instead of replaying Va1/Va2")
+    p.add_argument("--shooting", type=positive_float, default=None, metavar="SECONDS",
+                   help="multiple shooting: cut each log into segments of this length, each from its own estimated "
+                        "state (for logs whose open-loop replay diverges, e.g. the balancing robot; docs/shooting.md)")
+    p.add_argument("--hold-motor", action="store_true",
+                   help="with --shooting: Va1/Va2 are a digital controller's output, held from each sample to the next")
     p.add_argument("--interp", choices=("pchip", "linear"), default="pchip", help="interpolation of the logged inputs")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -116,17 +125,24 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
     model = model_from_args(args)
     options = dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol)
+    if args.hold_motor and args.shooting is None:
+        raise UsageError("--hold-motor needs --shooting (single shooting interpolates the logged inputs: --interp)")
+    if args.shooting is not None and (args.solver != "lm" or args.starts > 1):
+        raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --solver adam / --starts")
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
+        motor = motor_policy(args.policy, base.n_modes)
         logs = [load_log(path) for path in args.logs]
         experiments = [
             Experiment(log, model=model, n_modes=base.n_modes, overrides=sets, y0=y0, options=options,
-                       interpolation=args.interp, motor=MOTOR_POLICIES[args.policy]())
+                       interpolation=args.interp, motor=motor)
             for log in logs
         ]
         free = build_free(args.free, experiments, inits)
-    except (LogError, ParameterError, FreeParameterError, ExperimentError) as e:
+    except (LogError, ParameterError, FreeParameterError, ExperimentError, ValueError) as e:
         raise UsageError(str(e)) from None
+    if args.shooting is not None:
+        return run_shooting(args, experiments, free, say)
     for log in logs:
         say(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs {', '.join(log.output_names)}")
     try:
@@ -134,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
     except ExperimentError as e:
         raise UsageError(str(e)) from None
     z0 = start_points(len(free), args.starts, seed=args.seed)
+    if diverges_open_loop(experiments, free, z0[0], say):
+        return EXIT_FAILED
     solver_name = {"lm": "Levenberg-Marquardt", "adam": "Adam"}[args.solver]
     say(f"fitting {len(free)} free values ({', '.join(free.labels)}) with {solver_name}"
         f"{f', {args.starts} starts' if args.starts > 1 else ''}; the first call compiles (about a minute)")
@@ -145,16 +163,80 @@ def run(args: argparse.Namespace) -> int:
     say(f"solver finished in {time.perf_counter() - started:.1f} s")
     if not np.isfinite(out.cost) or np.any(np.abs(out.r) == FAILED_RESIDUAL):
         print("twfbip fit: error: the simulation fails at the solver's final point (solver diverged or the "
-              "simulated robot fell); no result written", file=sys.stderr)
+              f"simulated robot fell); no result written{_unstable_hint(experiments)}", file=sys.stderr)
         return EXIT_FAILED
     if not out.converged:
         print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written "
-              "(try --max-steps, --init closer to the solution, or --starts)", file=sys.stderr)
+              f"(try --max-steps, --init closer to the solution, or --starts){_unstable_hint(experiments)}",
+              file=sys.stderr)
         return EXIT_FAILED
     result = summarize(problem, experiments, out)
     _print_summary(result)
     status = EXIT_OK
     for path, write in ((args.out, result.write_json), (args.plot, lambda p: plot_fit(result, p))):
+        if path and not write_with_fallback(write, path, "twfbip fit"):
+            status = EXIT_FAILED
+        elif path:
+            say(f"wrote {path}")
+    return status
+
+
+def motor_policy(name: str, n: int):
+    """`--policy`: a named law, or a gains file's digital controller (closed loop)."""
+    if name in MOTOR_POLICIES:
+        return MOTOR_POLICIES[name]()
+    if not name.lower().endswith(".json"):
+        raise UsageError(f"--policy {name}: expected paper, none or a gains file GAINS.json")
+    return load_controller(name, n)
+
+
+def _unstable_hint(experiments) -> str:
+    if not experiments[0].model.rig.can_fall or isinstance(experiments[0].motor, DigitalController):
+        return ""
+    return ("; the robot is unstable open loop, so replaying logged voltages diverges: use --shooting SECONDS "
+            "(multiple shooting, e.g. --shooting 0.5) or --policy GAINS.json (closed loop with the known controller)")
+
+
+def diverges_open_loop(experiments, free, z0, say) -> bool:
+    """Single shooting of a rig that can fall: refuse at once when the replay at the initial guess falls."""
+    hint = _unstable_hint(experiments)
+    if not hint:
+        return False
+    values = np.asarray(free.values(z0))
+    for k, exp in enumerate(experiments):
+        D = free.state_matrix(exp, k)
+        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
+        sim = exp.simulate(free.params(exp.params, values), y0)
+        if bool(sim.fell):
+            print(f"twfbip fit: error: {exp.log.path}: replaying the logged inputs open loop from the initial guess, "
+                  f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of {exp.times[-1]:.3g} s{hint}",
+                  file=sys.stderr)
+            return True
+    return False
+
+
+def run_shooting(args, experiments, free, say) -> int:
+    """`--shooting`: the multiple-shooting fit, its summary and its result file."""
+    from sysid import shooting
+
+    say(f"multiple shooting: segments of {args.shooting:g} s, {len(free)} free values ({', '.join(free.labels)}) "
+        "and every segment's state; the first call compiles (minutes)")
+    started = time.perf_counter()
+    try:
+        fit = shooting.fit(experiments, free, args.shooting, hold=args.hold_motor, progress=not args.quiet,
+                           **({} if args.max_steps is None else {"max_steps": args.max_steps}))
+    except (shooting.ShootingError, ExperimentError) as e:
+        raise UsageError(str(e)) from None
+    say(f"solver finished in {time.perf_counter() - started:.1f} s")
+    result = shooting.summarize(fit, experiments)
+    if not fit.converged:
+        print(f"twfbip fit: error: the multiple-shooting fit did not converge: {result.message}; no result written "
+              "(try --max-steps or shorter --shooting segments)", file=sys.stderr)
+        return EXIT_FAILED
+    _print_summary(result)
+    data = {**result.to_json(), "shooting": shooting.report(fit)}
+    status = EXIT_OK
+    for path, write in ((args.out, lambda p: write_json(p, data)), (args.plot, lambda p: plot_fit(result, p))):
         if path and not write_with_fallback(write, path, "twfbip fit"):
             status = EXIT_FAILED
         elif path:

@@ -36,14 +36,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="; ".join(f"{k}: {v.description}" for k, v in SCENARIOS.items()))
     add_model_options(p)
     p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")
-    p.add_argument("--samples", type=int_at_least(2), default=201, metavar="K",
-                   help="output rows, evenly spaced on [0, t1] (default 201)")
+    p.add_argument("--samples", type=int_at_least(2), default=None, metavar="K",
+                   help="output rows, evenly spaced on [0, t1] (default 201; balance: 1 kHz, 1 + 1000 t1)")
     add_parameter_options(p)
     p.add_argument("--init", action="append", default=[], metavar="COORD=VALUE",
                    help="initial coordinate or rate (theta1=0.05, phi_dot=0.2); modal coordinates are scaled so that "
                         "beam j's tip deflection is sum_i W_i(L) qj_i with W_i(L) = +-2 (docs/model.md)")
     add_solver_options(p, solver="dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
     p.add_argument("--out", default=None, metavar="FILE.csv", help="output CSV (default: standard output)")
+    p.add_argument("--save-policy", default=None, metavar="GAINS.json",
+                   help="balance: write the digital controller as a gains file (docs/shooting.md) for fit --policy")
     return p
 
 
@@ -100,7 +102,7 @@ def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
 
     import twfbip_jax as tj
-    from twfbip_jax.files import OutputPathError, atomic_path, check_writable
+    from twfbip_jax.files import OutputPathError, check_writable
 
     if a.out is not None:
         try:
@@ -109,21 +111,59 @@ def main(argv: list[str]) -> int:
             raise UsageError(str(e)) from None
     scenario = tj.SCENARIOS[a.scenario]
     t1 = scenario.default_t1 if a.t1 is None else a.t1
+    if a.samples is None:
+        a.samples = int(round(1000 * t1)) + 1 if scenario.digital else 201
+    if a.save_policy is not None and not scenario.digital:
+        raise UsageError(f"--save-policy: the {a.scenario!r} scenario has no controller (use --scenario balance)")
     model = model_from_args(a)
     options = options_from_args(a)
     params = params_from_args(a)
     n = params.n_modes
     _check_memory(n, a.samples)
     try:
-        y0 = tj.full_state(model.rig, n, assignments(a.init, "--init", json_values=False))
+        y0 = tj.full_state(model.rig, n, {**dict(scenario.initial), **assignments(a.init, "--init", json_values=False)})
     except tj.StateError as e:
         raise UsageError(f"--init: {e}") from None
+    if scenario.digital:
+        return _simulate_digital(a, scenario, params, model, options, t1, y0)
     try:
         sim = tj.simulate(params, scenario.piezo(t1), scenario.motor(), model=model, options=options,
                           t1=t1, n_samples=a.samples, y0=y0)
     except tj.SimulationError as e:
         print(f"twfbip simulate: {e}", file=sys.stderr)
         return EXIT_FAILED
+    return _write(a, sim, n)
+
+
+def _simulate_digital(a, scenario, params, model, options, t1, y0) -> int:
+    """A scenario with a digital controller (balance): the closed loop, tick to tick."""
+    from twfbip_jax.digital import samples_per_tick, save_controller, simulate_digital
+    from twfbip_jax.files import OutputPathError, check_writable
+
+    if not model.rig.nonholonomic:
+        raise UsageError(f"--scenario {a.scenario}: the balancing controller needs --rig robot")
+    controller = scenario.controller(params, t1)
+    ts = np.linspace(0.0, t1, a.samples)
+    try:
+        samples_per_tick(ts, controller.rate)
+    except ValueError as e:
+        raise UsageError(f"--samples {a.samples}: {e} (use --samples 1 + t1 x {controller.rate:g} x k)") from None
+    if a.save_policy is not None:
+        try:
+            check_writable(a.save_policy, "--save-policy")
+            save_controller(a.save_policy, controller, params.n_modes)
+        except (OutputPathError, OSError) as e:
+            raise UsageError(str(e)) from None
+    sim = simulate_digital(params, scenario.piezo(t1), controller, model=model, options=options, ts=ts, y0=y0)
+    if not bool(np.all(np.asarray(sim.valid))):
+        print("twfbip simulate: the closed-loop simulation failed (non-finite state)", file=sys.stderr)
+        return EXIT_FAILED
+    return _write(a, sim, params.n_modes)
+
+
+def _write(a, sim, n) -> int:
+    from twfbip_jax.files import atomic_path
+
     valid = np.asarray(sim.valid)
     if bool(sim.fell):
         print(

@@ -20,6 +20,7 @@ tick on, as a controller's log writes "the voltage applied" at that time.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -104,10 +105,16 @@ class DigitalController(eqx.Module):
     rate: float
     saturation: float | None = None
     dither: AbstractSignal | None = None
+    #: Samples of the output grid per tick, once bound to a grid (`bind`): static structure.
+    samples_per_tick: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if isinstance(self.rate, (int, float)) and not (math.isfinite(self.rate) and self.rate > 0):
             raise ValueError(f"controller rate must be a finite number of Hz > 0, got {self.rate!r}")
+
+    def bind(self, ts) -> "DigitalController":
+        """This controller on the uniform sample grid `ts` (checked: a whole number of samples per tick)."""
+        return dataclasses.replace(self, samples_per_tick=samples_per_tick(ts, float(self.rate)))
 
     def voltage(self, t, q, q_dot, params: Params) -> Float[Array, "2"]:
         v = self.law(t, q, q_dot, params)
@@ -132,23 +139,28 @@ def samples_per_tick(ts: Float[np.ndarray, " K"], rate: float) -> int:
 
 
 @eqx.filter_jit
-def _digital(model: Model, options: SolverOptions, params: Params, piezo, controller: DigitalController, y0_r, grid):
-    """`grid` `(T, m)`: the sample times of each tick, the tick first; integrates to the next tick."""
+def closed_loop(model: Model, options: SolverOptions, params: Params, piezo, controller: DigitalController, y0_r, ts):
+    """The traceable core of `simulate_digital` (a `bind`-ed controller, `ts` uniform from 0)."""
     base = System.build(model, params, piezo, None)
     E = jnp.asarray(base.embedding)
     k = E.shape[1]
-    period = grid[1, 0] - grid[0, 0]
+    m, K = controller.samples_per_tick, ts.shape[0]
+    n_ticks = -(-K // m)
+    dt = (ts[-1] - ts[0]) / (K - 1)
+    grid = (ts[0] + jnp.arange(n_ticks * m) * dt).reshape(n_ticks, m)
+    period = m * dt
 
     def tick(y, times):
         t_k = times[0]
         v = controller.voltage(t_k, E @ y[:k], E @ y[k:], params)
         system = eqx.tree_at(lambda s: s.motor, base, GivenVoltages(Step(v, t0=-jnp.inf)))
         ys, y_next, _ = integrate(system, options, y, times, t_k + period)
-        sim = simulation_at(system, times, ys)
-        return y_next, sim
+        return y_next, simulation_at(system, times, ys)
 
     _, sims = jax.lax.scan(tick, y0_r, grid)
-    return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), sims)
+    sims = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:K], sims)
+    return eqx.tree_at(lambda s: (s.fell, s.t_fall, s.n_steps), sims,
+                       (jnp.asarray(False), jnp.asarray(jnp.inf), jnp.asarray(0)))
 
 
 def simulate_digital(
@@ -160,20 +172,16 @@ def simulate_digital(
     `ts`: uniform sample times from 0 with a whole number of samples per tick
     (`samples_per_tick`); the first tick is at `ts[0] = 0`. `y0`: full initial state
     (default rest). The result is a `Simulation` whose `motor_voltage` is the
-    held voltage; `fell` is not located (no event) but `valid` turns False where the
+    held voltage; a fall is not located (no event) but `valid` turns False where the
     state stops being finite.
     """
     ts_np = np.asarray(ts, dtype=float)
     if abs(ts_np[0]) > 1e-12:
         raise ValueError("simulate_digital: ts must start at 0 (the first tick)")
-    m = samples_per_tick(ts_np, float(controller.rate))
-    n_ticks = -(-ts_np.size // m)
-    dt = (ts_np[-1] - ts_np[0]) / (ts_np.size - 1)
-    grid = (np.arange(n_ticks * m) * dt).reshape(n_ticks, m)
     n = params.n_modes
     y0_r = reduce_state(model.rig, n, np.zeros(4 * n + 10) if y0 is None else y0)
-    sim = _digital(model, options, params, Zero() if piezo is None else piezo, controller, y0_r, jnp.asarray(grid))
-    return jax.tree.map(lambda a: a[: ts_np.size] if a.ndim else a, sim)
+    return closed_loop(model, options, params, Zero() if piezo is None else piezo, controller.bind(ts_np), y0_r,
+                       jnp.asarray(ts_np))
 
 
 # --- gains.json ------------------------------------------------------------------------------
