@@ -1,0 +1,196 @@
+"""Identification of the unstable robot from closed-loop logs (issue 10).
+
+The digital controller (held voltages, exact jumps) keeps the robot up; multiple
+shooting fits a noisy balancing log that single shooting cannot; on a stable
+clamped log it agrees with single shooting; the block-sparse step equals the dense
+one. Problem sizes are small (one mode, 1 s logs, a few segments); the closed-loop
+runs share one compiled loop (same controller structure, options and grid ratio).
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from sysid import shooting
+from sysid.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
+from sysid.experiment import Experiment, simulated_outputs
+from sysid.free import build_free
+from sysid.lm import levenberg_marquardt
+from sysid.logs import Log, write_log
+from sysid.residuals import Problem
+from sysid.result import summarize
+from twfbip_jax.digital import controller_from_json, controller_to_json, simulate_digital
+from twfbip_jax.state import from_minimal, to_minimal
+
+N_MODES = 1
+FS = 400.0  # samples per second: two per tick of the 200 Hz controller
+NOISE = 0.015
+TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
+OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
+TRUTH = dict(K_t=0.024, K_B=0.023)
+SEGMENT_S = 0.25
+
+
+def closed_loop(t1, params):
+    """The balance scenario's loop (controller designed on the defaults) on `params`."""
+    scenario = tj.SCENARIOS["balance"]
+    p0 = tj.Params.paper(N_MODES)
+    ts = np.arange(int(round(t1 * FS)) + 1) / FS
+    y0 = tj.full_state(tj.Robot(), N_MODES, dict(scenario.initial))
+    return simulate_digital(params, scenario.piezo(t1), scenario.controller(p0, t1), options=TIGHT, ts=ts, y0=y0)
+
+
+def truth_params():
+    p0 = tj.Params.paper(N_MODES)
+    return p0.replace(zeta=np.asarray(p0.zeta) * 1.3, gamma=np.asarray(p0.gamma) * 0.85, **TRUTH)
+
+
+def true_values(p):
+    return np.concatenate([[p.K_t, p.K_B], np.ravel(p.zeta), np.ravel(p.gamma)])
+
+
+# --- the digital controller -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ten_seconds():
+    return closed_loop(10.0, tj.Params.paper(N_MODES))
+
+
+def test_closed_loop_stays_up_for_ten_seconds(ten_seconds):
+    theta = np.asarray(ten_seconds.q[:, 3:5])
+    assert np.all(np.asarray(ten_seconds.valid))
+    assert np.max(np.abs(theta)) <= 0.03 + 1e-9  # never leans further than the start
+    assert np.max(np.abs(theta[-int(FS):])) < 5e-3  # the last second: balanced, under dither
+
+
+def test_held_voltages_change_only_at_ticks(ten_seconds):
+    va = np.asarray(ten_seconds.motor_voltage)
+    ticks = np.arange(va.shape[0]) % 2 == 0  # 400 Hz samples, 200 Hz ticks
+    change = np.any(np.diff(va, axis=0) != 0, axis=1)
+    assert not np.any(change[ticks[1:] == False]), "a voltage changed between ticks"  # noqa: E712
+    assert np.mean(change[ticks[1:]]) > 0.99  # and changes at (nearly) every tick
+    assert np.max(np.abs(va)) <= 12.0  # saturation
+
+
+def test_gains_file_round_trip():
+    c = tj.SCENARIOS["balance"].controller(tj.Params.paper(N_MODES), 6.0)
+    data = json.loads(json.dumps(controller_to_json(c, N_MODES)))
+    back = controller_from_json(data, N_MODES)
+    np.testing.assert_array_equal(np.asarray(back.law.gain), np.asarray(c.law.gain))
+    assert back.rate == 200.0 and back.saturation == 12.0 and float(back.dither.f1) == float(c.dither.f1)
+    with pytest.raises(ValueError, match="state"):
+        controller_from_json(data, 2)
+
+
+# --- structure ----------------------------------------------------------------------------------
+
+
+def test_minimal_state_never_slips():
+    rig, n = tj.Robot(), 1
+    s = jnp.asarray(np.random.default_rng(0).normal(size=13))
+    y = from_minimal(rig, n, s)
+    N = 7
+    assert abs(float(jnp.sin(y[2]) * y[N] - jnp.cos(y[2]) * y[N + 1])) < 1e-15
+    np.testing.assert_allclose(np.asarray(to_minimal(rig, n, y)), np.asarray(s), atol=1e-15)
+
+
+def test_block_sparse_step_equals_dense():
+    rng = np.random.default_rng(0)
+    N, R, d, p = 4, 7, 3, 2
+    arr = lambda *shape: jnp.asarray(rng.normal(size=shape))
+    b = Blocks(r=arr(N, R), A=arr(N, R, d), B=arr(N, R, p), e=arr(N, d), Phi=arr(N, d, d), G=arr(N, d, p),
+               w=jnp.asarray([3.0, 0.0, 5.0, 0.0]))  # a log boundary after segment 1
+    J, r = np.asarray(dense_jacobian(b)), np.asarray(b.residuals())
+    H = J.T @ J
+    for damping in (0.0, 0.1):
+        dense = -np.linalg.solve(H + damping * np.diag(np.diag(H)), J.T @ r)
+        ds, dz = step(normal_equations(b), damping)
+        np.testing.assert_allclose(np.concatenate([np.ravel(ds), dz]), dense, rtol=1e-10, atol=1e-12)
+    # The parameters' covariance with the states as nuisance: the zz block of the full inverse.
+    np.testing.assert_allclose(np.linalg.inv(parameter_information(b)), np.linalg.inv(H)[-p:, -p:], rtol=1e-10)
+
+
+# --- the balancing log ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def balance(tmp_path_factory):
+    truth = truth_params()
+    sim = closed_loop(1.0, truth)
+    clean = np.asarray(tj.output_columns(sim, OUTPUTS))
+    rng = np.random.default_rng(7)
+    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    t = np.asarray(sim.t)
+    path = str(tmp_path_factory.mktemp("balance") / "balance.csv")
+    outputs = {k: noisy[:, j] for j, k in enumerate(OUTPUTS)}
+    write_log(path, t, outputs, piezo=np.asarray(sim.piezo_voltage), motor=np.asarray(sim.motor_voltage))
+    log = Log(path, t, np.asarray(sim.piezo_voltage), np.asarray(sim.motor_voltage), outputs)
+    exp = Experiment(log, model=tj.Model(), n_modes=N_MODES)
+    free = build_free("K_t,K_B,zeta,gamma", [exp])
+    fit = shooting.fit([exp], free, SEGMENT_S, hold=True)
+    return dict(path=path, fit=fit, result=shooting.summarize(fit, [exp]), truth=true_values(truth))
+
+
+def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
+    from twfbip_cli.main import main
+
+    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", "K_t,K_B,zeta,gamma", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "falls" in err and "--shooting" in err and "--policy" in err
+
+
+def test_multiple_shooting_recovers_the_parameters(balance):
+    result, fit = balance["result"], balance["fit"]
+    assert fit.converged, fit.rounds
+    assert result.labels == ["K_t", "K_B", "zeta[0,0]", "zeta[1,0]", "gamma[0]", "gamma[1]"]
+    assert result.identifiability.status == "ok"
+    for label, value, se, true in zip(result.labels, result.values, result.stderr, balance["truth"]):
+        assert np.isfinite(se) and se > 0, label
+        assert abs(value - true) < 3 * se, f"{label}: {value} vs truth {true}, stderr {se}"
+    assert all(v > 95 for v in result.fit_percent.values()), result.fit_percent
+
+
+def test_continuity_defects_below_tolerance(balance):
+    fit = balance["fit"]
+    assert fit.max_defect < shooting.DEFECT_TOL
+    assert fit.problem.n_segments == 4
+    report = shooting.report(fit)
+    assert report["max_defect"] == fit.max_defect and len(report["segment_states"]) == 4
+
+
+# --- a stable clamped log: the same estimate as single shooting --------------------------------
+
+
+def test_clamped_multiple_shooting_equals_single_shooting():
+    p0 = tj.Params.paper(N_MODES)
+    truth = p0.replace(zeta=np.asarray(p0.zeta) * 1.4, gamma=np.asarray(p0.gamma) * 0.8)
+    t = np.arange(241) / 400.0
+    chirp = np.asarray(jnp.stack([tj.LinearChirp(1.0, 2.0, 30.0, 0.6)(jnp.asarray(tk)) for tk in t]))
+    piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
+    model = tj.Model(rig=tj.Clamped())
+    blank = Log("clamped.csv", t, piezo, None, {"w1_tip": t * 0, "w2_tip": t * 0})
+    clean = np.asarray(simulated_outputs(Experiment(blank, model=model, n_modes=1, options=TIGHT).simulate(truth), ("w1_tip", "w2_tip")))
+    rng = np.random.default_rng(3)
+    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    log = Log("clamped.csv", t, piezo, None, {"w1_tip": noisy[:, 0], "w2_tip": noisy[:, 1]})
+    exp = Experiment(log, model=model, n_modes=1)
+    # Single shooting with the initial state free: the problem multiple shooting solves
+    # once its defects vanish.
+    free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
+    problem = Problem.build([exp], free_single)
+    single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
+    free = build_free("zeta,gamma", [exp])
+    fit = shooting.fit([exp], free, 0.2, hold=False)
+    multi = shooting.summarize(fit, [exp])
+    assert fit.converged and fit.problem.n_segments == 3
+    for k, label in enumerate(multi.labels):
+        diff = abs(multi.values[k] - single.estimate(label)) / single.standard_error(label)
+        assert diff < 0.1, (label, diff)
+        assert multi.standard_error(label) == pytest.approx(single.standard_error(label), rel=0.05)
