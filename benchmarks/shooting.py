@@ -6,8 +6,9 @@ The log is the `balance` scenario (digital LQR at 200 Hz, motor dither, piezo ch
 simulated at tight tolerances with known parameters away from the defaults, 1.5 % noise
 on every output; it is written once to `--log` and reused. The fit frees
 `K_t, K_B, zeta, gamma` (R_a fixed) and replays the held voltages (`hold=True`).
-Wall time is from building the problem to the summary, compile included; peak memory
-is the process's maximum resident set. One segment length per process, so each
+Wall time is from building the problem to the summary, compile included; CPU time
+the process's over the same span (the number to compare on a loaded machine); peak
+memory the process's maximum resident set. One segment length per process, so each
 measurement includes its own compile. Results: BENCHMARKS.md.
 """
 
@@ -56,6 +57,12 @@ def balancing_log(path, t1, rate, n, seed=0):
     return load_log(path)
 
 
+def _cpu() -> float:
+    """CPU seconds of this process (all threads): the load-independent cost."""
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--segment", type=float, default=0.5)
@@ -73,7 +80,7 @@ def main(argv=None):
 
     log = balancing_log(a.log, a.t1, a.rate, a.modes)
     load0 = os.getloadavg()
-    started = time.perf_counter()
+    started, cpu0 = time.perf_counter(), _cpu()
     exp = Experiment(log, model=tj.Model(), n_modes=a.modes)
     free = build_free("K_t,K_B,zeta,gamma", [exp])
     fit = shooting.fit([exp], free, a.segment, hold=True)
@@ -86,6 +93,7 @@ def main(argv=None):
                iterations=fit.iterations, rounds=[(mu, it, dm) for mu, it, dm, _, _ in fit.rounds],
                converged=fit.converged, max_defect=fit.max_defect,
                error_in_stderr=dict(zip(result.labels, np.round(z, 2).tolist())),
+               cpu_s=round(_cpu() - cpu0, 1),
                peak_rss_mib=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 0),
                load_before=load0, load_after=os.getloadavg())
     print(json.dumps(row))

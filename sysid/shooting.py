@@ -139,6 +139,18 @@ def _pad(a: np.ndarray, L: int, fill=None) -> np.ndarray:
     return np.concatenate([a, tail], axis=0)
 
 
+def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Held:
+    """The held voltages of one segment with a tick at its start and at every change,
+    padded to `n_ticks` ticks past the segment's end (never reached)."""
+    change = np.concatenate([[True], np.any(np.diff(values, axis=0) != 0, axis=1)])
+    change[-1] = False  # a change at the end sample belongs to the next segment
+    ticks, held = local[change], values[change]
+    pad = n_ticks - ticks.size
+    ticks = np.concatenate([ticks, local[-1] + 1.0 + np.arange(pad)])
+    held = np.concatenate([held, np.repeat(held[-1:], pad, axis=0)])
+    return Held(jnp.asarray(ticks), jnp.asarray(held))
+
+
 def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool) -> list[dict]:
     """Per segment: its parameters, inputs and measured samples (local times from 0)."""
     L, m = lay.padded, lay.m
@@ -150,6 +162,12 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
     meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
     local = t[: m + 1]
     out = []
+    # Jump times: the samples where a held voltage changes (every one of them at most);
+    # the same count for every segment, so that they stack.
+    hold_ticks = 1
+    if motor is not None and hold:
+        changes = np.any(np.diff(motor, axis=0) != 0, axis=1)
+        hold_ticks = max(1 + int(np.sum(changes[k * m: k * m + m])) for k in range(lay.n))
     for k in range(lay.n):
         sl = slice(k * m, k * m + m + 1)
         pz = LogInput(t=jnp.asarray(local), values=jnp.asarray(piezo[sl]), slopes=jnp.asarray(slopes[sl]),
@@ -157,7 +175,7 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
         if motor is None:
             mo = exp.motor
         elif hold:
-            mo = GivenVoltages(Held(jnp.asarray(local), jnp.asarray(motor[sl])))
+            mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks))
         else:
             mo = GivenVoltages(LogInput.from_samples(local, motor[sl], exp.interpolation))
         y = meas[sl].copy()
@@ -177,6 +195,8 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
             raise ShootingError(f"{exp.log.path}: multiple shooting fits logs of one model with the same output columns")
         if exp.params.n_modes != first.params.n_modes:
             raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
+    if hold and any(e.log.motor is None for e in experiments):
+        raise ShootingError("--hold-motor holds the logged Va1, Va2, but a log has no such columns")
     if not isinstance(segment_s, (int, float)) or not segment_s > 0:
         raise ShootingError(f"segment length must be > 0 s, got {segment_s!r}")
     layouts = [layout(e, segment_s) for e in experiments]
@@ -214,8 +234,8 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     params = problem.free.params(seg.params, problem.free.values(z))
     system = System.build(problem.model, params, seg.piezo, seg.motor)
     y0 = from_minimal(rig, n, s * problem.state_scale)
-    # Held voltages jump at the samples: the solver stops there (exact hold).
-    jump = problem.ts if problem.hold else None
+    # Held voltages jump where the log's change: the solver stops exactly there.
+    jump = seg.motor.signal.ticks if problem.hold else None
     ys, y_end, _ = integrate(system, problem.options, y0, problem.ts, problem.ts[-1], jump)
     out = output_columns(simulation_at(system, problem.ts, ys), problem.outputs)
     r = (out - seg.measured) / problem.scale

@@ -194,3 +194,36 @@ def test_clamped_multiple_shooting_equals_single_shooting():
         diff = abs(multi.values[k] - single.estimate(label)) / single.standard_error(label)
         assert diff < 0.1, (label, diff)
         assert multi.standard_error(label) == pytest.approx(single.standard_error(label), rel=0.05)
+
+
+# --- closed loop: the known controller in the simulation -----------------------------------------
+
+
+def test_closed_loop_fit_with_the_gains_file(balance, tmp_path, capsys):
+    from twfbip_cli.main import main
+    from twfbip_jax.digital import save_controller
+
+    gains = tmp_path / "gains.json"
+    save_controller(gains, tj.SCENARIOS["balance"].controller(tj.Params.paper(N_MODES), 1.0), N_MODES)
+    out = tmp_path / "closed.json"
+    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", "K_t,K_B", "--policy", str(gains),
+               "--y0", "theta1=0.03", "--y0", "theta2=0.02", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    for name in ("K_t", "K_B"):
+        assert abs(data["estimates"][name] - TRUTH[name]) < 3 * data["stderr"][name], (name, data["estimates"][name])
+
+
+def test_simulate_balance_writes_held_voltages_and_gains(tmp_path):
+    from sysid.logs import load_log
+    from twfbip_cli.main import main
+    from twfbip_jax.digital import load_controller
+
+    csv, gains = tmp_path / "balance.csv", tmp_path / "gains.json"
+    rc = main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "21",
+               "--solver", "tsit5", "--rtol", "1e-6", "--out", str(csv), "--save-policy", str(gains)])
+    assert rc == 0
+    log = load_log(str(csv))
+    assert log.motor is not None and np.all(log.motor[0::2] == log.motor[1::2])  # two samples per tick
+    assert load_controller(gains, 1).rate == 200.0
+    assert main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "12"]) == 2
