@@ -30,7 +30,7 @@ from sysid.free import FreeParameterError, build_free
 from sysid.logs import LogError, load_log
 from sysid.plots import plot_fit
 from sysid.residuals import FAILED_RESIDUAL, Problem
-from sysid.result import summarize
+from sysid.result import fit_percent, summarize
 from sysid.solvers import run_solver, start_points
 
 from .args import (
@@ -49,6 +49,7 @@ from .args import (
 
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 MOTOR_POLICIES = {"paper": PaperLaw, "none": NoMotor}
+DIVERGED_FIT = -300.0  # percent: the tilt error of the replay at the initial guess is 4x the tilt's spread
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -212,6 +213,15 @@ def diverges_open_loop(experiments, free, z0, say) -> bool:
                   f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of {exp.times[-1]:.3g} s{hint}",
                   file=sys.stderr)
             return True
+        # Still standing but already far off: a fit % of the tilt below DIVERGED_FIT means the
+        # replay's error is several times the logged tilt's own variation (not a poor guess).
+        for name in ("theta1", "theta2"):
+            if name in exp.log.outputs:
+                fit = fit_percent(exp.log.outputs[name], np.asarray(sim.output(name)))
+                if fit < DIVERGED_FIT:
+                    print(f"twfbip fit: error: {exp.log.path}: replaying the logged inputs open loop from the initial "
+                          f"guess, the simulated {name} departs from the log (fit {fit:.0f} %){hint}", file=sys.stderr)
+                    return True
     return False
 
 
