@@ -18,12 +18,7 @@ import pytest
 import twfbip_jax as tj
 from sysid import shooting
 from sysid.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
-from sysid.experiment import Experiment, simulated_outputs
-from sysid.free import build_free
-from sysid.lm import levenberg_marquardt
-from sysid.logs import Log, write_log
-from sysid.residuals import Problem
-from sysid.result import summarize
+from sysid.logs import write_log
 from twfbip_jax.digital import controller_from_json, controller_to_json, simulate_digital
 from twfbip_jax.state import from_minimal, to_minimal
 
@@ -119,6 +114,22 @@ def test_block_sparse_step_equals_dense():
 # --- the balancing log ----------------------------------------------------------------------------
 
 
+def one_device_run(kind, tmp_path, *args):
+    """`tests/shooting_run.py KIND` in a child process on one host device (its docstring says why)."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / f"{kind}.json"
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f)
+    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(__file__)), env.get("PYTHONPATH", "")])
+    script = os.path.join(os.path.dirname(__file__), "shooting_run.py")
+    run = subprocess.run([sys.executable, script, kind, str(out), *map(str, args)], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
 @pytest.fixture(scope="module")
 def balance(tmp_path_factory):
     truth = truth_params()
@@ -126,15 +137,16 @@ def balance(tmp_path_factory):
     clean = np.asarray(tj.output_columns(sim, OUTPUTS))
     rng = np.random.default_rng(7)
     noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
-    t = np.asarray(sim.t)
-    path = str(tmp_path_factory.mktemp("balance") / "balance.csv")
+    folder = tmp_path_factory.mktemp("balance")
+    path = str(folder / "balance.csv")
     outputs = {k: noisy[:, j] for j, k in enumerate(OUTPUTS)}
-    write_log(path, t, outputs, piezo=np.asarray(sim.piezo_voltage), motor=np.asarray(sim.motor_voltage))
-    log = Log(path, t, np.asarray(sim.piezo_voltage), np.asarray(sim.motor_voltage), outputs)
-    exp = Experiment(log, model=tj.Model(), n_modes=N_MODES)
-    free = build_free("K_t,K_B,zeta,gamma", [exp])
-    fit = shooting.fit([exp], free, SEGMENT_S, hold=True)
-    return dict(path=path, fit=fit, result=shooting.summarize(fit, [exp]), truth=true_values(truth))
+    write_log(path, np.asarray(sim.t), outputs, piezo=np.asarray(sim.piezo_voltage), motor=np.asarray(sim.motor_voltage))
+    return dict(path=path, folder=folder, truth=true_values(truth))
+
+
+@pytest.fixture(scope="module")
+def balance_fit(balance):
+    return one_device_run("balance", balance["folder"], balance["path"])
 
 
 def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
@@ -143,57 +155,35 @@ def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
     rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", "K_t,K_B,zeta,gamma", "--quiet"])
     err = capsys.readouterr().err
     assert rc == 1
-    assert "falls" in err and "--shooting" in err and "--policy" in err
+    assert ("falls" in err or "departs" in err) and "--shooting" in err and "--policy" in err
 
 
-def test_multiple_shooting_recovers_the_parameters(balance):
-    result, fit = balance["result"], balance["fit"]
-    assert fit.converged, fit.rounds
-    assert result.labels == ["K_t", "K_B", "zeta[0,0]", "zeta[1,0]", "gamma[0]", "gamma[1]"]
-    assert result.identifiability.status == "ok"
-    for label, value, se, true in zip(result.labels, result.values, result.stderr, balance["truth"]):
+def test_multiple_shooting_recovers_the_parameters(balance, balance_fit):
+    fit = balance_fit
+    assert fit["converged"]
+    assert fit["labels"] == ["K_t", "K_B", "zeta[0,0]", "zeta[1,0]", "gamma[0]", "gamma[1]"]
+    assert fit["identifiability"] == "ok"
+    for label, value, se, true in zip(fit["labels"], fit["values"], fit["stderr"], balance["truth"]):
         assert np.isfinite(se) and se > 0, label
         assert abs(value - true) < 3 * se, f"{label}: {value} vs truth {true}, stderr {se}"
-    assert all(v > 95 for v in result.fit_percent.values()), result.fit_percent
+    assert all(v > 95 for v in fit["fit_percent"].values()), fit["fit_percent"]
 
 
-def test_continuity_defects_below_tolerance(balance):
-    fit = balance["fit"]
-    assert fit.max_defect < shooting.DEFECT_TOL
-    assert fit.problem.n_segments == 4
-    report = shooting.report(fit)
-    assert report["max_defect"] == fit.max_defect and len(report["segment_states"]) == 4
+def test_continuity_defects_below_tolerance(balance_fit):
+    assert balance_fit["max_defect"] < shooting.DEFECT_TOL
+    assert balance_fit["segments"] == 4 and balance_fit["report_segments"] == 4
+    assert balance_fit["report_defect"] == balance_fit["max_defect"]
 
 
 # --- a stable clamped log: the same estimate as single shooting --------------------------------
 
 
-def test_clamped_multiple_shooting_equals_single_shooting():
-    p0 = tj.Params.paper(N_MODES)
-    truth = p0.replace(zeta=np.asarray(p0.zeta) * 1.4, gamma=np.asarray(p0.gamma) * 0.8)
-    t = np.arange(241) / 400.0
-    chirp = np.asarray(jnp.stack([tj.LinearChirp(1.0, 2.0, 30.0, 0.6)(jnp.asarray(tk)) for tk in t]))
-    piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
-    model = tj.Model(rig=tj.Clamped())
-    blank = Log("clamped.csv", t, piezo, None, {"w1_tip": t * 0, "w2_tip": t * 0})
-    clean = np.asarray(simulated_outputs(Experiment(blank, model=model, n_modes=1, options=TIGHT).simulate(truth), ("w1_tip", "w2_tip")))
-    rng = np.random.default_rng(3)
-    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
-    log = Log("clamped.csv", t, piezo, None, {"w1_tip": noisy[:, 0], "w2_tip": noisy[:, 1]})
-    exp = Experiment(log, model=model, n_modes=1)
-    # Single shooting with the initial state free: the problem multiple shooting solves
-    # once its defects vanish.
-    free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
-    problem = Problem.build([exp], free_single)
-    single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
-    free = build_free("zeta,gamma", [exp])
-    fit = shooting.fit([exp], free, 0.2, hold=False)
-    multi = shooting.summarize(fit, [exp])
-    assert fit.converged and fit.problem.n_segments == 3
-    for k, label in enumerate(multi.labels):
-        diff = abs(multi.values[k] - single.estimate(label)) / single.standard_error(label)
-        assert diff < 0.1, (label, diff)
-        assert multi.standard_error(label) == pytest.approx(single.standard_error(label), rel=0.05)
+def test_clamped_multiple_shooting_equals_single_shooting(tmp_path):
+    run = one_device_run("clamped", tmp_path)
+    assert run["converged"] and run["segments"] == 3
+    for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
+        assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
+        assert se_m == pytest.approx(se_s, rel=0.05), label
 
 
 # --- closed loop: the known controller in the simulation -----------------------------------------
