@@ -21,6 +21,11 @@ import resource
 import sys
 import time
 
+# Serial XLA before jax starts: a run with XLA's two CPU worker threads deadlocked inside
+# jaxlib's LAPACK kernels after 14 CPU minutes (tests/shooting_run.py).
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                           + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+
 import numpy as np
 
 TRUTH = dict(K_t=0.024, K_B=0.023, zeta_factor=1.3, gamma_factor=0.85)

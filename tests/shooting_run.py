@@ -4,8 +4,11 @@
 conftest gives jax two host devices (for the ensemble tests); under that setting the
 vmapped segment Jacobians (batched LAPACK Cholesky in the vector field) were seen to
 deadlock in jaxlib 0.10.2 (twice, all threads idle in the compiled loop), while the same
-fit on one device runs. The tests therefore run these fits in a child process
-without the flag and check the JSON it writes.
+fit on one device runs. The same deadlock was then seen on one device too (the 6 s benchmark, after 14 CPU
+minutes): the two XLA CPU worker threads idle inside jaxlib's LAPACK kernels, the main
+thread waiting. The working hypothesis is concurrent LAPACK custom calls (the
+`ensemble` tests avoid LAPACK under `shard_map` for the same reason), so the child also
+runs XLA single-threaded (`SERIAL_XLA_FLAGS`). The tests check the JSON it writes.
 """
 
 from __future__ import annotations
@@ -14,6 +17,9 @@ import json
 import sys
 
 import numpy as np
+
+#: XLA CPU flags of the child: one host device, no intra-op threads (no concurrent LAPACK calls).
+SERIAL_XLA_FLAGS = ("--xla_cpu_multi_thread_eigen=false", "intra_op_parallelism_threads=1")
 
 
 def balance(out, log_path):

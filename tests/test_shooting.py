@@ -19,6 +19,8 @@ import twfbip_jax as tj
 from sysid import shooting
 from sysid.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
 from sysid.logs import write_log
+
+import shooting_run
 from twfbip_jax.digital import controller_from_json, controller_to_json, simulate_digital
 from twfbip_jax.state import from_minimal, to_minimal
 
@@ -115,14 +117,15 @@ def test_block_sparse_step_equals_dense():
 
 
 def one_device_run(kind, tmp_path, *args):
-    """`tests/shooting_run.py KIND` in a child process on one host device (its docstring says why)."""
+    """`tests/shooting_run.py KIND` in a child process, one host device, serial XLA (its docstring says why)."""
     import os
     import subprocess
     import sys
 
     out = tmp_path / f"{kind}.json"
     env = dict(os.environ)
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f]
+    env["XLA_FLAGS"] = " ".join(flags + list(shooting_run.SERIAL_XLA_FLAGS))
     env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(__file__)), env.get("PYTHONPATH", "")])
     script = os.path.join(os.path.dirname(__file__), "shooting_run.py")
     run = subprocess.run([sys.executable, script, kind, str(out), *map(str, args)], env=env, capture_output=True, text=True)
