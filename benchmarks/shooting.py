@@ -21,10 +21,10 @@ import resource
 import sys
 import time
 
-# Serial XLA before jax starts: a run with XLA's two CPU worker threads deadlocked inside
-# jaxlib's LAPACK kernels after 14 CPU minutes (tests/shooting_run.py).
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+# The deadlock once seen here (jaxlib's batched LAPACK under XLA's threads) is avoided by
+# the shooting model's pure-XLA Cholesky (docs/shooting.md); OpenBLAS single-threaded as
+# the CLI runs it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 

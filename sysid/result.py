@@ -22,6 +22,7 @@ from twfbip_jax.constraints import NonNegative, Positive
 from twfbip_jax.params import Params
 
 from .experiment import Experiment
+from .fitted import settings_json
 from .identifiability import Z95, Identifiability, analyse
 from twfbip_jax.files import json_safe, write_json
 from .residuals import Problem
@@ -65,6 +66,8 @@ class FitResult:
     experiments: Sequence[Experiment]
     simulated: list[Float[np.ndarray, "K m"]]
     start_costs: list[float] = field(default_factory=list)
+    #: Further JSON keys from outside this module (noise model, steps, adequacy).
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ci95(self) -> Float[np.ndarray, "p 2"]:
@@ -130,8 +133,11 @@ class FitResult:
             "identifiability": self.identifiability.to_json(len(self.labels)),
             "params": self.params[0].to_dict() if n_logs == 1 else [p.to_dict() for p in self.params],
             "initial_state": self.initial_states,
+            # What rebuilds the simulation (`twfbip compare`): model, solver settings, inputs.
+            **settings_json(self.experiments[0]),
         }
         out["ci95"] = {k: _intervals(v) for k, v in ci95.items()}
+        out.update(self.extra)
         return json_safe(out)
 
     def write_json(self, path: str | os.PathLike) -> None:

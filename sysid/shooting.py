@@ -33,7 +33,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from twfbip_jax.coordinates import coordinate_names, n_coordinates
-from twfbip_jax.digital import Held, integrate, simulation_at
+from twfbip_jax.digital import DigitalController, batched_model, integrate, simulation_at
 from twfbip_jax.dynamics import System
 from twfbip_jax.integrals import modal_integrals
 from twfbip_jax.kinematics import tip_deflection
@@ -42,13 +42,15 @@ from twfbip_jax.options import SolverOptions
 from twfbip_jax.outputs import output_columns
 from twfbip_jax.params import Params
 from twfbip_jax.policies import GivenVoltages
+from twfbip_jax.signals import Sampled, pchip_slopes
 from twfbip_jax.state import from_minimal, minimal_names, minimal_size, to_minimal
 
 from .block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
 from .experiment import Experiment
 from .free import FreeParameters
-from .inputs import LogInput, pchip_slopes
 from .lm import Status
+from .logs import MOTOR_COLUMNS, PIEZO_COLUMNS
+from .noise import first_guess
 from .residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads
 from .solution import SolverOutput
 
@@ -67,10 +69,12 @@ class Segments(eqx.Module):
     """Every segment of every log, stacked on a leading axis `N`."""
 
     params: Params
-    piezo: LogInput
+    piezo: Sampled
     motor: eqx.Module
     measured: Float[Array, "N K m"]
     mask: Bool[Array, "N K m"]
+    scale: Float[Array, "N m"]  # each output's noise sigma in the segment's log (`noise.first_guess`)
+    failed: Float[Array, "N m"]  # the residual of a sample that was not simulated
 
 
 class ShootingProblem(eqx.Module):
@@ -83,7 +87,6 @@ class ShootingProblem(eqx.Module):
     free: FreeParameters
     segments: Segments
     ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length
-    scale: Float[Array, " m"]  # output spreads
     state_scale: Float[Array, " d"]
     link: Float[Array, " N"]  # 1 where segment k+1 continues segment k, else 0
     penalty: Float[Array, ""]
@@ -139,16 +142,21 @@ def _pad(a: np.ndarray, L: int, fill=None) -> np.ndarray:
     return np.concatenate([a, tail], axis=0)
 
 
-def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Held:
-    """The held voltages of one segment with a tick at its start and at every change,
-    padded to `n_ticks` ticks past the segment's end (never reached)."""
+def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Sampled:
+    """The held voltages of one segment: a `zoh` signal with a sample at the segment's start
+    and at every change (its jump times), padded past the segment's end (never reached)
+    to `n_ticks` + 2 samples so that every segment's signal has the same shape."""
     change = np.concatenate([[True], np.any(np.diff(values, axis=0) != 0, axis=1)])
     change[-1] = False  # a change at the end sample belongs to the next segment
     ticks, held = local[change], values[change]
-    pad = n_ticks - ticks.size
-    ticks = np.concatenate([ticks, local[-1] + 1.0 + np.arange(pad)])
+    pad = n_ticks + 2 - ticks.size
+    # Pads 1, 2, 4, ... s past the end: never a uniform grid, so every segment reads its
+    # samples by search (`Sampled.uniform` is static structure and must agree to stack).
+    ticks = np.concatenate([ticks, local[-1] + 2.0 ** np.arange(pad)])
     held = np.concatenate([held, np.repeat(held[-1:], pad, axis=0)])
-    return Held(jnp.asarray(ticks), jnp.asarray(held))
+    signal = Sampled(ticks, held, "zoh")
+    assert not signal.uniform
+    return signal
 
 
 def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool) -> list[dict]:
@@ -157,8 +165,16 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
     dt = float(np.mean(np.diff(exp.times)))
     t = np.arange(L) * dt
     piezo = _pad(exp.log.piezo, L)
-    slopes = pchip_slopes(t, piezo) if exp.interpolation == "pchip" else np.zeros_like(piezo)
+    piezo_kinds = tuple(exp.kinds[c] for c in PIEZO_COLUMNS)
+    motor_kinds = tuple(exp.kinds[c] for c in MOTOR_COLUMNS)
+    # The whole log's pchip slopes, so that a segment reads its inputs as the whole log does.
+    slopes = pchip_slopes(t, piezo)
+    slopes[:, [j for j in range(2) if piezo_kinds[j] != "pchip"]] = 0.0
     motor = None if exp.log.motor is None else _pad(exp.log.motor, L)
+    motor_slopes = None
+    if motor is not None:
+        motor_slopes = pchip_slopes(t, motor)
+        motor_slopes[:, [j for j in range(2) if motor_kinds[j] != "pchip"]] = 0.0
     meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
     local = t[: m + 1]
     out = []
@@ -170,14 +186,14 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
         hold_ticks = max(1 + int(np.sum(changes[k * m: k * m + m])) for k in range(lay.n))
     for k in range(lay.n):
         sl = slice(k * m, k * m + m + 1)
-        pz = LogInput(t=jnp.asarray(local), values=jnp.asarray(piezo[sl]), slopes=jnp.asarray(slopes[sl]),
-                      kind=exp.interpolation, uniform=True)
+        pz = eqx.tree_at(lambda x: x.slopes, Sampled(local, piezo[sl], piezo_kinds), jnp.asarray(slopes[sl]))
         if motor is None:
             mo = exp.motor
         elif hold:
             mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks))
         else:
-            mo = GivenVoltages(LogInput.from_samples(local, motor[sl], exp.interpolation))
+            mo = GivenVoltages(eqx.tree_at(lambda x: x.slopes, Sampled(local, motor[sl], motor_kinds),
+                                           jnp.asarray(motor_slopes[sl])))
         y = meas[sl].copy()
         if k < lay.n - 1:
             y[-1] = np.nan  # the shared end sample belongs to the next segment
@@ -195,6 +211,13 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
             raise ShootingError(f"{exp.log.path}: multiple shooting fits logs of one model with the same output columns")
         if exp.params.n_modes != first.params.n_modes:
             raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
+    if any(isinstance(e.motor, DigitalController) for e in experiments):
+        raise ShootingError("--shooting replays the logged Va1, Va2 (--hold-motor for a digital controller's): "
+                            "drop --policy GAINS.json, or drop --shooting to fit the closed loop")
+    encoders = [n for n in first.log.output_names if n.startswith("enc")]
+    if encoders:
+        raise ShootingError(f"--shooting cannot fit the encoder columns ({', '.join(encoders)}): they count from t = 0 "
+                            "and a segment starts from its own state; leave them out with --outputs")
     if hold and any(e.log.motor is None for e in experiments):
         raise ShootingError("--hold-motor holds the logged Va1, Va2, but a log has no such columns")
     if not isinstance(segment_s, (int, float)) or not segment_s > 0:
@@ -203,10 +226,14 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     if len({lay.m for lay in layouts}) > 1:
         raise ShootingError("multiple shooting needs every log at the same sample rate")
     names = first.log.output_names
-    rows, link = [], []
+    spreads = output_spreads(experiments)
+    rows, link, sigma = [], [], []
     for exp, lay in zip(experiments, layouts):
         rows += _segments_of(exp, lay, names, hold)
         link += [1.0] * (lay.n - 1) + [0.0]
+        noise = first_guess(exp)
+        sigma += [[noise[n] for n in names]] * lay.n
+    sigma = np.asarray(sigma)
     stack = lambda *xs: jnp.stack([jnp.asarray(x) for x in xs])
     measured = np.stack([r["measured"] for r in rows])
     mask = np.isfinite(measured)
@@ -214,16 +241,16 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         params=jax.tree.map(stack, *[r["params"] for r in rows]),
         piezo=jax.tree.map(stack, *[r["piezo"] for r in rows]),
         motor=jax.tree.map(stack, *[r["motor"] for r in rows]),
-        measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask),
+        measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask), scale=jnp.asarray(sigma),
+        failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / sigma),
     )
-    spreads = output_spreads(experiments)
     m = layouts[0].m
     dt = float(np.mean(np.diff(first.times)))
     d = minimal_size(first.model.rig, first.params.n_modes)
     return ShootingProblem(
-        model=first.model, options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
+        model=batched_model(first.model), options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
         outputs=names, hold=hold, free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
-        scale=jnp.asarray([spreads[n] for n in names]), state_scale=jnp.ones(d), link=jnp.asarray(link),
+        state_scale=jnp.ones(d), link=jnp.asarray(link),
         penalty=jnp.asarray(PENALTIES[0]),
     )
 
@@ -234,12 +261,13 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     params = problem.free.params(seg.params, problem.free.values(z))
     system = System.build(problem.model, params, seg.piezo, seg.motor)
     y0 = from_minimal(rig, n, s * problem.state_scale)
-    # Held voltages jump where the log's change: the solver stops exactly there.
-    jump = seg.motor.signal.ticks if problem.hold else None
-    ys, y_end, _ = integrate(system, problem.options, y0, problem.ts, problem.ts[-1], jump)
-    out = output_columns(simulation_at(system, problem.ts, ys), problem.outputs)
-    r = (out - seg.measured) / problem.scale
-    r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, FAILED_RESIDUAL), 0.0)
+    # Held voltages jump where the log's change (zoh inputs at every sample): the solver
+    # stops exactly there (`integrate` reads the inputs' jump times).
+    (ys, travel), (y_end, _), _ = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
+    q0 = jnp.asarray(system.embedding) @ y0[: y0.shape[0] // 2]
+    out = output_columns(simulation_at(system, q0, problem.ts, ys, travel), problem.outputs)
+    r = (out - seg.measured) / seg.scale
+    r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
     return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out
 
 

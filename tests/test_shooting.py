@@ -20,8 +20,8 @@ from sysid import shooting
 from sysid.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
 from sysid.logs import write_log
 
-import shooting_run
 from twfbip_jax.digital import controller_from_json, controller_to_json, simulate_digital
+from twfbip_jax.gains import policy_from_json
 from twfbip_jax.state import from_minimal, to_minimal
 
 N_MODES = 1
@@ -80,9 +80,26 @@ def test_gains_file_round_trip():
     data = json.loads(json.dumps(controller_to_json(c, N_MODES)))
     back = controller_from_json(data, N_MODES)
     np.testing.assert_array_equal(np.asarray(back.law.gain), np.asarray(c.law.gain))
-    assert back.rate == 200.0 and back.saturation == 12.0 and float(back.dither.f1) == float(c.dither.f1)
-    with pytest.raises(ValueError, match="state"):
+    assert back.rate == 200.0 and np.all(np.asarray(back.saturation) == 12.0)
+    assert float(back.dither.f1) == float(c.dither.f1)
+    # One format: the continuous reader (`twfbip simulate --policy`) reads the same file's law.
+    np.testing.assert_array_equal(np.asarray(policy_from_json(data, N_MODES).limits), [12.0, 12.0])
+    with pytest.raises(ValueError, match="mode"):
         controller_from_json(data, 2)
+    with pytest.raises(ValueError, match="rate_hz"):  # a continuous law is no digital controller
+        controller_from_json({**data, "rate_hz": None}, N_MODES)
+
+
+@pytest.mark.parametrize("policy, words", [("bogus", "expected paper, none or a gains file"),
+                                           ("missing.json", "missing.json")])
+def test_bad_fit_policy_exits_2(policy, words, tmp_path, capsys):
+    from twfbip_cli.main import main
+
+    csv = tmp_path / "log.csv"
+    write_log(str(csv), np.arange(5) / 100.0, {"theta1": np.zeros(5)})
+    assert main(["fit", str(csv), "--rig", "robot", "--free", "K_t", "--policy", policy]) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1
 
 
 # --- structure ----------------------------------------------------------------------------------
@@ -116,23 +133,6 @@ def test_block_sparse_step_equals_dense():
 # --- the balancing log ----------------------------------------------------------------------------
 
 
-def one_device_run(kind, tmp_path, *args):
-    """`tests/shooting_run.py KIND` in a child process, one host device, serial XLA (its docstring says why)."""
-    import os
-    import subprocess
-    import sys
-
-    out = tmp_path / f"{kind}.json"
-    env = dict(os.environ)
-    flags = [f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f]
-    env["XLA_FLAGS"] = " ".join(flags + list(shooting_run.SERIAL_XLA_FLAGS))
-    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(os.path.dirname(__file__)), env.get("PYTHONPATH", "")])
-    script = os.path.join(os.path.dirname(__file__), "shooting_run.py")
-    run = subprocess.run([sys.executable, script, kind, str(out), *map(str, args)], env=env, capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr[-3000:]
-    return json.loads(out.read_text())
-
-
 @pytest.fixture(scope="module")
 def balance(tmp_path_factory):
     truth = truth_params()
@@ -149,7 +149,20 @@ def balance(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def balance_fit(balance):
-    return one_device_run("balance", balance["folder"], balance["path"])
+    """The multiple-shooting fit of the balancing log: 4 segments of 0.25 s, logged voltages held."""
+    from sysid.experiment import Experiment
+    from sysid.free import build_free
+    from sysid.logs import load_log
+
+    exp = Experiment(load_log(balance["path"]), model=tj.Model(), n_modes=N_MODES)
+    free = build_free("K_t,K_B,zeta,gamma", [exp])
+    fit = shooting.fit([exp], free, SEGMENT_S, hold=True)
+    result = shooting.summarize(fit, [exp])
+    report = shooting.report(fit)
+    return dict(labels=result.labels, values=result.values.tolist(), stderr=result.stderr.tolist(),
+                converged=fit.converged, max_defect=fit.max_defect, segments=fit.problem.n_segments,
+                fit_percent=result.fit_percent, identifiability=result.identifiability.status,
+                report_segments=len(report["segment_states"]), report_defect=report["max_defect"])
 
 
 def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
@@ -181,8 +194,42 @@ def test_continuity_defects_below_tolerance(balance_fit):
 # --- a stable clamped log: the same estimate as single shooting --------------------------------
 
 
-def test_clamped_multiple_shooting_equals_single_shooting(tmp_path):
-    run = one_device_run("clamped", tmp_path)
+def clamped_fits():
+    """A noisy clamped-rig chirp log (0.6 s at 400 Hz) fitted by single shooting with the
+    initial state free and by multiple shooting in 3 segments of 0.2 s."""
+    from sysid.experiment import Experiment
+    from sysid.free import build_free
+    from sysid.lm import levenberg_marquardt
+    from sysid.logs import Log
+    from sysid.residuals import Problem
+    from sysid.result import summarize
+
+    p0 = tj.Params.paper(1)
+    truth = p0.replace(zeta=np.asarray(p0.zeta) * 1.4, gamma=np.asarray(p0.gamma) * 0.8)
+    t = np.arange(241) / 400.0
+    chirp = np.asarray(jnp.stack([tj.LinearChirp(1.0, 2.0, 30.0, 0.6)(jnp.asarray(tk)) for tk in t]))
+    piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
+    model = tj.Model(rig=tj.Clamped())
+    blank = Log("clamped.csv", t, piezo, None, {"w1_tip": t * 0, "w2_tip": t * 0})
+    sim = Experiment(blank, model=model, n_modes=1, options=TIGHT, steps="adaptive").simulate(truth)
+    clean = np.asarray(tj.output_columns(sim, ("w1_tip", "w2_tip")))
+    noisy = clean + np.random.default_rng(3).normal(size=clean.shape) * 0.015 * clean.std(axis=0)
+    # Adaptive steps in both fits: the comparison is of the two formulations, not of step rules.
+    exp = Experiment(Log("clamped.csv", t, piezo, None, {"w1_tip": noisy[:, 0], "w2_tip": noisy[:, 1]}),
+                     model=model, n_modes=1, steps="adaptive")
+    # Single shooting with the initial state free: what multiple shooting solves once its defects vanish.
+    free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
+    problem = Problem.build([exp], free_single)
+    single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
+    fit = shooting.fit([exp], build_free("zeta,gamma", [exp]), 0.2, hold=False)
+    multi = shooting.summarize(fit, [exp])
+    return dict(labels=multi.labels, multi=multi.values.tolist(), multi_se=multi.stderr.tolist(),
+                single=[single.estimate(k) for k in multi.labels], single_se=[single.standard_error(k) for k in multi.labels],
+                converged=fit.converged, segments=fit.problem.n_segments)
+
+
+def test_clamped_multiple_shooting_equals_single_shooting():
+    run = clamped_fits()
     assert run["converged"] and run["segments"] == 3
     for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
         assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)

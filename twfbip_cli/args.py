@@ -15,6 +15,7 @@ import math
 from typing import Sequence
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+PLOT_FORMATS = (".png", ".pdf", ".svg")
 
 
 class UsageError(Exception):
@@ -114,7 +115,8 @@ def add_model_options(p: argparse.ArgumentParser, *, rig_default: str | None = "
     if rig_required:
         p.add_argument("--rig", required=True, choices=list(RIGS), help="the rig: " + ", ".join(RIGS))
     else:
-        p.add_argument("--rig", default=rig_default, choices=list(RIGS), help=f"the rig (default {rig_default})")
+        default = rig_default or "the sidecar's, docs/log_format.md"
+        p.add_argument("--rig", default=rig_default, choices=list(RIGS), help=f"the rig (default {default})")
     p.add_argument("--basis", default="uniform", choices=list(BASES),
                    help="modal basis: the paper's uniform-beam modes (default) or the exact stepped-beam modes")
     p.add_argument("--modes", type=modes_type, default=None, metavar="N",
@@ -150,6 +152,36 @@ def add_solver_options(p: argparse.ArgumentParser, *, solver: str, rtol: float, 
                    help="stop when |theta_j| reaches it [rad] (default pi/2); 'none' never stops")
 
 
+def check_output_paths(files: dict[str, str | None], figures: Sequence[str] = ()) -> None:
+    """Every `{option: path}` given can be written (tried now, before the work); the
+    options in `figures` need a format matplotlib writes."""
+    from twfbip_jax.files import OutputPathError, check_writable
+
+    for option, path in files.items():
+        if path is None:
+            continue
+        try:
+            check_writable(path, option)
+        except OutputPathError as e:
+            raise UsageError(str(e)) from None
+        if option in figures and not path.lower().endswith(PLOT_FORMATS):
+            raise UsageError(f"{option} {path}: unsupported format; expected one of {', '.join(PLOT_FORMATS)}")
+
+
+def write_results(writers, who: str, say) -> int:
+    """Each `(path, write)` whose path was given, through `files.write_with_fallback`;
+    `EXIT_FAILED` when one could not be written where asked, else `EXIT_OK`."""
+    from twfbip_jax.files import write_with_fallback
+
+    status = EXIT_OK
+    for path, write in writers:
+        if path and not write_with_fallback(write, path, who):
+            status = EXIT_FAILED
+        elif path:
+            say(f"wrote {path}")
+    return status
+
+
 def model_from_args(a: argparse.Namespace):
     from twfbip_jax.model import Model
 
@@ -166,6 +198,13 @@ def options_from_args(a: argparse.Namespace):
         raise UsageError(str(e)) from None
 
 
+def check_modes(modes: int | None, overrides: dict) -> None:
+    """`--modes` and the width of `--set zeta` must agree (said in the options' own words)."""
+    zeta = overrides.get("zeta")
+    if modes is not None and isinstance(zeta, list) and zeta and isinstance(zeta[0], list) and len(zeta[0]) != modes:
+        raise UsageError(f"--set zeta has {len(zeta[0])} modes per beam but --modes is {modes}")
+
+
 def params_from_args(a: argparse.Namespace, extra: dict | None = None):
     """Paper defaults, then `--params FILE`, then `--set`, with `--modes` (`Params.from_overrides`)."""
     from twfbip_jax.params import ParameterError, Params, read_overrides
@@ -176,9 +215,7 @@ def params_from_args(a: argparse.Namespace, extra: dict | None = None):
         raise UsageError(f"--params: {e}") from None
     overrides.update(assignments(a.set, "--set"))
     overrides.update(extra or {})
-    zeta = overrides.get("zeta")
-    if a.modes is not None and isinstance(zeta, list) and zeta and isinstance(zeta[0], list) and len(zeta[0]) != a.modes:
-        raise UsageError(f"--set zeta has {len(zeta[0])} modes per beam but --modes is {a.modes}")
+    check_modes(a.modes, overrides)
     try:
         return Params.from_overrides(overrides, n_modes=a.modes)
     except ParameterError as e:

@@ -9,8 +9,15 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 import traceback
+
+# Before numpy or jaxlib load OpenBLAS: XLA runs independent LAPACK calls (the sharded
+# ensemble's two shards, say) on several of its own threads, and OpenBLAS's own
+# thread pool on top of them deadlocked there (docs/errors.md). One OpenBLAS thread
+# per XLA thread; the caller can still ask for more.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .args import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
 
@@ -18,15 +25,56 @@ COMMANDS = {
     "simulate": ("twfbip_cli.simulate", "run a scenario and write its CSV"),
     "modes": ("twfbip_cli.modes", "natural frequencies of the linearised system about upright rest"),
     "fit": ("twfbip_cli.fit", "identify parameters from CSV logs (sysid)"),
+    "compare": ("twfbip_cli.compare", "validate a fitted model on other logs: fit % and residual analysis"),
     "reproduce": ("twfbip_cli.reproduce", "the paper's section IV: figures and report"),
+    "montecarlo": ("twfbip_cli.montecarlo", "Monte Carlo of a scenario over parameter draws (or a fit's covariance)"),
+    "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
+    "control": ("twfbip_cli.control", "design (LQR) or gradient-tune a feedback controller; write gains.json"),
 }
 USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
     f"  {name:<10} {text}\n" for name, (_, text) in COMMANDS.items()
 )
 
 
+def _use_compilation_cache() -> None:
+    """JAX's persistent compilation cache, so that a second run skips XLA's compile.
+
+    `TWFBIP_CACHE_DIR` sets the folder (default `~/.cache/twfbip-jax`);
+    `TWFBIP_NO_CACHE=1` turns it off (the tests do, to leave the home folder alone).
+    """
+    if os.environ.get("TWFBIP_NO_CACHE"):
+        return
+    # equinox's runtime checks are host callbacks, which make an executable uncacheable;
+    # as NaN instead they still fail the run (every command checks for non-finite
+    # results and the solver's status), so the compiled solve can be cached.
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import jax
+
+    folder = os.environ.get("TWFBIP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _exit_on_interrupt(command: str) -> None:
+    """Ctrl-C ends the process at once with one line and status 130.
+
+    A KeyboardInterrupt can land inside a callback that swallows it (jaxlib's GC hook
+    prints "Exception ignored" and the fit goes on), so the console entry point
+    handles the signal itself. Nothing is half-written: results go through
+    `files.atomic_path`, and the work before them writes nothing.
+    """
+
+    def handler(signum, frame):
+        print(f"twfbip {command}: interrupted; no partial files written", file=sys.stderr, flush=True)
+        os._exit(EXIT_INTERRUPTED)
+
+    signal.signal(signal.SIGINT, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
+    console = argv is None  # the `twfbip` command itself, not a caller in Python
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in ("-h", "--help"):
         sys.stdout.write(USAGE)
@@ -35,9 +83,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"twfbip: expected a command: {', '.join(COMMANDS)} (twfbip --help)", file=sys.stderr)
         return EXIT_USAGE
     command, rest = argv[0], argv[1:]
+    if console:
+        _exit_on_interrupt(command)
     try:
         if command not in COMMANDS:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
+        if not (rest and rest[0] in ("-h", "--help")):
+            _use_compilation_cache()
         module = importlib.import_module(COMMANDS[command][0])
         return module.main(rest)
     except UsageError as e:

@@ -5,8 +5,9 @@ that `twfbip simulate` writes, the columns a test log may hold (`sysid.logs`), t
 fitter's simulated outputs and the plots' axis units. A new sensor is one new row.
 
 Roles: `time`; `input` (voltages the rig applies: read from a log as inputs);
-`output` (what a rig measures: a log's fitted columns); `derived` (computed, not
-measured: torques, energy, modal coordinates, rates).
+`output` (what a rig measures: a log's fitted columns, the sensors of
+docs/model.md among them); `derived` (computed, not measured: torques, energy, modal
+coordinates, the rates no gyro reads).
 """
 
 from __future__ import annotations
@@ -51,6 +52,15 @@ def _unit_of(coordinate: str, rate: bool) -> str:
     return f"{base}/s" if rate else base
 
 
+def _per_side(name: str, unit: str, description: str, field: str | None, limit: float) -> list[Output]:
+    """The two sides' columns of one sensor (`{j}` is the side); `field` of `Simulation`, or a rate."""
+    return [
+        Output(name.format(j=j + 1), unit, "output", description.format(j=j + 1),
+               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit)
+        for j in range(2)
+    ]
+
+
 def _fixed_rows() -> list[Output]:
     rows = [Output("t", "s", "time", "sample time", lambda sim: sim.t)]
     rows += [
@@ -69,6 +79,16 @@ def _fixed_rows() -> list[Output]:
         Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4),
         Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4),
         Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4),
+        # The rig's sensors (docs/model.md, Sensors): gyros, encoders, strain gauges, tip accelerometers.
+        Output("phi_dot", "rad/s", "output", "yaw rate gyro, positive to the left", _coordinate("phi_dot"), 100.0),
+    ]
+    rows += _per_side("theta{j}_dot", "rad/s", "tilt rate gyro of base {j}, positive forward", None, 100.0)
+    rows += _per_side("enc{j}", "rad", "encoder of wheel {j}: angle relative to base {j} since t = 0, positive rolling "
+                      "forward", "encoder", 1e5)
+    rows += _per_side("strain{j}", "-", "surface strain of beam {j} at x_gauge, rear face, tension positive", "strain", 0.1)
+    rows += _per_side("acc{j}_tip", "m/s^2", "tip accelerometer of beam {j}: specific force along the bending direction",
+                      "tip_specific_force", 1e4)
+    rows += [
         Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0)),
         Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1)),
         Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy),
@@ -80,16 +100,20 @@ def output_table(n: int) -> dict[str, Output]:
     """Every column of a run with `n` modes per beam, in the CSV's order.
 
     The contract's first columns (`t, X, Y, phi, theta1, theta2, w1_tip, w2_tip, Fs`),
-    then inputs, currents, torques and energy, then the modal coordinates (`q1_1`:
+    then inputs, currents, the sensors (gyro rates, encoders, strains, tip
+    accelerometers), torques and energy, then the modal coordinates (`q1_1`:
     beam 1, mode 1, in metres: the mode shapes are dimensionless with
     `|W_i(L)| = 2`, so `q1_1 = 1e-3` alone bends tip 1 by 2 mm; docs/model.md) and
-    every rate (`_dot`).
+    the other rates (`_dot`; the gyro rates come with the sensors).
     """
     rows = _fixed_rows()
+    measured = {row.name for row in rows}
     names = coordinate_names(n)
     rows += [Output(c, "m", "derived", f"modal coordinate {c}", _coordinate(c)) for c in names[5:]]
     rows += [
-        Output(f"{c}_dot", _unit_of(c, True), "derived", f"rate of {c}", _coordinate(f"{c}_dot")) for c in names
+        Output(f"{c}_dot", _unit_of(c, True), "derived", f"rate of {c}", _coordinate(f"{c}_dot"))
+        for c in names
+        if f"{c}_dot" not in measured
     ]
     return {row.name: row for row in rows}
 
