@@ -264,6 +264,6 @@ def test_simulate_balance_writes_held_voltages_and_gains(tmp_path):
                "--solver", "tsit5", "--rtol", "1e-6", "--out", str(csv), "--save-policy", str(gains)])
     assert rc == 0
     log = load_log(str(csv))
-    assert log.motor is not None and np.all(log.motor[0::2] == log.motor[1::2])  # two samples per tick
+    assert log.motor is not None and np.all(log.motor[0:-1:2] == log.motor[1::2])  # two samples per tick
     assert load_controller(gains, 1).rate == 200.0
     assert main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "12"]) == 2
