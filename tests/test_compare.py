@@ -35,12 +35,17 @@ def _truth():
                       gamma=np.asarray(p0.gamma) * np.array([0.8, 0.85]))
 
 
+SIGMAS = {}  # the noise sigma of each output of each log written, by file name
+
+
 def _make_log(path, signal, seed):
     t = np.arange(int(T * FS) + 1) / FS
     sim = tj.simulate(_truth(), signal, tj.NoMotor(), model=MODEL, options=TIGHT, ts=t)
     clean = np.asarray(tj.output_columns(sim, OUTPUTS))
     rng = np.random.default_rng(seed)
-    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    sigma = NOISE * clean.std(axis=0)
+    noisy = clean + rng.normal(size=clean.shape) * sigma
+    SIGMAS[path.name] = dict(zip(OUTPUTS, sigma))
     piezo = np.asarray(jax.vmap(signal)(jnp.asarray(t)))
     write_log(path, t, {name: noisy[:, j] for j, name in enumerate(OUTPUTS)}, piezo=piezo)
     return str(path)
@@ -55,10 +60,10 @@ def logs(tmp_path_factory):
     return folder, chirp, steps
 
 
-def _fit(folder, log, modes, name, capsys):
+def _fit(folder, log, modes, name, capsys, *extra):
     out, resid = folder / f"{name}.json", folder / f"{name}_resid.png"
     rc = twfbip(["fit", log, "--rig", "clamped", "--basis", "stepped", "--modes", str(modes), "--free", "zeta,gamma",
-                 "--policy", "none", "--out", str(out), "--resid", str(resid), "--quiet"])
+                 "--policy", "none", "--out", str(out), "--resid", str(resid), "--quiet", *extra])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     return json.loads(out.read_text()), resid, cap
@@ -100,10 +105,29 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(folder.glob("*.tmp*"))
 
+    # Given sigmas set the standard errors as they are. Given at half the true noise, the
+    # residuals are twice the sigma: the standard errors halve (with estimated sigmas they
+    # come out at the true noise) and the fit is flagged, since those errors are too small.
+    half = [f"--noise={name}={float(sigma) / 2!r}" for name, sigma in SIGMAS["chirp.csv"].items()]
+    given, _, cap = _fit(folder, chirp, 2, "n2_given", capsys, *half)
+    assert data["covariance_from"] == given["covariance_from"] == "noise sigmas"
+    for name in ("zeta", "gamma"):
+        ratio = np.asarray(given["stderr"][name], float) / np.asarray(data["stderr"][name], float)
+        np.testing.assert_allclose(ratio, 0.5, rtol=0.1)
+    noise = given["noise"][0]
+    assert {n["source"] for n in noise.values()} == {"given"}
+    assert all(1.8 < n["rms_ratio"] < 2.2 for n in noise.values()), noise
+    assert given["adequate"] is False
+    assert sum("times its given noise sigma" in r for r in given["adequacy"]["reasons"]) == 2
+    assert "times its given noise sigma" in cap.err
+
 
 def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):
     folder, chirp, _ = logs
-    data, _, cap = _fit(folder, chirp, 1, "n1", capsys)
+    # The missing mode leaves residuals 16 times the noise: at the default rtol 1e-6 the
+    # adaptive solve's jitter hides the last steps' decrease and the fit stalls (the
+    # error then says to tighten --rtol), so this fit runs at the tolerance it asks for.
+    data, _, cap = _fit(folder, chirp, 1, "n1", capsys, "--rtol", "1e-9", "--atol", "1e-13")
     ra = data["residual_analysis"]
     stats = [(o["output"], o["autocorrelation"]["statistic"], o["autocorrelation"]["threshold"]) for o in ra["outputs"]]
     with capsys.disabled():
@@ -113,7 +137,8 @@ def test_fit_with_too_few_modes_fails_whiteness(logs, capsys):
     assert not ra["white"]
     assert "FAILED" in cap.out
     warnings = [line for line in cap.err.splitlines() if "warning" in line]
-    assert len(warnings) == 1 and warnings[0].startswith("twfbip fit: warning:")
+    assert warnings and all(w.startswith("twfbip fit: warning: inadequate fit: ") for w in warnings), warnings
+    assert sum("residual analysis: FAILED" in w for w in warnings) == 1
 
 
 # --- bad input: one line, exit 2, before any simulation -------------------------------------

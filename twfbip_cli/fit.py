@@ -188,8 +188,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(e)) from None
     for exp in experiments:
         grid = check_grid(exp)[1]
-        say(f"{exp.log.path}: " + (f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all, "
-                                   f"{grid.error_ratio:.2g} of the tolerance from the adaptive solve)"
+        say(f"{exp.log.path}: " + (f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; "
+                                   f"off a 1e4 times tighter solve by {grid.error_ratio:.2g} tolerances, the "
+                                   f"adaptive solve by {grid.adaptive_error_ratio:.2g})"
                                    if grid.substeps else "adaptive steps"))
     z0 = start_points(len(free), args.starts, seed=args.seed)
     solver_name = {"lm": "Levenberg-Marquardt", "adam": "Adam"}[args.solver]
@@ -206,11 +207,17 @@ def run(args: argparse.Namespace) -> int:
               f"simulated robot fell); no result written{_unstable_hint(experiments)}", file=sys.stderr)
         return EXIT_FAILED
     if not out.converged:
+        # A stall means no nearby point has a lower cost at the solver's accuracy: on a
+        # model that misses dynamics the residuals are large and the adaptive solve's
+        # jitter (relative 1e-3 of the cost at rtol 1e-6) hides the step's decrease.
+        hint = (f"the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try --rtol 1e-9 "
+                "--atol 1e-13" if out.message.startswith("stalled") else
+                "try --max-steps, --init closer to the solution, or --starts")
         print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written "
-              f"(try --max-steps, --init closer to the solution, or --starts){_unstable_hint(experiments)}",
+              f"({hint}){_unstable_hint(experiments)}",
               file=sys.stderr)
         return EXIT_FAILED
-    result = summarize(problem, experiments, out)
+    result = summarize(problem, experiments, out, noise_model=True)
     analysis = analyse_logs(logs, result.simulated)
     result = with_reports(result, problem, experiments, noise_model, analysis)
     _print_summary(result)
@@ -228,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
 def with_reports(result, problem, experiments, noise_model, analysis):
     """The result with the noise model, the steps, the residual analysis and the adequacy in its JSON."""
     residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
-    extra = {"noise": noise_model.to_json(residuals), "iterations_per_round": noise_model.iterations,
+    extra = {"noise": noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments]), "iterations_per_round": noise_model.iterations,
              "steps": [check_grid(e)[1].to_json() for e in experiments],
              "residual_analysis": analysis.to_json()["residual_analysis"]}
     result = dataclasses.replace(result, extra=extra)
