@@ -55,6 +55,12 @@ from .residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads
 from .solution import SolverOutput
 
 DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state's typical size
+# The segments' solve: tolerances this fraction of the defect tolerance (rtol) and of it
+# times the smallest state scale (atol), so that the integration's error and its jitter
+# (adaptive steps change with the states) stay below the defects the fit must reach. At
+# the fit's rtol 1e-6 / atol 1e-10 a clamped beam's modal state (scale 5e-6 m) is only
+# held to 2e-5 of its scale: the defects stalled at 4.5e-5 (docs/shooting.md).
+SOLVE_FRACTION = 1e-3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
 SMOOTH_HALF_WIDTH_S = 0.005  # half-width of the local quadratic fit of the start states (at least 2 samples)
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
@@ -420,6 +426,13 @@ class ShootingFit:
         return self.rounds[-1][4] is Status.CONVERGED and self.max_defect < DEFECT_TOL
 
 
+def segment_options(options: SolverOptions, scale: np.ndarray, defect_tol: float = DEFECT_TOL) -> SolverOptions:
+    """`options` with tolerances tight enough for defects of `defect_tol` (`SOLVE_FRACTION`)."""
+    rtol = min(float(options.rtol), SOLVE_FRACTION * defect_tol)
+    atol = min(float(options.atol), SOLVE_FRACTION * defect_tol * float(np.min(scale)))
+    return dataclasses.replace(options, rtol=rtol, atol=atol)
+
+
 def max_defect(b: Blocks) -> float:
     e = np.abs(np.asarray(b.e)) * (np.asarray(b.w)[:, None] > 0)
     return float(np.max(e)) if e.size else 0.0
@@ -436,6 +449,7 @@ def fit(
     S = start_states(problem, experiments, segment_s, z)
     scale = state_scales(problem, S)
     problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
+    problem = dataclasses.replace(problem, options=segment_options(problem.options, scale, defect_tol))
     s = jnp.asarray(S / scale)
     rounds = []
     for mu in penalties:

@@ -3,8 +3,8 @@
 The digital controller (held voltages, exact jumps) keeps the robot up; multiple
 shooting fits a noisy balancing log that single shooting cannot; on a stable
 clamped log it agrees with single shooting; the block-sparse step equals the dense
-one. Problem sizes are small (one mode, 1 s logs, a few segments); the closed-loop
-runs share one compiled loop (same controller structure, options and grid ratio).
+one. Problem sizes are small (one mode, 1 s logs at 200-400 Hz, a few segments, four
+free values in the balancing fit).
 """
 
 from __future__ import annotations
@@ -25,7 +25,9 @@ from twfbip_jax.gains import policy_from_json
 from twfbip_jax.state import from_minimal, to_minimal
 
 N_MODES = 1
-FS = 400.0  # samples per second: two per tick of the 200 Hz controller
+FS = 400.0  # samples per second of the ten-second run: two per tick of the 200 Hz controller
+BALANCE_FS = 200.0  # the balancing log: one sample per tick
+BALANCE_FREE = "K_t,K_B,zeta[0,0],gamma[0]"
 NOISE = 0.015
 TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
 OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
@@ -33,22 +35,26 @@ TRUTH = dict(K_t=0.024, K_B=0.023)
 SEGMENT_S = 0.25
 
 
-def closed_loop(t1, params):
-    """The balance scenario's loop (controller designed on the defaults) on `params`."""
+def closed_loop(t1, params, fs=FS):
+    """The balance scenario's loop (controller designed on the defaults) on `params`, sampled at `fs`."""
     scenario = tj.SCENARIOS["balance"]
     p0 = tj.Params.paper(N_MODES)
-    ts = np.arange(int(round(t1 * FS)) + 1) / FS
+    ts = np.arange(int(round(t1 * fs)) + 1) / fs
     y0 = tj.full_state(tj.Robot(), N_MODES, dict(scenario.initial))
     return simulate_digital(params, scenario.piezo(t1), scenario.controller(p0, t1), options=TIGHT, ts=ts, y0=y0)
 
 
 def truth_params():
     p0 = tj.Params.paper(N_MODES)
-    return p0.replace(zeta=np.asarray(p0.zeta) * 1.3, gamma=np.asarray(p0.gamma) * 0.85, **TRUTH)
+    # Beam 1's damping and coupling off the defaults (the fits free them), beam 2's as assumed.
+    zeta, gamma = np.array(p0.zeta, float), np.array(p0.gamma, float)
+    zeta[0, 0] *= 1.3
+    gamma[0] *= 0.85
+    return p0.replace(zeta=zeta, gamma=gamma, **TRUTH)
 
 
 def true_values(p):
-    return np.concatenate([[p.K_t, p.K_B], np.ravel(p.zeta), np.ravel(p.gamma)])
+    return np.array([p.K_t, p.K_B, np.asarray(p.zeta)[0, 0], np.asarray(p.gamma)[0]])
 
 
 # --- the digital controller -------------------------------------------------------------------
@@ -136,7 +142,7 @@ def test_block_sparse_step_equals_dense():
 @pytest.fixture(scope="module")
 def balance(tmp_path_factory):
     truth = truth_params()
-    sim = closed_loop(1.0, truth)
+    sim = closed_loop(1.0, truth, BALANCE_FS)
     clean = np.asarray(tj.output_columns(sim, OUTPUTS))
     rng = np.random.default_rng(7)
     noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
@@ -149,13 +155,14 @@ def balance(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def balance_fit(balance):
-    """The multiple-shooting fit of the balancing log: 4 segments of 0.25 s, logged voltages held."""
+    """The multiple-shooting fit of the balancing log: 4 segments of 0.25 s, logged voltages held
+    (K_t, K_B and beam 1's zeta and gamma free: the same code path as all of them, less to compile)."""
     from sysid.experiment import Experiment
     from sysid.free import build_free
     from sysid.logs import load_log
 
     exp = Experiment(load_log(balance["path"]), model=tj.Model(), n_modes=N_MODES)
-    free = build_free("K_t,K_B,zeta,gamma", [exp])
+    free = build_free(BALANCE_FREE, [exp])
     fit = shooting.fit([exp], free, SEGMENT_S, hold=True)
     result = shooting.summarize(fit, [exp])
     report = shooting.report(fit)
@@ -168,7 +175,7 @@ def balance_fit(balance):
 def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
     from twfbip_cli.main import main
 
-    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", "K_t,K_B,zeta,gamma", "--quiet"])
+    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", BALANCE_FREE, "--quiet"])
     err = capsys.readouterr().err
     assert rc == 1
     assert ("falls" in err or "departs" in err) and "--shooting" in err and "--policy" in err
@@ -177,7 +184,7 @@ def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
 def test_multiple_shooting_recovers_the_parameters(balance, balance_fit):
     fit = balance_fit
     assert fit["converged"]
-    assert fit["labels"] == ["K_t", "K_B", "zeta[0,0]", "zeta[1,0]", "gamma[0]", "gamma[1]"]
+    assert fit["labels"] == ["K_t", "K_B", "zeta[0,0]", "gamma[0]"]
     assert fit["identifiability"] == "ok"
     for label, value, se, true in zip(fit["labels"], fit["values"], fit["stderr"], balance["truth"]):
         assert np.isfinite(se) and se > 0, label
@@ -246,7 +253,7 @@ def test_closed_loop_fit_with_the_gains_file(balance, tmp_path, capsys):
     gains = tmp_path / "gains.json"
     save_controller(gains, tj.SCENARIOS["balance"].controller(tj.Params.paper(N_MODES), 1.0), N_MODES)
     out = tmp_path / "closed.json"
-    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", "K_t,K_B", "--policy", str(gains),
+    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", BALANCE_FREE, "--policy", str(gains),
                "--y0", "theta1=0.03", "--y0", "theta2=0.02", "--out", str(out), "--quiet"])
     assert rc == 0, capsys.readouterr().err
     data = json.loads(out.read_text())
