@@ -189,17 +189,22 @@ def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key) -> 
         return b, aux, jnp.where(ok, cost, jnp.inf)
 
     dof = n_samples - (s0.size + z0.size)
-    b, aux, cost = evaluate(s0, z0)
-    dist = _distance(normal_equations(b), cost, dof)
-    status = jnp.where(jnp.isfinite(cost), jnp.where(dist < tol, Status.CONVERGED, Status.RUNNING), Status.FAILED)
-    init = _State(s0, z0, b, aux, cost, dist, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), status)
+    # `linearise` is traced once, in the loop: its first pass evaluates the start point
+    # (taken whatever its cost) and counts no step. An evaluation before the loop would
+    # compile the vmapped segment Jacobians a second time (about half the compile).
+    shapes = jax.eval_shape(evaluate, s0, z0)
+    b0, aux0, _ = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    init = _State(s0, z0, b0, aux0, jnp.asarray(jnp.inf), jnp.asarray(jnp.inf), jnp.asarray(1e-3), jnp.asarray(2.0),
+                  jnp.asarray(0), jnp.asarray(Status.RUNNING))
+    first_pass = jnp.asarray(True)
 
-    def body(st: _State) -> _State:
+    def body(carry):
+        st, first = carry
         H = normal_equations(st.blocks)
         ds, dz = step(H, st.damping)
         big = jnp.maximum(jnp.max(jnp.abs(ds)), jnp.max(jnp.abs(dz)))
         cap = jnp.minimum(1.0, MAX_STEP / big)
-        ds, dz = ds * cap, dz * cap
+        ds, dz = jnp.where(first, 0.0, ds * cap), jnp.where(first, 0.0, dz * cap)
         b_new, aux_new, cost_new = evaluate(st.s + ds, st.z + dz)
         dist_new = _distance(normal_equations(b_new), cost_new, dof)
         Jd = st.blocks.apply(ds, dz)
@@ -207,25 +212,28 @@ def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key) -> 
         rho = (st.cost - cost_new) / jnp.maximum(predicted, 1e-300)
         variance = 2 * st.cost / jnp.maximum(dof, 1)
         closer = (dist_new < st.distance) & (cost_new < st.cost + 0.5 * variance)
-        accept = jnp.isfinite(cost_new) & ((rho > 1e-4) | closer)
+        accept = first | (jnp.isfinite(cost_new) & ((rho > 1e-4) | closer))
         damping = jnp.where(accept, st.damping * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), st.damping * st.growth)
-        damping = jnp.clip(damping, LAMBDA_MIN, LAMBDA_MAX)
-        growth = jnp.where(accept, 2.0, 2 * st.growth)
+        damping = jnp.where(first, st.damping, jnp.clip(damping, LAMBDA_MIN, LAMBDA_MAX))
+        growth = jnp.where(first, st.growth, jnp.where(accept, 2.0, 2 * st.growth))
         s, z, b, aux, cost, dist = jax.tree.map(
             lambda new, old: jnp.where(accept, new, old),
             (st.s + ds, st.z + dz, b_new, aux_new, cost_new, dist_new),
             (st.s, st.z, st.blocks, st.aux, st.cost, st.distance),
         )
-        steps = st.steps + 1
+        steps = st.steps + jnp.where(first, 0, 1)
         jax.debug.callback(_report, progress_key, steps, cost, dist)
+        start_status = jnp.where(jnp.isfinite(cost), jnp.where(dist < tol, Status.CONVERGED, Status.RUNNING),
+                                 Status.FAILED)
         status = jnp.where(
             dist < tol, Status.CONVERGED,
             jnp.where(steps >= max_steps, Status.MAX_STEPS,
                       jnp.where(~accept & (st.damping >= LAMBDA_MAX), Status.STALLED, Status.RUNNING)),
         )
-        return _State(s, z, b, aux, cost, dist, damping, growth, steps, status)
+        status = jnp.where(first, start_status, status)
+        return _State(s, z, b, aux, cost, dist, damping, growth, steps, status), jnp.asarray(False)
 
-    st = jax.lax.while_loop(lambda st: st.status == Status.RUNNING, body, init)
+    st, _ = jax.lax.while_loop(lambda c: c[0].status == Status.RUNNING, body, (init, first_pass))
     return BlockSolution(st.s, st.z, st.blocks, st.aux, st.cost, st.distance, st.steps, st.status)
 
 

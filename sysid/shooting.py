@@ -521,7 +521,9 @@ def summarize(fit: ShootingFit, experiments: Sequence[Experiment]):
     from .result import summarize as summarize_fit
 
     out, nuisance = solver_output(fit, experiments)
-    problem = Problem.build(experiments, fit.problem.free)  # the logs' data, for fit percent and plots
+    # The logs' data, for fit percent and plots; adaptive steps, so that no step grid is
+    # checked (the check simulates each whole log three times and is not used here).
+    problem = Problem.build([dataclasses.replace(e, steps="adaptive") for e in experiments], fit.problem.free)
     result = summarize_fit(problem, experiments, out, nuisance=nuisance)
     p = fit.problem
     S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
