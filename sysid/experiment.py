@@ -20,6 +20,7 @@ import diffrax
 import numpy as np
 from jaxtyping import Float
 
+from twfbip_jax.digital import DigitalController, simulate_digital
 from twfbip_jax.model import Model
 from twfbip_jax.options import SolverOptions
 from twfbip_jax.outputs import MEASURED_OUTPUTS
@@ -55,7 +56,8 @@ class Experiment:
     state by name (`theta1`, `q1_1_dot`, ...), zero elsewhere; `options`: the solver
     settings of the fit's simulations; `intersample`: how each logged input is read
     between samples (`{"V1": "zoh"}`; channels not named are `pchip`); `motor`: the
-    motor policy when the log has no `Va1, Va2`; `noise`: known noise standard
+    motor policy when the log has no `Va1, Va2`, or a `DigitalController` that closes the loop
+    whatever the log's `Va` columns say; `noise`: known noise standard
     deviations of outputs `{name: sigma}` in their SI units (the others are
     estimated); `steps`: "grid" for the fit's fixed steps on the sample grid
     (`sysid.grid`), "adaptive" for the adaptive solver at `options`' tolerances.
@@ -68,7 +70,7 @@ class Experiment:
     y0: Mapping[str, float] = field(default_factory=dict)
     options: SolverOptions = FIT_OPTIONS
     intersample: Mapping[str, str] = field(default_factory=dict)
-    motor: AbstractPolicy = field(default_factory=PaperLaw)
+    motor: AbstractPolicy | DigitalController = field(default_factory=PaperLaw)
     noise: Mapping[str, float] = field(default_factory=dict)
     steps: str = "grid"
 
@@ -98,6 +100,7 @@ class Experiment:
                 )
         self.params  # validates the overrides and the number of modes now
         self.initial_state()
+        self.motor_policy()
 
     @property
     def rig(self) -> str:
@@ -129,7 +132,16 @@ class Experiment:
         return Sampled(self.times, self.log.piezo, tuple(self.kinds[c] for c in PIEZO_COLUMNS))
 
     def motor_policy(self) -> AbstractPolicy:
-        """The logged motor voltages when the log has them, else the experiment's policy."""
+        """The logged motor voltages when the log has them, else the experiment's policy.
+
+        A digital controller (`--policy gains.json`) closes the loop in the simulation
+        instead, whatever the log's `Va` columns say (docs/shooting.md), bound to the log's samples.
+        """
+        if isinstance(self.motor, DigitalController):
+            try:
+                return self.motor.bind(self.times)
+            except ValueError as e:
+                raise ExperimentError(f"{self.log.path}: {e}") from None
         if self.log.motor is not None:
             return GivenVoltages(Sampled(self.times, self.log.motor, tuple(self.kinds[c] for c in MOTOR_COLUMNS)))
         return self.motor
@@ -142,7 +154,11 @@ class Experiment:
         return [f"{self.log.path}: {line}" for line in step_warnings(self.log.t, channels, self.kinds)]
 
     def simulate(self, params: Params, y0=None, *, options: SolverOptions | None = None, check: bool = False) -> Simulation:
-        """Simulate this experiment at the log's sample times (with `options`, default the experiment's)."""
+        """Simulate this experiment at the log's sample times (with `options`, default the experiment's);
+        a digital controller closes the loop (`simulate_digital`)."""
+        if isinstance(self.motor, DigitalController):
+            return simulate_digital(params, self.piezo(), self.motor, model=self.model, options=options or self.options,
+                                    ts=self.times, y0=self.initial_state() if y0 is None else y0)
         return simulate(
             params, self.piezo(), self.motor_policy(), model=self.model, options=options or self.options,
             ts=self.times, y0=self.initial_state() if y0 is None else y0, check=check,

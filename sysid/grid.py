@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from twfbip_jax.digital import DigitalController
 from twfbip_jax.options import SolverOptions, step_grid
 from twfbip_jax.signals import join_jump_times
 
@@ -71,7 +72,8 @@ def _outputs(experiment: Experiment, options: SolverOptions) -> tuple[np.ndarray
 def check_grid(experiment: Experiment) -> tuple[SolverOptions, GridCheck]:
     """The fit's options for `experiment` (fixed steps, or adaptive if no grid is accurate)."""
     options = experiment.options
-    if experiment.steps == "adaptive":
+    # A digital controller's closed loop is integrated tick to tick, adaptively.
+    if experiment.steps == "adaptive" or isinstance(experiment.motor, DigitalController):
         return options, GridCheck(0, 0, math.nan)
     tight = dataclasses.replace(options, rtol=options.rtol * REFERENCE_FACTOR, atol=options.atol * REFERENCE_FACTOR)
     reference, _ = _outputs(experiment, tight)

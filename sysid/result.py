@@ -162,12 +162,16 @@ def _intervals(x):
 
 def summarize(
     problem: Problem, experiments: Sequence[Experiment], out: SolverOutput, *, noise_model: bool = False,
+    nuisance: int = 0,
 ) -> FitResult:
     """The `FitResult` at the solver's final point.
 
     `noise_model`: the problem's sigmas are the noise model's (`noise.fit_noise`: given
     or re-estimated until they settled), so the standard errors come from them alone;
     otherwise (a first guess) they are scaled by the residual variance.
+
+    `nuisance`: unknowns estimated besides `out.z` and already eliminated from `out.J`
+    (multiple shooting's segment states): they take degrees of freedom from the residual variance.
     """
     free = problem.free
     z = jnp.asarray(out.z)
@@ -175,8 +179,8 @@ def summarize(
     dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
     n_samples = problem.n_samples
     log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
-    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples, values, dvalues, free.labels, log_space,
-                                            scale_by_residuals=not noise_model)
+    stderr, corr, ident, variance = analyse(out.J, out.r, n_samples - nuisance, values, dvalues, free.labels,
+                                            log_space, scale_by_residuals=not noise_model)
     per_log, pooled_y, pooled_yhat = [], {}, {}
     for data, sim in zip(problem.experiments, out.simulated):
         meas = np.where(np.asarray(data.mask), np.asarray(data.measured), np.nan)

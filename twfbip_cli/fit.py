@@ -4,6 +4,7 @@
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
         [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
         [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
+        [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
@@ -24,6 +25,7 @@ import time
 
 import numpy as np
 
+from twfbip_jax.digital import DigitalController, load_controller
 from twfbip_jax.params import ParameterError, Params
 from twfbip_jax.signals import INTERSAMPLE
 from twfbip_jax.state import STATE_NAME_PATTERN
@@ -39,7 +41,7 @@ from sysid.plots import plot_fit
 from sysid.residual_analysis import analyse_logs
 from sysid.residual_plots import plot_residuals
 from sysid.residuals import Problem
-from sysid.result import summarize
+from sysid.result import fit_percent, summarize
 from sysid.sidecar import SidecarError, load_sidecar
 from sysid.solvers import run_solver, start_points
 
@@ -55,8 +57,11 @@ from .args import (
     check_output_paths,
     int_at_least,
     model_from_args,
+    positive_float,
     write_results,
 )
+
+DIVERGED_FIT = -300.0  # percent: the tilt error of the replay at the initial guess is 4x the tilt's spread
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,8 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
     p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
-    p.add_argument("--policy", choices=tuple(MOTOR_POLICIES), default="paper",
-                   help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered")
+    p.add_argument("--policy", default="paper", metavar="{paper,none,GAINS.json}",
+                   help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered; a gains "
+                        "file (docs/shooting.md) closes the loop with that digital controller instead of replaying Va1/Va2")
+    p.add_argument("--shooting", type=positive_float, default=None, metavar="SECONDS",
+                   help="multiple shooting: cut each log into segments of this length, each from its own estimated "
+                        "state (for logs whose open-loop replay diverges, e.g. the balancing robot; docs/shooting.md)")
+    p.add_argument("--hold-motor", action="store_true",
+                   help="with --shooting: Va1/Va2 are a digital controller's output, held from each sample to the next")
     p.add_argument("--outputs", metavar="NAMES", default=None,
                    help="comma list of the output columns to fit (default: every output column of the log)")
     p.add_argument("--interp", choices=INTERSAMPLE + ("linear",), default="pchip",
@@ -132,18 +143,23 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(value, (int, float)):
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
     options = dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol)
+    if args.hold_motor and args.shooting is None:
+        raise UsageError("--hold-motor needs --shooting (single shooting reads the logged inputs as --intersample says)")
+    if args.shooting is not None and (args.solver != "lm" or args.starts > 1):
+        raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --solver adam / --starts")
     check_modes(args.modes, sets)
     outputs = _output_names(args.outputs)
     intersample = _intersample(args.intersample)
     noise = assignments(args.noise, "--noise", json_values=False)
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
+        motor = motor_policy(args.policy, base.n_modes)
         logs = [load_log(path, outputs) for path in args.logs]
         sidecars = [_sidecar(path) for path in args.logs]
         experiments = [
             Experiment(log, model=_model(args, log, side), n_modes=base.n_modes, overrides={**side_params(side), **sets},
                        y0=y0, options=options, intersample={**_all(args.interp), **side_field(side, "intersample"), **intersample},
-                       motor=MOTOR_POLICIES[args.policy](), steps=args.steps,
+                       motor=motor, steps=args.steps,
                        noise={k: v for k, v in {**side_field(side, "noise"), **noise}.items() if k in log.outputs})
             for log, side in zip(logs, sidecars)
         ]
@@ -153,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
         free = build_free(args.free, experiments, inits)
     except (LogError, ParameterError, FreeParameterError, ExperimentError, SidecarError) as e:
         raise UsageError(str(e)) from None
+    if args.shooting is not None:
+        return run_shooting(args, experiments, free, say)
     for log in logs:
         say(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs {', '.join(log.output_names)}")
         if log.ignored:
@@ -161,6 +179,9 @@ def run(args: argparse.Namespace) -> int:
     for exp in experiments:
         for line in exp.intersample_warnings():
             print(f"twfbip fit: warning: {line}", file=sys.stderr)
+    # Before the fit's grid check, which would integrate a diverging replay several times.
+    if diverges_open_loop(experiments, free, start_points(len(free), 1)[0], say):
+        return EXIT_FAILED
     try:
         problem = Problem.build(experiments, free)
     except ExperimentError as e:
@@ -183,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     say(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
     if not np.isfinite(out.cost) or problem.failed(out.simulated):
         print("twfbip fit: error: the simulation fails at the solver's final point (solver diverged or the "
-              "simulated robot fell); no result written", file=sys.stderr)
+              f"simulated robot fell); no result written{_unstable_hint(experiments)}", file=sys.stderr)
         return EXIT_FAILED
     if not out.converged:
         # A stall means no nearby point has a lower cost at the solver's accuracy: on a
@@ -192,7 +213,8 @@ def run(args: argparse.Namespace) -> int:
         hint = (f"the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try --rtol 1e-9 "
                 "--atol 1e-13" if out.message.startswith("stalled") else
                 "try --max-steps, --init closer to the solution, or --starts")
-        print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written ({hint})",
+        print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written "
+              f"({hint}){_unstable_hint(experiments)}",
               file=sys.stderr)
         return EXIT_FAILED
     result = summarize(problem, experiments, out, noise_model=True)
@@ -279,6 +301,89 @@ def _model(args, log, side):
     if rig is None:
         raise UsageError(f"twfbip fit: --rig is required: {log.path} has no sidecar with a 'rig'")
     return model_from_args(argparse.Namespace(**{**vars(args), "rig": rig}))
+
+
+def motor_policy(name: str, n: int):
+    """`--policy`: a named law (`paper`, `none`), or a gains file's digital controller (closed loop)."""
+    if name in MOTOR_POLICIES:
+        return MOTOR_POLICIES[name]()
+    if not name.lower().endswith(".json"):
+        raise UsageError(f"--policy {name!r}: expected {', '.join(MOTOR_POLICIES)} or a gains file GAINS.json "
+                         "(a digital controller, docs/shooting.md)")
+    try:
+        return load_controller(name, n)
+    except ValueError as e:
+        raise UsageError(f"--policy: {e}") from None
+
+
+def _unstable_hint(experiments) -> str:
+    if not experiments[0].model.rig.can_fall or isinstance(experiments[0].motor, DigitalController):
+        return ""
+    return ("; the robot is unstable open loop, so replaying logged voltages diverges: use --shooting SECONDS "
+            "(multiple shooting, e.g. --shooting 0.5) or --policy GAINS.json (closed loop with the known controller)")
+
+
+def diverges_open_loop(experiments, free, z0, say) -> bool:
+    """Single shooting of a rig that can fall: refuse at once when the replay at the initial guess falls."""
+    hint = _unstable_hint(experiments)
+    if not hint:
+        return False
+    values = np.asarray(free.values(z0))
+    for k, exp in enumerate(experiments):
+        D = free.state_matrix(exp, k)
+        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
+        sim = exp.simulate(free.params(exp.params, values), y0)
+        if bool(sim.fell):
+            print(f"twfbip fit: error: {exp.log.path}: replaying the logged inputs open loop from the initial guess, "
+                  f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of {exp.times[-1]:.3g} s{hint}",
+                  file=sys.stderr)
+            return True
+        # Still standing but already far off: a fit % of the tilt below DIVERGED_FIT means the
+        # replay's error is several times the logged tilt's own variation (not a poor guess).
+        for name in ("theta1", "theta2"):
+            if name in exp.log.outputs:
+                fit = fit_percent(exp.log.outputs[name], np.asarray(sim.output(name)))
+                if fit < DIVERGED_FIT:
+                    print(f"twfbip fit: error: {exp.log.path}: replaying the logged inputs open loop from the initial "
+                          f"guess, the simulated {name} departs from the log (fit {fit:.0f} %){hint}", file=sys.stderr)
+                    return True
+    return False
+
+
+def run_shooting(args, experiments, free, say) -> int:
+    """`--shooting`: the multiple-shooting fit, its summary and its result file."""
+    from sysid import shooting
+
+    say(f"multiple shooting: segments of {args.shooting:g} s, {len(free)} free values ({', '.join(free.labels)}) "
+        "and every segment's state; the first call compiles (minutes)")
+    started = time.perf_counter()
+    try:
+        fit = shooting.fit(experiments, free, args.shooting, hold=args.hold_motor, progress=not args.quiet,
+                           **({} if args.max_steps is None else {"max_steps": args.max_steps}))
+    except (shooting.ShootingError, ExperimentError) as e:
+        raise UsageError(str(e)) from None
+    say(f"solver finished in {time.perf_counter() - started:.1f} s")
+    result = shooting.summarize(fit, experiments)
+    if not fit.converged:
+        print(f"twfbip fit: error: the multiple-shooting fit did not converge: {result.message}; no result written "
+              "(try --max-steps or shorter --shooting segments)", file=sys.stderr)
+        return EXIT_FAILED
+    analysis = analyse_logs([e.log for e in experiments], result.simulated)
+    extra = {"steps": [{"kind": "adaptive", "substeps": 0, "n_steps": 0, "error_ratio": None}] * len(experiments),
+             "residual_analysis": analysis.to_json()["residual_analysis"], "shooting": shooting.report(fit)}
+    result = dataclasses.replace(result, extra=extra)
+    verdict = adequacy(result)
+    result = dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
+    _print_summary(result)
+    print(analysis.summary)
+    for reason in verdict["reasons"]:
+        print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
+    writers = (
+        (args.out, result.write_json),
+        (args.plot, lambda p: plot_fit(result, p)),
+        (args.resid, lambda p: plot_residuals(analysis, p)),
+    )
+    return write_results(writers, "twfbip fit", say)
 
 
 def main(argv: list[str]) -> int:

@@ -1,0 +1,305 @@
+"""Identification of the unstable robot from closed-loop logs (issue 10).
+
+The digital controller (held voltages, exact jumps) keeps the robot up; multiple
+shooting fits a noisy balancing log that single shooting cannot; on a stable
+clamped log it agrees with single shooting; the block-sparse step equals the dense
+one. Problem sizes are small (one mode, 1 s logs at 200-400 Hz, a few segments, four
+free values in the balancing fit).
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from sysid import shooting
+from sysid.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
+from sysid.logs import write_log
+
+from twfbip_jax.digital import controller_from_json, controller_to_json, simulate_digital
+from twfbip_jax.gains import policy_from_json
+from twfbip_jax.state import from_minimal, to_minimal
+
+N_MODES = 1
+FS = 400.0  # samples per second of the ten-second run: two per tick of the 200 Hz controller
+BALANCE_FS = 200.0  # the balancing log: one sample per tick
+BALANCE_FREE = "K_t,K_B,zeta[0,0],gamma[0]"
+NOISE = 0.015
+TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
+OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
+TRUTH = dict(K_t=0.024, K_B=0.023)
+SEGMENT_S = 0.25
+
+
+def closed_loop(t1, params):
+    """The balance scenario's loop (controller designed on the defaults) on `params`, sampled at `FS`."""
+    scenario = tj.SCENARIOS["balance"]
+    p0 = tj.Params.paper(N_MODES)
+    ts = np.arange(int(round(t1 * FS)) + 1) / FS
+    y0 = tj.full_state(tj.Robot(), N_MODES, dict(scenario.initial))
+    return simulate_digital(params, scenario.piezo(t1), scenario.controller(p0, t1), options=TIGHT, ts=ts, y0=y0)
+
+
+def truth_params():
+    p0 = tj.Params.paper(N_MODES)
+    # Beam 1's damping and coupling off the defaults (the fits free them), beam 2's as assumed.
+    zeta, gamma = np.array(p0.zeta, float), np.array(p0.gamma, float)
+    zeta[0, 0] *= 1.3
+    gamma[0] *= 0.85
+    return p0.replace(zeta=zeta, gamma=gamma, **TRUTH)
+
+
+def true_values(p):
+    return np.array([p.K_t, p.K_B, np.asarray(p.zeta)[0, 0], np.asarray(p.gamma)[0]])
+
+
+# --- the digital controller -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ten_seconds():
+    return closed_loop(10.0, tj.Params.paper(N_MODES))
+
+
+def every_other_sample(a, t1):
+    """The samples of a 400 Hz run at 200 Hz up to `t1` (one per controller tick)."""
+    return np.asarray(a)[: int(round(t1 * FS)) + 1 : int(FS / BALANCE_FS)]
+
+
+def test_closed_loop_stays_up_for_ten_seconds(ten_seconds):
+    theta = np.asarray(ten_seconds.q[:, 3:5])
+    assert np.all(np.asarray(ten_seconds.valid))
+    assert np.max(np.abs(theta)) <= 0.03 + 1e-9  # never leans further than the start
+    assert np.max(np.abs(theta[-int(FS):])) < 5e-3  # the last second: balanced, under dither
+
+
+def test_held_voltages_change_only_at_ticks(ten_seconds):
+    va = np.asarray(ten_seconds.motor_voltage)
+    ticks = np.arange(va.shape[0]) % 2 == 0  # 400 Hz samples, 200 Hz ticks
+    change = np.any(np.diff(va, axis=0) != 0, axis=1)
+    assert not np.any(change[ticks[1:] == False]), "a voltage changed between ticks"  # noqa: E712
+    assert np.mean(change[ticks[1:]]) > 0.99  # and changes at (nearly) every tick
+    assert np.max(np.abs(va)) <= 12.0  # saturation
+
+
+def test_gains_file_round_trip():
+    c = tj.SCENARIOS["balance"].controller(tj.Params.paper(N_MODES), 6.0)
+    data = json.loads(json.dumps(controller_to_json(c, N_MODES)))
+    back = controller_from_json(data, N_MODES)
+    np.testing.assert_array_equal(np.asarray(back.law.gain), np.asarray(c.law.gain))
+    assert back.rate == 200.0 and np.all(np.asarray(back.saturation) == 12.0)
+    assert float(back.dither.f1) == float(c.dither.f1)
+    # One format: the continuous reader (`twfbip simulate --policy`) reads the same file's law.
+    np.testing.assert_array_equal(np.asarray(policy_from_json(data, N_MODES).limits), [12.0, 12.0])
+    with pytest.raises(ValueError, match="mode"):
+        controller_from_json(data, 2)
+    with pytest.raises(ValueError, match="rate_hz"):  # a continuous law is no digital controller
+        controller_from_json({**data, "rate_hz": None}, N_MODES)
+
+
+@pytest.mark.parametrize("policy, words", [("bogus", "expected paper, none or a gains file"),
+                                           ("missing.json", "missing.json")])
+def test_bad_fit_policy_exits_2(policy, words, tmp_path, capsys):
+    from twfbip_cli.main import main
+
+    csv = tmp_path / "log.csv"
+    write_log(str(csv), np.arange(5) / 100.0, {"theta1": np.zeros(5)})
+    assert main(["fit", str(csv), "--rig", "robot", "--free", "K_t", "--policy", policy]) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1
+
+
+# --- structure ----------------------------------------------------------------------------------
+
+
+def test_minimal_state_never_slips():
+    rig, n = tj.Robot(), 1
+    s = jnp.asarray(np.random.default_rng(0).normal(size=13))
+    y = from_minimal(rig, n, s)
+    N = 7
+    assert abs(float(jnp.sin(y[2]) * y[N] - jnp.cos(y[2]) * y[N + 1])) < 1e-15
+    np.testing.assert_allclose(np.asarray(to_minimal(rig, n, y)), np.asarray(s), atol=1e-15)
+
+
+def test_block_sparse_step_equals_dense():
+    rng = np.random.default_rng(0)
+    N, R, d, p = 4, 7, 3, 2
+    arr = lambda *shape: jnp.asarray(rng.normal(size=shape))
+    b = Blocks(r=arr(N, R), A=arr(N, R, d), B=arr(N, R, p), e=arr(N, d), Phi=arr(N, d, d), G=arr(N, d, p),
+               w=jnp.asarray([3.0, 0.0, 5.0, 0.0]))  # a log boundary after segment 1
+    J, r = np.asarray(dense_jacobian(b)), np.asarray(b.residuals())
+    H = J.T @ J
+    for damping in (0.0, 0.1):
+        dense = -np.linalg.solve(H + damping * np.diag(np.diag(H)), J.T @ r)
+        ds, dz = step(normal_equations(b), damping)
+        np.testing.assert_allclose(np.concatenate([np.ravel(ds), dz]), dense, rtol=1e-10, atol=1e-12)
+    # The parameters' covariance with the states as nuisance: the zz block of the full inverse.
+    np.testing.assert_allclose(np.linalg.inv(parameter_information(b)), np.linalg.inv(H)[-p:, -p:], rtol=1e-10)
+
+
+# --- the balancing log ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def balance(tmp_path_factory):
+    truth = truth_params()
+    # The ten-second run's compiled loop on other parameters (they are arrays, not structure):
+    # its first second at 200 Hz is the balancing log (the piezo chirps and the dither sweep
+    # over 10 s, so the first second sees their low end, 2-8 Hz of the piezo's 2-60 Hz).
+    sim = closed_loop(10.0, truth)
+    clean = every_other_sample(tj.output_columns(sim, OUTPUTS), 1.0)
+    rng = np.random.default_rng(7)
+    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    folder = tmp_path_factory.mktemp("balance")
+    path = str(folder / "balance.csv")
+    outputs = {k: noisy[:, j] for j, k in enumerate(OUTPUTS)}
+    write_log(path, every_other_sample(sim.t, 1.0), outputs, piezo=every_other_sample(sim.piezo_voltage, 1.0),
+              motor=every_other_sample(sim.motor_voltage, 1.0))
+    return dict(path=path, folder=folder, truth=true_values(truth))
+
+
+@pytest.fixture(scope="module")
+def motor_log(tmp_path_factory):
+    """A 1 s balancing log at 400 Hz whose robot differs from the defaults only in `K_t, K_B`
+    (the closed-loop fit frees just those: the rest of its model is right)."""
+    sim = closed_loop(10.0, tj.Params.paper(N_MODES).replace(**TRUTH))
+    first = slice(0, int(FS) + 1)
+    clean = np.asarray(tj.output_columns(sim, OUTPUTS))[first]
+    noisy = clean + np.random.default_rng(8).normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    path = str(tmp_path_factory.mktemp("motor") / "motor.csv")
+    write_log(path, np.asarray(sim.t)[first], {k: noisy[:, j] for j, k in enumerate(OUTPUTS)},
+              piezo=np.asarray(sim.piezo_voltage)[first], motor=np.asarray(sim.motor_voltage)[first])
+    return path
+
+
+@pytest.fixture(scope="module")
+def balance_fit(balance):
+    """The multiple-shooting fit of the balancing log: 4 segments of 0.25 s, logged voltages held
+    (K_t, K_B and beam 1's zeta and gamma free: the same code path as all of them, less to compile)."""
+    from sysid.experiment import Experiment
+    from sysid.free import build_free
+    from sysid.logs import load_log
+
+    exp = Experiment(load_log(balance["path"]), model=tj.Model(), n_modes=N_MODES)
+    free = build_free(BALANCE_FREE, [exp])
+    fit = shooting.fit([exp], free, SEGMENT_S, hold=True)
+    result = shooting.summarize(fit, [exp])
+    report = shooting.report(fit)
+    return dict(labels=result.labels, values=result.values.tolist(), stderr=result.stderr.tolist(),
+                converged=fit.converged, max_defect=fit.max_defect, segments=fit.problem.n_segments,
+                fit_percent=result.fit_percent, identifiability=result.identifiability.status,
+                report_segments=len(report["segment_states"]), report_defect=report["max_defect"])
+
+
+def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
+    from twfbip_cli.main import main
+
+    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", BALANCE_FREE, "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert ("falls" in err or "departs" in err) and "--shooting" in err and "--policy" in err
+
+
+def test_multiple_shooting_recovers_the_parameters(balance, balance_fit):
+    fit = balance_fit
+    assert fit["converged"]
+    assert fit["labels"] == ["K_t", "K_B", "zeta[0,0]", "gamma[0]"]
+    assert fit["identifiability"] == "ok"
+    for label, value, se, true in zip(fit["labels"], fit["values"], fit["stderr"], balance["truth"]):
+        assert np.isfinite(se) and se > 0, label
+        assert abs(value - true) < 3 * se, f"{label}: {value} vs truth {true}, stderr {se}"
+    assert all(v > 95 for v in fit["fit_percent"].values()), fit["fit_percent"]
+
+
+def test_continuity_defects_below_tolerance(balance_fit):
+    assert balance_fit["max_defect"] < shooting.DEFECT_TOL
+    assert balance_fit["segments"] == 4 and balance_fit["report_segments"] == 4
+    assert balance_fit["report_defect"] == balance_fit["max_defect"]
+
+
+# --- a stable clamped log: the same estimate as single shooting --------------------------------
+
+
+def clamped_fits():
+    """A noisy clamped-rig chirp log (0.6 s at 400 Hz) fitted by single shooting with the
+    initial state free and by multiple shooting in 3 segments of 0.2 s."""
+    from sysid.experiment import Experiment
+    from sysid.free import build_free
+    from sysid.lm import levenberg_marquardt
+    from sysid.logs import Log
+    from sysid.residuals import Problem
+    from sysid.result import summarize
+
+    p0 = tj.Params.paper(1)
+    truth = p0.replace(zeta=np.asarray(p0.zeta) * 1.4, gamma=np.asarray(p0.gamma) * 0.8)
+    t = np.arange(241) / 400.0
+    chirp = np.asarray(jnp.stack([tj.LinearChirp(1.0, 2.0, 30.0, 0.6)(jnp.asarray(tk)) for tk in t]))
+    piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
+    model = tj.Model(rig=tj.Clamped())
+    blank = Log("clamped.csv", t, piezo, None, {"w1_tip": t * 0, "w2_tip": t * 0})
+    sim = Experiment(blank, model=model, n_modes=1, options=TIGHT, steps="adaptive").simulate(truth)
+    clean = np.asarray(tj.output_columns(sim, ("w1_tip", "w2_tip")))
+    noisy = clean + np.random.default_rng(3).normal(size=clean.shape) * 0.015 * clean.std(axis=0)
+    # Adaptive steps in both fits: the comparison is of the two formulations, not of step rules.
+    exp = Experiment(Log("clamped.csv", t, piezo, None, {"w1_tip": noisy[:, 0], "w2_tip": noisy[:, 1]}),
+                     model=model, n_modes=1, steps="adaptive")
+    # Single shooting with the initial state free: what multiple shooting solves once its defects vanish.
+    free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
+    problem = Problem.build([exp], free_single)
+    single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
+    fit = shooting.fit([exp], build_free("zeta,gamma", [exp]), 0.2, hold=False)
+    multi = shooting.summarize(fit, [exp])
+    return dict(labels=multi.labels, multi=multi.values.tolist(), multi_se=multi.stderr.tolist(),
+                single=[single.estimate(k) for k in multi.labels], single_se=[single.standard_error(k) for k in multi.labels],
+                converged=fit.converged, segments=fit.problem.n_segments)
+
+
+def test_clamped_multiple_shooting_equals_single_shooting():
+    run = clamped_fits()
+    assert run["converged"] and run["segments"] == 3
+    for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
+        assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
+        assert se_m == pytest.approx(se_s, rel=0.05), label
+
+
+# --- closed loop: the known controller in the simulation -----------------------------------------
+
+
+def test_closed_loop_fit_with_the_gains_file(motor_log, tmp_path, capsys):
+    # On the balancing log, with beam 1's zeta and gamma off the defaults, a fit of K_t, K_B
+    # alone is biased by that misfit (K_t 0.023953, 5.4 standard errors; the same at rtol
+    # 1e-9, so no solver floor), and freeing all four from the defaults found another
+    # minimum of the 1 s closed loop (K_B -> 0, fit of w2_tip 23 %).
+    from twfbip_cli.main import main
+    from twfbip_jax.digital import save_controller
+
+    gains = tmp_path / "gains.json"
+    # The controller of the 10 s run the log was cut from: its dither chirp sweeps over 10 s
+    # (a gains file for 1 s is another dither, and the fit put that misfit into K_B -> 0).
+    save_controller(gains, tj.SCENARIOS["balance"].controller(tj.Params.paper(N_MODES), 10.0), N_MODES)
+    out = tmp_path / "closed.json"
+    rc = main(["fit", motor_log, "--rig", "robot", "--modes", "1", "--free", "K_t,K_B", "--policy", str(gains),
+               "--y0", "theta1=0.03", "--y0", "theta2=0.02", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    for name in ("K_t", "K_B"):
+        assert abs(data["estimates"][name] - TRUTH[name]) < 3 * data["stderr"][name], (name, data["estimates"][name])
+
+
+def test_simulate_balance_writes_held_voltages_and_gains(tmp_path):
+    from sysid.logs import load_log
+    from twfbip_cli.main import main
+    from twfbip_jax.digital import load_controller
+
+    csv, gains = tmp_path / "balance.csv", tmp_path / "gains.json"
+    rc = main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "21",
+               "--solver", "tsit5", "--rtol", "1e-6", "--out", str(csv), "--save-policy", str(gains)])
+    assert rc == 0
+    log = load_log(str(csv))
+    assert log.motor is not None and np.all(log.motor[0:-1:2] == log.motor[1::2])  # two samples per tick
+    assert load_controller(gains, 1).rate == 200.0
+    assert main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "12"]) == 2
