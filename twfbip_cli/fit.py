@@ -220,6 +220,11 @@ def run(args: argparse.Namespace) -> int:
     result = summarize(problem, experiments, out, noise_model=True)
     analysis = analyse_logs(logs, result.simulated)
     result = with_reports(result, problem, experiments, noise_model, analysis)
+    return _report_and_write(result, analysis, args, say)
+
+
+def _report_and_write(result, analysis, args, say) -> int:
+    """The summary, the residual analysis and the adequacy warnings; then the result files."""
     _print_summary(result)
     print(analysis.summary)
     for reason in result.extra["adequacy"]["reasons"]:
@@ -374,16 +379,7 @@ def run_shooting(args, experiments, free, say) -> int:
     result = dataclasses.replace(result, extra=extra)
     verdict = adequacy(result)
     result = dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
-    _print_summary(result)
-    print(analysis.summary)
-    for reason in verdict["reasons"]:
-        print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
-    writers = (
-        (args.out, result.write_json),
-        (args.plot, lambda p: plot_fit(result, p)),
-        (args.resid, lambda p: plot_residuals(analysis, p)),
-    )
-    return write_results(writers, "twfbip fit", say)
+    return _report_and_write(result, analysis, args, say)
 
 
 def main(argv: list[str]) -> int:
