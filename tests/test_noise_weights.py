@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -78,6 +80,44 @@ def test_noise_free_nonuniform_log_with_gaps_fits_the_truth(tmp_path, capsys):
     rel = {n: np.ravel(np.asarray(data["estimates"][n])) / np.ravel(np.asarray(getattr(truth, n))) - 1 for n in ("zeta", "gamma")}
     print(f"noise-free non-uniform: {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, relative errors {rel}, "
           f"{data['message']}")
+    assert data["converged"]
+    assert all(np.all(np.abs(r) < 1e-4) for r in rel.values()), rel
+
+
+def test_pchip_reading_is_scipys_pchip_between_the_end_intervals():
+    """The truth of the next test is driven by `Sampled(..., "pchip")`: anchored here to
+    an implementation the project did not write (scipy's Fritsch-Carlson interpolant; the
+    end slopes differ by design: ours are the end secants, so the first and last interval
+    are left out)."""
+    from scipy.interpolate import PchipInterpolator
+
+    rng = np.random.default_rng(3)
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(2.5e-3, 4.2e-3, 99))])
+    v = np.stack([np.sin(2 * np.pi * 5 * t ** 2), np.sign(np.sin(2 * np.pi * 4 * t))], axis=1)
+    x = np.linspace(t[1], t[-2], 997)
+    ours = np.asarray(jax.vmap(tj.Sampled(t, v, "pchip"))(jnp.asarray(x)))
+    np.testing.assert_allclose(ours, PchipInterpolator(t, v, axis=0)(x), rtol=0, atol=1e-13)
+
+
+def test_noise_free_pchip_log_with_gaps_fits_the_truth(tmp_path, capsys):
+    """A DAQ whose output stage interpolates its samples smoothly (pchip), on a jittery
+    clock with lost samples: read as pchip, the noise-free log fits to the truth within 1e-4."""
+    p = tj.Params.paper(1)
+    truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
+    rng = np.random.default_rng(11)
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(2.5e-3, 4.2e-3, 299))])
+    chirp = np.asarray(jax.vmap(tj.LinearChirp([1.0, 0.8], 2.0, 40.0, t[-1]))(jnp.asarray(t)))
+    path = str(tmp_path / "chirp.csv")
+    daq_log(path, t, truth, tj.Sampled(t, chirp, "pchip"), model=CLAMPED, outputs=("w1_tip", "w2_tip"), missing=0.05,
+            log_piezo=chirp, seed=12)
+    out = tmp_path / "fit.json"
+    rc, err, wall = fit(capsys, path, "--rig", "clamped", "--modes", "1", "--free", "zeta,gamma",
+                        "--intersample", "V1=pchip", "--intersample", "V2=pchip", "--out", str(out))
+    assert rc == 0, err
+    data = json.loads(out.read_text())
+    rel = {n: np.ravel(np.asarray(data["estimates"][n])) / np.ravel(np.asarray(getattr(truth, n))) - 1 for n in ("zeta", "gamma")}
+    print(f"noise-free pchip non-uniform: {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, "
+          f"relative errors {rel}, steps {data.get('steps')}, {data['message']}")
     assert data["converged"]
     assert all(np.all(np.abs(r) < 1e-4) for r in rel.values()), rel
 
