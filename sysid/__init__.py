@@ -32,6 +32,7 @@ from .solvers import SOLVERS, run_solver
 from .residual_analysis import ResidualAnalysis, analyse_logs
 from .validation import Comparison, compare
 from .sidecar import Sidecar, SidecarError, load_sidecar
+from .start_state import StartMismatch, start_mismatches
 
 __all__ = [
     "FIT_OPTIONS", "Experiment", "ExperimentError",
@@ -44,5 +45,6 @@ __all__ = [
     "FitResult", "fit_percent", "summarize",
     "SOLVERS", "SolverOutput", "run_solver", "start_points", "Progress",
     "ForwardJacobian", "Status", "gauss_newton_distance", "levenberg_marquardt", "adam",
+    "StartMismatch", "start_mismatches",
     "FittedModel", "FittedModelError", "ResidualAnalysis", "analyse_logs", "Comparison", "compare",
 ]

@@ -44,6 +44,7 @@ from sysid.residuals import Problem
 from sysid.result import fit_percent, summarize
 from sysid.sidecar import SidecarError, load_sidecar
 from sysid.solvers import run_solver, start_points
+from sysid.start_state import start_mismatches
 
 from .args import (
     EXIT_FAILED,
@@ -179,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
     for exp in experiments:
         for line in exp.intersample_warnings():
             print(f"twfbip fit: warning: {line}", file=sys.stderr)
+    for k, exp in enumerate(experiments):
+        mismatches = start_mismatches(exp, np.any(free.state_matrix(exp, k) != 0, axis=0))
+        if mismatches:
+            raise UsageError("; ".join(m.message() for m in mismatches))
     # Before the fit's grid check, which would integrate a diverging replay several times.
     if diverges_open_loop(experiments, free, start_points(len(free), 1)[0], say):
         return EXIT_FAILED
