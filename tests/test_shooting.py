@@ -198,7 +198,15 @@ def balance_fit(balance):
 def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
     from twfbip_cli.main import main
 
-    rc = main(["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", BALANCE_FREE, "--quiet"])
+    argv = ["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", BALANCE_FREE, "--quiet"]
+    # From rest, the tilted start is refused before anything compiles (sysid.start_state) ...
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--y0 theta1=" in err and "--shooting" in err and "--policy" in err, err
+    # ... and a start stated 0.03 rad off the log's (not second-guessed) falls in the replay:
+    # the tilt error grows e^3.2 per second. (From the logged start this 1 s log does fit by
+    # single shooting; the 6 s log falls after about 4 s even from there.)
+    rc = main([*argv, "--y0", "theta1=0.06", "--y0", "theta2=0.05"])
     err = capsys.readouterr().err
     assert rc == 1
     assert ("falls" in err or "departs" in err) and "--shooting" in err and "--policy" in err

@@ -183,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     for k, exp in enumerate(experiments):
         mismatches = start_mismatches(exp, np.any(free.state_matrix(exp, k) != 0, axis=0))
         if mismatches:
-            raise UsageError("; ".join(m.message() for m in mismatches))
+            raise UsageError("; ".join(m.message() for m in mismatches) + _unstable_hint(experiments))
     # Before the fit's grid check, which would integrate a diverging replay several times.
     if diverges_open_loop(experiments, free, start_points(len(free), 1)[0], say):
         return EXIT_FAILED
