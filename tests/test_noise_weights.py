@@ -84,24 +84,11 @@ def test_noise_free_nonuniform_log_with_gaps_fits_the_truth(tmp_path, capsys):
     assert all(np.all(np.abs(r) < 1e-4) for r in rel.values()), rel
 
 
-def test_pchip_reading_is_scipys_pchip_between_the_end_intervals():
-    """The truth of the next test is driven by `Sampled(..., "pchip")`: anchored here to
-    an implementation the project did not write (scipy's Fritsch-Carlson interpolant; the
-    end slopes differ by design: ours are the end secants, so the first and last interval
-    are left out)."""
-    from scipy.interpolate import PchipInterpolator
-
-    rng = np.random.default_rng(3)
-    t = np.concatenate([[0.0], np.cumsum(rng.uniform(2.5e-3, 4.2e-3, 99))])
-    v = np.stack([np.sin(2 * np.pi * 5 * t ** 2), np.sign(np.sin(2 * np.pi * 4 * t))], axis=1)
-    x = np.linspace(t[1], t[-2], 997)
-    ours = np.asarray(jax.vmap(tj.Sampled(t, v, "pchip"))(jnp.asarray(x)))
-    np.testing.assert_allclose(ours, PchipInterpolator(t, v, axis=0)(x), rtol=0, atol=1e-13)
-
-
 def test_noise_free_pchip_log_with_gaps_fits_the_truth(tmp_path, capsys):
     """A DAQ whose output stage interpolates its samples smoothly (pchip), on a jittery
-    clock with lost samples: read as pchip, the noise-free log fits to the truth within 1e-4."""
+    clock with lost samples: read as pchip, the noise-free log fits to the truth within 1e-4.
+    (`Sampled(..., "pchip")`, which drives the truth here, is anchored to scipy's interpolant
+    in test_intersample.py.)"""
     p = tj.Params.paper(1)
     truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
     rng = np.random.default_rng(11)
