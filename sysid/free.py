@@ -33,6 +33,7 @@ from twfbip_jax.params import Params
 from twfbip_jax.state import StateError, state_direction
 
 from .experiment import Experiment
+from .start_state import logged_start
 
 STATE_PREFIX = "y0."
 # Step scale of initial-state elements: rigid coordinates and rates in SI units,
@@ -223,8 +224,9 @@ def build_free(
     experiments: Sequence[Experiment],
     init: Mapping[str, Any] | None = None,
 ) -> FreeParameters:
-    """Free elements from a `--free` list, starting from the first experiment's values,
-    overridden by `init` (`{token: value}`, the CLI's `--init`)."""
+    """Free elements from a `--free` list, starting from the first experiment's values
+    (a free initial state that the log measures: from its first samples,
+    `start_state.logged_start`), overridden by `init` (`{token: value}`, the CLI's `--init`)."""
     params = experiments[0].params
     elements = parse_free(spec, params, len(experiments))
     for e in elements:
@@ -241,9 +243,16 @@ def build_free(
     start = {}
     for e in elements:
         if e.is_state:
-            y = experiments[e.experiment].initial_state()
-            d = state_direction(experiments[e.experiment].model.rig, params.n_modes, e.state)
+            exp = experiments[e.experiment]
+            y = exp.initial_state()
+            d = state_direction(exp.model.rig, params.n_modes, e.state)
             start[e] = float(y[np.flatnonzero(d)[0]])
+            # A free start that the log measures starts from the log (docs/shooting.md's rule
+            # for segment starts): from rest, a tilted balancing log's replay departs at once.
+            if e.state in exp.log.outputs and e.state not in exp.y0:
+                logged = logged_start(exp.times, np.asarray(exp.log.outputs[e.state], float))
+                if np.isfinite(logged):
+                    start[e] = logged
         else:
             start[e] = float(np.asarray(getattr(params, e.name))[e.index])
     for token, value in (init or {}).items():

@@ -14,13 +14,14 @@ TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-10, atol=1e-14, max_steps=2
 
 
 def daq_log(path, t, truth, piezo, motor=None, *, model, outputs, noise=0.0, seed=0, missing=0.0,
-            log_piezo=None, noiseless=()):
+            log_piezo=None, noiseless=(), y0=None):
     """Simulate `truth` driven by `piezo` (a signal) and `motor` (a policy), sample the
     named outputs at `t`, add Gaussian noise of `noise` times each output's standard
     deviation (not to `noiseless` outputs), blank a fraction `missing` of the cells,
-    and write the CSV with the inputs sampled at `t` (`log_piezo`: the samples to log).
+    and write the CSV with the inputs sampled at `t` (`log_piezo`: the samples to log);
+    `y0`: the initial state (named entries, default rest).
     Returns the clean outputs `(K, m)` and the noise sigmas `(m,)`."""
-    sim = tj.simulate(truth, piezo, motor, model=model, options=TIGHT, ts=t, check=True)
+    sim = tj.simulate(truth, piezo, motor, model=model, options=TIGHT, ts=t, y0=y0, check=True)
     clean = np.asarray(tj.outputs.output_columns(sim, tuple(outputs)))
     rng = np.random.default_rng(seed)
     sigma = np.array([0.0 if n in noiseless else noise * clean[:, j].std() for j, n in enumerate(outputs)])

@@ -77,3 +77,29 @@ def test_fit_refuses_the_tilted_log_from_rest_before_compiling(tmp_path, capsys)
     assert len(lines) == 1 and "bal.csv" in lines[0] and "starts at theta1 = 0.0299" in lines[0], err
     assert "--y0 theta1=" in lines[0] and "y0.theta1" in lines[0] and "theta2" in lines[0], err
     assert not out.exists()
+
+
+def test_a_freed_start_is_estimated_from_a_tilted_log(tmp_path, capsys):
+    """What the refusal suggests: `--free ...,y0.theta1,y0.theta2` on a log that starts tilted
+    (made another way: tight tolerance, sampled, 1 % noise) recovers the start and K_t."""
+    import json
+
+    from daq import daq_log
+
+    truth = tj.Params.paper(1).replace(K_t=0.024)
+    start = {"theta1": 0.02, "theta2": 0.012}
+    t = np.arange(101) / 250.0
+    path = str(tmp_path / "tilted.csv")
+    daq_log(path, t, truth, tj.Step(1.0), tj.PaperLaw(), model=tj.Model(), outputs=("X", "theta1", "theta2"),
+            noise=0.01, seed=4, y0=start)
+    out = tmp_path / "fit.json"
+    rc = twfbip(["fit", path, "--rig", "robot", "--modes", "1", "--free", "K_t,y0.theta1,y0.theta2", "--quiet",
+                 "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    data = json.loads(out.read_text())
+    truth_of = {"K_t": 0.024, "y0.theta1": start["theta1"], "y0.theta2": start["theta2"]}
+    errors = {k: (float(np.ravel(data["estimates"][k])[0]) - v) / float(np.ravel(data["stderr"][k])[0])
+              for k, v in truth_of.items()}
+    print(f"initial-state estimation: {sum(data['iterations_per_round'])} iterations, errors in stderr {errors}")
+    assert data["converged"] and all(abs(e) < 3 for e in errors.values()), errors
