@@ -23,6 +23,12 @@ import twfbip_jax as tj
 from common import header, timed
 
 KW = dict(t1=2.0, n_samples=201)  # default options: Dopri8, rtol 1e-8, atol 1e-10
+SPREAD = {"zeta": 0.2, "gamma": 0.2, "K_t": 0.2}  # relative sd of the lognormal draws
+
+
+def batch_runner(piezo, motor):
+    """One compiled `vmap` of the straight run over a batch of parameter draws (returns q)."""
+    return jax.jit(jax.vmap(lambda q: tj.simulate(q, piezo, motor, check=False, **KW).q))
 
 
 def main():
@@ -36,8 +42,8 @@ def main():
     piezo, motor = tj.Step(1.0), tj.PaperLaw()
 
     for B in a.batches:
-        draws = tj.sample_params(p, B, {"zeta": 0.2, "gamma": 0.2, "K_t": 0.2}, seed=0)
-        run = jax.jit(jax.vmap(lambda q: tj.simulate(q, piezo, motor, check=False, **KW).q))
+        draws = tj.sample_params(p, B, SPREAD, seed=0)
+        run = batch_runner(piezo, motor)
         first, best = timed(lambda: run(draws), a.repeats if B < 1024 else 1)
         print(f"batch {B:5d}: {best / B * 1e3:8.3f} ms per trajectory  (steady {best:.3f} s, compile {first - best:.1f} s)")
 
