@@ -25,8 +25,7 @@ write". This module is that model. It shares no dynamics code with `twfbip_jax`:
 Only plain numbers are taken from the project: the fields of `twfbip_jax.Params`
 (the paper's table and MODEL.md's assumed values, and the draws of
 `twfbip_jax.sample_params`), and the project's inputs (1 V piezo steps, the paper's
-motor law) are re-implemented here. `benchmarks/peer_vs_project.py`... no: the
-side-by-side measurement is this file's `main`:
+motor law) are re-implemented here. The side-by-side measurement is this file's `main`:
 
     PYTHONPATH=. python benchmarks/sympy_peer.py [--batches 1 64 1024] [--peer-draws 5]
 
@@ -297,16 +296,23 @@ def params_values(p, index: int | None = None) -> dict:
 
 # --- the scenario and the integration ----------------------------------------------
 
-def straight_run_inputs(t: float, q: np.ndarray, k_theta: float) -> np.ndarray:
-    """MODEL.md's straight run: unit piezo steps (on from t = 0) and the paper's motor law (eq 46)."""
-    piezo = 1.0 if t >= 0.0 else 0.0
+def step_inputs(t: float, q: np.ndarray, k_theta: float, piezo: tuple[float, float]) -> np.ndarray:
+    """Piezo steps `V_j = piezo_j H(t)` (on from t = 0) and the paper's motor law (eq 46).
+
+    `piezo = (1, 1)` is MODEL.md's straight run, `(1, 0.9)` its turn.
+    """
+    on = 1.0 if t >= 0.0 else 0.0
     motors = k_theta * np.maximum(q[3:5], 0.0)
-    return np.array([piezo, piezo, motors[0], motors[1]])
+    return np.array([piezo[0] * on, piezo[1] * on, motors[0], motors[1]])
 
 
 def peer_solve(derivation: Derivation, values: dict, t1: float = 2.0, n_samples: int = 201,
-               rtol: float = RTOL, atol: float = ATOL):
-    """Integrate the straight run from rest with `solve_ivp(DOP853)`; returns its result."""
+               rtol: float = RTOL, atol: float = ATOL, piezo: tuple[float, float] = (1.0, 1.0), y0=None):
+    """Integrate with `solve_ivp(DOP853)` from `y0 = (q, q_dot)` (default rest; the straight run by default).
+
+    A given `y0` must satisfy the no-slip constraint: the KKT solve keeps `A q_dot`
+    constant, it does not restore it.
+    """
     N = 2 * derivation.n + 5
     p_vec = numeric_params(derivation, values)
     k_theta = float(values["k_theta"])
@@ -316,7 +322,7 @@ def peer_solve(derivation: Derivation, values: dict, t1: float = 2.0, n_samples:
 
     def rhs(t, y):
         q, q_dot = y[:N], y[N:]
-        M, F, A, A_dot_q_dot = terms(q, q_dot, p_vec, straight_run_inputs(t, q, k_theta))
+        M, F, A, A_dot_q_dot = terms(q, q_dot, p_vec, step_inputs(t, q, k_theta, piezo))
         kkt[:N, :N] = M
         kkt[:N, N] = -A[0]
         kkt[N, :N] = A[0]
@@ -326,26 +332,37 @@ def peer_solve(derivation: Derivation, values: dict, t1: float = 2.0, n_samples:
         return np.concatenate([q_dot, q_ddot])
 
     ts = np.linspace(0.0, t1, n_samples)
-    return solve_ivp(rhs, (0.0, t1), np.zeros(2 * N), method="DOP853", rtol=rtol, atol=atol, t_eval=ts)
+    y0 = np.zeros(2 * N) if y0 is None else np.asarray(y0, dtype=float)
+    return solve_ivp(rhs, (0.0, t1), y0, method="DOP853", rtol=rtol, atol=atol, t_eval=ts)
 
 
 # --- the side-by-side measurement ---------------------------------------------------
 
-def agreement(peer_y: np.ndarray, project_y: np.ndarray, names: list[str]) -> tuple[float, list[str]]:
-    """Max relative difference of the final states, each entry against its own size.
+# Below this size [SI units] an entry is the round-off of a symmetric run (Y, phi and
+# their rates are ~1e-20 in both models, with no physical meaning): reported, not compared.
+ROUND_OFF = 1e-15
 
-    An entry that is zero in both (Y, phi and their rates stay 0 by symmetry) is
-    reported as an absolute difference and left out of the maximum.
+
+def agreement(peer: np.ndarray, project: np.ndarray, names: list[str]) -> tuple[float, float, list[str]]:
+    """How far the peer's trajectory (samples x states) is from the project's.
+
+    Returns the max over the final state's entries of `|peer - project| / |project|`,
+    the max of `|peer - project| / max_t |project|` over all samples and entries (each
+    entry against the size of its own signal: a beam rate passes through zero), and one
+    line per entry. Entries below `ROUND_OFF` in both are left out of both maxima.
     """
-    lines, worst = [], 0.0
-    for name, a, b in zip(names, peer_y, project_y):
-        if abs(b) > 1e-300:
-            rel = abs(a - b) / abs(b)
-            worst = max(worst, rel)
-            lines.append(f"  {name:>12s}: peer {a:+.12e}  project {b:+.12e}  rel. diff {rel:.2e}")
-        else:
-            lines.append(f"  {name:>12s}: peer {a:+.3e}  project {b:+.3e}  (zero: abs. diff {abs(a - b):.1e})")
-    return worst, lines
+    lines, worst_final, worst_path = [], 0.0, 0.0
+    for k, name in enumerate(names):
+        a, b = peer[-1, k], project[-1, k]
+        size = np.max(np.abs(project[:, k]))
+        if max(size, np.max(np.abs(peer[:, k]))) < ROUND_OFF:
+            lines.append(f"  {name:>12s}: peer {a:+.3e}  project {b:+.3e}  (round-off of a symmetric run)")
+            continue
+        final = abs(a - b) / abs(b)
+        path = np.max(np.abs(peer[:, k] - project[:, k])) / size
+        worst_final, worst_path = max(worst_final, final), max(worst_path, path)
+        lines.append(f"  {name:>12s}: peer {a:+.12e}  project {b:+.12e}  final {final:.1e}  path {path:.1e}")
+    return worst_final, worst_path, lines
 
 
 def main():
@@ -355,6 +372,10 @@ def main():
     ap.add_argument("--peer-draws", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3, help="steady repeats of the project's batches (1 at 1024)")
     ap.add_argument("--no-agreement", action="store_true")
+    ap.add_argument("--project-tol", type=float, nargs=2, default=[1e-10, 1e-13], metavar=("RTOL", "ATOL"),
+                    help="the project's tolerances for the agreement check")
+    ap.add_argument("--peer-tight-tol", type=float, nargs=2, default=[1e-11, 1e-14], metavar=("RTOL", "ATOL"),
+                    help="the peer's tolerances for its converged run in the agreement check")
     a = ap.parse_args()
 
     import os
@@ -381,20 +402,18 @@ def main():
         t = time.perf_counter()
         sol = peer_solve(derivation, params_values(p))
         t_peer = time.perf_counter() - t
-        tight = tj.SolverOptions(rtol=1e-10, atol=1e-13)
+        tight = tj.SolverOptions(rtol=a.project_tol[0], atol=a.project_tol[1])
         sim = tj.simulate(p, tj.Step(1.0), tj.PaperLaw(), options=tight, **KW)
-        project_y = np.concatenate([np.asarray(sim.q[-1]), np.asarray(sim.q_dot[-1])])
-        sol_tight = peer_solve(derivation, params_values(p), rtol=1e-11, atol=1e-14)
-        for label, s in (("peer at rtol 1e-8, atol 1e-10", sol), ("peer at rtol 1e-11, atol 1e-14", sol_tight)):
-            worst, lines = agreement(s.y[:, -1], project_y, names)
-            print(f"final state at t = {KW['t1']} s, {label} ({s.nfev} evaluations) vs project at rtol 1e-10, "
-                  f"atol 1e-13: max rel. diff {worst:.2e}")
-            if s is sol_tight:
-                print("\n".join(lines))
-            traj = np.max(np.abs(s.y.T - np.concatenate([np.asarray(sim.q), np.asarray(sim.q_dot)], axis=1)), axis=0)
-            scale = np.max(np.abs(np.concatenate([np.asarray(sim.q), np.asarray(sim.q_dot)], axis=1)), axis=0)
-            rel = traj[scale > 0] / scale[scale > 0]
-            print(f"  over all 201 samples: max |diff| / max |signal| = {rel.max():.2e}")
+        sol_tight = peer_solve(derivation, params_values(p), rtol=a.peer_tight_tol[0], atol=a.peer_tight_tol[1])
+        project = np.concatenate([np.asarray(sim.q), np.asarray(sim.q_dot)], axis=1)
+        runs = ((f"peer at rtol {RTOL:g}, atol {ATOL:g}", sol),
+                (f"peer at rtol {a.peer_tight_tol[0]:g}, atol {a.peer_tight_tol[1]:g}", sol_tight))
+        for label, s in runs:
+            worst_final, worst_path, lines = agreement(s.y.T, project, names)
+            print(f"{label} ({s.nfev} evaluations) vs project at rtol {a.project_tol[0]:g}, atol {a.project_tol[1]:g} ({int(sim.n_steps)} steps): "
+                  f"final state max rel. diff {worst_final:.2e}; over the {len(s.t)} samples, max diff / signal "
+                  f"size {worst_path:.2e}")
+            print("\n".join(lines))
         print(f"(first peer run, untimed warm-up: {t_peer:.2f} s)")
 
     # The peer over the same draws the project's batches use (throughput.py's spread).
