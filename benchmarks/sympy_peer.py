@@ -38,7 +38,8 @@ from __future__ import annotations
 
 import argparse
 import functools
-import itertools
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -378,9 +379,6 @@ def main():
                     help="the peer's tolerances for its converged run in the agreement check")
     a = ap.parse_args()
 
-    import os
-    import sys
-
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import jax
 
@@ -416,21 +414,29 @@ def main():
             print("\n".join(lines))
         print(f"(first peer run, untimed warm-up: {t_peer:.2f} s)")
 
-    # The peer over the same draws the project's batches use (throughput.py's spread).
+    # The peer over the same draws the project's batches use (throughput.py's spread),
+    # once before and once after the project's batches, to see how the load moved.
     draws = tj.sample_params(p, max(a.batches + [a.peer_draws]), SPREAD, seed=0)
-    peer_times, peer_nfev = [], []
-    for k in range(a.peer_draws):
-        values = params_values(draws, k)
-        t = time.perf_counter()
-        sol = peer_solve(derivation, values)
-        peer_times.append(time.perf_counter() - t)
-        peer_nfev.append(sol.nfev)
-        assert sol.success, sol.message
-    peer = float(np.mean(peer_times))
-    print(f"peer per trajectory: mean {peer * 1e3:.1f} ms over {a.peer_draws} draws "
-          f"(min {min(peer_times) * 1e3:.1f}, max {max(peer_times) * 1e3:.1f}; "
-          f"{np.mean(peer_nfev):.0f} right-hand-side evaluations), load {os.getloadavg()[0]:.1f}")
 
+    def time_peer(when):
+        totals, preps, nfev = [], [], []
+        for k in range(a.peer_draws):
+            values = params_values(draws, k)
+            t = time.perf_counter()
+            numeric_params(derivation, values)  # the modal integrals and damping of this draw
+            preps.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            sol = peer_solve(derivation, values)  # includes that preparation again
+            totals.append(time.perf_counter() - t)
+            nfev.append(sol.nfev)
+            assert sol.success, sol.message
+        print(f"peer per trajectory ({when}): mean {np.mean(totals) * 1e3:.1f} ms over {a.peer_draws} draws "
+              f"(min {min(totals) * 1e3:.1f}, max {max(totals) * 1e3:.1f}; of which modal integrals "
+              f"{np.mean(preps) * 1e3:.1f} ms; {np.mean(nfev):.0f} right-hand-side evaluations, "
+              f"{np.mean(totals) / np.mean(nfev) * 1e6:.0f} us each), load {os.getloadavg()[0]:.1f}")
+        return totals
+
+    peer_times = time_peer("before")
     rows = []
     for B in a.batches:
         batch = jax.tree_util.tree_map(lambda leaf: leaf[:B], draws)
@@ -439,11 +445,15 @@ def main():
         per = best / B
         rows.append((B, per, first - best))
         print(f"project batch {B:5d}: {per * 1e3:8.3f} ms per trajectory, compile {first - best:.1f} s, "
-              f"peer / project = {peer / per:.1f}x, load {os.getloadavg()[0]:.1f}")
+              f"load {os.getloadavg()[0]:.1f}")
 
+    if a.batches:
+        peer_times += time_peer("after")
+    peer = float(np.mean(peer_times))
+    print(f"peer per trajectory, all {len(peer_times)} runs: mean {peer * 1e3:.1f} ms")
     print("\n| what | per trajectory [ms] | compile / derivation [s] | peer / this |")
     print("|---|---|---|---|")
-    print(f"| peer: SymPy + scipy DOP853 (mean of {a.peer_draws} draws) | {peer * 1e3:.1f} | "
+    print(f"| peer: SymPy + scipy DOP853 (mean of {len(peer_times)} runs) | {peer * 1e3:.1f} | "
           f"derive {derivation.seconds_derive:.1f} + lambdify {derivation.seconds_lambdify:.1f} | 1 |")
     for B, per, compile_s in rows:
         print(f"| project, batch {B} | {per * 1e3:.2f} | {compile_s:.1f} | {peer / per:.1f}x |")
