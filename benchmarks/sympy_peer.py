@@ -117,8 +117,10 @@ def pythagoras(expr, angles):
     """`expr` expanded with every `sin(a)**k`, k >= 2, written as `sin(a)**(k % 2) (1 - cos(a)**2)**(k // 2)`.
 
     That reduces a polynomial in the sines and cosines modulo `sin^2 + cos^2 = 1`, so
-    the `cos^2 phi + sin^2 phi` of the rotated velocities cancel exactly; far cheaper
-    than `trigsimp`, which spends minutes factoring.
+    the `cos^2 phi + sin^2 phi` of the rotated velocities cancel exactly. `trigsimp` does
+    the same but spends its time factoring (measured: a 26 s derivation at n = 1 and
+    64 s at n = 2 against 1-6 s); unsimplified, the lambdified terms cost 150 us per
+    evaluation against 60 us (n = 2, load 3-5).
     """
     sines = {sp.sin(angle) for angle in angles}
 
@@ -366,6 +368,27 @@ def agreement(peer: np.ndarray, project: np.ndarray, names: list[str]) -> tuple[
     return worst_final, worst_path, lines
 
 
+def timed_wall_and_cpu(fn, repeats: int):
+    """(first call wall [s], best later wall [s], process CPU of that best call [s]).
+
+    As `common.timed`, plus the CPU time: the peer runs on one thread, XLA may use
+    both cores, and the machine is shared, so the two clocks tell different things.
+    """
+    import jax
+
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    best, best_cpu = np.inf, np.nan
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        jax.block_until_ready(fn())
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        if wall < best:
+            best, best_cpu = wall, cpu
+    return first, best, best_cpu
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2)
@@ -384,7 +407,7 @@ def main():
 
     jax.config.update("jax_enable_x64", True)
     import twfbip_jax as tj
-    from common import header, timed
+    from common import header
     from throughput import KW, SPREAD, batch_runner
 
     print(header())
@@ -419,44 +442,47 @@ def main():
     draws = tj.sample_params(p, max(a.batches + [a.peer_draws]), SPREAD, seed=0)
 
     def time_peer(when):
-        totals, preps, nfev = [], [], []
+        totals, cpus, preps, nfev = [], [], [], []
         for k in range(a.peer_draws):
             values = params_values(draws, k)
             t = time.perf_counter()
             numeric_params(derivation, values)  # the modal integrals and damping of this draw
             preps.append(time.perf_counter() - t)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             sol = peer_solve(derivation, values)  # includes that preparation again
             totals.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
             nfev.append(sol.nfev)
             assert sol.success, sol.message
         print(f"peer per trajectory ({when}): mean {np.mean(totals) * 1e3:.1f} ms over {a.peer_draws} draws "
-              f"(min {min(totals) * 1e3:.1f}, max {max(totals) * 1e3:.1f}; of which modal integrals "
+              f"(min {min(totals) * 1e3:.1f}, max {max(totals) * 1e3:.1f}; CPU {np.mean(cpus) * 1e3:.1f}; "
+              f"of which modal integrals "
               f"{np.mean(preps) * 1e3:.1f} ms; {np.mean(nfev):.0f} right-hand-side evaluations, "
               f"{np.mean(totals) / np.mean(nfev) * 1e6:.0f} us each), load {os.getloadavg()[0]:.1f}")
+        peer_cpu.extend(cpus)
         return totals
 
+    peer_cpu = []
     peer_times = time_peer("before")
     rows = []
     for B in a.batches:
         batch = jax.tree_util.tree_map(lambda leaf: leaf[:B], draws)
         run = batch_runner(tj.Step(1.0), tj.PaperLaw())
-        first, best = timed(lambda: run(batch), a.repeats if B < 1024 else 1)
-        per = best / B
-        rows.append((B, per, first - best))
-        print(f"project batch {B:5d}: {per * 1e3:8.3f} ms per trajectory, compile {first - best:.1f} s, "
-              f"load {os.getloadavg()[0]:.1f}")
-
-    if a.batches:
-        peer_times += time_peer("after")
-    peer = float(np.mean(peer_times))
-    print(f"peer per trajectory, all {len(peer_times)} runs: mean {peer * 1e3:.1f} ms")
-    print("\n| what | per trajectory [ms] | compile / derivation [s] | peer / this |")
-    print("|---|---|---|---|")
-    print(f"| peer: SymPy + scipy DOP853 (mean of {len(peer_times)} runs) | {peer * 1e3:.1f} | "
-          f"derive {derivation.seconds_derive:.1f} + lambdify {derivation.seconds_lambdify:.1f} | 1 |")
-    for B, per, compile_s in rows:
-        print(f"| project, batch {B} | {per * 1e3:.2f} | {compile_s:.1f} | {peer / per:.1f}x |")
+        first, best, cpu = timed_wall_and_cpu(lambda: run(batch), a.repeats if B < 1024 else 1)
+        rows.append((B, best / B, cpu / B, first - best, os.getloadavg()[0]))
+        print(f"project batch {B:5d}: {best / B * 1e3:8.3f} ms per trajectory (CPU {cpu / B * 1e3:.3f} ms), "
+              f"compile {first - best:.1f} s, load {os.getloadavg()[0]:.1f}")
+        # The peer again after each batch: the load on this shared machine drifts.
+        peer_times += time_peer(f"after batch {B}")
+    peer, peer_c = float(np.mean(peer_times)), float(np.mean(peer_cpu))
+    print(f"peer per trajectory, all {len(peer_times)} runs: mean {peer * 1e3:.1f} ms wall, {peer_c * 1e3:.1f} ms CPU")
+    print("\n| what | per trajectory, wall [ms] | CPU [ms] | compile / derivation [s] | peer / this, wall | CPU | load |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| peer: SymPy + scipy DOP853 (mean of {len(peer_times)} runs) | {peer * 1e3:.1f} | {peer_c * 1e3:.1f} | "
+          f"derive {derivation.seconds_derive:.1f} + lambdify {derivation.seconds_lambdify:.1f} | 1 | 1 | |")
+    for B, per, per_cpu, compile_s, load in rows:
+        print(f"| project, batch {B} | {per * 1e3:.2f} | {per_cpu * 1e3:.2f} | {compile_s:.1f} | {peer / per:.1f}x | "
+              f"{peer_c / per_cpu:.1f}x | {load:.1f} |")
     print(header(" (end)"))
 
 
