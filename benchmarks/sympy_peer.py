@@ -99,8 +99,8 @@ class Derivation:
 
     `terms(q, q_dot, params, inputs)` returns `(M, F, A, A_dot q_dot)` with
     `M q_ddot = F + A^T lambda`, `A q_ddot = -A_dot q_dot`. `params` follows
-    `param_names`; the beam's modal integrals are the entries named `J[...]` (the
-    monomials `x^a W_1^b_1 ... W_n^b_n` of `beam_monomials` against `mu`), `K_ik`
+    `param_names`; the beam's modal integrals are the entries `J_a_b1_..._bn`,
+    (`int mu x^a W_1^b_1 ... W_n^b_n dx` for the exponents in `beam_monomials`), `K_ik`
     (`int EI W_i'' W_k''`), `dW_i_Lp` (`W_i'(L_p)`) and the damping coefficients `c_ji`.
     `inputs` = `(V_1, V_2, V_a1, V_a2)`: piezo and motor voltages.
     """
@@ -415,9 +415,8 @@ def main():
     derivation = derive(a.n)
     print(f"peer derivation (SymPy, n = {a.n}): {derivation.seconds_derive:.1f} s, "
           f"lambdify (cse): {derivation.seconds_lambdify:.1f} s")
-    N = 2 * a.n + 5
-    names = tj.coordinate_names(a.n) if hasattr(tj, "coordinate_names") else [f"q[{k}]" for k in range(N)]
-    names = list(names) + [f"{s}_dot" for s in names]
+    names = list(tj.coordinate_names(a.n))  # only to label the printout
+    names += [f"{s}_dot" for s in names]
 
     if not a.no_agreement:
         t = time.perf_counter()
