@@ -368,25 +368,27 @@ def agreement(peer: np.ndarray, project: np.ndarray, names: list[str]) -> tuple[
     return worst_final, worst_path, lines
 
 
-def timed_wall_and_cpu(fn, repeats: int):
-    """(first call wall [s], best later wall [s], process CPU of that best call [s]).
+def compile_then_time(jitted, args, repeats: int):
+    """(trace + lower + XLA compile [s], best steady wall [s], process CPU of that call [s]).
 
-    As `common.timed`, plus the CPU time: the peer runs on one thread, XLA may use
-    both cores, and the machine is shared, so the two clocks tell different things.
+    The compile is timed on its own (`jitted.lower(args).compile()`), not as first call
+    minus steady: at batch 1024 there is one steady call, and on this shared machine
+    its noise exceeded the compile (a negative difference was seen). CPU time is kept
+    too: the peer runs on one thread, XLA may use both cores.
     """
     import jax
 
     t = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t
+    compiled = jitted.lower(args).compile()
+    compile_s = time.perf_counter() - t
     best, best_cpu = np.inf, np.nan
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        jax.block_until_ready(fn())
+        jax.block_until_ready(compiled(args))
         wall, cpu = time.perf_counter() - t, time.process_time() - c
         if wall < best:
             best, best_cpu = wall, cpu
-    return first, best, best_cpu
+    return compile_s, best, best_cpu
 
 
 def main():
@@ -394,7 +396,8 @@ def main():
     ap.add_argument("--n", type=int, default=2)
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 64, 1024])
     ap.add_argument("--peer-draws", type=int, default=5)
-    ap.add_argument("--repeats", type=int, default=3, help="steady repeats of the project's batches (1 at 1024)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="steady calls of the project's batches, best kept (1 at batch 1024 and above)")
     ap.add_argument("--no-agreement", action="store_true")
     ap.add_argument("--project-tol", type=float, nargs=2, default=[1e-10, 1e-13], metavar=("RTOL", "ATOL"),
                     help="the project's tolerances for the agreement check")
@@ -467,10 +470,10 @@ def main():
     for B in a.batches:
         batch = jax.tree_util.tree_map(lambda leaf: leaf[:B], draws)
         run = batch_runner(tj.Step(1.0), tj.PaperLaw())
-        first, best, cpu = timed_wall_and_cpu(lambda: run(batch), a.repeats if B < 1024 else 1)
-        rows.append((B, best / B, cpu / B, first - best, os.getloadavg()[0]))
+        compile_s, best, cpu = compile_then_time(run, batch, a.repeats if B < 1024 else 1)
+        rows.append((B, best / B, cpu / B, compile_s, os.getloadavg()[0]))
         print(f"project batch {B:5d}: {best / B * 1e3:8.3f} ms per trajectory (CPU {cpu / B * 1e3:.3f} ms), "
-              f"compile {first - best:.1f} s, load {os.getloadavg()[0]:.1f}")
+              f"compile {compile_s:.1f} s, load {os.getloadavg()[0]:.1f}")
         # The peer again after each batch: the load on this shared machine drifts.
         peer_times += time_peer(f"after batch {B}")
     peer, peer_c = float(np.mean(peer_times)), float(np.mean(peer_cpu))
