@@ -38,16 +38,17 @@ from twfbip_jax.dynamics import System
 from twfbip_jax.integrals import modal_integrals
 from twfbip_jax.kinematics import tip_deflection
 from twfbip_jax.model import Model
-from twfbip_jax.options import SolverOptions
+from twfbip_jax.options import SolverOptions, step_grid
 from twfbip_jax.outputs import output_columns
 from twfbip_jax.params import Params
 from twfbip_jax.policies import GivenVoltages
-from twfbip_jax.signals import Sampled, pchip_slopes
+from twfbip_jax.signals import Sampled, join_jump_times, pchip_slopes
 from twfbip_jax.state import from_minimal, minimal_names, minimal_size, to_minimal
 
 from .block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
 from .experiment import Experiment
 from .free import FreeParameters
+from .grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from .lm import Status
 from .logs import MOTOR_COLUMNS, PIEZO_COLUMNS
 from .noise import first_guess
@@ -87,7 +88,7 @@ class ShootingProblem(eqx.Module):
     """The multiple-shooting fit: segments, weights and the static structure."""
 
     model: Model = eqx.field(static=True)
-    options: SolverOptions = eqx.field(static=True)
+    options: SolverOptions  # its fixed step times (`segment_grid`) are runtime arrays
     outputs: tuple[str, ...] = eqx.field(static=True)
     hold: bool = eqx.field(static=True)
     free: FreeParameters
@@ -412,6 +413,7 @@ class ShootingFit:
     solution: BlockSolution
     rounds: list[tuple[float, int, float, float, Status]]
     segment_s: float
+    steps: GridCheck  # the segments' fixed steps (`segment_grid`; substeps 0: adaptive)
 
     @property
     def max_defect(self) -> float:
@@ -433,6 +435,59 @@ def segment_options(options: SolverOptions, scale: np.ndarray, defect_tol: float
     return dataclasses.replace(options, rtol=rtol, atol=atol)
 
 
+@eqx.filter_jit
+def _forward(problem: ShootingProblem, s, z):
+    """Every segment's outputs and scaled end state from scaled starts `s`."""
+    _, end, out = jax.vmap(lambda s_k, seg: _segment(problem, s_k, z, seg))(s, problem.segments)
+    return out, end
+
+
+def _jump_times(problem: ShootingProblem) -> np.ndarray | None:
+    """The local times inside a segment where any segment's inputs jump (held voltages, zoh)."""
+    T = float(problem.ts[-1])
+    found = []
+    for k in range(problem.n_segments):
+        seg = jax.tree.map(lambda x: x[k], problem.segments)
+        j = join_jump_times(seg.piezo, seg.motor)
+        if j is not None:
+            j = np.asarray(j, float).ravel()
+            found.append(j[(j > 0) & (j < T)])
+    return np.unique(np.concatenate(found)) if found else None
+
+
+def segment_grid(problem: ShootingProblem, s, z) -> tuple[ShootingProblem | None, GridCheck]:
+    """Fixed steps on the segments' sample grid, as `sysid.grid` gives single shooting.
+
+    Adaptive segment solves need tolerances far below the defect tolerance
+    (`SOLVE_FRACTION`), because their steps, and with them the end states, jitter with
+    the parameters; on fixed steps the segment map is a smooth function and the defects
+    can vanish whatever the step. The grid (each sample interval cut into `m` substeps,
+    every input jump stepped to) is accepted at the smallest `m` whose outputs, from the
+    starting states at the initial parameters, are within the fit's tolerances
+    (`rtol * max|y| + atol` per output) of an adaptive solve `REFERENCE_FACTOR` tighter.
+    Returns the problem on that grid (None if no grid up to `MAX_SUBSTEPS` is) and the check.
+    """
+    options = problem.options
+    tight = dataclasses.replace(options, rtol=options.rtol * REFERENCE_FACTOR, atol=options.atol * REFERENCE_FACTOR)
+    reference, _ = _forward(dataclasses.replace(problem, options=tight), s, z)
+    reference = np.asarray(reference)
+    if not np.all(np.isfinite(reference)):
+        return None, GridCheck(0, 0, np.nan)
+    tolerance = options.rtol * np.max(np.abs(reference), axis=(0, 1)) + options.atol
+    jumps = _jump_times(problem)
+    ratio, m = np.inf, 1
+    while m <= MAX_SUBSTEPS:
+        grid = step_grid(np.asarray(problem.ts), m, jumps)
+        fixed = dataclasses.replace(problem, options=dataclasses.replace(options, step_ts=jnp.asarray(grid)))
+        out, _ = _forward(fixed, s, z)
+        out = np.asarray(out)
+        ratio = float(np.max(np.abs(out - reference) / tolerance)) if np.all(np.isfinite(out)) else np.inf
+        if ratio <= 1.0:
+            return fixed, GridCheck(m, len(grid) - 1, ratio)
+        m *= 2
+    return None, GridCheck(0, 0, ratio)
+
+
 def max_defect(b: Blocks) -> float:
     e = np.abs(np.asarray(b.e)) * (np.asarray(b.w)[:, None] > 0)
     return float(np.max(e)) if e.size else 0.0
@@ -449,8 +504,10 @@ def fit(
     S = start_states(problem, experiments, segment_s, z)
     scale = state_scales(problem, S)
     problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
-    problem = dataclasses.replace(problem, options=segment_options(problem.options, scale, defect_tol))
     s = jnp.asarray(S / scale)
+    on_grid, steps = (None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive" else segment_grid(problem, s, z)
+    problem = on_grid if on_grid is not None else dataclasses.replace(
+        problem, options=segment_options(problem.options, scale, defect_tol))
     rounds = []
     for mu in penalties:
         problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(float(mu)))
@@ -462,7 +519,7 @@ def fit(
         s, z = sol.s, sol.z
         if status is Status.FAILED or (status is Status.CONVERGED and defect < defect_tol):
             break
-    return ShootingFit(problem, sol, rounds, float(segment_s))
+    return ShootingFit(problem, sol, rounds, float(segment_s), steps)
 
 
 def stitched(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[np.ndarray]:
@@ -510,6 +567,7 @@ def report(fit: ShootingFit) -> dict:
         "segment_states": S.tolist(),
         "state_scale": np.asarray(p.state_scale).tolist(),
         "defect_tolerance": DEFECT_TOL,
+        "steps": fit.steps.to_json(),
         "max_defect": fit.max_defect,
         "rounds": [{"penalty": mu, "iterations": it, "max_defect": dmax, "cost": c, "status": st.name.lower()}
                    for mu, it, dmax, c, st in fit.rounds],

@@ -69,13 +69,19 @@ def integrate(
     integrates (the fit sees a large residual and steps back). Returns
     `((ys, travel), (y(t1), travel(t1)), ok)`; failed solves give NaN, so the caller's
     residuals mark them. The step-size controller is `simulate`'s (`_state_norm`:
-    the travel has no say; `ClipStepSizeController` at `join_jump_times` of the inputs).
+    the travel has no say; `ClipStepSizeController` at `join_jump_times` of the inputs),
+    or fixed steps at `options.step_ts` (times from `ts[0]`, ending at `t1 - ts[0]`).
     """
-    pid = diffrax.PIDController(rtol=options.rtol, atol=options.atol, norm=_state_norm)
-    jumps = join_jump_times(system.piezo, system.motor)
-    controller = pid if jumps is None else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
+    if options.step_ts is not None:
+        # Fixed steps (`options.step_grid`, from `ts[0]`): the grid holds the inputs' jumps itself.
+        controller, dt0 = diffrax.StepTo(ts=jnp.asarray(options.step_ts, dtype=float) + ts[0]), None
+    else:
+        pid = diffrax.PIDController(rtol=options.rtol, atol=options.atol, norm=_state_norm)
+        jumps = join_jump_times(system.piezo, system.motor)
+        controller = pid if jumps is None else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
+        dt0 = options.dt0
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_with_travel), options.solver, t0=ts[0], t1=t1, dt0=options.dt0,
+        diffrax.ODETerm(_with_travel), options.solver, t0=ts[0], t1=t1, dt0=dt0,
         y0=(y0_r, jnp.asarray(travel0, dtype=float)), args=system,
         saveat=diffrax.SaveAt(ts=ts, t1=True), stepsize_controller=controller,
         max_steps=options.max_steps, adjoint=options.adjoint, throw=False,
