@@ -97,6 +97,13 @@ class LQRWeights:
 # Tracking needs a stiffer position loop than balancing in place: the along-track
 # error is the integral of the speed error, and its weight sets how fast it is removed.
 TRACKING_WEIGHTS = LQRWeights(travel=1e4, rate=100.0)
+# The default weights reach the second bending modes (about 43 Hz at n = 2) hardly at all:
+# their modal-rate weight 1e-6 is nothing beside the tilt's 1e4, and those modes are already
+# ten times better damped than the first. A modal-rate weight of 30 (the beams' kinetic
+# energy, roughly) damps the second modes about 7 times faster than the motors alone, the
+# first about 8 times, and a 1 mm tip deflection in either order asks about 50 V or less of a
+# patch (the linear closed loop; docs/control.md, Active beam damping). Rigid rates unchanged.
+BEAM_DAMPING_WEIGHTS = LQRWeights(modal_rate=30.0)
 
 
 def designed_states(n: int) -> list[int]:
