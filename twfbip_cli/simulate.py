@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--speed", type=float, default=None, metavar="M_PER_S", help="forward speed (default 0.3 m/s)")
     drive.add_argument("--yaw-rate", type=float, default=None, metavar="RAD_PER_S", help="yaw rate of the turn (default 0.5 rad/s)")
     drive.add_argument("--turn-at", type=positive_float, default=None, metavar="SECONDS", help="start of the turn (default 4 s)")
+    drive.add_argument("--with-piezo", action="store_true",
+                       help="add the patch loop to the tracking LQR (control.patch_loop; docs/control.md)")
     p.add_argument("--policy", default=None, metavar="GAINS.json",
                    help="motor (and piezo) voltages from a linear feedback file (twfbip control; docs/control.md) "
                         "in place of the scenario's motor law")
@@ -146,6 +148,8 @@ def main(argv: list[str]) -> int:
     except tj.StateError as e:
         raise UsageError(f"--init: {e}") from None
     command = drive_command(a)
+    if a.with_piezo and (a.scenario != "drive" or a.policy is not None):
+        raise UsageError("--with-piezo applies to --scenario drive without --policy (a gains file names its own inputs)")
     if scenario.digital:
         if a.policy is not None:
             raise UsageError(f"--policy: --scenario {a.scenario} runs its own digital controller (write it with --save-policy)")
@@ -160,7 +164,7 @@ def main(argv: list[str]) -> int:
     elif a.scenario == "drive":
         if not model.rig.nonholonomic:
             raise UsageError("--scenario drive: the tracking controller needs --rig robot")
-        motor = scenario.motor(params, t1, command)
+        motor = scenario.motor(params, t1, command, with_piezo=a.with_piezo)
     else:
         motor = scenario.motor()
     try:

@@ -97,6 +97,13 @@ class LQRWeights:
 # Tracking needs a stiffer position loop than balancing in place: the along-track
 # error is the integral of the speed error, and its weight sets how fast it is removed.
 TRACKING_WEIGHTS = LQRWeights(travel=1e4, rate=100.0)
+# The drive's patch loop (`patch_loop`): weights on the beam states only. A drive bends the
+# beams mostly quasi-statically, under the accelerations and the lean (at n = 1, 83 % of the
+# tip's mean square is slower than a 0.12 s moving average), so the patches must hold the
+# modal coordinates, not only damp them: modal 1e11 per m^2 weighs 10 um of modal deflection
+# like 0.03 rad of tilt under the balancing weights.
+PATCH_LOOP_WEIGHTS = LQRWeights(tilt=0.0, travel=0.0, rate=0.0, modal=1e11, modal_rate=1e-6, piezo_voltage=1.0)
+
 # The default weights reach the second bending modes (about 43 Hz at n = 2) hardly at all:
 # their modal-rate weight 1e-6 is nothing beside the tilt's 1e4, and those modes are already
 # ten times better damped than the first. A modal-rate weight of 30 (the beams' kinetic
@@ -171,3 +178,39 @@ def closed_loop_matrix(A, B, policy: LinearFeedback) -> np.ndarray:
     B = np.asarray(B)
     cols = [INPUTS.index(u) for u in policy.inputs] if B.shape[1] == 4 else slice(None)
     return np.asarray(A) - B[:, cols] @ np.asarray(policy.gain)
+
+
+def patch_loop(
+    params: Params,
+    motors: LinearFeedback,
+    weights: LQRWeights = PATCH_LOOP_WEIGHTS,
+    *,
+    limits_V: dict | None = None,
+    motor_reaction: bool = False,
+    linear: tuple | None = None,
+) -> LinearFeedback:
+    """The motor feedback `motors` with a patch loop added: a four-input `LinearFeedback` whose
+    motor rows are `motors`' gain and whose patch rows are the LQR of the closed motor loop
+    `A - B_m K_m` with the patches as inputs (`weights`: its state and piezo-voltage weights).
+
+    Designed around the closed motor loop, so that the motors keep their law and the
+    robot's motion stays the motors' (a joint design with heavy modal weights moves the
+    robot more gently instead: docs/control.md, Tracking); the patch gains still reach the
+    tilts, since the lean is what bends the beams. The patches saturate at `limits_V`
+    (default `DEFAULT_LIMITS_V`), with `motors`' saturation kind.
+    """
+    if motors.inputs != MOTOR_INPUTS:
+        raise ValueError(f"patch_loop: motors must be a feedback on {MOTOR_INPUTS}, got {motors.inputs}")
+    n = params.n_modes
+    A, B_all = linear_model(params, INPUTS, motor_reaction=motor_reaction) if linear is None else linear
+    K_m = np.asarray(motors.gain)
+    A_m = np.asarray(A) - np.asarray(B_all)[:, 2:] @ K_m
+    keep = designed_states(n)
+    piezo = INPUTS[:2]
+    K_p = np.zeros((2, 2 * n_coordinates(n)))
+    K_p[:, keep] = np.asarray(lqr_gain(A_m[np.ix_(keep, keep)], np.asarray(B_all)[keep][:, :2],
+                                        np.diag(weights.state_diagonal(n)[keep]), np.diag(weights.input_diagonal(piezo))))
+    limits = {**DEFAULT_LIMITS_V, **(limits_V or {})}
+    return LinearFeedback(np.vstack([K_p, K_m]), inputs=INPUTS,
+                          limits=np.concatenate([[limits[u] for u in piezo], np.asarray(motors.limits)]),
+                          smooth=motors.smooth)

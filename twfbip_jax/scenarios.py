@@ -86,12 +86,15 @@ class Scenario:
         return DigitalController(law, BALANCE_RATE_HZ, LinearChirp(d["amplitude"], d["f0"], d["f1"], duration=t1))
 
     def motor(self, params: Params | None = None, t1: float | None = None,
-              drive: DriveCommand | None = None) -> AbstractPolicy:
+              drive: DriveCommand | None = None, *, with_piezo: bool = False) -> AbstractPolicy:
         """The motor policy: the paper's eq 46 (at rest it gives 0 V); for `drive` the LQR
-        tracking controller designed on `params` for the command over `[0, t1]`."""
+        tracking controller designed on `params` for the command over `[0, t1]`, on the motors
+        (`TRACKING_WEIGHTS`), and `with_piezo` with the patch loop (`control.patch_loop`) on top."""
         if self.name != "drive":
+            if with_piezo:
+                raise ValueError(f"with_piezo: the {self.name!r} scenario has no feedback (only drive)")
             return PaperLaw()
-        from .control import TRACKING_WEIGHTS, linear_model, lqr_controller
+        from .control import TRACKING_WEIGHTS, linear_model, lqr_controller, patch_loop
         from .policies import INPUTS
         from .tracking import tracking_controller
 
@@ -99,6 +102,8 @@ class Scenario:
             raise ValueError("the drive scenario designs its controller on the parameters: pass params")
         linear = linear_model(params, INPUTS)
         feedback = lqr_controller(params, TRACKING_WEIGHTS, linear=linear)
+        if with_piezo:
+            feedback = patch_loop(params, feedback, linear=linear)
         t1 = self.default_t1 if t1 is None else t1
         return tracking_controller(feedback, linear, params.n_modes, (drive or DriveCommand()).signal(), t1)
 

@@ -22,7 +22,7 @@ from jaxtyping import Array, Float
 
 from .coordinates import n_coordinates
 from .params import Params
-from .policies import INPUTS, AbstractPolicy, LinearFeedback, saturate
+from .policies import INPUTS, MOTOR_INPUTS, AbstractPolicy, LinearFeedback, saturate
 from .signals import AbstractSignal
 
 REFERENCE_DT = 1e-3  # s: grid of the integrated reference path (trapezoid, error ~ dt^2)
@@ -106,7 +106,12 @@ class TrackingController(AbstractPolicy):
 def tracking_controller(feedback: LinearFeedback, linear: tuple, n: int, command: AbstractSignal,
                         t1: float) -> TrackingController:
     """A `TrackingController` from a balancing LQR, the `(A, B)` of `control.linear_model(params, INPUTS)`,
-    and the `(speed, yaw rate)` command over `[0, t1]`."""
+    and the `(speed, yaw rate)` command over `[0, t1]`. `feedback` on the motors, or on patches
+    and motors (the patch loop: the patches act on the error, with no feed-forward of their own)."""
     A, B = linear
-    S, F = steady_state(A, np.asarray(B)[:, [INPUTS.index(u) for u in feedback.inputs]], n)
+    # The steady motion is the motors' alone: a minimum-norm share of the patches would add
+    # volts of another meaning, and a patch loop would then change the drive it is judged on.
+    S, F_motors = steady_state(A, np.asarray(B)[:, [INPUTS.index(u) for u in MOTOR_INPUTS]], n)
+    F = np.zeros((len(feedback.inputs), 2))
+    F[[feedback.inputs.index(u) for u in MOTOR_INPUTS]] = F_motors
     return TrackingController(feedback, drive_reference(command, t1), jnp.asarray(S), jnp.asarray(F))
