@@ -34,6 +34,8 @@ def test_gains_round_trip_and_digital_file():
     (["simulate", "--scenario", "straight", "--speed", "1"], "--speed applies to --scenario drive"),
     (["control", "lqr", "--out", "g.json", "--limit", "Vz=3"], "--limit"),
     (["simulate", "--scenario", "rest", "--with-piezo"], "--with-piezo applies to --scenario drive"),
+    (["control", "tune", "--modes", "1", "--start", "naive", "--with-piezo", "--out", "g.json"], "--start naive"),
+    (["control", "tune", "--modes", "1", "--start", "pid", "--out", "g.json"], "--start"),
 ])
 def test_bad_control_arguments_exit_2(argv, words, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

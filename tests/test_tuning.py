@@ -1,4 +1,5 @@
-"""Gradient tuning through the nonlinear simulation: gradient vs finite differences, held-out gain."""
+"""Gradient tuning through the nonlinear simulation: gradient vs finite differences, held-out gain
+from the LQR and from the naive gain."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +9,7 @@ import diffrax
 import twfbip_jax as tj
 from twfbip_jax.control import lqr_controller
 from twfbip_jax.distributions import LogNormal, Vary
-from twfbip_jax.tuning import BatchCost, cost_value, cost_value_and_grad, make_batch, tune
+from twfbip_jax.tuning import SCALE_FLOOR, BatchCost, cost_value, cost_value_and_grad, make_batch, naive_gain, naive_policy, tune
 
 # Tight tolerances (the finite differences need them), no fall event and a short horizon:
 # one compile of the cost and one of its gradient serve both tests.
@@ -37,4 +38,23 @@ def test_tuned_gain_beats_the_lqr_on_held_out_runs(setup):
     cost, train, held = setup
     result = tune(cost, train, steps=4, learning_rate=0.05, held_out=held)
     assert min(result.costs) < result.costs[0]
+    assert result.held_out[1] < result.held_out[0]
+
+
+def test_naive_gain_is_a_pd_on_each_motors_own_tilt():
+    K = naive_gain(1)
+    names = tj.state_names(1)
+    nonzero = {(j, names[k]) for j, k in zip(*np.nonzero(K))}
+    assert nonzero == {(0, "theta1"), (0, "theta1_dot"), (1, "theta2"), (1, "theta2_dot")}
+    assert K[0, names.index("theta1")] < 0  # u = -K y: the wheel runs under the lean
+
+
+def test_tuned_gain_beats_the_naive_start_on_held_out_runs(setup):
+    cost, train, held = setup
+    # The same horizon, samples, options and gain shape as the LQR's BatchCost: the compiled gradient is shared.
+    naive = BatchCost(naive_policy(1), t1=cost.t1, n_samples=cost.n_samples, options=cost.options,
+                      scale_floor=SCALE_FLOOR["naive"])
+    result = tune(naive, train, steps=3, learning_rate=0.05, held_out=held)
+    assert np.all(np.isfinite(result.costs)) and len(result.held_out_costs) == 3
+    assert result.held_out[0] == result.held_out_costs[0]
     assert result.held_out[1] < result.held_out[0]

@@ -38,8 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="action", required=True, parser_class=Parser)
     lqr = sub.add_parser("lqr", help="LQR on the linearisation about upright rest")
     _common(lqr)
-    tune = sub.add_parser("tune", help="start from the LQR, tune the gain by gradient descent through the simulation")
+    tune = sub.add_parser("tune", help="start from the LQR or a naive gain, tune it by gradient descent through the simulation")
     _common(tune)
+    tune.add_argument("--start", default="lqr", choices=("lqr", "naive"),
+                      help="the start gain: lqr (the LQR of --weights) or naive (a PD on each motor's own tilt, "
+                           "tuning.naive_gain; motors only, no --weights or --with-piezo)")
     tune.add_argument("--steps", type=int_at_least(1), default=20, help="Adam iterations (default 20)")
     tune.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam step on relative gain changes")
     tune.add_argument("--t1", type=positive_float, default=2.0, metavar="SECONDS", help="horizon of each run (default 2 s)")
@@ -121,13 +124,21 @@ def _tune(a, params, n) -> int:
     from twfbip_jax.distributions import Vary
     from twfbip_jax.gains import save_policy
     from twfbip_jax.options import SolverOptions
-    from twfbip_jax.tuning import BatchCost, make_batch, tune
+    from twfbip_jax.tuning import SCALE_FLOOR, BatchCost, make_batch, naive_policy, tune
 
     try:
         varies = [Vary.parse(v) for v in a.vary]
     except ValueError as e:
         raise UsageError(f"--vary: {e}") from None
-    start, _ = _design(a, params, smooth=True)  # smooth saturation: the cost is differentiable
+    if a.start == "naive":
+        if a.with_piezo or a.weights:
+            raise UsageError("--start naive: the naive gain is a PD on the motors only; drop --with-piezo and --weights")
+        limits = assignments(a.limit, "--limit", json_values=False)
+        if not set(limits) <= {"Va1", "Va2"} or any(v <= 0 for v in limits.values()) or len(set(limits.values())) > 1:
+            raise UsageError("--limit with --start naive: expected Va1 and/or Va2 = one voltage > 0")
+        start = naive_policy(n, limit_V=next(iter(limits.values()), 12.0))
+    else:
+        start, _ = _design(a, params, smooth=True)  # smooth saturation: the cost is differentiable
     train = make_batch(params, _floats(a.tilts, "--tilts"), a.seed, varies)
     held = make_batch(params, _floats(a.held_out, "--held-out"), a.seed + 1, varies)
     options = SolverOptions(rtol=a.rtol, atol=a.atol)
@@ -137,30 +148,17 @@ def _tune(a, params, n) -> int:
 
         bar = tqdm(total=a.steps, desc="tune", unit="step", file=sys.stderr)
     progress = None if bar is None else (lambda i, c: (bar.update(1), bar.set_postfix(cost=f"{c:.4g}")))
-    cost = BatchCost(start, t1=a.t1, n_samples=a.samples, options=options)
+    cost = BatchCost(start, t1=a.t1, n_samples=a.samples, options=options, scale_floor=SCALE_FLOOR[a.start])
     result = tune(cost, train, steps=a.steps, learning_rate=a.learning_rate, held_out=held, progress=progress)
     if bar is not None:
         bar.close()
-    save_policy(a.out, result.policy, n, design={"method": "gradient_tuned", "costs": result.costs,
+    save_policy(a.out, result.policy, n, design={"method": "gradient_tuned", "start": a.start, "costs": result.costs,
+                                                 "held_out_costs": result.held_out_costs,
                                                  "held_out_start": result.held_out[0], "held_out_tuned": result.held_out[1]})
     if a.plot:
-        _plot(a.plot, result)
-    print(f"wrote {a.out}: cost {result.costs[0]:.4g} -> {min(result.costs):.4g} (train), "
+        from experiments.control_tuning import plot_cost_curves
+
+        plot_cost_curves(a.plot, {a.start: result})
+    print(f"wrote {a.out}: from the {a.start} gain, cost {result.costs[0]:.4g} -> {min(result.costs):.4g} (train), "
           f"{result.held_out[0]:.4g} -> {result.held_out[1]:.4g} (held out)")
     return EXIT_OK
-
-
-def _plot(path: str, result) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.semilogy(result.costs, marker="o")
-    ax.set_xlabel("iteration [-]")
-    ax.set_ylabel("training cost [-]")
-    ax.set_title("gradient tuning of the feedback gain")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

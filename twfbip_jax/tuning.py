@@ -8,13 +8,15 @@ through `simulate`; `jax.grad` of it goes back through diffrax
 (`SolverOptions(adjoint=diffrax.RecursiveCheckpointAdjoint())`, the default). The
 gain is tuned in relative coordinates, `K = K0 + theta * scale` with `scale ~ |K0|`,
 so that one learning rate suits entries that differ by orders of magnitude; the
-columns of `Y` (uncontrollable) stay zero. `tune` runs Adam from the LQR gain and
-keeps the best iterate on the training batch.
+columns of `Y` (uncontrollable) stay zero. `tune` runs Adam from a start gain (the LQR,
+or `naive_policy`: a hand-picked PD on the tilts alone) and keeps the best iterate on the
+training batch, with the held-out cost of every iterate.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from typing import Callable
 
 import equinox as eqx
@@ -24,7 +26,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
-from .coordinates import n_coordinates
+from .coordinates import n_coordinates, state_names
 from .options import SolverOptions
 from .params import Params
 from .policies import LinearFeedback
@@ -79,10 +81,39 @@ def make_batch(params: Params, tilts, seed: int = 0, varies=()) -> Batch:
     return Batch(jnp.asarray(y0), stacked)
 
 
-def gain_scale(K0) -> np.ndarray:
-    """Per-entry scale of the tuning coordinates: `|K0|` plus a floor per row, zero on the `Y` columns."""
+# The naive start: each motor pushes its wheel under its own base's lean, a PD on that tilt
+# alone (no travel, heading, cross-tilt or beam terms). 100 V/rad reaches the 12 V supply at
+# 0.12 rad, the largest tuning tilt. Not stabilising for good: on the linearisation (n = 1)
+# a slow oscillation grows at 0.26 1/s, the travel left to drift; from 0.05 and 0.12 rad
+# the nonlinear robot stays up 4 s (rolling up to 1 m), past the tuning horizon.
+NAIVE_TILT_GAIN = 100.0  # V/rad
+NAIVE_TILT_RATE_GAIN = 5.0  # V s/rad
+# The LQR's entries are all nonzero, so a small floor on |K0| suffices; the naive gain is
+# zero on most states, and at 1e-3 of its row those entries could hardly move.
+SCALE_FLOOR = {"lqr": 1e-3, "naive": 0.1}
+
+
+def naive_gain(n: int, tilt_gain: float = NAIVE_TILT_GAIN,
+               rate_gain: float = NAIVE_TILT_RATE_GAIN) -> Float[np.ndarray, "2 M"]:
+    """`(2, 2N)` gain of `V_aj = tilt_gain theta_j + rate_gain theta_j_dot` (`u = -K y`), zero elsewhere."""
+    names = state_names(n)
+    K = np.zeros((2, len(names)))
+    for j in range(2):
+        K[j, names.index(f"theta{j + 1}")] = -tilt_gain
+        K[j, names.index(f"theta{j + 1}_dot")] = -rate_gain
+    return K
+
+
+def naive_policy(n: int, *, limit_V: float = 12.0, smooth: bool = True) -> LinearFeedback:
+    """The naive start (`naive_gain`) on the motors, saturating at `limit_V` (smooth: for the tuner)."""
+    return LinearFeedback(naive_gain(n), limits=[limit_V, limit_V], smooth=smooth)
+
+
+def gain_scale(K0, floor: float = SCALE_FLOOR["lqr"]) -> np.ndarray:
+    """Per-entry scale of the tuning coordinates: `|K0|` plus `floor` x the row's largest entry,
+    zero on the `Y` columns."""
     K0 = np.asarray(K0)
-    scale = np.abs(K0) + 1e-3 * np.max(np.abs(K0), axis=1, keepdims=True)
+    scale = np.abs(K0) + floor * np.max(np.abs(K0), axis=1, keepdims=True)
     N = K0.shape[1] // 2
     scale[:, [1, N + 1]] = 0.0
     return scale
@@ -103,8 +134,8 @@ class BatchCost(eqx.Module):
     weights: CostWeights = eqx.field(static=True)
 
     def __init__(self, start: LinearFeedback, *, t1: float, n_samples: int, options: SolverOptions,
-                 weights: CostWeights = CostWeights()):
-        self.start, self.scale = start, jnp.asarray(gain_scale(start.gain))
+                 weights: CostWeights = CostWeights(), scale_floor: float = SCALE_FLOOR["lqr"]):
+        self.start, self.scale = start, jnp.asarray(gain_scale(start.gain, scale_floor))
         self.options, self.t1, self.n_samples, self.weights = options, float(t1), int(n_samples), weights
 
     def policy(self, theta) -> LinearFeedback:
@@ -137,30 +168,36 @@ class TuneResult:
     costs: list[float]          # training cost per iteration (before the step)
     held_out: tuple[float, float]  # (start, tuned) on the held-out batch, if one was given
     best_iteration: int
+    held_out_costs: list[float] = field(default_factory=list)  # held-out cost of each iterate (if given)
+    wall_s: list[float] = field(default_factory=list)  # seconds since the start at the end of each iteration
 
 
 def tune(cost: BatchCost, train: Batch, *, steps: int = 20, learning_rate: float = 0.05,
          held_out: Batch | None = None, progress: Callable | None = None) -> TuneResult:
-    """Adam on the gain of `cost.start` (the LQR); returns the best iterate on `train`.
+    """Adam on the gain of `cost.start` (the LQR or the naive gain); returns the best iterate on `train`.
 
-    `progress(i, cost)` is called after every iteration (a progress bar).
+    With `held_out`, every iterate is also scored there (a forward solve, a tenth of a
+    gradient's cost), so that both cost curves can be plotted. `progress(i, cost)` is
+    called after every iteration (a progress bar).
     """
     opt = optax.adam(learning_rate)
     theta = jnp.zeros_like(cost.start.gain)
     state = opt.init(theta)
-    costs, best = [], (np.inf, theta, 0)
+    costs, held, wall, best = [], [], [], (np.inf, theta, 0)
+    t0 = time.perf_counter()
     for i in range(steps):
         c, g = cost_value_and_grad(cost, theta, train)
         c = float(c)
         costs.append(c)
+        if held_out is not None:
+            held.append(float(cost_value(cost, theta, held_out)))
         if c < best[0]:
             best = (c, theta, i)
+        wall.append(time.perf_counter() - t0)
         if progress is not None:
             progress(i, c)
         g = jnp.where(jnp.isfinite(g), g, 0.0)  # a diverged run's NaN must not poison the gain
         updates, state = opt.update(g, state)
         theta = optax.apply_updates(theta, updates)
-    scores = (np.nan, np.nan)
-    if held_out is not None:
-        scores = tuple(float(cost_value(cost, th, held_out)) for th in (jnp.zeros_like(theta), best[1]))
-    return TuneResult(cost.policy(best[1]), costs, scores, best[2])
+    scores = (held[0], held[best[2]]) if held else (np.nan, np.nan)
+    return TuneResult(cost.policy(best[1]), costs, scores, best[2], held, wall)
