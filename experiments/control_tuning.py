@@ -5,8 +5,11 @@ Both starts are tuned by `twfbip_jax.tuning.tune` on the same training and held-
 and `tuning.naive_policy` (a PD on each motor's own tilt, zero elsewhere). Both are motor-only
 gains of the same shape with the same smooth saturation, so one compiled gradient serves both.
 Writes `cost_curves.png` (training solid, held-out dashed, per start), `tuning.json` (the
-curves, the table, the settings) and `tuning.md` (the table: start and final cost on the
-training and held-out batch, steps, best iteration, wall time).
+curves, the table, the settings), `tuning.md` (the table: start and final cost on the
+training and held-out batch, steps, best iteration, wall time) and the tuned gains,
+`gains_lqr.json` and `gains_naive.json` (for `twfbip simulate --policy`). Then each start and
+its tuned gain run the 10 s comparison of `experiments.control_compare` (from 0.1 rad,
+nominal parameters: does a gain tuned on the short horizon hold for long?), into `compare.md`.
 
 Run: `python -m experiments.control_tuning --out results/tuning` (options: `--help`).
 """
@@ -94,8 +97,10 @@ def plot_cost_curves(path: str, results: dict[str, TuneResult]) -> None:
 
 
 def write(out: str, results: dict[str, TuneResult], settings: dict) -> dict[str, dict]:
-    """`cost_curves.png`, `tuning.json` and `tuning.md` into the folder `out`; returns the table rows."""
+    """`cost_curves.png`, `tuning.json`, `tuning.md` and `gains_START.json` into the folder `out`;
+    returns the table rows."""
     from twfbip_jax.files import write_text
+    from twfbip_jax.gains import save_policy
 
     os.makedirs(out, exist_ok=True)
     rows = table_rows(results)
@@ -104,7 +109,21 @@ def write(out: str, results: dict[str, TuneResult], settings: dict) -> dict[str,
     write_text(os.path.join(out, "tuning.json"),
                json.dumps({"settings": settings, "rows": rows, "curves": curves}, indent=2) + "\n")
     write_text(os.path.join(out, "tuning.md"), markdown(rows) + "\n")
+    for start, r in results.items():
+        save_policy(os.path.join(out, f"gains_{start}.json"), r.policy, settings["n_modes"],
+                    design={"method": "gradient_tuned", "start": start, **rows[start]})
     return rows
+
+
+def compare_tuned(params, results: dict[str, TuneResult], **kw) -> str:
+    """`control_compare.compare` of every start and its tuned gain (10 s from 0.1 rad by default), as Markdown."""
+    from .control_compare import compare, markdown_table
+
+    controllers = {}
+    for start, r in results.items():
+        controllers[f"{start} start"] = start_policy(params, start)
+        controllers[f"tuned from {start}"] = r.policy
+    return markdown_table(compare(params, controllers, **kw))
 
 
 def _floats(text: str) -> list[float]:
@@ -128,8 +147,14 @@ if __name__ == "__main__":
     settings = {"n_modes": a.modes, "steps": a.steps, "t1_s": a.t1, "n_samples": a.samples, "tilts": _floats(a.tilts),
                 "held_out_tilts": _floats(a.held_out), "vary": a.vary, "learning_rate": a.learning_rate,
                 "solver": options.describe()}
-    results = tune_starts(tj.Params.paper(a.modes), tilts=settings["tilts"], held_tilts=settings["held_out_tilts"],
+    params = tj.Params.paper(a.modes)
+    results = tune_starts(params, tilts=settings["tilts"], held_tilts=settings["held_out_tilts"],
                           varies=[Vary.parse(v) for v in a.vary], t1=a.t1, n_samples=a.samples, options=options,
                           steps=a.steps, learning_rate=a.learning_rate,
                           progress=lambda s, i, c: print(f"{s} {i} {c:.5g}", flush=True))
     print(markdown(write(a.out, results, settings)))
+    from twfbip_jax.files import write_text
+
+    table = compare_tuned(params, results)
+    write_text(os.path.join(a.out, "compare.md"), table + "\n")
+    print(table)
