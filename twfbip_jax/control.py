@@ -106,10 +106,10 @@ PATCH_LOOP_WEIGHTS = LQRWeights(tilt=0.0, travel=0.0, rate=0.0, modal=1e11, moda
 
 # The default weights reach the second bending modes (about 43 Hz at n = 2) hardly at all:
 # their modal-rate weight 1e-6 is nothing beside the tilt's 1e4, and those modes are already
-# ten times better damped than the first. A modal-rate weight of 30 (the beams' kinetic
-# energy, roughly) damps the second modes about 7 times faster than the motors alone, the
-# first about 8 times, and a 1 mm tip deflection in either order asks about 50 V or less of a
-# patch (the linear closed loop; docs/control.md, Active beam damping). Rigid rates unchanged.
+# ten times better damped than the first. A modal-rate weight of 30 damps the second modes
+# (n = 2) 6.7 times faster than the motor-only LQR at the same weights, the first 7.6-9 times,
+# and a 1 mm tip deflection in either order asks at most 53 V of a patch (the linear closed
+# loop; docs/control.md, Active beam damping). The slowest rigid rate stays 0.19 1/s.
 BEAM_DAMPING_WEIGHTS = LQRWeights(modal_rate=30.0)
 
 
