@@ -88,7 +88,7 @@ def main(argv=None):
     started, cpu0 = time.perf_counter(), _cpu()
     exp = Experiment(log, model=tj.Model(), n_modes=a.modes)
     free = build_free("K_t,K_B,zeta,gamma", [exp])
-    fit = shooting.fit([exp], free, a.segment, hold=True)
+    fit = shooting.fit([exp], free, a.segment, hold=True, progress=True)
     result = shooting.summarize(fit, [exp])
     wall = time.perf_counter() - started
     truth = truth_params(a.modes)
