@@ -11,14 +11,14 @@ training and held-out batch, steps, best iteration, wall time) and the tuned gai
 its tuned gain run the 10 s comparison of `experiments.control_compare` (from 0.1 rad,
 nominal parameters: does a gain tuned on the short horizon hold for long?), into `compare.md`.
 
-Run: `python -m experiments.control_tuning --out results/tuning` (options: `--help`).
+Run: `twfbip study control-tuning --out results/tuning` (options: `--help`), or `run(out, ...)`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
+from typing import Sequence
 
 import numpy as np
 
@@ -126,35 +126,27 @@ def compare_tuned(params, results: dict[str, TuneResult], **kw) -> str:
     return markdown_table(compare(params, controllers, **kw))
 
 
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.split(",") if v.strip()]
+def run(out: str, *, modes: int = 1, steps: int = 10, t1: float = 1.0, samples: int = 11,
+        tilts: Sequence[float] = (0.05, 0.1), held_out: Sequence[float] = (0.07, 0.12),
+        vary: Sequence[str] = ("K_t~lognormal(0.02,1.1)",), learning_rate: float = 0.05) -> str:
+    """Both starts tuned on the same batches, their files written to `out`, then the 10 s
+    comparison (`compare.md`); returns the two tables. `twfbip study control-tuning` calls it."""
+    from twfbip_jax.files import write_text
+
+    options = tj.SolverOptions(rtol=1e-7, atol=1e-9)
+    settings = {"n_modes": modes, "steps": steps, "t1_s": t1, "n_samples": samples, "tilts": list(tilts),
+                "held_out_tilts": list(held_out), "vary": list(vary), "learning_rate": learning_rate,
+                "solver": options.describe()}
+    params = tj.Params.paper(modes)
+    results = tune_starts(params, tilts=settings["tilts"], held_tilts=settings["held_out_tilts"],
+                          varies=[Vary.parse(v) for v in vary], t1=t1, n_samples=samples, options=options,
+                          steps=steps, learning_rate=learning_rate,
+                          progress=lambda s, i, c: print(f"{s} {i} {c:.5g}", flush=True))
+    tuning = markdown(write(out, results, settings))
+    table = compare_tuned(params, results)
+    write_text(os.path.join(out, "compare.md"), table + "\n")
+    return tuning + "\n\n" + table
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(prog="python -m experiments.control_tuning", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="results/tuning", help="output folder")
-    ap.add_argument("--modes", type=int, default=1)
-    ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--t1", type=float, default=1.0, help="horizon of each run [s]")
-    ap.add_argument("--samples", type=int, default=11, help="cost samples per run")
-    ap.add_argument("--tilts", default="0.05,0.1")
-    ap.add_argument("--held-out", default="0.07,0.12")
-    ap.add_argument("--vary", action="append", default=[], help="NAME~DIST(a,b) (default: K_t~lognormal(0.02,1.1))")
-    ap.add_argument("--learning-rate", type=float, default=0.05)
-    a = ap.parse_args()
-    a.vary = a.vary or ["K_t~lognormal(0.02,1.1)"]
-    options = tj.SolverOptions(rtol=1e-7, atol=1e-9)
-    settings = {"n_modes": a.modes, "steps": a.steps, "t1_s": a.t1, "n_samples": a.samples, "tilts": _floats(a.tilts),
-                "held_out_tilts": _floats(a.held_out), "vary": a.vary, "learning_rate": a.learning_rate,
-                "solver": options.describe()}
-    params = tj.Params.paper(a.modes)
-    results = tune_starts(params, tilts=settings["tilts"], held_tilts=settings["held_out_tilts"],
-                          varies=[Vary.parse(v) for v in a.vary], t1=a.t1, n_samples=a.samples, options=options,
-                          steps=a.steps, learning_rate=a.learning_rate,
-                          progress=lambda s, i, c: print(f"{s} {i} {c:.5g}", flush=True))
-    print(markdown(write(a.out, results, settings)))
-    from twfbip_jax.files import write_text
-
-    table = compare_tuned(params, results)
-    write_text(os.path.join(a.out, "compare.md"), table + "\n")
-    print(table)
+    print(run("results/tuning"))

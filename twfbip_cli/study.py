@@ -3,6 +3,8 @@
     twfbip study convergence --out DIR [--n-max 8] [--elements 300] [--self-weight-n 4] [--params FILE]
     twfbip study basis-bias --out DIR [--n-true 6] [--max-steps 200] [--fits uniform,uniform+E_b,stepped]
     twfbip study fit-benchmark [--duration 4] [--rate 1000] [--seed 1] [--scipy] [--json FILE]
+    twfbip study control-tuning --out DIR [--modes 1] [--steps 10] [--t1 1] [--samples 11] [--tilts 0.05,0.1]
+        [--held-out 0.07,0.12] [--vary 'K_t~lognormal(0.02,1.1)'] [--learning-rate 0.05]
 """
 
 from __future__ import annotations
@@ -46,7 +48,28 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=1, help="noise seed")
     f.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares on the same residuals")
     f.add_argument("--json", default=None, metavar="FILE", help="write the numbers here (atomically)")
+    t = sub.add_parser("control-tuning", help="gradient tuning from the LQR and from a naive gain (cost curves, 10 s check)")
+    t.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    t.add_argument("--modes", type=_int_in(1, 8), default=1, help="modes per beam (1..8)")
+    t.add_argument("--steps", type=_int_in(1, 10000), default=10, help="Adam steps per start")
+    t.add_argument("--t1", type=positive_float, default=1.0, help="horizon of each run [s]")
+    t.add_argument("--samples", type=_int_in(2, 100000), default=11, help="cost samples per run")
+    t.add_argument("--tilts", default="0.05,0.1", metavar="LIST", help="training initial tilts [rad]")
+    t.add_argument("--held-out", default="0.07,0.12", metavar="LIST", help="held-out initial tilts [rad]")
+    t.add_argument("--vary", action="append", default=[], metavar="NAME~DIST",
+                   help="parameter draws per run (default: K_t~lognormal(0.02,1.1))")
+    t.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam's learning rate")
     return p
+
+
+def _tilts(text: str, option: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"{option}: expected a comma list of tilts in rad, got {text!r}") from None
+    if not values:
+        raise UsageError(f"{option}: expected at least one tilt in rad")
+    return values
 
 
 def _check_folder(out: str) -> Path:
@@ -90,6 +113,20 @@ def main(argv: list[str]) -> int:
         write_text(out / "basis_bias.md", text)
         write_json(out / "basis_bias.json", data)
         print(text)
+    elif a.study == "control-tuning":
+        from experiments.control_tuning import run
+        from twfbip_jax.distributions import Vary
+
+        out = _check_folder(a.out)
+        tilts, held_out = _tilts(a.tilts, "--tilts"), _tilts(a.held_out, "--held-out")
+        vary = a.vary or ["K_t~lognormal(0.02,1.1)"]
+        for v in vary:
+            try:
+                Vary.parse(v)
+            except ValueError as e:
+                raise UsageError(f"--vary {v!r}: {e}") from None
+        print(run(str(out), modes=a.modes, steps=a.steps, t1=a.t1, samples=a.samples, tilts=tilts, held_out=held_out,
+                  vary=vary, learning_rate=a.learning_rate))
     else:
         from experiments.fit_benchmark import format_report, run
         from twfbip_jax.files import OutputPathError, check_writable
