@@ -60,50 +60,27 @@ def test_symmetric_run_gives_phi_no_weight(tmp_path, capsys):
     assert data["converged"] and all(np.all(np.abs(e) < 3) for e in errors.values()), errors
 
 
-def test_noise_free_nonuniform_log_with_gaps_fits_the_truth(tmp_path, capsys):
+@pytest.mark.parametrize("kind, clock_seed, noise_seed", [("zoh", 7, 8), ("pchip", 11, 12)])
+def test_noise_free_nonuniform_log_with_gaps_fits_the_truth(kind, clock_seed, noise_seed, tmp_path, capsys):
+    """A DAQ on a jittery clock (sample intervals 2.5-4.2 ms) that loses 5 % of the output
+    cells, whose output stage holds each sample (`zoh`) or interpolates them smoothly
+    (`pchip`, anchored to scipy's interpolant in test_intersample.py): read as it was made,
+    the noise-free log fits to the truth within 1e-4."""
     p = tj.Params.paper(1)
     truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
-    rng = np.random.default_rng(7)
-    # A DAQ with a jittery clock: sample intervals 2.5-4.2 ms, and 5 % of output cells lost.
-    t = np.concatenate([[0.0], np.cumsum(rng.uniform(2.5e-3, 4.2e-3, 299))])
-    chirp = np.asarray(tj.simulate(truth, tj.LinearChirp([1.0, 0.8], 2.0, 40.0, t[-1]), None, model=CLAMPED,
-                                   ts=t, t1=t[-1]).piezo_voltage)
-    # The DAQ's output holds each sample: the rig sees the zero-order hold of the chirp's samples.
-    path = str(tmp_path / "chirp.csv")
-    daq_log(path, t, truth, tj.Sampled(t, chirp, "zoh"), model=CLAMPED, outputs=("w1_tip", "w2_tip"), missing=0.05,
-            log_piezo=chirp, seed=8)
-    out = tmp_path / "fit.json"
-    rc, err, wall = fit(capsys, path, "--rig", "clamped", "--modes", "1", "--free", "zeta,gamma",
-                        "--intersample", "V1=zoh", "--intersample", "V2=zoh", "--out", str(out))
-    assert rc == 0, err
-    data = json.loads(out.read_text())
-    rel = {n: np.ravel(np.asarray(data["estimates"][n])) / np.ravel(np.asarray(getattr(truth, n))) - 1 for n in ("zeta", "gamma")}
-    print(f"noise-free non-uniform: {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, relative errors {rel}, "
-          f"{data['message']}")
-    assert data["converged"]
-    assert all(np.all(np.abs(r) < 1e-4) for r in rel.values()), rel
-
-
-def test_noise_free_pchip_log_with_gaps_fits_the_truth(tmp_path, capsys):
-    """A DAQ whose output stage interpolates its samples smoothly (pchip), on a jittery
-    clock with lost samples: read as pchip, the noise-free log fits to the truth within 1e-4.
-    (`Sampled(..., "pchip")`, which drives the truth here, is anchored to scipy's interpolant
-    in test_intersample.py.)"""
-    p = tj.Params.paper(1)
-    truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(clock_seed)
     t = np.concatenate([[0.0], np.cumsum(rng.uniform(2.5e-3, 4.2e-3, 299))])
     chirp = np.asarray(jax.vmap(tj.LinearChirp([1.0, 0.8], 2.0, 40.0, t[-1]))(jnp.asarray(t)))
     path = str(tmp_path / "chirp.csv")
-    daq_log(path, t, truth, tj.Sampled(t, chirp, "pchip"), model=CLAMPED, outputs=("w1_tip", "w2_tip"), missing=0.05,
-            log_piezo=chirp, seed=12)
+    daq_log(path, t, truth, tj.Sampled(t, chirp, kind), model=CLAMPED, outputs=("w1_tip", "w2_tip"), missing=0.05,
+            log_piezo=chirp, seed=noise_seed)
     out = tmp_path / "fit.json"
     rc, err, wall = fit(capsys, path, "--rig", "clamped", "--modes", "1", "--free", "zeta,gamma",
-                        "--intersample", "V1=pchip", "--intersample", "V2=pchip", "--out", str(out))
+                        "--intersample", f"V1={kind}", "--intersample", f"V2={kind}", "--out", str(out))
     assert rc == 0, err
     data = json.loads(out.read_text())
     rel = {n: np.ravel(np.asarray(data["estimates"][n])) / np.ravel(np.asarray(getattr(truth, n))) - 1 for n in ("zeta", "gamma")}
-    print(f"noise-free pchip non-uniform: {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, "
+    print(f"noise-free non-uniform ({kind}): {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, "
           f"relative errors {rel}, steps {data.get('steps')}, {data['message']}")
     assert data["converged"]
     assert all(np.all(np.abs(r) < 1e-4) for r in rel.values()), rel
