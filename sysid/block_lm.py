@@ -180,7 +180,7 @@ class BlockSolution(eqx.Module):
 
 
 @eqx.filter_jit
-def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key) -> BlockSolution:
+def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key, start) -> BlockSolution:
     def evaluate(s, z):
         b, aux = linearise(s, z, args)
         cost = b.cost()
@@ -192,11 +192,14 @@ def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key) -> 
     # `linearise` is traced once, in the loop: its first pass evaluates the start point
     # (taken whatever its cost) and counts no step. An evaluation before the loop would
     # compile the vmapped segment Jacobians a second time (about half the compile).
-    shapes = jax.eval_shape(evaluate, s0, z0)
-    b0, aux0, _ = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
-    init = _State(s0, z0, b0, aux0, jnp.asarray(jnp.inf), jnp.asarray(jnp.inf), jnp.asarray(1e-3), jnp.asarray(2.0),
-                  jnp.asarray(0), jnp.asarray(Status.RUNNING))
-    first_pass = jnp.asarray(True)
+    # A continuation round (`start`: the previous round's blocks at this round's weights,
+    # its outputs, and True) skips that pass: a runtime flag, so both share one compile.
+    b0, aux0, given = start
+    cost0 = jnp.where(given, b0.cost(), jnp.inf)
+    dist0 = jnp.where(given, _distance(normal_equations(b0), cost0, dof), jnp.inf)
+    status0 = jnp.where(given & (dist0 < tol), Status.CONVERGED, Status.RUNNING)
+    init = _State(s0, z0, b0, aux0, cost0, dist0, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), status0)
+    first_pass = ~given
 
     def body(carry):
         st, first = carry
@@ -240,19 +243,28 @@ def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key) -> 
 def block_levenberg_marquardt(
     linearise: Callable[[Array, Array, Any], tuple[Blocks, PyTree]], s0, z0, args: Any = None, *,
     n_samples: int, max_steps: int = 100, tol: float = 0.1, progress: bool | Progress = False,
-    desc: str = "fit (multiple shooting)",
+    desc: str = "fit (multiple shooting)", start: tuple[Blocks, PyTree] | None = None,
 ) -> BlockSolution:
     """Levenberg-Marquardt from `(s0, z0)` on `linearise(s, z, args) -> (Blocks, aux)`.
 
     `n_samples`: measured residuals (the dof of the stop's variance are
     `n_samples - N d - p`). Compiled once per structure: `args`' arrays (the penalty
-    among them), the limits and the tolerance are runtime values.
+    among them), the limits and the tolerance are runtime values. `start`: the blocks
+    and outputs of `linearise` at `(s0, z0)` with `args` when known (a continuation
+    round re-weights the last round's), which saves evaluating them again.
     """
+    s0, z0 = jnp.asarray(s0, float), jnp.asarray(z0, float)
+    if start is None:
+        shapes = jax.eval_shape(linearise, s0, z0, args)
+        b0, aux0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+        start = (b0, aux0, jnp.asarray(False))
+    else:
+        start = (*start, jnp.asarray(True))
     progress = as_progress(progress)
     progress.start(max_steps, desc)
     try:
-        out = _solve(linearise, jnp.asarray(s0, float), jnp.asarray(z0, float), args, jnp.asarray(n_samples),
-                     jnp.asarray(max_steps), jnp.asarray(tol, dtype=float), progress.key)
+        out = _solve(linearise, s0, z0, args, jnp.asarray(n_samples),
+                     jnp.asarray(max_steps), jnp.asarray(tol, dtype=float), progress.key, start)
         return jax.block_until_ready(out)
     finally:
         progress.close()

@@ -53,6 +53,7 @@ from .lm import Status
 from .logs import MOTOR_COLUMNS, PIEZO_COLUMNS
 from .noise import first_guess
 from .residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads
+from .smoothing import value_and_rate
 from .solution import SolverOutput
 
 DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state's typical size
@@ -63,7 +64,7 @@ DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state'
 # held to 2e-5 of its scale: the defects stalled at 4.5e-5 (docs/shooting.md).
 SOLVE_FRACTION = 1e-3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
-SMOOTH_HALF_WIDTH_S = 0.005  # half-width of the local quadratic fit of the start states (at least 2 samples)
+ROUND_TOL = 1.0  # Gauss-Newton step [standard errors] that ends a continuation round (the last: `tol`)
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
 STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
 
@@ -299,18 +300,6 @@ def linearise(s: Float[Array, "N d"], z: Float[Array, " p"], problem: ShootingPr
 # --- starting states from the data ----------------------------------------------------------
 
 
-def smoothed(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"], i: int, half: int) -> tuple[float, float]:
-    """Value and rate at sample `i` from a local quadratic least-squares fit over `i +- half`
-    (the finite samples only; NaN when fewer than 3)."""
-    lo, hi = max(0, i - half), min(t.size, i + half + 1)
-    tt, yy = t[lo:hi] - t[i], y[lo:hi]
-    ok = np.isfinite(yy)
-    if ok.sum() < 3:
-        return np.nan, np.nan
-    c = np.polyfit(tt[ok], yy[ok], 2)
-    return float(c[2]), float(c[1])
-
-
 def measurement_rows(model: Model, params: Params, names: tuple[str, ...]) -> tuple[list[str], np.ndarray]:
     """The outputs that are linear in the state and their rows on the rig's state `(q_r, q_r_dot)`:
     coordinates (`X`, `theta1`, ...) and tip deflections (`w_j = W(L) . q_j`); each gives a
@@ -359,7 +348,8 @@ def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], se
     At each segment start: a propagated state (rest for a log's first segment, else the
     end of simulating the previous segment from its own start, at the initial parameters),
     changed by the least amount that makes every measured coordinate and tip deflection
-    and their rates equal to the smoothed data (local quadratic fit).
+    and their rates equal to the smoothed data (a local quadratic whose window follows
+    from the output's noise, `smoothing.value_and_rate`).
     """
     names = problem.outputs
     used, rows = measurement_rows(problem.model, experiments[0].params, names)
@@ -367,12 +357,12 @@ def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], se
     for exp in experiments:
         lay = layout(exp, segment_s)
         t = exp.times
-        half = max(2, int(round(SMOOTH_HALF_WIDTH_S / np.mean(np.diff(t)))))
+        sigma = first_guess(exp)
         for k in range(lay.n):
             i = min(k * lay.m, t.size - 1)
             vals = []
             for name in used:
-                vals += list(smoothed(t, exp.log.outputs[name], i, half))
+                vals += list(value_and_rate(t, np.asarray(exp.log.outputs[name], float), i, sigma[name]))
             vals = np.asarray(vals)
             ok = np.isfinite(vals)
             C = np.where(ok[:, None], rows, 0.0)
@@ -508,17 +498,32 @@ def fit(
     on_grid, steps = (None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive" else segment_grid(problem, s, z)
     problem = on_grid if on_grid is not None else dataclasses.replace(
         problem, options=segment_options(problem.options, scale, defect_tol))
-    rounds = []
-    for mu in penalties:
-        problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(float(mu)))
+    rounds, start = [], None
+    # On fixed steps continuation rounds stop at `ROUND_TOL` (their optimum is only the next
+    # round's start) and the round that brings the defects below `defect_tol` is finished
+    # at `tol`. Adaptive segments keep `tol` in every round: their cost jitters with the
+    # steps, and a last round left to close the gap alone measurably stalled (clamped test).
+    loose = ROUND_TOL if problem.options.step_ts is not None else tol
+    plan = [(float(mu), max(tol, loose)) for mu in penalties]
+    while plan:
+        mu, round_tol = plan.pop(0)
+        problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(mu))
         sol = block_levenberg_marquardt(linearise, s, z, problem, n_samples=problem.n_samples, max_steps=max_steps,
-                                        tol=tol, progress=progress, desc=f"fit (multiple shooting, penalty {mu:g})")
+                                        tol=round_tol, progress=progress, start=start,
+                                        desc=f"fit (multiple shooting, penalty {mu:g})")
         status = Status(int(sol.status))
         defect = max_defect(sol.blocks)
-        rounds.append((float(mu), int(sol.steps), defect, float(sol.cost), status))
+        rounds.append((mu, int(sol.steps), defect, float(sol.cost), status))
         s, z = sol.s, sol.z
-        if status is Status.FAILED or (status is Status.CONVERGED and defect < defect_tol):
+        if status is Status.FAILED:
             break
+        if status is Status.CONVERGED and defect < defect_tol:
+            if round_tol <= tol:
+                break
+            plan = [(mu, tol)]
+        # The last round's blocks at the next round's weight: its start point, already linearised.
+        next_mu = plan[0][0] if plan else mu
+        start = (eqx.tree_at(lambda b: b.w, sol.blocks, problem.link * next_mu), sol.aux)
     return ShootingFit(problem, sol, rounds, float(segment_s), steps)
 
 

@@ -74,6 +74,37 @@ def test_zoh_of_a_sampled_step_is_the_analytic_step():
     assert float(jnp.max(jnp.abs(held.tip_deflection - exact.tip_deflection))) < 1e-7 * scale
 
 
+def test_fixed_steps_meet_jumps_without_a_step_across_them():
+    """`StepToJumps` on `step_grid`'s times: the one-ulp step at each jump is skipped
+    (one fresh evaluation instead of a solver step), the trajectory is `StepTo`'s."""
+    import diffrax
+
+    from twfbip_jax.dynamics import System, vector_field
+    from twfbip_jax.fixed_steps import StepToJumps
+
+    t = np.arange(int(T1 * FS) + 1) / FS
+    rng = np.random.default_rng(1)
+    v = np.repeat(rng.normal(size=(t.size // 4 + 1, 2)), 4, axis=0)[: t.size]  # held for 4 samples
+    signal = tj.Sampled(t, v, "zoh")
+    jumps = np.asarray(signal.jump_times())
+    jumps = jumps[(jumps > 0) & (jumps < T1)]
+    grid = step_grid(t, 1, jumps)
+    system = System.build(CLAMPED, truth(), signal)
+    y0 = jnp.zeros(2 * CLAMPED.rig.embedding(1).shape[1])
+
+    def solve(controller):
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(vector_field), diffrax.Tsit5(), 0.0, T1, None, y0, args=system,
+                                  saveat=diffrax.SaveAt(ts=jnp.asarray(t)), stepsize_controller=controller)
+        return np.asarray(sol.ys), int(sol.stats["num_steps"])
+
+    plain, n_plain = solve(diffrax.StepTo(ts=jnp.asarray(grid)))
+    skipping, n_skipping = solve(StepToJumps(ts=jnp.asarray(grid)))
+    assert n_plain == grid.size - 1
+    assert n_skipping == grid.size - 1 - jumps.size
+    assert jumps.size > 40
+    np.testing.assert_allclose(skipping, plain, rtol=0, atol=1e-12 * np.max(np.abs(plain)))
+
+
 @pytest.fixture(scope="module")
 def step_log(tmp_path_factory):
     path = str(tmp_path_factory.mktemp("zoh") / "step.csv")

@@ -35,6 +35,7 @@ from jaxtyping import Array, Float
 
 from .dynamics import System
 from .files import write_json
+from .fixed_steps import StepToJumps
 from .gains import policy_from_json, policy_to_json
 from .model import Model
 from .options import SolverOptions
@@ -74,7 +75,7 @@ def integrate(
     """
     if options.step_ts is not None:
         # Fixed steps (`options.step_grid`, from `ts[0]`): the grid holds the inputs' jumps itself.
-        controller, dt0 = diffrax.StepTo(ts=jnp.asarray(options.step_ts, dtype=float) + ts[0]), None
+        controller, dt0 = StepToJumps(ts=jnp.asarray(options.step_ts, dtype=float) + ts[0]), None
     else:
         pid = diffrax.PIDController(rtol=options.rtol, atol=options.atol, norm=_state_norm)
         jumps = join_jump_times(system.piezo, system.motor)

@@ -118,7 +118,9 @@ def step_grid(
     """Fixed step times: [0, ts] with each interval cut into `substeps` equal steps,
     and each jump time `t_j` in (0, t_end) stepped to from just below (the float
     before it), so that no step straddles a jump and a step ending at a jump sees
-    the value before it (a zero-order hold is exact)."""
+    the value before it (a zero-order hold is exact). `fixed_steps.StepToJumps`, which
+    `simulate` uses for these grids, starts the next step at `t_j` itself rather than
+    taking the one-ulp interval as a step."""
     ts = np.asarray(ts, dtype=float)
     nodes = np.unique(np.concatenate([[0.0], ts]))
     frac = np.arange(substeps) / substeps

@@ -25,6 +25,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .coordinates import coordinate_names
 from .dynamics import System, accelerations, constraint_row, total_energy, vector_field
+from .fixed_steps import StepToJumps
 from .kinematics import forward_speed, tip_deflection
 from .model import Model
 from .options import DEFAULT_TILT_LIMIT, SolverOptions
@@ -236,7 +237,7 @@ def _controller(options: SolverOptions, piezo, motor, rtol, atol):
     inputs' jumps: an adaptive solver that meets a jump unannounced rejects steps until
     it has bracketed it, and its error estimate there is meaningless."""
     if options.step_ts is not None:
-        return diffrax.StepTo(ts=jnp.asarray(options.step_ts, dtype=float))
+        return StepToJumps(ts=jnp.asarray(options.step_ts, dtype=float))
     # The travel integral rides along without a say in the step size (`_state_norm`).
     pid = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
     jumps = join_jump_times(piezo, motor)
