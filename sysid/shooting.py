@@ -64,7 +64,6 @@ DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state'
 # held to 2e-5 of its scale: the defects stalled at 4.5e-5 (docs/shooting.md).
 SOLVE_FRACTION = 1e-3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
-ROUND_TOL = 1.0  # Gauss-Newton step [standard errors] that ends a continuation round (the last: `tol`)
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
 STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
 
@@ -499,31 +498,22 @@ def fit(
     problem = on_grid if on_grid is not None else dataclasses.replace(
         problem, options=segment_options(problem.options, scale, defect_tol))
     rounds, start = [], None
-    # On fixed steps continuation rounds stop at `ROUND_TOL` (their optimum is only the next
-    # round's start) and the round that brings the defects below `defect_tol` is finished
-    # at `tol`. Adaptive segments keep `tol` in every round: their cost jitters with the
-    # steps, and a last round left to close the gap alone measurably stalled (clamped test).
-    loose = ROUND_TOL if problem.options.step_ts is not None else tol
-    plan = [(float(mu), max(tol, loose)) for mu in penalties]
-    while plan:
-        mu, round_tol = plan.pop(0)
+    penalties = [float(mu) for mu in penalties]
+    for i, mu in enumerate(penalties):
         problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(mu))
         sol = block_levenberg_marquardt(linearise, s, z, problem, n_samples=problem.n_samples, max_steps=max_steps,
-                                        tol=round_tol, progress=progress, start=start,
+                                        tol=tol, progress=progress, start=start,
                                         desc=f"fit (multiple shooting, penalty {mu:g})")
         status = Status(int(sol.status))
         defect = max_defect(sol.blocks)
         rounds.append((mu, int(sol.steps), defect, float(sol.cost), status))
         s, z = sol.s, sol.z
-        if status is Status.FAILED:
+        if status is Status.FAILED or (status is Status.CONVERGED and defect < defect_tol):
             break
-        if status is Status.CONVERGED and defect < defect_tol:
-            if round_tol <= tol:
-                break
-            plan = [(mu, tol)]
-        # The last round's blocks at the next round's weight: its start point, already linearised.
-        next_mu = plan[0][0] if plan else mu
-        start = (eqx.tree_at(lambda b: b.w, sol.blocks, problem.link * next_mu), sol.aux)
+        # The next round starts where this one ended, already linearised: its blocks with
+        # the defect rows re-weighted (`linearise` only scales them by the penalty).
+        if i + 1 < len(penalties):
+            start = (eqx.tree_at(lambda b: b.w, sol.blocks, problem.link * penalties[i + 1]), sol.aux)
     return ShootingFit(problem, sol, rounds, float(segment_s), steps)
 
 
