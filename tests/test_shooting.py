@@ -141,6 +141,46 @@ def test_block_sparse_step_equals_dense():
     np.testing.assert_allclose(np.linalg.inv(parameter_information(b)), np.linalg.inv(H)[-p:, -p:], rtol=1e-10)
 
 
+def test_a_round_started_from_reweighted_blocks_equals_a_fresh_one():
+    """The next penalty round may start from the last round's blocks with the defect rows
+    re-weighted (no new evaluation): the same iterates as evaluating the start again."""
+    import equinox as eqx
+    import jax
+
+    from sysid.block_lm import block_levenberg_marquardt
+
+    rng = np.random.default_rng(2)
+    N, d, p = 3, 2, 2
+    data = jnp.asarray(rng.normal(size=(N, 2 * d)))
+    link = jnp.asarray([1.0, 1.0, 0.0])
+
+    def linearise(s, z, penalty):
+        def one(s_k, y_k):
+            def f(x):
+                sk, zk = x[:d], x[d:]
+                r = jnp.concatenate([sk - y_k[:d], 0.3 * sk**2 + zk[1] - y_k[d:]])
+                return r, sk * jnp.exp(zk[0]) + 0.1 * zk[1] * sk**3
+
+            (Jr, Je), (r, end) = jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(jnp.concatenate([s_k, z]))
+            return Jr, Je, r, end
+
+        Jr, Je, r, end = jax.vmap(one)(s, data)
+        e = end - jnp.concatenate([s[1:], s[-1:]])
+        b = Blocks(r=r, A=Jr[..., :d], B=Jr[..., d:], e=e, Phi=Je[..., :d], G=Je[..., d:], w=link * penalty)
+        return b, r
+
+    s0, z0 = jnp.zeros((N, d)), jnp.zeros(p)
+    kw = dict(n_samples=2 * N * d, tol=1e-6, max_steps=30)
+    first = block_levenberg_marquardt(linearise, s0, z0, jnp.asarray(10.0), **kw)
+    fresh = block_levenberg_marquardt(linearise, first.s, first.z, jnp.asarray(1e3), **kw)
+    start = (eqx.tree_at(lambda b: b.w, first.blocks, link * 1e3), first.aux)
+    reused = block_levenberg_marquardt(linearise, first.s, first.z, jnp.asarray(1e3), start=start, **kw)
+    assert int(fresh.steps) == int(reused.steps) > 0
+    np.testing.assert_allclose(np.asarray(reused.s), np.asarray(fresh.s), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(reused.z), np.asarray(fresh.z), rtol=0, atol=1e-12)
+    assert float(reused.cost) == pytest.approx(float(fresh.cost), rel=1e-12)
+
+
 # --- the balancing log ----------------------------------------------------------------------------
 
 
