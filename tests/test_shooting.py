@@ -3,8 +3,9 @@
 The digital controller (held voltages, exact jumps) keeps the robot up; multiple
 shooting fits a noisy balancing log that single shooting cannot; on a stable
 clamped log it agrees with single shooting; the block-sparse step equals the dense
-one. Problem sizes are small (one mode, 1 s logs at 200-400 Hz, a few segments, four
-free values in the balancing fit).
+one. Problem sizes are small: one mode, four free values in the balancing fit, and the
+issue's 6 s balancing log at 200 Hz (12 segments) instead of 1 kHz; the other logs are
+1 s at 200-400 Hz.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ NOISE = 0.015
 TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
 OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
 TRUTH = dict(K_t=0.024, K_B=0.023)
-SEGMENT_S = 0.25
+SEGMENT_S = 0.5
+BALANCE_T1 = 6.0  # the issue's balancing log: 6 s (at 200 Hz and one mode, so that CI can fit it)
 
 
 def closed_loop(t1, params):
@@ -188,17 +190,17 @@ def test_a_round_started_from_reweighted_blocks_equals_a_fresh_one():
 def balance(tmp_path_factory):
     truth = truth_params()
     # The ten-second run's compiled loop on other parameters (they are arrays, not structure):
-    # its first second at 200 Hz is the balancing log (the piezo chirps and the dither sweep
-    # over 10 s, so the first second sees their low end, 2-8 Hz of the piezo's 2-60 Hz).
+    # its first six seconds at 200 Hz are the balancing log (the piezo chirps and the dither
+    # sweep over 10 s, so these six see 2-36 Hz of the piezo's 2-60 Hz).
     sim = closed_loop(10.0, truth)
-    clean = every_other_sample(tj.output_columns(sim, OUTPUTS), 1.0)
+    clean = every_other_sample(tj.output_columns(sim, OUTPUTS), BALANCE_T1)
     rng = np.random.default_rng(7)
     noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
     folder = tmp_path_factory.mktemp("balance")
     path = str(folder / "balance.csv")
     outputs = {k: noisy[:, j] for j, k in enumerate(OUTPUTS)}
-    write_log(path, every_other_sample(sim.t, 1.0), outputs, piezo=every_other_sample(sim.piezo_voltage, 1.0),
-              motor=every_other_sample(sim.motor_voltage, 1.0))
+    write_log(path, every_other_sample(sim.t, BALANCE_T1), outputs,
+              piezo=every_other_sample(sim.piezo_voltage, BALANCE_T1), motor=every_other_sample(sim.motor_voltage, BALANCE_T1))
     return dict(path=path, folder=folder, truth=true_values(truth))
 
 
@@ -218,7 +220,7 @@ def motor_log(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def balance_fit(balance):
-    """The multiple-shooting fit of the balancing log: 4 segments of 0.25 s, logged voltages held
+    """The multiple-shooting fit of the balancing log: 12 segments of 0.5 s, logged voltages held
     (K_t, K_B and beam 1's zeta and gamma free: the same code path as all of them, less to compile)."""
     from sysid.experiment import Experiment
     from sysid.free import build_free
@@ -231,6 +233,7 @@ def balance_fit(balance):
     report = shooting.report(fit)
     return dict(labels=result.labels, values=result.values.tolist(), stderr=result.stderr.tolist(),
                 converged=fit.converged, max_defect=fit.max_defect, segments=fit.problem.n_segments,
+                rounds=[(mu, it) for mu, it, *_ in fit.rounds],
                 fit_percent=result.fit_percent, identifiability=result.identifiability.status,
                 report_segments=len(report["segment_states"]), report_defect=report["max_defect"])
 
@@ -244,8 +247,7 @@ def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
     err = capsys.readouterr().err
     assert "--y0 theta1=" in err and "--shooting" in err and "--policy" in err, err
     # ... and a start stated 0.03 rad off the log's (not second-guessed) falls in the replay:
-    # the tilt error grows e^3.2 per second. (From the logged start this 1 s log does fit by
-    # single shooting; the issue's 6 s log falls after about 4 s even from there.)
+    # the tilt error grows e^3.2 per second.
     rc = main([*argv, "--y0", "theta1=0.06", "--y0", "theta2=0.05"])
     err = capsys.readouterr().err
     assert rc == 1
@@ -261,11 +263,14 @@ def test_multiple_shooting_recovers_the_parameters(balance, balance_fit):
         assert np.isfinite(se) and se > 0, label
         assert abs(value - true) < 3 * se, f"{label}: {value} vs truth {true}, stderr {se}"
     assert all(v > 95 for v in fit["fit_percent"].values()), fit["fit_percent"]
+    errors = (np.asarray(fit["values"]) - balance["truth"]) / np.asarray(fit["stderr"])
+    print(f"balancing fit, 6 s at 200 Hz, 12 x 0.5 s: rounds {fit['rounds']}, errors in stderr "
+          f"{dict(zip(fit['labels'], np.round(errors, 2)))}, largest defect {fit['max_defect']:.2g}")
 
 
 def test_continuity_defects_below_tolerance(balance_fit):
     assert balance_fit["max_defect"] < shooting.DEFECT_TOL
-    assert balance_fit["segments"] == 4 and balance_fit["report_segments"] == 4
+    assert balance_fit["segments"] == 12 and balance_fit["report_segments"] == 12
     assert balance_fit["report_defect"] == balance_fit["max_defect"]
 
 
