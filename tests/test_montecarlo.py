@@ -101,11 +101,22 @@ def test_montecarlo_cli_two_processes_equal_one(tmp_path):
     procs = [run("--out", str(tmp_path / f"p{k}"), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
                  "--process-id", str(k)) for k in range(2)]
     single = run("--out", str(tmp_path / "one"))
-    for p in procs + [single]:
+    # Without XLA_FLAGS the command splits the CPU into one host device per core itself.
+    auto_env = {k: v for k, v in env.items() if k != "XLA_FLAGS"}
+    auto = subprocess.Popen([sys.executable, "-m", "twfbip_cli.main", *args, "--out", str(tmp_path / "auto")],
+                            env=auto_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for p in procs + [single, auto]:
         out, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-2000:]
     one = (tmp_path / "one" / "metrics.csv").read_text()
     assert (tmp_path / "p0" / "metrics.csv").read_text() == one
+    assert json.loads((tmp_path / "one" / "summary.json").read_text())["devices"] == 1
+    assert json.loads((tmp_path / "auto" / "summary.json").read_text())["devices"] == (os.cpu_count() or 1)
+    # Several devices factor by the pure-XLA Cholesky instead of LAPACK's: equal to round-off.
+    as_numbers = lambda text: np.array([[float(v) if v else np.nan for v in row.values()]
+                                         for row in csv.DictReader(text.splitlines())])
+    np.testing.assert_allclose(as_numbers((tmp_path / "auto" / "metrics.csv").read_text()), as_numbers(one),
+                               rtol=1e-9, atol=1e-15)
     assert not (tmp_path / "p1").exists() or not list((tmp_path / "p1").iterdir())  # process 0 writes
     rows = list(csv.DictReader(one.splitlines()))
     assert len(rows) == 5 and "param_K_t" in rows[0] and "max_tilt_rad" in rows[0]

@@ -57,6 +57,23 @@ def _use_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+# Ensemble commands split a CPU into one XLA host device per core (before JAX starts):
+# `simulate_ensemble` then runs one shard per core. Measured on the 2-core machine,
+# two devices against the default single device: 1.83-2.03x at chunks 8-64 (BENCHMARKS.md).
+HOST_DEVICE_COMMANDS = ("montecarlo", "sweep")
+
+
+def _host_devices(command: str) -> None:
+    """One host device per core for the ensemble commands, unless `XLA_FLAGS` already sets
+    the count or JAX is already running (a caller in Python keeps its devices)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if command not in HOST_DEVICE_COMMANDS or "jax" in sys.modules or "xla_force_host_platform_device_count" in flags:
+        return
+    cores = os.cpu_count() or 1
+    if cores > 1:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
+
+
 def _exit_on_interrupt(command: str) -> None:
     """Ctrl-C ends the process at once with one line and status 130.
 
@@ -89,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         if command not in COMMANDS:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
         if not (rest and rest[0] in ("-h", "--help")):
+            _host_devices(command)
             _use_compilation_cache()
         module = importlib.import_module(COMMANDS[command][0])
         return module.main(rest)

@@ -191,6 +191,7 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
         return 1
     if not writer:
         return EXIT_OK
+    extra["devices"] = len(jax.local_devices())  # per process (one host device per core: twfbip_cli.main)
     summary = mc.write_results(a.out, study, drawn, result, extra)
     if prog == "sweep":
         mc.plot_grid(f"{a.out}/sweep.png", axes, {k: result[k] for k in ("final_X_m", "max_tilt_rad", "tip_rms_m")},
