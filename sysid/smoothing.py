@@ -22,36 +22,48 @@ from __future__ import annotations
 import numpy as np
 from jaxtyping import Float
 
-# Candidate half-widths [s]; at least 2 samples each, at most `MAX_HALF_WIDTH_S`.
+# Candidate half-widths [s]; at least 2 samples each.
 HALF_WIDTHS_S = (0.002, 0.003, 0.005, 0.008, 0.012, 0.02, 0.03, 0.05, 0.08)
-MAX_HALF_WIDTH_S = 0.08
 ICI_SIGMAS = 3.0  # half-width of each window's rate interval, in standard errors
 
 
-def _window(t, y, i, half):
+def _fit(t, y, i, half, min_samples=3):
+    """`(value, rate, rate standard error per unit noise sigma)` of the quadratic over
+    `i +- half` samples (the finite ones); NaNs when fewer than `min_samples`."""
     lo, hi = max(0, i - half), min(t.size, i + half + 1)
     tt, yy = t[lo:hi] - t[i], y[lo:hi]
     ok = np.isfinite(yy)
-    return tt[ok], yy[ok]
+    tt, yy = tt[ok], yy[ok]
+    if tt.size < min_samples:
+        return np.nan, np.nan, np.nan
+    X = np.stack([np.ones_like(tt), tt, tt**2], axis=1)
+    coef, *_ = np.linalg.lstsq(X, yy, rcond=None)
+    return float(coef[0]), float(coef[1]), float(np.sqrt(np.linalg.inv(X.T @ X)[1, 1]))
 
 
 def local_quadratic(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"], i: int, half: int) -> tuple[float, float]:
     """Value and rate at sample `i` from a quadratic least-squares fit over `i +- half`
     samples (the finite ones; NaN when fewer than 3)."""
-    tt, yy = _window(t, y, i, half)
-    if tt.size < 3:
-        return np.nan, np.nan
-    c = np.polyfit(tt, yy, 2)
-    return float(c[2]), float(c[1])
+    value, rate, _ = _fit(t, y, i, half)
+    return value, rate
 
 
-def _rate_and_stderr(t, y, i, half, sigma):
-    tt, yy = _window(t, y, i, half)
-    if tt.size < 4:
-        return np.nan, np.inf
-    X = np.stack([np.ones_like(tt), tt, tt**2], axis=1)
-    coef, *_ = np.linalg.lstsq(X, yy, rcond=None)
-    return float(coef[1]), float(sigma * np.sqrt(np.linalg.inv(X.T @ X)[1, 1]))
+def _ici(t, y, i, sigma):
+    """`(half-width, value, rate)` of the widest window whose rate interval overlaps those of all shorter ones."""
+    dt = float(np.median(np.diff(t)))
+    halves = sorted({max(2, int(round(h / dt))) for h in HALF_WIDTHS_S})
+    lo, hi = -np.inf, np.inf
+    best = (halves[0], *_fit(t, y, i, halves[0])[:2])
+    for h in halves:
+        # A quadratic through three samples is an interpolation, not a fit: no window of it.
+        value, rate, unit_se = _fit(t, y, i, h, min_samples=4)
+        if not np.isfinite(rate):
+            continue
+        lo, hi = max(lo, rate - ICI_SIGMAS * sigma * unit_se), min(hi, rate + ICI_SIGMAS * sigma * unit_se)
+        if lo > hi:
+            break
+        best = (h, value, rate)
+    return best
 
 
 def choose_half_width(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"], i: int, sigma: float) -> int:
@@ -61,20 +73,10 @@ def choose_half_width(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"], i:
     shorter windows. Where only noise separates the windows' estimates they all
     overlap and the widest wins; where the signal's curvature biases the longer
     ones, their estimates leave the short windows' intervals and are not taken."""
-    dt = float(np.median(np.diff(t)))
-    halves = sorted({max(2, int(round(h / dt))) for h in HALF_WIDTHS_S if h <= MAX_HALF_WIDTH_S})
-    lo, hi, best = -np.inf, np.inf, halves[0]
-    for h in halves:
-        rate, se = _rate_and_stderr(t, y, i, h, sigma)
-        if not np.isfinite(rate):
-            continue
-        lo, hi = max(lo, rate - ICI_SIGMAS * se), min(hi, rate + ICI_SIGMAS * se)
-        if lo > hi:
-            break
-        best = h
-    return best
+    return _ici(t, y, i, sigma)[0]
 
 
 def value_and_rate(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"], i: int, sigma: float) -> tuple[float, float]:
-    """Value and rate at sample `i`, the window chosen by `choose_half_width`."""
-    return local_quadratic(t, y, i, choose_half_width(t, y, i, sigma))
+    """Value and rate at sample `i`, from the window `choose_half_width` picks."""
+    _, value, rate = _ici(t, y, i, sigma)
+    return value, rate

@@ -24,6 +24,7 @@ from twfbip_jax.coordinates import state_names
 
 from .experiment import Experiment
 from .noise import first_guess
+from .smoothing import local_quadratic
 
 TOLERANCE_SIGMAS = 5.0
 #: Half-width [s] of the one-sided local quadratic fit at the log's start (at least
@@ -54,11 +55,7 @@ def logged_start(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"]) -> floa
     NaN when fewer than 3 are finite."""
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     m = max(MIN_SAMPLES, int(round(WINDOW_S / dt)) + 1)
-    tt, yy = t[:m] - t[0], y[:m]
-    ok = np.isfinite(yy)
-    if ok.sum() < 3:
-        return float("nan")
-    return float(np.polyfit(tt[ok], yy[ok], 2)[2])
+    return local_quadratic(t, y, 0, m - 1)[0]  # one-sided: the first m samples
 
 
 def start_mismatches(experiment: Experiment, freed: Float[np.ndarray, " S"] | None = None) -> list[StartMismatch]:
