@@ -1,5 +1,6 @@
-"""The block-structured vector field against the autodiff-of-L reference, on random states,
-with each factorisation of `Model.linear_solve`."""
+"""The fast vector fields against the autodiff-of-L reference, on random states: the heading-frame
+mass matrix (`body_frame`, the default) and the kinetic energy's blocks, with each
+factorisation of `Model.linear_solve` (the default block elimination among them)."""
 
 import dataclasses
 import equinox as eqx
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from twfbip_jax import dynamics
+from twfbip_jax import body_frame, dynamics, kinematics
 from twfbip_jax.dynamics import Model, System, accelerations
 
 RTOL = 1e-12  # relative to the largest entry: both paths are the same equations in float64
@@ -28,7 +29,7 @@ def _random_states(k, n_states, seed):
     return jnp.asarray(rng.normal(size=(n_states, k)) * 0.7), jnp.asarray(rng.normal(size=(n_states, k)) * 2.0)
 
 
-SOLVES = ("lapack", "unrolled", "loop")  # all on the robot with the options off, else the default
+SOLVES = ("elimination", "lapack", "unrolled", "loop")  # all on the robot with the options off, else the first
 
 
 @eqx.filter_jit
@@ -37,8 +38,10 @@ def _both(system, q, qd, solves):
         fast = [accelerations(0.37, q, qd, dataclasses.replace(system, model=dataclasses.replace(
             system.model, linear_solve=s)))[:2] for s in solves]
         ref = accelerations(0.37, q, qd, system, reference=True)[:2]
-        terms = dynamics._terms_blocks(q, qd, system), dynamics._terms_autodiff(q, qd, system)
-        return fast, ref, terms
+        terms = [dynamics._TERMS[m](q, qd, system) for m in ("body_frame", "blocks", "autodiff")]
+        T = [f(system.embedding @ q, system.embedding @ qd, system.params, system.integrals)
+             for f in (body_frame.kinetic_energy, kinematics.kinetic_energy)]
+        return fast, ref, terms, T
 
     return jax.vmap(one)(q, qd)
 
@@ -56,9 +59,12 @@ def test_blocks_equal_autodiff_reference(rig, n, motor_reaction, self_weight):
     system = System.build(model, p, tj.Step([1.0, -0.6]), tj.PaperLaw())
     q, qd = _random_states(system.embedding.shape[1], 6, seed=n + 10 * motor_reaction + 100 * self_weight)
     solves = SOLVES if (rig, motor_reaction, self_weight) == ("robot", False, False) else SOLVES[:1]
-    fast, (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)) = _both(system, q, qd, solves)
-    assert _rel(M, M_ref) < RTOL
-    assert _rel(c, c_ref) < RTOL
+    fast, (acc_ref, lam_ref), terms, (T, T_ref) = _both(system, q, qd, solves)
+    (M_ref, c_ref) = terms[-1]
+    assert _rel(T, T_ref) < RTOL
+    for M, c in terms[:-1]:
+        assert _rel(M, M_ref) < RTOL
+        assert _rel(c, c_ref) < RTOL
     assert np.max(np.abs(np.asarray(c_ref))) > 1e-3  # velocity and gravity terms are exercised
     for solve, (acc, lam) in zip(solves, fast):
         for i in range(q.shape[0]):

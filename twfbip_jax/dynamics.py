@@ -24,7 +24,7 @@ from jaxtyping import Array, Float
 
 from .forces import generalized_forces
 from .integrals import ModalIntegrals, modal_integrals
-from . import small_linalg
+from . import body_frame, constrained_solve, small_linalg
 from .kinematics import inertia_blocks, kinetic_energy, potential_energy, velocity_blocks
 from .model import Model
 from .params import Params
@@ -32,6 +32,9 @@ from .policies import AbstractPolicy, NoMotor
 from .signals import AbstractSignal, Zero
 
 BAUMGARTE_RATE = 20.0  # 1/s: decay rate imposed on constraint drift
+# The factorisation `linear_solve="elimination"` falls back on where it does not apply
+# (other rigs, other terms): pure XLA like the elimination, and its compile does not grow with N.
+ELIMINATION_FALLBACK = "loop"
 
 
 class System(eqx.Module):
@@ -127,28 +130,99 @@ def _terms_blocks(q_r, q_r_dot, system: System):
     return M, jax.grad(L_r)(q_r) - mixed
 
 
+def _embedded(system: System):
+    """`E` as a constant, or None when the rig frees every coordinate (no product needed)."""
+    E = system.embedding
+    return None if E.shape[0] == E.shape[1] and np.array_equal(E, np.eye(E.shape[0])) else jnp.asarray(E)
+
+
+def _terms_body_frame(q_r, q_r_dot, system: System):
+    """The same `(M, dL/dq - (d/dq dL/dq_dot) q_dot)` from `M(q)` written entry by entry.
+
+    `M(q)` comes from `body_frame.mass_matrix` (no derivative); the velocity terms from
+    `body_frame.velocity_terms`. Both in full coordinates, then projected on the rig's.
+    """
+    E = _embedded(system)
+    p, I = system.params, system.integrals
+    q, q_dot = (q_r, q_r_dot) if E is None else (E @ q_r, E @ q_r_dot)
+    M = body_frame.mass_matrix(q, p, I)
+    conservative = jnp.stack(_velocity_terms(body_frame.unpack(q), body_frame.unpack(q_dot), system))
+    if E is None:
+        return M, conservative
+    return E.T @ M @ E, E.T @ conservative
+
+
+def _velocity_terms(q, q_dot, system: System):
+    """`dL/dq - (d/dq dL/dq_dot) q_dot` on tuples of scalars (`body_frame`): one reverse
+    pass through `L` and one `jvp` of the momentum `M(q) q_dot` along `q_dot`."""
+    p, I = system.params, system.integrals
+    L = lambda q_: body_frame.kinetic_energy_s(q_, q_dot, p, I) - potential_energy(
+        q_, p, I, system.model.self_weight_stiffness
+    )
+    _, mixed = jax.jvp(lambda q_: body_frame.momentum_s(q_, q_dot, p, I), (q,), (q_dot,))
+    return tuple(a - b for a, b in zip(jax.grad(L)(q), mixed))
+
+
 def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
     """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
 
     `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
     `extras` holds the inputs, motor current and torque at that instant. The terms and
     the factorisation are the model's `mass_matrix` and `linear_solve`; `reference`
-    forces the autodiff-of-`L` terms and LAPACK's Cholesky (tests).
+    forces the autodiff-of-`L` terms and LAPACK's Cholesky on the full system (tests).
     """
     model = system.model
-    E = jnp.asarray(system.embedding)
-    autodiff = reference or model.mass_matrix == "autodiff"
-    M, conservative = (_terms_autodiff if autodiff else _terms_blocks)(q_r, q_r_dot, system)
-    q, q_dot = E @ q_r, E @ q_r_dot
+    E = _embedded(system)
+    q, q_dot = (q_r, q_r_dot) if E is None else (E @ q_r, E @ q_r_dot)
     V_piezo, V_a = inputs(t, q, q_dot, system)
     Q, current, torque = generalized_forces(
         q, q_dot, system.params, system.integrals, V_piezo, V_a, model.motor_reaction
     )
+    if not reference and _eliminates(system):
+        q_r_ddot, lam = _rolling(q, q_dot, Q, system)
+    else:
+        q_r_ddot, lam = _kkt(q_r, q_r_dot, Q, system, reference)
+    extras = dict(piezo_voltage=V_piezo, motor_voltage=V_a, motor_current=current, motor_torque=torque)
+    return q_r_ddot, lam, extras
+
+
+def _eliminates(system: System) -> bool:
+    """Whether `linear_solve="elimination"` applies: the rolling robot with `body_frame` terms."""
+    model = system.model
+    return (
+        model.linear_solve == "elimination"
+        and model.mass_matrix == "body_frame"
+        and model.rig.nonholonomic
+        and _embedded(system) is None
+    )
+
+
+def _rolling(q, q_dot, Q, system: System):
+    """`(q_ddot, lambda)` by block elimination in the heading frame (`constrained_solve`)."""
+    p, I = system.params, system.integrals
+    qs, q_dots = body_frame.unpack(q), body_frame.unpack(q_dot)
+    r = tuple(a + b for a, b in zip(body_frame.unpack(Q), _velocity_terms(qs, q_dots, system)))
+    phi = qs[2]
+    u, v = body_frame.to_quasi(phi, q_dots[:2])
+    # The lateral acceleration the constraint imposes: A_dot q_dot + 2 beta A q_dot, A q_dot = -v.
+    lateral = q_dots[2] * u - 2 * BAUMGARTE_RATE * v
+    q_ddot, lam = constrained_solve.solve_rolling(body_frame.entries(qs, p, I), phi, r, lateral)
+    return jnp.stack(q_ddot), lam
+
+
+def _kkt(q_r, q_r_dot, Q, system: System, reference: bool):
+    """`(q_r_ddot, lambda)` from `M` and the velocity terms in the rig's coordinates, by
+    a Cholesky factor of `M` and, with the constraint, the multiplier's Schur complement."""
+    model = system.model
+    E = jnp.asarray(system.embedding)
+    M, conservative = _TERMS["autodiff" if reference else model.mass_matrix](q_r, q_r_dot, system)
+    q, q_dot = E @ q_r, E @ q_r_dot
     rhs = E.T @ Q + conservative
-    factor, cho_solve = small_linalg.METHODS["lapack" if reference else model.linear_solve]
+    solve_name = "lapack" if reference else model.linear_solve
+    factor, cho_solve = small_linalg.METHODS[ELIMINATION_FALLBACK if solve_name == "elimination" else solve_name]
     chol = factor(M)
     solve = lambda B: cho_solve(chol, B)
-    if system.model.rig.nonholonomic:
+    if model.rig.nonholonomic:
         A = E.T @ constraint_row(q)
         # d/dt(A) q_dot for A = (sin phi, -cos phi): phi_dot (cos phi X_dot + sin phi Y_dot)
         A_dot_qd = q_dot[2] * (jnp.cos(q[2]) * q_dot[0] + jnp.sin(q[2]) * q_dot[1])
@@ -156,12 +230,12 @@ def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
         # One factorisation, both right-hand sides at once.
         q_ddot_free, Minv_A = solve(jnp.stack([rhs, A], axis=1)).T
         lam = -(A @ q_ddot_free + A_dot_qd + 2 * BAUMGARTE_RATE * drift) / (A @ Minv_A)
-        q_r_ddot = q_ddot_free + Minv_A * lam
-    else:
-        lam = jnp.zeros(())
-        q_r_ddot = solve(rhs[:, None])[:, 0]
-    extras = dict(piezo_voltage=V_piezo, motor_voltage=V_a, motor_current=current, motor_torque=torque)
-    return q_r_ddot, lam, extras
+        return q_ddot_free + Minv_A * lam, lam
+    return solve(rhs[:, None])[:, 0], jnp.zeros(())
+
+
+#: `Model.mass_matrix` names: how `accelerations` gets `M` and the velocity terms.
+_TERMS = {"body_frame": _terms_body_frame, "blocks": _terms_blocks, "autodiff": _terms_autodiff}
 
 
 def vector_field(t, y: Float[Array, " S"], system: System) -> Float[Array, " S"]:

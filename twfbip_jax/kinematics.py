@@ -17,6 +17,7 @@ from jaxtyping import Array, Float
 from .coordinates import SIDES, modal_slice
 from .integrals import ModalIntegrals
 from .params import Params
+from .scalars import dot, quadratic_form, unpack
 
 
 def heading_frame(phi):
@@ -117,20 +118,24 @@ def kinetic_energy(q, q_dot, p: Params, I: ModalIntegrals) -> Float[Array, ""]:
 def potential_energy(q, p: Params, I: ModalIntegrals, self_weight_stiffness: bool = False):
     """U of MODEL.md (eq 16): bending strain energy and the beams' weight.
 
-    With `self_weight_stiffness`, adds the work of the beam's own weight through the
-    foreshortening of the bent beam, `-1/2 g cos(theta) int (int_x^L mu) (w')^2 dx`
-    (softening when upright; see docs/model.md for the sign).
+    `q` is an array or a tuple of scalars (`scalars.py`): the sums are unrolled so that
+    the fast vector field can call it on scalars. With `self_weight_stiffness`, adds the
+    work of the beam's own weight through the foreshortening of the bent beam,
+    `-1/2 g cos(theta) int (int_x^L mu) (w')^2 dx` (softening when upright; see
+    docs/model.md for the sign).
     """
     n = p.n_modes
+    rows = lambda A: [unpack(A[i]) for i in range(n)]
+    f = unpack(I.first[1:])
     U = 0.0
     for j in range(2):
         theta = q[3 + j]
-        modal = q[modal_slice(j, n)]
+        modal = q[5 + j * n : 5 + (j + 1) * n]
         # int mu z dx with z = x cos(theta) - w sin(theta); first = (int mu x, int mu W).
-        height = I.first[0] * jnp.cos(theta) - jnp.sin(theta) * (I.first[1:] @ modal)
-        U = U + 0.5 * modal @ I.stiffness @ modal + p.g * height
+        height = I.first[0] * jnp.cos(theta) - jnp.sin(theta) * dot(f, modal)
+        U = U + 0.5 * quadratic_form(rows(I.stiffness), modal) + p.g * height
         if self_weight_stiffness:
-            U = U - 0.5 * p.g * jnp.cos(theta) * modal @ I.geometric @ modal
+            U = U - 0.5 * p.g * jnp.cos(theta) * quadratic_form(rows(I.geometric), modal)
     return U
 
 

@@ -16,8 +16,8 @@ from .rigs import AbstractRig, Clamped, Planar, Robot
 RIGS: dict[str, type[AbstractRig]] = {"robot": Robot, "clamped": Clamped, "planar": Planar}
 BASES: dict[str, type[AbstractBasis]] = {"uniform": UniformBasis, "stepped": SteppedBasis}
 # How `dynamics.accelerations` gets `M` (and the velocity terms) and solves with it.
-MASS_MATRICES = ("blocks", "autodiff")
-LINEAR_SOLVES = ("lapack", "unrolled", "loop")
+MASS_MATRICES = ("body_frame", "blocks", "autodiff")
+LINEAR_SOLVES = ("elimination", "lapack", "unrolled", "loop")
 
 
 class ModelError(ValueError):
@@ -48,8 +48,8 @@ class Model(eqx.Module):
     basis: AbstractBasis = eqx.field(static=True, default_factory=UniformBasis)
     motor_reaction: bool = eqx.field(static=True, default=False)
     self_weight_stiffness: bool = eqx.field(static=True, default=False)
-    mass_matrix: str = eqx.field(static=True, default="blocks")
-    linear_solve: str = eqx.field(static=True, default="lapack")
+    mass_matrix: str = eqx.field(static=True, default="body_frame")
+    linear_solve: str = eqx.field(static=True, default="elimination")
 
     def __check_init__(self):
         if self.mass_matrix not in MASS_MATRICES:

@@ -22,27 +22,47 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
+from typing import Sequence
 from jaxtyping import Array, Float
 
 SCALAR_MAX = 11  # N = 2n + 5 for n <= 3; the compile grows fast above (12 s at N = 13)
 
 
-def _cholesky_entries(A) -> list[list]:
-    """Lower factor as nested lists of scalars (`L[i][j]`, `j <= i`)."""
-    N = A.shape[-1]
+def cholesky_entries(A: Sequence[Sequence]) -> list[list]:
+    """Lower factor as nested lists of scalars (`L[i][j]`, `j <= i`) of `A` given by rows
+    (an array or nested lists of scalars; only the lower triangle is read)."""
+    N = len(A)
     L = [[None] * N for _ in range(N)]
     for j in range(N):
-        s = A[j, j]
+        s = A[j][j]
         for k in range(j):
             s = s - L[j][k] * L[j][k]
         L[j][j] = jnp.sqrt(s)
         inv = 1.0 / L[j][j]
         for i in range(j + 1, N):
-            s = A[i, j]
+            s = A[i][j]
             for k in range(j):
                 s = s - L[i][k] * L[j][k]
             L[i][j] = s * inv
     return L
+
+
+def cho_solve_entries(L: Sequence[Sequence], b: Sequence) -> list:
+    """`A^-1 b` for one right-hand side of scalars, from `L = cholesky_entries(A)`."""
+    N = len(L)
+    y = [None] * N
+    for i in range(N):
+        r = b[i]
+        for k in range(i):
+            r = r - L[i][k] * y[k]
+        y[i] = r / L[i][i]
+    x = [None] * N
+    for i in reversed(range(N)):
+        r = y[i]
+        for k in range(i + 1, N):
+            r = r - L[k][i] * x[k]
+        x[i] = r / L[i][i]
+    return x
 
 
 def _cholesky_columns(A):
@@ -62,7 +82,7 @@ def cholesky(A: Float[Array, "N N"]) -> Float[Array, "N N"]:
     N = A.shape[-1]
     if N > SCALAR_MAX:
         return _cholesky_columns(A)
-    L = _cholesky_entries(A)
+    L = cholesky_entries(A)
     zero = jnp.zeros((), A.dtype)
     return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(N)]) for i in range(N)])
 
