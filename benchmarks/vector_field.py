@@ -1,4 +1,4 @@
-"""Cost of one vector-field evaluation: block-structured terms vs the autodiff reference.
+"""Cost of one vector-field evaluation: the heading-frame field vs the blocks and the autodiff reference.
 
 Robot rig, straight-scenario inputs, motor reaction and self-weight off. `B` random
 states through one `jit(vmap(...))`; the time per evaluation is the steady wall time
@@ -45,15 +45,20 @@ def main():
         q = jnp.asarray(rng.normal(size=(a.batch, N)) * 0.3)
         qd = jnp.asarray(rng.normal(size=(a.batch, N)))
         print(f"n = {n} (N = {N}), us per evaluation:")
-        for name, ref in (("blocks + LAPACK (default)", False), ("autodiff + LAPACK (reference)", True)):
-            acc = lambda q, qd: accelerations(0.5, q, qd, system, reference=ref)[0]
-            terms = dynamics._terms_autodiff if ref else dynamics._terms_blocks
+        variants = (
+            ("body_frame + elimination (default)", Model(), False),
+            ("body_frame + LAPACK", Model(linear_solve="lapack"), False),
+            ("blocks + LAPACK (sessions 3-5)", Model(mass_matrix="blocks", linear_solve="lapack"), False),
+            ("autodiff + LAPACK (reference)", Model(), True),
+        )
+        for name, model, ref in variants:
+            sys_v = System.build(model, p, tj.Step(1.0), tj.PaperLaw())
+            acc = lambda q, qd, s=sys_v, r=ref: accelerations(0.5, q, qd, s, reference=r)[0]
+            terms = dynamics._TERMS["autodiff" if ref else model.mass_matrix]
             total = per_eval(jax.jit(jax.vmap(acc)), (q, qd), a.batch, a.repeats)
-            part = per_eval(jax.jit(jax.vmap(lambda q, qd: terms(q, qd, system))), (q, qd), a.batch, a.repeats)
-            mass = per_eval(jax.jit(jax.vmap(lambda q, qd: terms(q, qd, system)[0])), (q, qd), a.batch, a.repeats)
+            part = per_eval(jax.jit(jax.vmap(lambda q, qd, s=sys_v: terms(q, qd, s))), (q, qd), a.batch, a.repeats)
             f = flops(acc, q[0], qd[0])
-            print(f"  {name:28s} total {total:6.3f}   M + terms {part:6.3f}   M alone (DCE'd rest) {mass:6.3f}   "
-                  f"FLOPs {f:8.0f}")
+            print(f"  {name:36s} total {total:6.3f}   M + terms as arrays {part:6.3f}   FLOPs {f:8.0f}", flush=True)
         M = jax.vmap(lambda q, qd: dynamics._terms_blocks(q, qd, system)[0])(q, qd)
         rhs = jnp.asarray(rng.normal(size=(a.batch, N, 2)))
         solves = {name: jax.jit(jax.vmap(lambda M, b, f=f, s=s: s(f(M), b))) for name, (f, s) in small_linalg.METHODS.items()}

@@ -2,9 +2,10 @@
 
 Batched LAPACK custom calls in the vector field deadlock there at chunk sizes >= 8
 (reproduced with `ensemble.SHARDED_LINEAR_SOLVE = "lapack"`: killed at the timeout,
-BENCHMARKS.md), so the ensemble swaps the model's LAPACK Cholesky for `small_linalg`
-on several devices; the script also checks that the sharded program has no LAPACK call
-and that the one-device program, which keeps it, does. Run in a fresh interpreter (the
+BENCHMARKS.md), so the default solve makes no LAPACK call (`linear_solve="elimination"`) and the ensemble
+swaps a model's LAPACK Cholesky for `small_linalg` on several devices; the script also
+checks that no sharded program has a LAPACK call and that a one-device program keeps the
+LAPACK a model asks for. Run in a fresh interpreter (the
 device count is fixed when JAX starts) with a timeout, so that a hang fails the test
 instead of stalling the suite.
 """
@@ -27,14 +28,18 @@ SCRIPT = textwrap.dedent(
     options = tj.SolverOptions(rtol=1e-6, atol=1e-9)
     s = tj.simulate_ensemble(draws, *inputs, chunk_size=64, progress=False, options=options, t1=0.05, n_samples=201)
     assert s.q.shape == (6, 201, 7) and np.all(np.isfinite(np.asarray(s.q)))
-    def hlo(k):
-        mesh, runner = ensemble._sharded_runner(tuple(jax.local_devices()[:k]), tj.Model(), options, 0.05, 201,
+    def hlo(k, model):
+        mesh, runner = ensemble._sharded_runner(tuple(jax.local_devices()[:k]), model, options, 0.05, 201,
                                                 ensemble._keep_simulation)
         put = lambda x, spec: jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
         chunk = put(jax.tree_util.tree_map(lambda x: x[np.arange(64 * k) % 6], draws), jax.P("draws"))
         y0 = tj.full_state(tj.Robot(), 1, {})
         return runner.lower(chunk, *put((*inputs, y0), jax.P())).as_text()
-    assert "lapack" not in hlo(2) and "lapack" in hlo(1)
+    # The default solve (block elimination) makes no LAPACK call anywhere; a model that asks
+    # for LAPACK keeps it on one device and has it swapped on two.
+    assert "lapack" not in hlo(2, tj.Model()) and "lapack" not in hlo(1, tj.Model())
+    lapack = tj.Model(linear_solve="lapack")
+    assert "lapack" not in hlo(2, lapack) and "lapack" in hlo(1, lapack)
     print("ok")
     """
 )
