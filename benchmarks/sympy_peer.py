@@ -38,7 +38,9 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import os
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -399,6 +401,10 @@ def main():
     ap.add_argument("--repeats", type=int, default=3,
                     help="steady calls of the project's batches, best kept (1 at batch 1024 and above)")
     ap.add_argument("--no-agreement", action="store_true")
+    ap.add_argument("--two-devices", type=int, nargs="*", default=[], metavar="B",
+                    help="also run batches of B draws through simulate_ensemble on two forced host "
+                         "devices (a subprocess: the device count is fixed when JAX starts), chunk 64")
+    ap.add_argument("--ensemble-child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--project-tol", type=float, nargs=2, default=[1e-10, 1e-13], metavar=("RTOL", "ATOL"),
                     help="the project's tolerances for the agreement check")
     ap.add_argument("--peer-tight-tol", type=float, nargs=2, default=[1e-11, 1e-14], metavar=("RTOL", "ATOL"),
@@ -406,6 +412,8 @@ def main():
     a = ap.parse_args()
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    if a.ensemble_child:
+        return ensemble_child(a.n, a.ensemble_child)
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -476,6 +484,16 @@ def main():
               f"compile {compile_s:.1f} s, load {os.getloadavg()[0]:.1f}")
         # The peer again after each batch: the load on this shared machine drifts.
         peer_times += time_peer(f"after batch {B}")
+    for B in a.two_devices:
+        env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+        out = subprocess.run([sys.executable, os.path.abspath(__file__), "--n", str(a.n), "--ensemble-child", str(B)],
+                             env=env, capture_output=True, text=True, check=True)
+        first, best, cpu = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append((f"{B}, two host devices (simulate_ensemble, chunk 64)", best / B, cpu / B, first - best,
+                     os.getloadavg()[0]))
+        print(f"project batch {B:5d} on two host devices: {best / B * 1e3:8.3f} ms per trajectory "
+              f"(CPU {cpu / B * 1e3:.3f} ms), first call - steady {first - best:.1f} s, load {os.getloadavg()[0]:.1f}")
+        peer_times += time_peer(f"after batch {B} on two devices")
     peer, peer_c = float(np.mean(peer_times)), float(np.mean(peer_cpu))
     print(f"peer per trajectory, all {len(peer_times)} runs: mean {peer * 1e3:.1f} ms wall, {peer_c * 1e3:.1f} ms CPU")
     print("\n| what | per trajectory, wall [ms] | CPU [ms] | compile / derivation [s] | peer / this, wall | CPU | load |")
@@ -486,6 +504,32 @@ def main():
         print(f"| project, batch {B} | {per * 1e3:.2f} | {per_cpu * 1e3:.2f} | {compile_s:.1f} | {peer / per:.1f}x | "
               f"{peer_c / per_cpu:.1f}x | {load:.1f} |")
     print(header(" (end)"))
+
+
+def ensemble_child(n: int, B: int):
+    """The two-device run of `--two-devices` (in a process started with two host devices):
+    prints `[first call, best steady, its CPU]` in seconds as JSON."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import twfbip_jax as tj
+    from throughput import KW, SPREAD
+
+    assert len(jax.devices()) == 2, jax.devices()
+    draws = tj.sample_params(tj.Params.paper(n), B, SPREAD, seed=0)
+    run = lambda: jax.block_until_ready(tj.simulate_ensemble(
+        draws, tj.Step(1.0), tj.PaperLaw(), chunk_size=64, n_devices=2, progress=False, **KW).q)
+    t = time.perf_counter()
+    run()
+    first = time.perf_counter() - t
+    best, best_cpu = np.inf, np.nan
+    for _ in range(2):
+        t, c = time.perf_counter(), time.process_time()
+        run()
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        if wall < best:
+            best, best_cpu = wall, cpu
+    print(json.dumps([first, best, best_cpu]))
 
 
 if __name__ == "__main__":

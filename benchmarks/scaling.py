@@ -1,0 +1,90 @@
+"""How a batch of straight runs scales with the number of modes and with the horizon.
+
+Straight scenario (1 V piezo steps, the paper's motor law), Dopri8 rtol 1e-8, atol 1e-10,
+201 samples, from rest; batches of `--batch` draws (throughput.py's spread) through one
+`jit(vmap(simulate))` on one CPU device. Per row: per-trajectory steady time (best of
+`--repeats`), compile (`lower().compile()`), mean accepted steps, XLA's temporary
+memory of the compiled batch per trajectory (`memory_analysis`), and the vector field's
+cost per evaluation (batch 1024 of random states) with XLA's FLOP count, so its FLOP rate
+can be set against a float64 matmul on the same machine (printed first).
+Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 0.5 1 2 4] [--batch 256]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import twfbip_jax as tj
+from twfbip_jax.dynamics import Model, System, accelerations
+from common import header, timed
+from throughput import SPREAD
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 5) -> float:
+    a = jnp.asarray(np.random.default_rng(0).normal(size=(size, size)))
+    f = jax.jit(lambda x: x @ x)
+    _, best = timed(lambda: f(a), repeats)
+    return 2 * size**3 / best / 1e9
+
+
+def field_cost(n: int, batch: int = 1024, repeats: int = 20) -> tuple[float, float]:
+    """(us per evaluation per state, XLA FLOPs per evaluation) of the default vector field."""
+    p = tj.Params.paper(n)
+    system = System.build(Model(), p, tj.Step(1.0), tj.PaperLaw())
+    N = 2 * n + 5
+    rng = np.random.default_rng(0)
+    q, qd = (jnp.asarray(rng.normal(size=(batch, N)) * s) for s in (0.3, 1.0))
+    acc = lambda q, qd: accelerations(0.5, q, qd, system)[0]
+    run = jax.jit(jax.vmap(acc))
+    us = timed(lambda: run(q, qd), repeats)[1] / batch * 1e6
+    cost = jax.jit(acc).lower(q[0], qd[0]).compile().cost_analysis()
+    return us, float((cost[0] if isinstance(cost, list) else cost)["flops"])
+
+
+def batch_row(n: int, t1: float, batch: int, repeats: int) -> dict:
+    draws = tj.sample_params(tj.Params.paper(n), batch, SPREAD, seed=0)
+    inputs = (tj.Step(1.0), tj.PaperLaw())
+    run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, check=False)))
+    t = time.perf_counter()
+    compiled = run.lower(draws).compile()
+    compile_s = time.perf_counter() - t
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", float("nan")) if mem is not None else float("nan")
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        sim = jax.block_until_ready(compiled(draws))
+        best = min(best, time.perf_counter() - t)
+    return dict(per=best / batch, compile=compile_s, steps=float(np.mean(np.asarray(sim.n_steps))),
+                temp=temp / batch)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--modes", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--horizons", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0])
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=2)
+    a = ap.parse_args()
+    print(header(f", batch {a.batch}"))
+    print(f"float64 matmul 1024 x 1024: {matmul_gflops():.1f} GFLOP/s")
+    print("\n| n | t1 [s] | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
+          "| field [us/eval] | field FLOPs | field GFLOP/s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = [(n, 2.0) for n in a.modes] + [(2, t1) for t1 in a.horizons if t1 != 2.0]
+    for n, t1 in rows:
+        r = batch_row(n, t1, a.batch, a.repeats)
+        us, flops = field_cost(n) if t1 == 2.0 else (float("nan"), float("nan"))
+        rate = flops / us / 1e3 if t1 == 2.0 else float("nan")
+        print(f"| {n} | {t1:g} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
+              f"| {us:.3f} | {flops:.0f} | {rate:.2f} |", flush=True)
+    print(header(" (end)"))
+
+
+if __name__ == "__main__":
+    main()
