@@ -25,6 +25,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .coordinates import coordinate_names
 from .dynamics import System, accelerations, constraint_row, total_energy, vector_field
+from . import program_cache
 from .fixed_steps import StepToJumps
 from .kinematics import forward_speed, tip_deflection
 from .model import Model
@@ -323,7 +324,10 @@ def simulate(
             and `valid` is False, which the caller must check.
     """
     y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
-    out, valid, fell, t_fall, n_steps, status = _solve(model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
+    args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
+    # A stored program skips the Python tracing of the solve in a new process (program_cache.py).
+    stored = program_cache.cached_call("simulate", _solve, args)
+    out, valid, fell, t_fall, n_steps, status = _solve(*args) if stored is None else stored
     if check and not isinstance(status, jax.core.Tracer):
         codes = np.unique(np.asarray(status))
         failed = [SolveStatus(int(c)) for c in codes if c not in (SolveStatus.SUCCESSFUL, SolveStatus.FELL)]
