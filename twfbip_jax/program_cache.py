@@ -26,12 +26,13 @@ import hashlib
 import os
 import pathlib
 import pickle
-import tempfile
 from typing import Any, Callable
 
 import equinox as eqx
 import jax
 from jax import export
+
+from .files import atomic_path
 
 ENVIRONMENT = "TWFBIP_PROGRAM_CACHE"
 
@@ -62,18 +63,6 @@ def _key(name: str, static, treedef, leaves) -> str | None:
     for leaf in leaves:
         h.update(f"{leaf.shape}{leaf.dtype}".encode())
     return h.hexdigest()[:32]
-
-
-def _write_atomically(path: pathlib.Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 @functools.lru_cache(maxsize=64)
@@ -111,5 +100,6 @@ def cached_call(name: str, fn: Callable, args: tuple) -> Any | None:
         data = pickle.dumps(dataclasses.replace(exported, _get_vjp=None))
     except Exception:  # noqa: BLE001 - e.g. a host callback: not exportable, run as usual
         return None
-    _write_atomically(path, data)
+    with atomic_path(path) as tmp:
+        pathlib.Path(tmp).write_bytes(data)
     return jax.jit(exported.call)(*leaves)
