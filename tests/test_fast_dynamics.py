@@ -74,3 +74,26 @@ def test_blocks_equal_autodiff_reference(rig, n, motor_reaction, self_weight):
             np.testing.assert_allclose(np.asarray(lam), np.asarray(lam_ref), rtol=RTOL, atol=0, err_msg=solve)
         else:
             assert np.all(np.asarray(lam) == 0)
+
+
+def test_elimination_derivatives_equal_the_reference():
+    """Forward and reverse derivatives through the elimination's `custom_linear_solve`
+    (in the state and in parameters that enter `M`, the forces and the constraint) equal
+    those of the autodiff-of-L terms with LAPACK's Cholesky on the full KKT system."""
+    p = tj.Params.paper(2)
+    q, qd = _random_states(9, 1, seed=7)
+
+    def f(x, reference):
+        q, qd, m_b, a, gamma = x
+        params = eqx.tree_at(lambda r: (r.m_b, r.a, r.gamma), p, (m_b, a, gamma))
+        system = System.build(Model(), params, tj.Step([1.0, -0.6]), tj.PaperLaw())
+        acc, lam, _ = accelerations(0.37, q, qd, system, reference=reference)
+        return jnp.concatenate([acc, lam[None]])
+
+    x = (q[0], qd[0], p.m_b, p.a, p.gamma)
+    ref = jax.jit(jax.jacfwd(lambda x: f(x, True)))(x)
+    for jac in (jax.jacfwd, jax.jacrev):
+        got = jax.jit(jac(lambda x: f(x, False)))(x)
+        for g, r in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+            assert np.max(np.abs(np.asarray(r))) > 0
+            assert _rel(g, r) < 1e-10, (jac.__name__, _rel(g, r))

@@ -22,19 +22,49 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from .body_frame import Entries, from_quasi, side_block, to_quasi
+import jax
+import jax.numpy as jnp
+
+from .body_frame import Entries, from_quasi, momentum_nu, side_block, to_quasi
 from .coordinates import SIDES
-from .scalars import Scalars, dot
+from .scalars import Scalars, dot, unpack
 from .small_linalg import cho_solve_entries, cholesky_entries
 
 
 def solve_rolling(e: Entries, phi, r: Sequence, lateral_acceleration) -> tuple[Scalars, object]:
     """`(q_ddot, lam)` from the entries `e` of `M_nu` at heading `phi`, the right-hand
     side `r` (generalised forces and velocity terms, full coordinates) and the lateral
-    acceleration `z_v = (B q_ddot)_v` that the constraint imposes."""
+    acceleration `z_v = (B q_ddot)_v` that the constraint imposes.
+
+    The heading-frame system is `K (z, lam) = (B r, z_v)` with the symmetric
+    `K = [[M_nu, e_v], [e_v^T, 0]]`, solved through `lax.custom_linear_solve`: its
+    derivatives (forward and reverse, in `r` and in the entries) are solves with the
+    same `K` and products with it (`momentum_nu`), not derivatives of the elimination's
+    square roots and divisions, which XLA compiled into a reverse pass 9x the forward's.
+    """
     n = len(e.s0)
+    N = 2 * n + 5
     b = to_quasi(phi, r)
-    z_v = lateral_acceleration
+
+    # One array in and out (not a tuple of scalars): JAX's transpose of custom_linear_solve
+    # fails on a symbolic-zero cotangent, which an unused entry (lam, in the vector field) is.
+    def matvec(x):
+        xs = unpack(x)
+        z, lam = xs[:N], xs[N]
+        Mz = momentum_nu(e, z)
+        return jnp.stack([m + lam if i == 1 else m for i, m in enumerate(Mz)] + [z[1]])
+
+    def solve(_, c):
+        cs = unpack(c)
+        z, lam = _eliminate(e, n, cs[:N], cs[N])
+        return jnp.stack(z + (lam,))
+
+    x = unpack(jax.lax.custom_linear_solve(matvec, jnp.stack(b + (lateral_acceleration,)), solve, symmetric=True))
+    return from_quasi(phi, x[:N]), x[N]
+
+
+def _eliminate(e: Entries, n: int, b: Sequence, z_v):
+    """`(z, lam)` with `M_nu z + lam e_v = b` and `z`'s lateral entry `z_v`."""
     b_phi = b[2] - e.v_phi * z_v
     h, rest, kappa, eps = [], [], [], []
     for j in range(2):
@@ -58,4 +88,4 @@ def solve_rolling(e: Entries, phi, r: Sequence, lateral_acceleration) -> tuple[S
     sides = [[x - y * (z_u + SIDES[j] * a * z_phi) for x, y in zip(rest[j], h[j])] for j in range(2)]
     lam = b[1] - e.vv * z_v - e.v_phi * z_phi
     z = (z_u, z_v, z_phi, sides[0][0], sides[1][0]) + tuple(sides[0][1:]) + tuple(sides[1][1:])
-    return from_quasi(phi, z), lam
+    return z, lam
