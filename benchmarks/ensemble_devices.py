@@ -13,8 +13,8 @@ lognormal). For each chunk size:
   gets by default) running `simulate_batch(..., chunk_size=chunk)`, the same `vmap`
   per chunk with the default model (LAPACK).
 
-Steady wall time of the second call (the first compiles), per draw, and the ratio
-plain / two devices. Run: `python benchmarks/ensemble_devices.py [--chunks 8 16 64]`.
+Steady wall time, the best of `--repeats` calls after the first (which compiles), per
+draw, and the ratio plain / two devices. Run: `python benchmarks/ensemble_devices.py [--chunks 8 16 64]`.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def _draws(n):
     return tj.sample_params(tj.Params.paper(2), n, SPREAD, seed=0)
 
 
-def plain(chunks, draws, t1):
+def plain(chunks, draws, t1, repeats):
     """The one-device baseline (this process must not force host devices)."""
     import twfbip_jax as tj
     from common import timed
@@ -43,7 +43,7 @@ def plain(chunks, draws, t1):
     out = {}
     for chunk in chunks:
         run = lambda: tj.simulate_batch(params, tj.Step(1.0), tj.PaperLaw(), t1=t1, chunk_size=chunk, check=False).q
-        first, steady = timed(run, repeats=1)
+        first, steady = timed(run, repeats=repeats)
         out[chunk] = (first, steady)
     return out
 
@@ -53,16 +53,18 @@ def main():
     ap.add_argument("--chunks", type=int, nargs="+", default=[8, 16, 64])
     ap.add_argument("--draws", type=int, default=128)
     ap.add_argument("--t1", type=float, default=2.0)
+    ap.add_argument("--repeats", type=int, default=3, help="steady calls after the first, best kept")
     ap.add_argument("--plain", action="store_true", help=argparse.SUPPRESS)  # the baseline's subprocess
     a = ap.parse_args()
     if a.plain:
-        print(json.dumps(plain(a.chunks, a.draws, a.t1)))
+        print(json.dumps(plain(a.chunks, a.draws, a.t1, a.repeats)))
         return 0
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     here = os.path.dirname(os.path.abspath(__file__))
     baseline = subprocess.run([sys.executable, os.path.join(here, "ensemble_devices.py"), "--plain", "--chunks",
-                               *map(str, a.chunks), "--draws", str(a.draws), "--t1", str(a.t1)],
+                               *map(str, a.chunks), "--draws", str(a.draws), "--t1", str(a.t1),
+                               "--repeats", str(a.repeats)],
                               env=env, check=True, capture_output=True, text=True, cwd=here)
     base = {int(k): v for k, v in json.loads(baseline.stdout.strip().splitlines()[-1]).items()}
 
@@ -77,7 +79,7 @@ def main():
         for n_devices in (2, 1):
             run = lambda: tj.simulate_ensemble(params, tj.Step(1.0), tj.PaperLaw(), chunk_size=chunk,
                                                n_devices=n_devices, progress=False, t1=a.t1).q
-            row[n_devices] = timed(run, repeats=1)
+            row[n_devices] = timed(run, repeats=a.repeats)
         b_first, b_steady = base[chunk]
         per = lambda s: s / a.draws * 1e3
         print(f"chunk {chunk:3d}: two devices {per(row[2][1]):7.2f} ms per draw (first call {row[2][0]:.1f} s); "
