@@ -1,14 +1,17 @@
 """Equations of motion from the Lagrangian, and the ODE vector field.
 
 `d/dt(dL/dq_dot) - dL/dq = Q + A(q)^T lambda`, `A(q) q_dot = 0` (no side slip).
-The mass matrix and the velocity and gravity terms come from autodiff of the
-energies (`kinematics.py`): by default from the blocks of `T = 1/2 sum tr(V^T W V)`
-(`M = sum J^T W J`, no second derivative of `L`), with `Model(mass_matrix="autodiff")`
-from `L = T - U` as a whole (`jacfwd` of `grad`), kept as the check of the former
-(tests/test_fast_dynamics.py). `M` is factored as `Model.linear_solve` says
-(`small_linalg.METHODS`; LAPACK by default). The constraint is kept by a multiplier
-from the KKT system, with a Baumgarte term that pulls any numerical drift of
-`A q_dot` back to zero (it vanishes on exact trajectories).
+The mass matrix comes from the energies in one of three ways (`Model.mass_matrix`,
+tested against each other to 1e-12 in tests/test_fast_dynamics.py): by default written
+entry by entry in the heading frame (`body_frame.py`), with the velocity terms by one
+`grad` of `L` and one `jvp` of the momentum; from the blocks of `T = 1/2 sum tr(V^T W V)`
+of `kinematics.py` (`"blocks"`); or from `L = T - U` as a whole by `jacfwd` of `grad`
+(`"autodiff"`, the reference). On the rolling robot the KKT system is solved by block
+elimination in the heading frame (`constrained_solve.py`, `Model.linear_solve =
+"elimination"`); elsewhere `M` is factored as `Model.linear_solve` says
+(`small_linalg.METHODS`) and the multiplier follows from its Schur complement. A
+Baumgarte term pulls any numerical drift of `A q_dot` back to zero (it vanishes on
+exact trajectories).
 
 State layout of `vector_field`: `y = (q_r, q_r_dot)`, where `q_r` are the rig's
 free coordinates (`rig.free_names(n)`, `state.reduce_state`); the full coordinates are `q = E q_r`.

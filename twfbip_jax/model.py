@@ -37,11 +37,14 @@ class Model(eqx.Module):
     rig: which coordinates move (`rigs.py`). basis: the beams' mode shapes
     (`basis/`). motor_reaction: the motor stator's reaction torque acts on the base
     (docs/model.md). self_weight_stiffness: the geometric stiffness of each beam's
-    own weight along its axis (docs/basis.md). mass_matrix: "blocks" builds `M` from
-    the kinetic energy's blocks, "autodiff" by `jacfwd(grad L)` (the reference).
-    linear_solve: the Cholesky of `M`, "lapack" (`jax.scipy.linalg.cho_factor`),
-    "unrolled" or "loop" (`small_linalg`, pure XLA: what `simulate_ensemble` uses when it
-    shards over several devices, where the batched LAPACK call deadlocks).
+    own weight along its axis (docs/basis.md). mass_matrix: "body_frame" (default)
+    writes `M` entry by entry in the heading frame, "blocks" builds it from the kinetic
+    energy's blocks, "autodiff" by `jacfwd(grad L)` (the reference). linear_solve:
+    "elimination" (default) solves the robot's KKT system by block elimination in the
+    heading frame (`constrained_solve`; on other rigs or terms it falls back on "loop");
+    "lapack" (`jax.scipy.linalg.cho_factor`), "unrolled" or "loop" factor `M` (`small_linalg`,
+    pure XLA: what `simulate_ensemble` uses on several devices in place of "lapack", whose
+    batched call deadlocks there).
     """
 
     rig: AbstractRig = eqx.field(static=True, default_factory=Robot)
