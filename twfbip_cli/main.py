@@ -55,7 +55,9 @@ def _use_compilation_cache() -> None:
     folder = os.environ.get("TWFBIP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
     jax.config.update("jax_compilation_cache_dir", folder)
     # And the traced programs of single runs, so that a second run skips Python tracing too.
-    os.environ.setdefault("TWFBIP_PROGRAM_CACHE", os.path.join(folder, "programs"))
+    from twfbip_jax import program_cache
+
+    os.environ.setdefault(program_cache.ENVIRONMENT, os.path.join(folder, "programs"))
     # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 

@@ -18,13 +18,8 @@ scalars per side (`f . q_j`, `s0 . q_j`, `q_j^T S q_j` of the modal integrals), 
 `M(q) = B^T M_nu B`. Every entry is a few multiplications; no derivative is taken
 to build `M`. tests/test_fast_dynamics.py holds it to the autodiff reference at 1e-12.
 
-Why tuples of scalars: under `vmap` a scalar is one array over the batch, and XLA's
-CPU backend fuses elementwise work on such arrays into one vectorised loop. Short
-vectors (length 2-9) cost far more: `jnp.sum` over them becomes a reduction kernel
-of its own, and a `concatenate` or `stack` inside a fused loop becomes a branch per
-element that stops vectorisation (measured: BENCHMARKS.md, "The vector field").
-So the functions here take and return tuples of scalars (`unpack` makes them);
-`mass_matrix` and friends stack them into arrays for the general path and the tests.
+The functions here take and return tuples of scalars (why: `scalars.py`);
+`mass_matrix` and `kinetic_energy` take arrays, for the general path and the tests.
 """
 
 from __future__ import annotations
@@ -34,10 +29,11 @@ from typing import NamedTuple, Sequence
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .coordinates import SIDES
+from .coordinates import SIDES, modal_slice
 from .integrals import ModalIntegrals
 from .params import Params
 from .scalars import Scalars, dot, unpack
+
 
 def to_quasi(phi, x: Sequence) -> Scalars:
     """`B(phi) x`: the first two entries rotated into the heading frame (`(u, v)` from `(X_dot, Y_dot)`)."""
@@ -88,7 +84,7 @@ def entries(q: Sequence, p: Params, I: ModalIntegrals) -> Entries:
     g, d = [], []
     for j in range(2):
         c, s = jnp.cos(q[3 + j]), jnp.sin(q[3 + j])
-        w = q[5 + j * n : 5 + (j + 1) * n]
+        w = q[modal_slice(j, n)]
         f_w, s0_w = dot(f, w), dot(s0, w)
         w_S_w = dot(w, [dot(row, w) for row in S])
         phi_phi = phi_phi + S00 * s**2 + 2 * s * c * s0_w + c**2 * w_S_w
@@ -108,7 +104,7 @@ def momentum_nu(e: Entries, nu: Sequence) -> Scalars:
     """`M_nu nu`, from the entries."""
     n = len(e.s0)
     u, v, phi_dot = nu[0], nu[1], nu[2]
-    rates = [(nu[3 + j],) + tuple(nu[5 + j * n : 5 + (j + 1) * n]) for j in range(2)]
+    rates = [(nu[3 + j],) + tuple(nu[modal_slice(j, n)]) for j in range(2)]
     lean = [dot(e.g[j], rates[j]) for j in range(2)]  # what U_j multiplies
     U = [u + SIDES[j] * e.a * phi_dot for j in range(2)]
     p_u = e.uu * u + lean[0] + lean[1]

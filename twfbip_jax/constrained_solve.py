@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from .body_frame import Entries, from_quasi, momentum_nu, side_block, to_quasi
-from .coordinates import SIDES
+from .coordinates import SIDES, modal_slice
 from .scalars import Scalars, dot, unpack
 from .small_linalg import cho_solve_entries, cholesky_entries
 
@@ -69,7 +69,7 @@ def _eliminate(e: Entries, n: int, b: Sequence, z_v):
     h, rest, kappa, eps = [], [], [], []
     for j in range(2):
         L = cholesky_entries(side_block(e, j))
-        b_side = (b[3 + j],) + tuple(b[5 + j * n : 5 + (j + 1) * n])
+        b_side = (b[3 + j],) + tuple(b[modal_slice(j, n)])
         h.append(cho_solve_entries(L, e.g[j]))  # D_j^-1 g_j
         rest.append(cho_solve_entries(L, b_side))  # D_j^-1 b_j
         kappa.append(dot(e.g[j], h[j]))

@@ -143,7 +143,7 @@ def _terms_body_frame(q_r, q_r_dot, system: System):
     """The same `(M, dL/dq - (d/dq dL/dq_dot) q_dot)` from `M(q)` written entry by entry.
 
     `M(q)` comes from `body_frame.mass_matrix` (no derivative); the velocity terms from
-    `body_frame.velocity_terms`. Both in full coordinates, then projected on the rig's.
+    `_velocity_terms`. Both in full coordinates, then projected on the rig's.
     """
     E = _embedded(system)
     p, I = system.params, system.integrals

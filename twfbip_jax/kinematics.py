@@ -130,7 +130,7 @@ def potential_energy(q, p: Params, I: ModalIntegrals, self_weight_stiffness: boo
     U = 0.0
     for j in range(2):
         theta = q[3 + j]
-        modal = q[5 + j * n : 5 + (j + 1) * n]
+        modal = q[modal_slice(j, n)]
         # int mu z dx with z = x cos(theta) - w sin(theta); first = (int mu x, int mu W).
         height = I.first[0] * jnp.cos(theta) - jnp.sin(theta) * dot(f, modal)
         U = U + 0.5 * quadratic_form(rows(I.stiffness), modal) + p.g * height
