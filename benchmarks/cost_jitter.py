@@ -7,7 +7,7 @@ optimiser's coordinates: the cost `c(z* + eps u)` against its linear prediction
 for a smooth cost it falls as eps^2 to round-off; for an adaptive ODE solve it stays
 at the size of the solver's tolerance however small eps is. One standard error is
 ~1e-3 in these coordinates. Steps "adaptive" (rtol 1e-6, atol 1e-10, as the fit's
-tolerances) vs "grid" (`sysid.grid`: fixed steps on the sample grid).
+tolerances) vs "grid" (`sysid.problem.grid`: fixed steps on the sample grid).
 
 Run: `python benchmarks/cost_jitter.py`.
 """
@@ -21,13 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment
-from sysid.free import build_free
-from sysid.grid import check_grid
-from sysid.logs import Log
-from sysid.noise import fit_noise
-from sysid.residuals import Problem, residual_jacobian, residual_vector
-from sysid.solvers import levenberg_marquardt
+from sysid.problem.experiment import Experiment
+from sysid.problem.free import build_free
+from sysid.problem.grid import check_grid
+from sysid.data.logs import Log
+from sysid.problem.noise import fit_noise
+from sysid.problem.residuals import Problem, residual_jacobian, residual_vector
+from sysid.solvers.registry import levenberg_marquardt
 
 EPS = (1e-14, 1e-12, 1e-10, 1e-8, 1e-6)
 

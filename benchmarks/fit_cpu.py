@@ -6,13 +6,13 @@ Runs on old and new checkouts alike (`PYTHONPATH=CHECKOUT python benchmarks/fit_
 import time, numpy as np
 import twfbip_jax as tj
 from experiments.fit_benchmark import make_log
-from sysid.experiment import Experiment
-from sysid.free import build_free
-from sysid.residuals import Problem
+from sysid.problem.experiment import Experiment
+from sysid.problem.free import build_free
+from sysid.problem.residuals import Problem
 try:
-    from sysid.lm import levenberg_marquardt
+    from sysid.solvers.lm import levenberg_marquardt
 except ImportError:
-    from sysid.solvers import levenberg_marquardt
+    from sysid.solvers.registry import levenberg_marquardt
 log, truth = make_log(1.0, 300.0, 1)
 try:
     exp = Experiment(log, model=tj.Model(rig=tj.Clamped()))

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.dynamics import Model, System, accelerations
+from twfbip_jax.eom.dynamics import Model, System, accelerations
 from common import header, timed
 from throughput import SPREAD
 

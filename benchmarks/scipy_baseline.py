@@ -25,8 +25,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import twfbip_jax as tj
-from twfbip_jax.dynamics import System, vector_field
-from twfbip_jax.model import Model
+from twfbip_jax.eom.dynamics import System, vector_field
+from twfbip_jax.structure.model import Model
 
 RTOL, ATOL, T1 = 1e-8, 1e-10, 2.0
 

@@ -44,8 +44,8 @@ def truth_params(n):
 def balancing_log(path, t1, rate, n, seed=0):
     """The noisy balancing log (written to `path`, reused when it exists)."""
     import twfbip_jax as tj
-    from sysid.logs import load_log, write_log
-    from twfbip_jax.digital import simulate_digital
+    from sysid.data.logs import load_log, write_log
+    from twfbip_jax.control.digital import simulate_digital
 
     if os.path.exists(path):
         return load_log(path)
@@ -79,9 +79,9 @@ def main(argv=None):
     a = ap.parse_args(argv)
 
     import twfbip_jax as tj
-    from sysid import shooting
-    from sysid.experiment import Experiment
-    from sysid.free import build_free
+    from sysid.shooting import multiple as shooting
+    from sysid.problem.experiment import Experiment
+    from sysid.problem.free import build_free
 
     log = balancing_log(a.log, a.t1, a.rate, a.modes)
     load0 = os.getloadavg()

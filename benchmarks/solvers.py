@@ -17,8 +17,8 @@ import jax
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.dynamics import System, vector_field
-from twfbip_jax.model import Model
+from twfbip_jax.eom.dynamics import System, vector_field
+from twfbip_jax.structure.model import Model
 
 
 def _time(fn, repeats=3):

@@ -29,7 +29,7 @@ motor law) are re-implemented here. The side-by-side measurement is this file's 
 
     PYTHONPATH=. python benchmarks/sympy_peer.py [--batches 1 64 1024] [--peer-draws 5]
 
-prints the derivation time, the agreement of final states with `twfbip_jax.simulate`
+prints the derivation time, the agreement of final states with `twfbip_jax.integration.simulate`
 at rtol 1e-10, and the per-trajectory times of the peer and of the project (batches
 through `throughput.py`'s compiled `vmap`), with their ratios.
 """

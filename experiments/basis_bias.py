@@ -3,7 +3,7 @@
 A clamped-rig log is made with the near-exact model (stepped basis, `n_true` modes,
 paper parameters): the tip deflections of both beams under a 1 V linear chirp over
 the first two modes' band. It is then fitted by least squares (sysid's
-Levenberg-Marquardt, `sysid.lm.solve`, forward-mode Jacobians through `simulate`)
+Levenberg-Marquardt, `sysid.solvers.lm.solve`, forward-mode Jacobians through `simulate`)
 with a 2-mode model:
 
 - `uniform`, free `zeta` (2x2) and `gamma` (2): the paper's model and the issue's question;
@@ -31,12 +31,12 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from sysid.lm import ForwardJacobian, solve
-from twfbip_jax.model import Model
-from twfbip_jax.options import SolverOptions
-from twfbip_jax.params import Params
-from twfbip_jax.signals import LinearChirp
-from twfbip_jax.simulate import simulate
+from sysid.solvers.lm import ForwardJacobian, solve
+from twfbip_jax.structure.model import Model
+from twfbip_jax.integration.options import SolverOptions
+from twfbip_jax.physics.params import Params
+from twfbip_jax.inputs.signals import LinearChirp
+from twfbip_jax.integration.simulate import simulate
 
 # Forward mode: the fit's Jacobian has few columns and many rows.
 FORWARD = SolverOptions(adjoint=diffrax.ForwardMode())

@@ -1,7 +1,7 @@
 """Decay of every beam mode with and without the patch loop, from the closed-loop eigenvalues.
 
 The balancing LQR on the motors alone against the joint LQR on motors and patches
-(`twfbip_jax.control.lqr_controller`), both on the linearisation about upright rest
+(`twfbip_jax.control.lqr.lqr_controller`), both on the linearisation about upright rest
 (`control.linear_model`). Each oscillatory eigenvalue pair above `MIN_HZ` is a beam mode
 (the base modes are far slower); its decay rate is `-Re(lambda)` and its decay time
 `1 / rate` (the time for the mode's amplitude to fall by e). The pairs are matched
@@ -20,9 +20,9 @@ import numpy as np
 import scipy.linalg
 
 import twfbip_jax as tj
-from twfbip_jax.control import BEAM_DAMPING_WEIGHTS, LQRWeights, closed_loop_matrix, linear_model, lqr_controller
-from twfbip_jax.coordinates import coordinate_names
-from twfbip_jax.policies import INPUTS, LinearFeedback
+from twfbip_jax.control.lqr import BEAM_DAMPING_WEIGHTS, LQRWeights, closed_loop_matrix, linear_model, lqr_controller
+from twfbip_jax.structure.coordinates import coordinate_names
+from twfbip_jax.inputs.policies import INPUTS, LinearFeedback
 
 MIN_HZ = 3.0  # oscillatory eigenvalues above this are beam modes (the robot's base modes are below 1 Hz)
 TIP_M = 1e-3  # m: the tip deflection of the patch-effort check

@@ -4,7 +4,7 @@ motor energy; and their robustness over parameter draws: the fraction that stay 
 worst draw (the first that fell, else the one with the largest peak tilt, the latest settling
 among equal peaks).
 
-Every controller is a policy (`twfbip_jax.policies`). `run_metrics` is one set of `jnp`
+Every controller is a policy (`twfbip_jax.inputs.policies`). `run_metrics` is one set of `jnp`
 formulas, used on a single `simulate` (`run_summary`) and as the `reduce` inside
 `simulate_ensemble` (`ensemble_summary`): the nominal parameters are draw 0 of the
 ensemble, so one compiled call per controller gives its row and its robustness.
@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.control import DEFAULT_LIMITS_V, lqr_controller
-from twfbip_jax.distributions import Uniform, Vary, draw_params
-from twfbip_jax.policies import INPUTS, LinearFeedback
+from twfbip_jax.control.lqr import DEFAULT_LIMITS_V, lqr_controller
+from twfbip_jax.ensembles.distributions import Uniform, Vary, draw_params
+from twfbip_jax.inputs.policies import INPUTS, LinearFeedback
 
 COLUMNS = {
     "settling_s": "s",

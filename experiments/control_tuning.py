@@ -1,6 +1,6 @@
 """Gradient tuning from the LQR and from a naive gain: both cost curves, one figure, one table.
 
-Both starts are tuned by `twfbip_jax.tuning.tune` on the same training and held-out batches
+Both starts are tuned by `twfbip_jax.control.tuning.tune` on the same training and held-out batches
 (initial tilts x parameter draws), horizon, solver and cost: the LQR at the default weights,
 and `tuning.naive_policy` (a PD on each motor's own tilt, zero elsewhere). Both are motor-only
 gains of the same shape with the same smooth saturation, so one compiled gradient serves both.
@@ -23,9 +23,9 @@ from typing import Sequence
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.control import lqr_controller
-from twfbip_jax.distributions import Vary
-from twfbip_jax.tuning import SCALE_FLOOR, BatchCost, TuneResult, make_batch, naive_policy, tune
+from twfbip_jax.control.lqr import lqr_controller
+from twfbip_jax.ensembles.distributions import Vary
+from twfbip_jax.control.tuning import SCALE_FLOOR, BatchCost, TuneResult, make_batch, naive_policy, tune
 
 STARTS = ("lqr", "naive")
 
@@ -100,7 +100,7 @@ def write(out: str, results: dict[str, TuneResult], settings: dict) -> dict[str,
     """`cost_curves.png`, `tuning.json`, `tuning.md` and `gains_START.json` into the folder `out`;
     returns the table rows."""
     from twfbip_jax.files import write_text
-    from twfbip_jax.gains import save_policy
+    from twfbip_jax.control.gains import save_policy
 
     os.makedirs(out, exist_ok=True)
     rows = table_rows(results)

@@ -24,10 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from twfbip_jax.integrals import modal_integrals
-from twfbip_jax.linearize import natural_frequencies
-from twfbip_jax.model import BASES, Model
-from twfbip_jax.params import Params
+from twfbip_jax.physics.integrals import modal_integrals
+from twfbip_jax.analysis.linearize import natural_frequencies
+from twfbip_jax.structure.model import BASES, Model
+from twfbip_jax.physics.params import Params
 
 from .fe_beam import FEBeam, fe_frequencies_hz, fe_tip_per_moment
 from .output import save_figure

@@ -1,6 +1,6 @@
 """RMS tip deflection of each beam during a drive, with and without the patch loop.
 
-The drive scenario's `TrackingController` (`twfbip_jax.tracking`) on the motors alone
+The drive scenario's `TrackingController` (`twfbip_jax.control.tracking`) on the motors alone
 (the LQR at `TRACKING_WEIGHTS`) against the same motor law with the patch loop added
 (`control.patch_loop`, `PATCH_LOOP_WEIGHTS`): the same command, parameters, start (rest)
 and solver, and the same motion of the robot (the motors keep their law). The
@@ -17,10 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.control import TRACKING_WEIGHTS, linear_model, lqr_controller, patch_loop
-from twfbip_jax.policies import INPUTS
-from twfbip_jax.scenarios import DriveCommand
-from twfbip_jax.tracking import tracking_controller
+from twfbip_jax.control.lqr import TRACKING_WEIGHTS, linear_model, lqr_controller, patch_loop
+from twfbip_jax.inputs.policies import INPUTS
+from twfbip_jax.inputs.scenarios import DriveCommand
+from twfbip_jax.control.tracking import tracking_controller
 
 from .control_compare import four_inputs
 

@@ -19,12 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment
-from sysid.free import build_free
-from sysid.lm import levenberg_marquardt
-from sysid.logs import Log
-from sysid.residuals import Problem, residual_jacobian, residual_vector
-from sysid.result import summarize
+from sysid.problem.experiment import Experiment
+from sysid.problem.free import build_free
+from sysid.solvers.lm import levenberg_marquardt
+from sysid.data.logs import Log
+from sysid.problem.residuals import Problem, residual_jacobian, residual_vector
+from sysid.results.result import summarize
 
 ZETA_FACTORS = np.array([[1.4, 1.3], [1.5, 1.35]])
 GAMMA_FACTORS = np.array([0.8, 0.85])

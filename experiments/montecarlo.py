@@ -1,8 +1,8 @@
 """Monte Carlo and grid sweeps of a scenario: per-draw metrics, bands over time, sensitivities.
 
 The job behind `twfbip montecarlo` and `twfbip sweep`. Draws come from
-`twfbip_jax.distributions` (or a grid), run through `simulate_ensemble` with a
-`reduce` that keeps only the scalar metrics (`twfbip_jax.metrics`) and the
+`twfbip_jax.ensembles.distributions` (or a grid), run through `simulate_ensemble` with a
+`reduce` that keeps only the scalar metrics (`twfbip_jax.ensembles.metrics`) and the
 outputs whose bands are drawn, so memory grows with the draws, not with draws x
 samples. The analysis (bands, rank correlations, shares of variance) is numpy on
 the host; the files are written atomically.
@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.metrics import METRICS, run_metrics
-from twfbip_jax.outputs import output_columns, output_table
+from twfbip_jax.ensembles.metrics import METRICS, run_metrics
+from twfbip_jax.structure.outputs import output_columns, output_table
 
 from .output import save_figure, write_csv, write_json
 

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.outputs import output_table
+from twfbip_jax.structure.outputs import output_table
 
 from .settings import Settings
 

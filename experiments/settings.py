@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from twfbip_jax.model import Model
-from twfbip_jax.options import DEFAULT_SOLVER, SolverOptions
+from twfbip_jax.structure.model import Model
+from twfbip_jax.integration.options import DEFAULT_SOLVER, SolverOptions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +30,7 @@ class Settings:
     (and the sample count of every robot run).
     early_t: the time at which the runs are also summarised before the fall [s].
     drive_*: the closed-loop straight run and turn (the paper's patch steps, the tracking
-    controller of `twfbip_jax.tracking` on the motors): horizon, samples, commanded speed
+    controller of `twfbip_jax.control.tracking` on the motors): horizon, samples, commanded speed
     [m/s], yaw rate [rad/s] of the turn, its start [s] and the ramps [s] (`DriveCommand`).
     compare_*: the controller comparison (`experiments.control_compare`): modes per beam,
     parameter draws, horizon, samples and the initial tilt of both bases [rad].
@@ -79,7 +79,7 @@ class Settings:
 
     def drive_command(self, turn: bool):
         """The tracking controller's command: the set speed, and for the turn the yaw rate from `drive_turn_at`."""
-        from twfbip_jax.scenarios import DriveCommand
+        from twfbip_jax.inputs.scenarios import DriveCommand
 
         return DriveCommand(self.drive_speed, self.drive_yaw_rate if turn else 0.0, self.drive_turn_at, self.drive_ramp_s)
 

@@ -24,16 +24,16 @@ from pathlib import Path
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax import spectrum as sp
+from twfbip_jax.analysis import spectrum as sp
 
 from . import output, plotting
 from .runs import shared_robot_input
 from .settings import Settings
 
 SCENARIO = tj.get_scenario("sweep")
-F0_HZ = float(tj.scenarios.SWEEP_F0_HZ)
-F1_HZ = float(tj.scenarios.SWEEP_F1_HZ)
-AMPLITUDE_V = float(tj.scenarios.SWEEP_AMPLITUDE_V)
+F0_HZ = float(tj.inputs.scenarios.SWEEP_F0_HZ)
+F1_HZ = float(tj.inputs.scenarios.SWEEP_F1_HZ)
+AMPLITUDE_V = float(tj.inputs.scenarios.SWEEP_AMPLITUDE_V)
 
 
 @dataclasses.dataclass(frozen=True)

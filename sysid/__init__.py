@@ -11,28 +11,28 @@ The command line is `twfbip fit` (`twfbip_cli.fit`); the log format is in
 docs/log_format.md.
 """
 
-from .experiment import FIT_OPTIONS, Experiment, ExperimentError
-from .fitted import FittedModel, FittedModelError
-from .free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
-from .adequacy import adequacy
-from .grid import GridCheck, check_grid
-from .inputs import channel_kinds, step_warnings
-from .logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_log
-from .noise import NoiseModel, first_guess, fit_noise
-from .residuals import Problem, residual_jacobian, residual_vector
-from .adam import adam
-from .identifiability import Combination, Identifiability, analyse
+from sysid.problem.experiment import FIT_OPTIONS, Experiment, ExperimentError
+from sysid.problem.fitted import FittedModel, FittedModelError
+from sysid.problem.free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
+from sysid.results.adequacy import adequacy
+from sysid.problem.grid import GridCheck, check_grid
+from sysid.data.inputs import channel_kinds, step_warnings
+from sysid.data.logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_log
+from sysid.problem.noise import NoiseModel, first_guess, fit_noise
+from sysid.problem.residuals import Problem, residual_jacobian, residual_vector
+from sysid.solvers.adam import adam
+from sysid.results.identifiability import Combination, Identifiability, analyse
 from twfbip_jax.files import json_safe
-from .lm import ForwardJacobian, Status, gauss_newton_distance, levenberg_marquardt
-from .multistart import start_points
-from .progress import Progress
-from .result import FitResult, fit_percent, summarize
-from .solution import SolverOutput
-from .solvers import SOLVERS, run_solver
-from .residual_analysis import ResidualAnalysis, analyse_logs
-from .validation import Comparison, compare
-from .sidecar import Sidecar, SidecarError, load_sidecar
-from .start_state import StartMismatch, start_mismatches
+from sysid.solvers.lm import ForwardJacobian, Status, gauss_newton_distance, levenberg_marquardt
+from sysid.solvers.multistart import start_points
+from sysid.solvers.progress import Progress
+from sysid.results.result import FitResult, fit_percent, summarize
+from sysid.solvers.solution import SolverOutput
+from sysid.solvers.registry import SOLVERS, run_solver
+from sysid.results.residual_analysis import ResidualAnalysis, analyse_logs
+from sysid.results.validation import Comparison, compare
+from sysid.data.sidecar import Sidecar, SidecarError, load_sidecar
+from sysid.problem.start_state import StartMismatch, start_mismatches
 
 __all__ = [
     "FIT_OPTIONS", "Experiment", "ExperimentError",

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 import twfbip_jax as tj
-from sysid.logs import write_log
+from sysid.data.logs import write_log
 
 # The "real" system: far tighter than any fit's tolerances.
 TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-10, atol=1e-14, max_steps=200_000)
@@ -22,7 +22,7 @@ def daq_log(path, t, truth, piezo, motor=None, *, model, outputs, noise=0.0, see
     `y0`: the initial state (named entries, default rest).
     Returns the clean outputs `(K, m)` and the noise sigmas `(m,)`."""
     sim = tj.simulate(truth, piezo, motor, model=model, options=TIGHT, ts=t, y0=y0, check=True)
-    clean = np.asarray(tj.outputs.output_columns(sim, tuple(outputs)))
+    clean = np.asarray(tj.structure.outputs.output_columns(sim, tuple(outputs)))
     rng = np.random.default_rng(seed)
     sigma = np.array([0.0 if n in noiseless else noise * clean[:, j].std() for j, n in enumerate(outputs)])
     measured = clean + rng.normal(size=clean.shape) * sigma

@@ -4,8 +4,8 @@ import numpy as np
 
 import twfbip_jax as tj
 from experiments.beam_damping import beam_modes, damping_table, markdown, patch_effort
-from twfbip_jax.control import BEAM_DAMPING_WEIGHTS, linear_model
-from twfbip_jax.policies import INPUTS
+from twfbip_jax.control.lqr import BEAM_DAMPING_WEIGHTS, linear_model
+from twfbip_jax.inputs.policies import INPUTS
 
 
 def test_beam_modes_picks_the_oscillatory_pairs_above_the_cut():

@@ -3,7 +3,7 @@
 The logs are simulated with analytic inputs (`tj.LinearChirp`, `tj.Step`) at tight
 tolerance on the clamped rig with the stepped basis at n = 2, sampled at 1 kHz (where
 the fitter's pchip reading of the sampled inputs is off by 1e-4 of each output's
-spread), with 1.5 % noise, and written with `sysid.logs.write_log`. One log is
+spread), with 1.5 % noise, and written with `sysid.data.logs.write_log`. One log is
 fitted; `compare` runs the result on the other, made with steps instead of a chirp.
 A fit with n = 1 misses the second mode (43 Hz), which the chirp drives: its
 residuals are not white.
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from sysid.logs import write_log
+from sysid.data.logs import write_log
 from twfbip_cli.main import main as twfbip
 
 NOISE = 0.015

@@ -4,7 +4,7 @@ import numpy as np
 
 import twfbip_jax as tj
 from conftest import TIGHT
-from twfbip_jax.control import balancing_controller, lqr_gain
+from twfbip_jax.control.lqr import balancing_controller, lqr_gain
 
 
 def test_lqr_gain_double_integrator():

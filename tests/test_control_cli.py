@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from twfbip_cli.main import main
-from twfbip_jax.gains import load_policy, policy_from_json, policy_to_json
-from twfbip_jax.policies import INPUTS, LinearFeedback
+from twfbip_jax.control.gains import load_policy, policy_from_json, policy_to_json
+from twfbip_jax.inputs.policies import INPUTS, LinearFeedback
 
 
 def test_control_lqr_writes_gains(tmp_path, capsys):

@@ -5,8 +5,8 @@ import json
 import numpy as np
 
 from experiments.control_tuning import markdown, start_policy, table_rows, write
-from twfbip_jax.policies import LinearFeedback
-from twfbip_jax.tuning import TuneResult, naive_gain
+from twfbip_jax.inputs.policies import LinearFeedback
+from twfbip_jax.control.tuning import TuneResult, naive_gain
 
 
 def _result(costs, held):

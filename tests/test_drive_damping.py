@@ -2,7 +2,7 @@
 
 import twfbip_jax as tj
 from experiments.drive_damping import drive_tip_rms
-from twfbip_jax.scenarios import DriveCommand
+from twfbip_jax.inputs.scenarios import DriveCommand
 
 OPTIONS = tj.SolverOptions(rtol=1e-7, atol=1e-9)
 

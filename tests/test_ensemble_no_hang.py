@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent(
     """
     import os, jax, numpy as np
     import twfbip_jax as tj
-    from twfbip_jax import ensemble
+    from twfbip_jax.ensembles import ensemble
     ensemble.SHARDED_LINEAR_SOLVE = os.environ.get("SHARDED_LINEAR_SOLVE", ensemble.SHARDED_LINEAR_SOLVE)
     assert len(jax.devices()) == 2, jax.devices()
     p, inputs = tj.Params.paper(1), (tj.Step(1.0), tj.PaperLaw())

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from twfbip_jax import body_frame, dynamics, kinematics
-from twfbip_jax.dynamics import Model, System, accelerations
+from twfbip_jax.physics import body_frame, kinematics
+from twfbip_jax.eom import dynamics
+from twfbip_jax.eom.dynamics import Model, System, accelerations
 
 RTOL = 1e-12  # relative to the largest entry: both paths are the same equations in float64
 

@@ -153,7 +153,7 @@ def test_label_check_finds_missing_units():
 
 
 def _fake_fit(n_logs=2, K=200):
-    """Just what `sysid.plots.fit_figure` reads from a `FitResult`."""
+    """Just what `sysid.results.plots.fit_figure` reads from a `FitResult`."""
     t = np.linspace(0.0, 2.0, K)
     outputs = ("w1_tip", "theta1")
     experiments, problems, simulated, percent = [], [], [], []
@@ -170,7 +170,7 @@ def _fake_fit(n_logs=2, K=200):
 
 
 def test_fit_figure_is_labelled_and_lays_out_cleanly(tmp_path):
-    from sysid import plots
+    from sysid.results import plots
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")

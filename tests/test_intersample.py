@@ -18,9 +18,9 @@ import pytest
 
 import twfbip_jax as tj
 from daq import daq_log
-from sysid.experiment import Experiment
-from sysid.logs import load_log
-from twfbip_jax.options import step_grid
+from sysid.problem.experiment import Experiment
+from sysid.data.logs import load_log
+from twfbip_jax.integration.options import step_grid
 
 CLAMPED = tj.Model(rig=tj.Clamped())
 FS, T1, T_STEP = 200.0, 1.0, 0.5
@@ -79,8 +79,8 @@ def test_fixed_steps_meet_jumps_without_a_step_across_them():
     (one fresh evaluation instead of a solver step), the trajectory is `StepTo`'s."""
     import diffrax
 
-    from twfbip_jax.dynamics import System, vector_field
-    from twfbip_jax.fixed_steps import StepToJumps
+    from twfbip_jax.eom.dynamics import System, vector_field
+    from twfbip_jax.integration.fixed_steps import StepToJumps
 
     t = np.arange(int(T1 * FS) + 1) / FS
     rng = np.random.default_rng(1)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from twfbip_jax.integrals import modal_integrals
+from twfbip_jax.physics.integrals import modal_integrals
 
 
 def test_beta_L_roots():

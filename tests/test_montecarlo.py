@@ -15,7 +15,7 @@ import pytest
 
 import twfbip_jax as tj
 from experiments import montecarlo as mc
-from twfbip_jax.distributions import LogNormal, Normal, Uniform, Vary, draw_from_fit, draw_params
+from twfbip_jax.ensembles.distributions import LogNormal, Normal, Uniform, Vary, draw_from_fit, draw_params
 
 
 def test_vary_parses_and_refuses():

@@ -18,7 +18,7 @@ import pytest
 
 import twfbip_jax as tj
 from daq import daq_log
-from sysid.noise import differenced_mad
+from sysid.problem.noise import differenced_mad
 from twfbip_cli.main import main
 
 ROBOT, CLAMPED = tj.Model(), tj.Model(rig=tj.Clamped())

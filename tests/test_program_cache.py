@@ -8,9 +8,9 @@ import jax
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax import program_cache
+from twfbip_jax.integration import program_cache
 
-simulate_module = importlib.import_module("twfbip_jax.simulate")
+simulate_module = importlib.import_module("twfbip_jax.integration.simulate")
 RUN = dict(t1=0.05, n_samples=6)
 
 

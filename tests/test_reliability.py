@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from sysid.logs import write_log
+from sysid.data.logs import write_log
 
 OLD = b'{"an": "old result"}\n'
 

@@ -1,11 +1,11 @@
-"""The residual analysis' statistics (`sysid.residual_analysis`) on made-up residuals, without a simulation."""
+"""The residual analysis' statistics (`sysid.results.residual_analysis`) on made-up residuals, without a simulation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sysid.residual_analysis import (
+from sysid.results.residual_analysis import (
     CONFIDENCE,
     MAX_LAG,
     Z,

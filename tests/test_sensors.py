@@ -1,4 +1,4 @@
-"""The rig's sensors (`twfbip_jax.sensors`, docs/model.md Sensors) against independent references.
+"""The rig's sensors (`twfbip_jax.physics.sensors`, docs/model.md Sensors) against independent references.
 
 Accelerometers against central differences of the tip deflection and the resting
 specific force; strain against the curvature of the mode shapes; encoders against the
@@ -15,10 +15,10 @@ import pytest
 from scipy.integrate import cumulative_simpson
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment
-from sysid.logs import LogError, load_log, write_log
-from twfbip_jax.coordinates import SIDES
-from twfbip_jax.sensors import tip_specific_force
+from sysid.problem.experiment import Experiment
+from sysid.data.logs import LogError, load_log, write_log
+from twfbip_jax.structure.coordinates import SIDES
+from twfbip_jax.physics.sensors import tip_specific_force
 
 SENSORS = ("phi_dot", "theta1_dot", "theta2_dot", "enc1", "enc2", "strain1", "strain2", "acc1_tip", "acc2_tip")
 # Dense output of Dopri8 at this tolerance is smooth enough for second differences.

@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from sysid import shooting
-from sysid.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
-from sysid.logs import write_log
+from sysid.shooting import multiple as shooting
+from sysid.shooting.block_lm import Blocks, dense_jacobian, normal_equations, parameter_information, step
+from sysid.data.logs import write_log
 
-from twfbip_jax.digital import controller_from_json, controller_to_json, simulate_digital
-from twfbip_jax.gains import policy_from_json
-from twfbip_jax.state import from_minimal, to_minimal
+from twfbip_jax.control.digital import controller_from_json, controller_to_json, simulate_digital
+from twfbip_jax.control.gains import policy_from_json
+from twfbip_jax.structure.state import from_minimal, to_minimal
 
 N_MODES = 1
 FS = 400.0  # samples per second of the ten-second run: two per tick of the 200 Hz controller
@@ -149,7 +149,7 @@ def test_a_round_started_from_reweighted_blocks_equals_a_fresh_one():
     import equinox as eqx
     import jax
 
-    from sysid.block_lm import block_levenberg_marquardt
+    from sysid.shooting.block_lm import block_levenberg_marquardt
 
     rng = np.random.default_rng(2)
     N, d, p = 3, 2, 2
@@ -222,9 +222,9 @@ def motor_log(tmp_path_factory):
 def balance_fit(balance):
     """The multiple-shooting fit of the balancing log: 12 segments of 0.5 s, logged voltages held
     (K_t, K_B and beam 1's zeta and gamma free: the same code path as all of them, less to compile)."""
-    from sysid.experiment import Experiment
-    from sysid.free import build_free
-    from sysid.logs import load_log
+    from sysid.problem.experiment import Experiment
+    from sysid.problem.free import build_free
+    from sysid.data.logs import load_log
 
     exp = Experiment(load_log(balance["path"]), model=tj.Model(), n_modes=N_MODES)
     free = build_free(BALANCE_FREE, [exp])
@@ -242,7 +242,7 @@ def test_single_shooting_fails_and_suggests_multiple_shooting(balance, capsys):
     from twfbip_cli.main import main
 
     argv = ["fit", balance["path"], "--rig", "robot", "--modes", "1", "--free", BALANCE_FREE, "--quiet"]
-    # From rest, the tilted start is refused before anything compiles (sysid.start_state) ...
+    # From rest, the tilted start is refused before anything compiles (sysid.problem.start_state) ...
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "--y0 theta1=" in err and "--shooting" in err and "--policy" in err, err
@@ -280,12 +280,12 @@ def test_continuity_defects_below_tolerance(balance_fit):
 def clamped_fits():
     """A noisy clamped-rig chirp log (0.6 s at 400 Hz) fitted by single shooting with the
     initial state free and by multiple shooting in 3 segments of 0.2 s."""
-    from sysid.experiment import Experiment
-    from sysid.free import build_free
-    from sysid.lm import levenberg_marquardt
-    from sysid.logs import Log
-    from sysid.residuals import Problem
-    from sysid.result import summarize
+    from sysid.problem.experiment import Experiment
+    from sysid.problem.free import build_free
+    from sysid.solvers.lm import levenberg_marquardt
+    from sysid.data.logs import Log
+    from sysid.problem.residuals import Problem
+    from sysid.results.result import summarize
 
     p0 = tj.Params.paper(1)
     truth = p0.replace(zeta=np.asarray(p0.zeta) * 1.4, gamma=np.asarray(p0.gamma) * 0.8)
@@ -328,7 +328,7 @@ def test_closed_loop_fit_with_the_gains_file(motor_log, tmp_path, capsys):
     # 1e-9, so no solver floor), and freeing all four from the defaults found another
     # minimum of the 1 s closed loop (K_B -> 0, fit of w2_tip 23 %).
     from twfbip_cli.main import main
-    from twfbip_jax.digital import save_controller
+    from twfbip_jax.control.digital import save_controller
 
     gains = tmp_path / "gains.json"
     # The controller of the 10 s run the log was cut from: its dither chirp sweeps over 10 s
@@ -344,9 +344,9 @@ def test_closed_loop_fit_with_the_gains_file(motor_log, tmp_path, capsys):
 
 
 def test_simulate_balance_writes_held_voltages_and_gains(tmp_path):
-    from sysid.logs import load_log
+    from sysid.data.logs import load_log
     from twfbip_cli.main import main
-    from twfbip_jax.digital import load_controller
+    from twfbip_jax.control.digital import load_controller
 
     csv, gains = tmp_path / "balance.csv", tmp_path / "gains.json"
     rc = main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "21",

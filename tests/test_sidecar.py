@@ -12,8 +12,8 @@ import json
 import numpy as np
 import pytest
 
-from sysid.logs import write_log
-from sysid.sidecar import Sidecar, SidecarError, load_sidecar, sidecar_path
+from sysid.data.logs import write_log
+from sysid.data.sidecar import Sidecar, SidecarError, load_sidecar, sidecar_path
 from twfbip_cli.main import main as twfbip
 
 

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twfbip_jax import small_linalg
+from twfbip_jax.eom import small_linalg
 
 
 def _spd(N, seed, cond=1e6):

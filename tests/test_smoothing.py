@@ -1,4 +1,4 @@
-"""The start states' rates from noisy samples (`sysid.smoothing`), against analytic rates.
+"""The start states' rates from noisy samples (`sysid.data.smoothing`), against analytic rates.
 
 No simulation: signals with known derivatives, sampled at 1 kHz with noise, as the
 balancing log of issue 10 is. The window chosen from the noise must beat the fixed
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sysid.smoothing import choose_half_width, local_quadratic, value_and_rate
+from sysid.data.smoothing import choose_half_width, local_quadratic, value_and_rate
 
 T = np.arange(2001) / 1000.0
 FIXED_5MS = 5  # samples: the window used before

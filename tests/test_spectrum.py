@@ -1,10 +1,10 @@
-"""Spectrum analysis (`twfbip_jax.spectrum`) on signals whose frequencies are known."""
+"""Spectrum analysis (`twfbip_jax.analysis.spectrum`) on signals whose frequencies are known."""
 
 import numpy as np
 import pytest
 from scipy import signal as ss
 
-from twfbip_jax import spectrum as sp
+from twfbip_jax.analysis import spectrum as sp
 
 FS = 500.0  # Hz, as the sweep records
 DT = 1.0 / FS

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment
-from sysid.logs import load_log, write_log
-from sysid.start_state import TOLERANCE_SIGMAS, logged_start, start_mismatches
+from sysid.problem.experiment import Experiment
+from sysid.data.logs import load_log, write_log
+from sysid.problem.start_state import TOLERANCE_SIGMAS, logged_start, start_mismatches
 from twfbip_cli.main import main as twfbip
 
 T = np.arange(401) / 200.0
@@ -57,7 +57,7 @@ def test_a_stated_or_freed_start_is_not_checked(tmp_path):
     assert start_mismatches(experiment(path, y0={"theta1": 0.03, "theta2": 0.015})) == []
     exp = experiment(path, y0={"theta2": 0.015})
     freed = np.zeros(exp.initial_state().shape, bool)
-    freed[tj.coordinates.state_names(1).index("theta1")] = True
+    freed[tj.structure.coordinates.state_names(1).index("theta1")] = True
     assert start_mismatches(exp, freed) == []
 
 

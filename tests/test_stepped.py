@@ -17,10 +17,10 @@ import pytest
 import scipy.linalg
 
 import twfbip_jax as tj
-from twfbip_jax.basis.stepped import stepped_modes
-from twfbip_jax.integrals import modal_integrals
-from twfbip_jax.linearize import modal_pencil, natural_frequencies, natural_frequencies_hz
-from twfbip_jax.params import Params
+from twfbip_jax.physics.basis.stepped import stepped_modes
+from twfbip_jax.physics.integrals import modal_integrals
+from twfbip_jax.analysis.linearize import modal_pencil, natural_frequencies, natural_frequencies_hz
+from twfbip_jax.physics.params import Params
 
 from fe_reference import SteppedBeam, frequencies_hz, moment_tip_closed_form, tip_per_patch_moment
 

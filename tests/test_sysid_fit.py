@@ -19,17 +19,17 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from sysid.experiment import Experiment
-from sysid.free import build_free
-from sysid.identifiability import analyse
-from sysid.lm import ForwardJacobian, Status, levenberg_marquardt, solve
-from sysid.logs import Log, write_log
-from sysid.multistart import best_index
-from sysid.progress import Progress
-from sysid.noise import fit_noise
-from sysid.residuals import Problem
-from sysid.result import fit_percent, summarize
-from sysid.solvers import run_solver
+from sysid.problem.experiment import Experiment
+from sysid.problem.free import build_free
+from sysid.results.identifiability import analyse
+from sysid.solvers.lm import ForwardJacobian, Status, levenberg_marquardt, solve
+from sysid.data.logs import Log, write_log
+from sysid.solvers.multistart import best_index
+from sysid.solvers.progress import Progress
+from sysid.problem.noise import fit_noise
+from sysid.problem.residuals import Problem
+from sysid.results.result import fit_percent, summarize
+from sysid.solvers.registry import run_solver
 
 NOISE = 0.015  # of each output's standard deviation
 # The "real" system: far tighter than the fit's tolerances.
@@ -48,7 +48,7 @@ def synthetic(path, t, piezo, motor, outputs, rig, truth, seed, missing=0.0):
     """Simulate `truth` through the same input interpolation the fit uses; add noise."""
     blank = Log(path, t, piezo, motor, {name: np.zeros_like(t) for name in outputs})
     sim = Experiment(blank, model=RIGS[rig], options=TIGHT).simulate(truth, check=True)
-    from twfbip_jax.outputs import output_columns
+    from twfbip_jax.structure.outputs import output_columns
 
     clean = np.asarray(output_columns(sim, tuple(outputs)))
     rng = np.random.default_rng(seed)
@@ -251,7 +251,7 @@ def test_analyse_with_noise_sigmas_is_not_rescaled():
 def test_adequacy_flags_residuals_larger_than_a_given_sigma():
     from types import SimpleNamespace
 
-    from sysid.adequacy import residuals_exceed_given_noise
+    from sysid.results.adequacy import residuals_exceed_given_noise
 
     def result(ratio, source, samples=600):
         noise = {"w1_tip": {"sigma": 1e-6, "unit": "m", "source": source, "rms_ratio": ratio, "samples": samples}}

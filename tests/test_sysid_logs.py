@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from twfbip_cli.main import main as twfbip
-from sysid.free import FreeParameterError, parse_free, split_names
-from sysid.logs import LogError, load_log, write_log
+from sysid.problem.free import FreeParameterError, parse_free, split_names
+from sysid.data.logs import LogError, load_log, write_log
 
 GOOD = "t,V1,V2,w1_tip,w2_tip\n0.0,0,0,0,0\n0.01,1,1,1e-6,2e-6\n0.02,1,1,2e-6,\n0.03,1,1,NaN,3e-6\n"
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from twfbip_jax.control import closed_loop_matrix, designed_states, linear_model, lqr_controller
-from twfbip_jax.controllability import controllability_report
-from twfbip_jax.policies import INPUTS, LinearFeedback
-from twfbip_jax.scenarios import SCENARIOS, DriveCommand
+from twfbip_jax.control.lqr import closed_loop_matrix, designed_states, linear_model, lqr_controller
+from twfbip_jax.control.controllability import controllability_report
+from twfbip_jax.inputs.policies import INPUTS, LinearFeedback
+from twfbip_jax.inputs.scenarios import SCENARIOS, DriveCommand
 
 OPTIONS = tj.SolverOptions(rtol=1e-7, atol=1e-9)
 

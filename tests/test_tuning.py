@@ -7,9 +7,9 @@ import pytest
 
 import diffrax
 import twfbip_jax as tj
-from twfbip_jax.control import lqr_controller
-from twfbip_jax.distributions import LogNormal, Vary
-from twfbip_jax.tuning import SCALE_FLOOR, BatchCost, cost_value, cost_value_and_grad, make_batch, naive_gain, naive_policy, tune
+from twfbip_jax.control.lqr import lqr_controller
+from twfbip_jax.ensembles.distributions import LogNormal, Vary
+from twfbip_jax.control.tuning import SCALE_FLOOR, BatchCost, cost_value, cost_value_and_grad, make_batch, naive_gain, naive_policy, tune
 
 # Tight tolerances (the finite differences need them), no fall event and a short horizon:
 # one compile of the cost and one of its gradient serve both tests.

@@ -62,7 +62,7 @@ def assignments(items: Sequence[str], option: str, *, json_values: bool = True) 
 
 def modes_type(text: str) -> int:
     """argparse type of `--modes`: an integer in 1..MAX_MODES."""
-    from twfbip_jax.params import MAX_MODES
+    from twfbip_jax.physics.params import MAX_MODES
 
     try:
         n = int(text)
@@ -110,7 +110,7 @@ def tilt_limit_type(text: str) -> float | None:
 
 def add_model_options(p: argparse.ArgumentParser, *, rig_default: str | None = "robot", rig_required: bool = False) -> None:
     """`--rig --basis --modes --motor-reaction --self-weight`."""
-    from twfbip_jax.model import BASES, RIGS
+    from twfbip_jax.structure.model import BASES, RIGS
 
     if rig_required:
         p.add_argument("--rig", required=True, choices=list(RIGS), help="the rig: " + ", ".join(RIGS))
@@ -142,7 +142,7 @@ def add_tolerance_options(p: argparse.ArgumentParser, *, rtol: float, atol: floa
 
 def add_solver_options(p: argparse.ArgumentParser, *, solver: str, rtol: float, atol: float, max_steps: int) -> None:
     """`--solver --rtol --atol --max-steps --tilt-limit` of a simulation, with the given defaults."""
-    from twfbip_jax.options import SOLVERS
+    from twfbip_jax.integration.options import SOLVERS
 
     p.add_argument("--solver", default=solver, choices=list(SOLVERS), help=f"diffrax ODE solver (default {solver}; BENCHMARKS.md)")
     add_tolerance_options(p, rtol=rtol, atol=atol)
@@ -183,14 +183,14 @@ def write_results(writers, who: str, say) -> int:
 
 
 def model_from_args(a: argparse.Namespace):
-    from twfbip_jax.model import Model
+    from twfbip_jax.structure.model import Model
 
     return Model.from_names(a.rig, a.basis, motor_reaction=a.motor_reaction, self_weight_stiffness=a.self_weight)
 
 
 def options_from_args(a: argparse.Namespace):
     """`SolverOptions` from `add_solver_options`' arguments."""
-    from twfbip_jax.options import OptionsError, SolverOptions
+    from twfbip_jax.integration.options import OptionsError, SolverOptions
 
     try:
         return SolverOptions.from_names(a.solver, rtol=a.rtol, atol=a.atol, max_steps=a.max_steps, tilt_limit=a.tilt_limit)
@@ -207,7 +207,7 @@ def check_modes(modes: int | None, overrides: dict) -> None:
 
 def params_from_args(a: argparse.Namespace, extra: dict | None = None):
     """Paper defaults, then `--params FILE`, then `--set`, with `--modes` (`Params.from_overrides`)."""
-    from twfbip_jax.params import ParameterError, Params, read_overrides
+    from twfbip_jax.physics.params import ParameterError, Params, read_overrides
 
     try:
         overrides = read_overrides(a.params) if getattr(a, "params", None) else {}

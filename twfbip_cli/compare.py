@@ -20,14 +20,14 @@ import sys
 import numpy as np
 
 from twfbip_jax.files import write_json
-from twfbip_jax.simulate import SimulationError
+from twfbip_jax.integration.simulate import SimulationError
 
-from sysid.experiment import ExperimentError
-from sysid.fitted import FittedModel, FittedModelError
-from sysid.logs import LogError, load_log
-from sysid.plots import response_figure, save_figure
-from sysid.residual_plots import plot_residuals
-from sysid.validation import Comparison, compare
+from sysid.problem.experiment import ExperimentError
+from sysid.problem.fitted import FittedModel, FittedModelError
+from sysid.data.logs import LogError, load_log
+from sysid.results.plots import response_figure, save_figure
+from sysid.results.residual_plots import plot_residuals
+from sysid.results.validation import Comparison, compare
 
 from .args import EXIT_FAILED, Parser, UsageError, assignments, check_output_paths, write_results
 

@@ -69,7 +69,7 @@ def _floats(text: str, option: str) -> list[float]:
 
 
 def _design(a, params, *, smooth: bool):
-    from twfbip_jax.control import LQRWeights, lqr_controller
+    from twfbip_jax.control.lqr import LQRWeights, lqr_controller
 
     weights = LQRWeights()
     if a.weights:
@@ -107,9 +107,9 @@ def main(argv: list[str]) -> int:
 def _lqr(a, params, n) -> int:
     import dataclasses
 
-    from twfbip_jax.control import closed_loop_matrix, linear_model
-    from twfbip_jax.gains import save_policy
-    from twfbip_jax.policies import INPUTS
+    from twfbip_jax.control.lqr import closed_loop_matrix, linear_model
+    from twfbip_jax.control.gains import save_policy
+    from twfbip_jax.inputs.policies import INPUTS
 
     policy, weights = _design(a, params, smooth=False)
     eig = np.linalg.eigvals(closed_loop_matrix(*linear_model(params, INPUTS), policy))
@@ -121,10 +121,10 @@ def _lqr(a, params, n) -> int:
 
 
 def _tune(a, params, n) -> int:
-    from twfbip_jax.distributions import Vary
-    from twfbip_jax.gains import save_policy
-    from twfbip_jax.options import SolverOptions
-    from twfbip_jax.tuning import SCALE_FLOOR, BatchCost, make_batch, naive_policy, tune
+    from twfbip_jax.ensembles.distributions import Vary
+    from twfbip_jax.control.gains import save_policy
+    from twfbip_jax.integration.options import SolverOptions
+    from twfbip_jax.control.tuning import SCALE_FLOOR, BatchCost, make_batch, naive_policy, tune
 
     try:
         varies = [Vary.parse(v) for v in a.vary]

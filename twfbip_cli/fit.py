@@ -8,8 +8,8 @@
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
-behaviours, units and noise (`sysid.sidecar`); the options override it. The residual
-analysis (`sysid.residual_analysis`, MATLAB's `resid`) goes into the JSON
+behaviours, units and noise (`sysid.data.sidecar`); the options override it. The residual
+analysis (`sysid.results.residual_analysis`, MATLAB's `resid`) goes into the JSON
 (`residual_analysis`) and `--resid`'s figure; it is one of the adequacy checks. Exit
 status: 0 fitted (an inadequate fit warns and is still written), 1 the fit failed
 (nothing written), 2 bad input (one line on stderr naming the file, row, column,
@@ -25,26 +25,26 @@ import time
 
 import numpy as np
 
-from twfbip_jax.digital import DigitalController, load_controller
-from twfbip_jax.params import ParameterError, Params
-from twfbip_jax.signals import INTERSAMPLE
-from twfbip_jax.state import STATE_NAME_PATTERN
+from twfbip_jax.control.digital import DigitalController, load_controller
+from twfbip_jax.physics.params import ParameterError, Params
+from twfbip_jax.inputs.signals import INTERSAMPLE
+from twfbip_jax.structure.state import STATE_NAME_PATTERN
 
-from sysid.adequacy import adequacy
-from sysid.experiment import FIT_OPTIONS, STEPS, Experiment, ExperimentError
-from sysid.fitted import MOTOR_POLICIES
-from sysid.free import FreeParameterError, build_free, split_names
-from sysid.grid import check_grid
-from sysid.logs import OUTPUT_COLUMNS, LogError, load_log
-from sysid.noise import fit_noise
-from sysid.plots import plot_fit
-from sysid.residual_analysis import analyse_logs
-from sysid.residual_plots import plot_residuals
-from sysid.residuals import Problem
-from sysid.result import fit_percent, summarize
-from sysid.sidecar import SidecarError, load_sidecar
-from sysid.solvers import run_solver, start_points
-from sysid.start_state import start_mismatches
+from sysid.results.adequacy import adequacy
+from sysid.problem.experiment import FIT_OPTIONS, STEPS, Experiment, ExperimentError
+from sysid.problem.fitted import MOTOR_POLICIES
+from sysid.problem.free import FreeParameterError, build_free, split_names
+from sysid.problem.grid import check_grid
+from sysid.data.logs import OUTPUT_COLUMNS, LogError, load_log
+from sysid.problem.noise import fit_noise
+from sysid.results.plots import plot_fit
+from sysid.results.residual_analysis import analyse_logs
+from sysid.results.residual_plots import plot_residuals
+from sysid.problem.residuals import Problem
+from sysid.results.result import fit_percent, summarize
+from sysid.data.sidecar import SidecarError, load_sidecar
+from sysid.solvers.registry import run_solver, start_points
+from sysid.problem.start_state import start_mismatches
 
 from .args import (
     EXIT_FAILED,
@@ -265,7 +265,7 @@ def _output_names(text: str | None) -> tuple[str, ...] | None:
 
 
 def _intersample(items: list[str]) -> dict[str, str]:
-    from sysid.inputs import channel_kinds
+    from sysid.data.inputs import channel_kinds
 
     out: dict[str, str] = {}
     for item in items:
@@ -283,7 +283,7 @@ def _intersample(items: list[str]) -> dict[str, str]:
 
 
 def _all(kind: str) -> dict[str, str]:
-    from twfbip_jax.outputs import INPUT_CHANNELS
+    from twfbip_jax.structure.outputs import INPUT_CHANNELS
 
     return {c: kind for c in INPUT_CHANNELS}
 
@@ -362,7 +362,7 @@ def diverges_open_loop(experiments, free, z0, say) -> bool:
 
 def run_shooting(args, experiments, free, say) -> int:
     """`--shooting`: the multiple-shooting fit, its summary and its result file."""
-    from sysid import shooting
+    from sysid.shooting import multiple as shooting
 
     say(f"multiple shooting: segments of {args.shooting:g} s, {len(free)} free values ({', '.join(free.labels)}) "
         "and every segment's state; the first call compiles (minutes)")

@@ -39,7 +39,7 @@ USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
 
 def _use_compilation_cache() -> None:
     """JAX's persistent compilation cache, so that a second run skips XLA's compile, and
-    the program cache of single runs (`twfbip_jax.program_cache`), so that it skips tracing.
+    the program cache of single runs (`twfbip_jax.integration.program_cache`), so that it skips tracing.
 
     `TWFBIP_CACHE_DIR` sets the folder (default `~/.cache/twfbip-jax`);
     `TWFBIP_NO_CACHE=1` turns it off (the tests do, to leave the home folder alone).
@@ -55,7 +55,7 @@ def _use_compilation_cache() -> None:
     folder = os.environ.get("TWFBIP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
     jax.config.update("jax_compilation_cache_dir", folder)
     # And the traced programs of single runs, so that a second run skips Python tracing too.
-    from twfbip_jax import program_cache
+    from twfbip_jax.integration import program_cache
 
     os.environ.setdefault(program_cache.ENVIRONMENT, os.path.join(folder, "programs"))
     # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.

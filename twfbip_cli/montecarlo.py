@@ -34,8 +34,8 @@ from .args import (
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    from twfbip_jax.outputs import MEASURED_OUTPUTS
-    from twfbip_jax.scenarios import SCENARIOS
+    from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
+    from twfbip_jax.inputs.scenarios import SCENARIOS
 
     p.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario every draw runs")
     add_model_options(p)
@@ -78,7 +78,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def _band_outputs(text: str) -> tuple[str, ...]:
-    from twfbip_jax.outputs import MEASURED_OUTPUTS
+    from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
 
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in MEASURED_OUTPUTS]
@@ -108,7 +108,7 @@ def _grid_axis(text: str):
 
 
 def _from_fit(path: str, base, n: int, seed: int):
-    from twfbip_jax.distributions import draw_from_fit
+    from twfbip_jax.ensembles.distributions import draw_from_fit
 
     try:
         with open(path) as fh:
@@ -136,7 +136,7 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
     a = build_parser(prog).parse_args(argv)
 
     import twfbip_jax as tj
-    from twfbip_jax.distributed import initialize
+    from twfbip_jax.ensembles.distributed import initialize
     from twfbip_jax.files import OutputPathError, check_writable
 
     if (a.coordinator, a.num_processes, a.process_id) != (None, None, None) or a.distributed:
@@ -161,7 +161,7 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
     extra: dict = {}
     try:
         if prog == "montecarlo":
-            from twfbip_jax.distributions import Vary, draw_params
+            from twfbip_jax.ensembles.distributions import Vary, draw_params
 
             if not a.vary and not a.from_fit:
                 raise UsageError("nothing varies: give --vary 'NAME~DIST(a,b)' (repeatable) or --from-fit RESULT.json")

@@ -13,7 +13,7 @@ from .args import EXIT_FAILED, EXIT_OK, Parser, UsageError, modes_type
 
 def build_parser() -> argparse.ArgumentParser:
     from experiments.reproduce import DEFAULT_OUT
-    from twfbip_jax.model import BASES
+    from twfbip_jax.structure.model import BASES
 
     p = Parser(
         prog="twfbip reproduce",
@@ -50,7 +50,7 @@ def main(argv: list[str]) -> int:
     settings = Settings.make(a.modes, a.quick, a.basis)
     tuned = None
     if a.gains is not None:
-        from twfbip_jax.gains import load_policy
+        from twfbip_jax.control.gains import load_policy
 
         try:
             tuned = load_policy(a.gains, settings.compare_n_modes)

@@ -1,4 +1,4 @@
-"""`twfbip simulate`: run a scenario and write its CSV (columns: `twfbip_jax.outputs`)."""
+"""`twfbip simulate`: run a scenario and write its CSV (columns: `twfbip_jax.structure.outputs`)."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from .args import (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from twfbip_jax.scenarios import SCENARIOS
+    from twfbip_jax.inputs.scenarios import SCENARIOS
 
     p = Parser(prog="twfbip simulate", description="Simulate a scenario and write its CSV (SI units).")
     p.add_argument("--scenario", required=True, choices=list(SCENARIOS),
@@ -62,7 +62,7 @@ def drive_command(a):
     """The drive scenario's command from `--speed --yaw-rate --turn-at` (`UsageError` if given elsewhere)."""
     import math
 
-    from twfbip_jax.scenarios import DriveCommand
+    from twfbip_jax.inputs.scenarios import DriveCommand
 
     given = {k: v for k, v in (("speed", a.speed), ("yaw_rate", a.yaw_rate), ("turn_at", a.turn_at)) if v is not None}
     if given and a.scenario != "drive":
@@ -84,7 +84,7 @@ def write_simulation_csv(fh: TextIO, sim, n: int, rows=None) -> None:
     formula gives it (3.525, not 3.5250000000000004); every other value round-trips.
     Rows are written as they are formatted, so the text never sits whole in memory.
     """
-    from twfbip_jax.outputs import output_table
+    from twfbip_jax.structure.outputs import output_table
 
     table = output_table(n)
     data = np.stack([np.asarray(row.compute(sim)) for row in table.values()], axis=1)
@@ -103,7 +103,7 @@ def simulation_csv(sim, n: int, rows=None) -> str:
 
 
 def _check_memory(n: int, samples: int) -> None:
-    from twfbip_jax.outputs import output_bytes
+    from twfbip_jax.structure.outputs import output_bytes
 
     need = output_bytes(n, samples)
     have = _available_bytes()
@@ -155,7 +155,7 @@ def main(argv: list[str]) -> int:
             raise UsageError(f"--policy: --scenario {a.scenario} runs its own digital controller (write it with --save-policy)")
         return _simulate_digital(a, scenario, params, model, options, t1, y0)
     if a.policy is not None:
-        from twfbip_jax.gains import load_policy
+        from twfbip_jax.control.gains import load_policy
 
         try:
             motor = load_policy(a.policy, n)
@@ -178,7 +178,7 @@ def main(argv: list[str]) -> int:
 
 def _simulate_digital(a, scenario, params, model, options, t1, y0) -> int:
     """A scenario with a digital controller (balance): the closed loop, tick to tick."""
-    from twfbip_jax.digital import samples_per_tick, save_controller, simulate_digital
+    from twfbip_jax.control.digital import samples_per_tick, save_controller, simulate_digital
     from twfbip_jax.files import OutputPathError, check_writable
 
     if not model.rig.nonholonomic:

@@ -88,7 +88,7 @@ def main(argv: list[str]) -> int:
 
     if a.study == "convergence":
         from experiments.convergence import convergence_table, plot
-        from twfbip_jax.params import ParameterError, Params
+        from twfbip_jax.physics.params import ParameterError, Params
 
         out = _check_folder(a.out)
         try:
@@ -115,7 +115,7 @@ def main(argv: list[str]) -> int:
         print(text)
     elif a.study == "control-tuning":
         from experiments.control_tuning import run
-        from twfbip_jax.distributions import Vary
+        from twfbip_jax.ensembles.distributions import Vary
 
         out = _check_folder(a.out)
         tilts, held_out = _tilts(a.tilts, "--tilts"), _tilts(a.held_out, "--held-out")

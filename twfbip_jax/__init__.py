@@ -14,51 +14,51 @@ import jax as _jax
 # Beam deflections are tens of micrometres on metres of travel: float32 loses them.
 _jax.config.update("jax_enable_x64", True)
 
-from . import spectrum as spectrum
-from .basis import (
+from twfbip_jax.analysis import spectrum as spectrum
+from twfbip_jax.physics.basis import (
     AbstractBasis as AbstractBasis,
     SteppedBasis as SteppedBasis,
     UniformBasis as UniformBasis,
     uniform_beta_L as uniform_beta_L,
 )
-from .control import (
+from twfbip_jax.control.lqr import (
     LQRWeights as LQRWeights,
     balancing_controller as balancing_controller,
     lqr_controller as lqr_controller,
     lqr_gain as lqr_gain,
 )
-from .coordinates import coordinate_names as coordinate_names, state_names as state_names
-from .dynamics import (
+from twfbip_jax.structure.coordinates import coordinate_names as coordinate_names, state_names as state_names
+from twfbip_jax.eom.dynamics import (
     System as System,
     accelerations as accelerations,
     lagrangian as lagrangian,
     total_energy as total_energy,
     vector_field as vector_field,
 )
-from .ensemble import sample_params as sample_params, simulate_ensemble as simulate_ensemble
-from .integrals import ModalIntegrals as ModalIntegrals, modal_integrals as modal_integrals
-from .linearize import (
+from twfbip_jax.ensembles.ensemble import sample_params as sample_params, simulate_ensemble as simulate_ensemble
+from twfbip_jax.physics.integrals import ModalIntegrals as ModalIntegrals, modal_integrals as modal_integrals
+from twfbip_jax.analysis.linearize import (
     linearize as linearize,
     modal_pencil as modal_pencil,
     natural_frequencies as natural_frequencies,
     natural_frequencies_hz as natural_frequencies_hz,
 )
-from .model import BASES as BASES, RIGS as RIGS, Model as Model, ModelError as ModelError
-from .options import (
+from twfbip_jax.structure.model import BASES as BASES, RIGS as RIGS, Model as Model, ModelError as ModelError
+from twfbip_jax.integration.options import (
     ADJOINTS as ADJOINTS,
     DEFAULT_SOLVER as DEFAULT_SOLVER,
     SOLVERS as SOLVERS,
     OptionsError as OptionsError,
     SolverOptions as SolverOptions,
 )
-from .outputs import (
+from twfbip_jax.structure.outputs import (
     INPUT_CHANNELS as INPUT_CHANNELS,
     MEASURED_OUTPUTS as MEASURED_OUTPUTS,
     Output as Output,
     output_columns as output_columns,
     output_table as output_table,
 )
-from .params import (
+from twfbip_jax.physics.params import (
     MAX_MODES as MAX_MODES,
     ParameterError as ParameterError,
     Params as Params,
@@ -70,16 +70,16 @@ from .params import (
     stack_params as stack_params,
     uniform_cantilever_hz as uniform_cantilever_hz,
 )
-from .policies import (
+from twfbip_jax.inputs.policies import (
     AbstractPolicy as AbstractPolicy,
     GivenVoltages as GivenVoltages,
     LinearFeedback as LinearFeedback,
     NoMotor as NoMotor,
     PaperLaw as PaperLaw,
 )
-from .rigs import AbstractRig as AbstractRig, Clamped as Clamped, Planar as Planar, Robot as Robot
-from .scenarios import SCENARIOS as SCENARIOS, Scenario as Scenario, get_scenario as get_scenario
-from .signals import (
+from twfbip_jax.structure.rigs import AbstractRig as AbstractRig, Clamped as Clamped, Planar as Planar, Robot as Robot
+from twfbip_jax.inputs.scenarios import SCENARIOS as SCENARIOS, Scenario as Scenario, get_scenario as get_scenario
+from twfbip_jax.inputs.signals import (
     AbstractSignal as AbstractSignal,
     LinearChirp as LinearChirp,
     Ramp as Ramp,
@@ -88,7 +88,7 @@ from .signals import (
     SumSignal as SumSignal,
     Zero as Zero,
 )
-from .simulate import (
+from twfbip_jax.integration.simulate import (
     Simulation as Simulation,
     SimulationError as SimulationError,
     SolveStatus as SolveStatus,
@@ -96,4 +96,4 @@ from .simulate import (
     simulate as simulate,
     simulate_batch as simulate_batch,
 )
-from .state import StateError as StateError, full_state as full_state, reduce_state as reduce_state
+from twfbip_jax.structure.state import StateError as StateError, full_state as full_state, reduce_state as reduce_state

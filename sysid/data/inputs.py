@@ -1,0 +1,79 @@
+"""A log's input channels as signals: intersample behaviour per channel, and steps read amiss.
+
+The signal class is the core's `twfbip_jax.inputs.signals.Sampled` (the same reader
+`twfbip simulate` users get); this module only decides, per input channel
+(`V1, V2, Va1, Va2`), how its samples are read between sample times, as MATLAB's
+`iddata.InterSample`: `zoh`, `foh` or `pchip` (the default). A channel whose
+samples jump by far more than they typically change (a step, a PRBS level
+change) but which is read as `pchip` or `foh` is named by `step_warnings`: a
+smooth reading puts the step's edge a fraction of a sample early or late and
+rounds it, which biases what the fit sees of the fast dynamics.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+from jaxtyping import Float
+
+from twfbip_jax.structure.outputs import INPUT_CHANNELS, output_table
+from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
+
+DEFAULT_INTERSAMPLE = "pchip"
+#: A change between samples this many times the channel's median change is a step.
+STEP_FACTOR = 10.0
+
+
+def channel_kinds(intersample: Mapping[str, str], default: str = DEFAULT_INTERSAMPLE) -> dict[str, str]:
+    """Each input channel's intersample behaviour; ValueError names a bad channel or kind."""
+    unknown = [c for c in intersample if c not in INPUT_CHANNELS]
+    if unknown:
+        raise ValueError(
+            f"intersample of unknown input channel(s) {', '.join(map(repr, unknown))}; expected among {', '.join(INPUT_CHANNELS)}"
+        )
+    kinds = {c: intersample_kind(default) for c in INPUT_CHANNELS}
+    for channel, kind in intersample.items():
+        try:
+            kinds[channel] = intersample_kind(kind)
+        except ValueError:
+            raise ValueError(
+                f"intersample {channel}={kind!r}: expected one of {', '.join(INTERSAMPLE)}"
+            ) from None
+    return kinds
+
+
+def largest_step(values: Float[np.ndarray, " K"]) -> tuple[int, float, float] | None:
+    """`(k, jump, typical)` of the largest change `v_k+1 - v_k` when it is a step
+    (over `STEP_FACTOR` times the median change), None otherwise."""
+    d = np.abs(np.diff(np.asarray(values, dtype=float)))
+    if d.size == 0:
+        return None
+    k = int(np.argmax(d))
+    # Rounding noise of a constant channel is no step.
+    if d[k] <= 1e-9 * max(float(np.max(np.abs(values))), 1e-300):
+        return None
+    typical = float(np.median(d))
+    return (k, float(d[k]), typical) if d[k] > STEP_FACTOR * typical else None
+
+
+def step_warnings(
+    t: Float[np.ndarray, " K"], channels: Mapping[str, Float[np.ndarray, " K"]], kinds: Mapping[str, str],
+) -> list[str]:
+    """One line per channel read as `pchip`/`foh` whose samples contain a step."""
+    lines = []
+    for name, v in channels.items():
+        if kinds[name] == "zoh":
+            continue
+        step = largest_step(v)
+        if step is None:
+            continue
+        k, jump, typical = step
+        unit = output_table(1)[name].unit
+        size = "a constant" if typical == 0 else f"{jump / typical:.3g} times its median change"
+        lines.append(
+            f"input {name} jumps by {jump:.4g} {unit} between t = {t[k]:.6g} and {t[k + 1]:.6g} s ({size}) "
+            f"but is read as {kinds[name]}: if the rig held each sample (a step, a DAQ's output), read it as zoh "
+            f"(--intersample {name}=zoh)"
+        )
+    return lines

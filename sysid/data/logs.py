@@ -1,0 +1,249 @@
+"""Test logs: loading and validating the CSV files the lab records.
+
+A log is a CSV file with a header row, SI units (docs/log_format.md): a time column
+`t`, input columns `V1, V2` (piezo volts; a missing one is 0 V) and optionally
+`Va1, Va2` (motor volts), and any non-empty subset of the output columns. Empty or
+NaN output cells are missing samples; in `t` or an input they are an error. Every
+error names the file, and the row (line number of the file, the header is row 1)
+and column where it applies, with what was expected. The other columns that
+`twfbip simulate` writes (torques, energy, modal coordinates, rates) are known and
+ignored, so its CSV is a log as it stands; `outputs=` picks the fitted columns.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+from jaxtyping import Float
+
+from twfbip_jax.files import atomic_path
+from twfbip_jax.structure.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
+from twfbip_jax.physics.params import MAX_MODES
+
+TIME_COLUMN = "t"
+INPUT_COLUMNS = INPUT_CHANNELS
+PIEZO_COLUMNS, MOTOR_COLUMNS = INPUT_COLUMNS[:2], INPUT_COLUMNS[2:]
+# Output columns, their units and how they are simulated: `twfbip_jax.structure.outputs`.
+OUTPUT_COLUMNS = MEASURED_OUTPUTS
+KNOWN_COLUMNS = (TIME_COLUMN,) + INPUT_COLUMNS + OUTPUT_COLUMNS
+# Columns `twfbip simulate` writes that a log may carry and the fit ignores.
+SIMULATED_COLUMNS = tuple(c for c in output_table(MAX_MODES) if c not in KNOWN_COLUMNS)
+MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
+
+
+class LogError(ValueError):
+    """A log file cannot be used; the message names the file, row and column."""
+
+
+@dataclass(frozen=True, eq=False)
+class Log:
+    """A validated log: samples at times `t`, inputs filled, outputs with NaN gaps.
+
+    `t` `(K,)` strictly increasing [s]; `piezo` `(K, 2)` [V] (zeros for a missing
+    column); `motor` `(K, 2)` [V] or None when the log has no `Va` columns;
+    `outputs` maps each fitted output column to `(K,)` values, NaN where missing;
+    `inputs`: the input columns the file has (None: not from a file, V1 and V2);
+    `ignored`: known columns of the file that are not used.
+    """
+
+    path: str
+    t: Float[np.ndarray, " K"]
+    piezo: Float[np.ndarray, "K 2"]
+    motor: Float[np.ndarray, "K 2"] | None
+    outputs: dict[str, Float[np.ndarray, " K"]] = field(default_factory=dict)
+    inputs: tuple[str, ...] | None = None
+    ignored: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return os.path.basename(self.path)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(self.outputs)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _parse_cell(text: str, path: str, row: int, column: str, required: bool) -> float:
+    s = text.strip()
+    if s in MISSING_TOKENS:
+        if required:
+            what = "empty cell" if s == "" else f"{s!r} (missing value)"
+            kind = "time" if column == TIME_COLUMN else "input"
+            raise LogError(
+                f"{path}: row {row}, column {column!r}: {what}; the {kind} column {column!r} needs a "
+                "finite number on every row (only output cells may be empty or NaN)"
+            )
+        return math.nan
+    try:
+        value = float(s)
+    except ValueError:
+        raise LogError(f"{path}: row {row}, column {column!r}: {s!r} is not a number") from None
+    if not math.isfinite(value):
+        if not required and math.isnan(value):
+            return math.nan
+        raise LogError(f"{path}: row {row}, column {column!r}: {s!r} is not a finite number")
+    return value
+
+
+def _short(text: str, length: int = 40) -> str:
+    """A header cell as a message quotes it: at most `length` characters (a binary file's
+    "column name" can be kilobytes of NUL bytes)."""
+    return repr(text) if len(text) <= length else repr(text[:length]) + f"... ({len(text)} characters)"
+
+
+def _check_header(header: list[str], path: str) -> list[str]:
+    names = [h.strip() for h in header]
+    if not any(names):
+        raise LogError(f"{path}: row 1: the header row is empty; expected column names such as t, V1, w1_tip")
+    seen: set[str] = set()
+    unknown = [(k, name) for k, name in enumerate(names, start=1) if name and name not in KNOWN_COLUMNS + SIMULATED_COLUMNS]
+    if len(unknown) > 1:
+        listed = ", ".join(f"{_short(name)} (column {k})" for k, name in unknown[:20])
+        more = f" and {len(unknown) - 20} more" if len(unknown) > 20 else ""
+        raise LogError(
+            f"{path}: row 1: unknown columns {listed}{more}; expected {TIME_COLUMN}, "
+            f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
+        )
+    for k, name in enumerate(names, start=1):
+        if name == "":
+            raise LogError(f"{path}: row 1, column {k}: empty column name")
+        if name not in KNOWN_COLUMNS + SIMULATED_COLUMNS:
+            raise LogError(
+                f"{path}: row 1, column {k}: unknown column {_short(name)}; expected {TIME_COLUMN}, "
+                f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
+            )
+        if name in seen:
+            raise LogError(f"{path}: row 1, column {k}: column {_short(name)} appears twice")
+        seen.add(name)
+    if TIME_COLUMN not in seen:
+        raise LogError(f"{path}: row 1: no column {TIME_COLUMN!r} (time in seconds); header is {_short(', '.join(names), 120)}")
+    if not any(name in seen for name in OUTPUT_COLUMNS):
+        raise LogError(
+            f"{path}: row 1: no output column; expected at least one of {', '.join(OUTPUT_COLUMNS)}"
+        )
+    return names
+
+
+def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) -> Log:
+    """Read and validate one log file; raises `LogError` naming file, row and column.
+
+    `outputs`: the output columns to fit (default every one the file has); the
+    file's other output columns are then ignored like its derived ones.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise LogError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise LogError(f"{path}: is a directory, expected a CSV log file") from None
+    except UnicodeDecodeError:
+        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
+    except OSError as e:
+        raise LogError(f"{path}: cannot read: {e.strerror}") from None
+    except csv.Error as e:
+        raise LogError(f"{path}: not a valid CSV file: {_short(str(e), 80)}") from None
+    # Blank lines carry no samples; keep the file's line numbers for messages.
+    numbered = [(k, r) for k, r in enumerate(rows, start=1) if any(c.strip() for c in r)]
+    if not numbered:
+        raise LogError(f"{path}: empty file; expected a header row (t, inputs, outputs) and samples")
+    header_row, header = numbered[0]
+    names = _check_header(header, path)
+    if outputs is not None:
+        missing = [name for name in outputs if name not in names]
+        if missing:
+            present = [n for n in names if n in OUTPUT_COLUMNS]
+            raise LogError(
+                f"{path}: row 1: no column {', '.join(map(repr, missing))} for the fitted outputs; "
+                f"the file has outputs {', '.join(present) or 'none'}"
+            )
+    fitted = tuple(n for n in names if n in OUTPUT_COLUMNS and (outputs is None or n in outputs))
+    data = numbered[1:]
+    if len(data) < 2:
+        raise LogError(f"{path}: {len(data)} sample row(s); expected at least 2 rows of samples below the header")
+    required = {TIME_COLUMN, *INPUT_COLUMNS}
+    used = [k for k, name in enumerate(names) if name in required or name in fitted]
+    ignored = tuple(name for name in names if name not in required and name not in fitted)
+    values = np.empty((len(data), len(names)))
+    for i, (row, cells) in enumerate(data):
+        if len(cells) != len(names):
+            raise LogError(f"{path}: row {row}: {len(cells)} cells, expected {len(names)} (one per header column)")
+        for k in used:
+            values[i, k] = _parse_cell(cells[k], path, row, names[k], names[k] in required)
+    names = [names[k] for k in used]
+    values = values[:, used]
+    col = {name: values[:, k] for k, name in enumerate(names)}
+    t = col[TIME_COLUMN]
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise LogError(
+            f"{path}: row {data[i][0]}, column {TIME_COLUMN!r}: {t[i]:g} does not exceed the previous time "
+            f"{t[i - 1]:g}; t must be strictly increasing"
+        )
+    for name in OUTPUT_COLUMNS:
+        if name in col and not np.any(np.isfinite(col[name])):
+            raise LogError(f"{path}: column {name!r}: no values (every cell empty or NaN); drop the column or fill it")
+    for name in names:
+        limit = LIMITS.get(name, np.inf)
+        beyond = np.flatnonzero(np.abs(np.nan_to_num(col[name])) > limit)
+        if beyond.size:
+            i = int(beyond[0])
+            unit = output_table(1)[name].unit
+            raise LogError(
+                f"{path}: row {data[i][0]}, column {name!r}: {col[name][i]:g} {unit} is outside the physical range of "
+                f"the rig (|{name}| <= {limit:g} {unit}); check the column's unit (SI, docs/log_format.md)"
+            )
+    piezo = np.stack([col.get(c, np.zeros_like(t)) for c in PIEZO_COLUMNS], axis=1)
+    if any(c in col for c in MOTOR_COLUMNS):
+        missing = [c for c in MOTOR_COLUMNS if c not in col]
+        if missing:
+            raise LogError(
+                f"{path}: row 1: column {missing[0]!r} missing; motor voltages need both {', '.join(MOTOR_COLUMNS)}"
+            )
+        motor = np.stack([col[c] for c in MOTOR_COLUMNS], axis=1)
+    else:
+        motor = None
+    outputs = {name: col[name] for name in OUTPUT_COLUMNS if name in fitted}
+    inputs = tuple(c for c in INPUT_COLUMNS if c in col)
+    return Log(path=path, t=t, piezo=piezo, motor=motor, outputs=outputs, inputs=inputs, ignored=ignored)
+
+
+def write_log(
+    path: str | os.PathLike,
+    t: Float[np.ndarray, " K"],
+    outputs: dict[str, Float[np.ndarray, " K"]],
+    piezo: Float[np.ndarray, "K 2"] | None = None,
+    motor: Float[np.ndarray, "K 2"] | None = None,
+) -> None:
+    """Write a log in the format `load_log` reads (atomically); NaN outputs become empty cells."""
+    path = os.fspath(path)
+    t = np.asarray(t, dtype=float)
+    columns: dict[str, np.ndarray] = {TIME_COLUMN: t}
+    if piezo is not None:
+        piezo = np.asarray(piezo, dtype=float)
+        columns.update(V1=piezo[:, 0], V2=piezo[:, 1])
+    if motor is not None:
+        motor = np.asarray(motor, dtype=float)
+        columns.update(Va1=motor[:, 0], Va2=motor[:, 1])
+    for name, v in outputs.items():
+        if name not in OUTPUT_COLUMNS:
+            raise LogError(f"{path}: unknown output column {name!r}; expected one of {', '.join(OUTPUT_COLUMNS)}")
+        columns[name] = np.asarray(v, dtype=float)
+    for name, v in columns.items():
+        if v.shape != t.shape:
+            raise LogError(f"{path}: column {name!r} has shape {v.shape}, expected {t.shape} like 't'")
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(columns))
+        for k in range(t.shape[0]):
+            w.writerow(["" if math.isnan(v[k]) else repr(float(v[k])) for v in columns.values()])

@@ -1,0 +1,118 @@
+"""The sidecar `LOG.json` beside `LOG.csv`: what is known of the test that the CSV cannot say.
+
+    {"rig": "clamped",
+     "params": {"L": 0.27},
+     "channels": {"V1": {"unit": "V", "intersample": "zoh"},
+                  "w1_tip": {"unit": "m", "noise": 2e-8}}}
+
+Every key is optional. `channels.NAME.unit` is checked against the log format's
+SI unit (a log in mm is refused, not fitted); `intersample` (inputs only) is as
+`--intersample`, `noise` (outputs only) a known noise standard deviation in the
+channel's unit; `rig` and `params` (fixed values, as `--set`) are those of this
+test. The command line overrides each of them. Bad content is a `SidecarError`
+naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+from twfbip_jax.structure.model import RIGS
+from twfbip_jax.structure.outputs import INPUT_CHANNELS, MEASURED_OUTPUTS, output_table
+from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
+
+KEYS = ("rig", "params", "channels")
+CHANNEL_KEYS = ("unit", "intersample", "noise")
+
+
+class SidecarError(ValueError):
+    """A sidecar file cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Sidecar:
+    """A sidecar's content: `rig` name or None, `params` overrides, per-channel `units`,
+    `intersample` of inputs and `noise` sigmas of outputs."""
+
+    path: str
+    rig: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    intersample: dict[str, str] = field(default_factory=dict)
+    noise: dict[str, float] = field(default_factory=dict)
+
+
+def sidecar_path(log_path: str | os.PathLike) -> str:
+    """`LOG.json` for `LOG.csv` (the log's name with its extension replaced)."""
+    return os.path.splitext(os.fspath(log_path))[0] + ".json"
+
+
+def _channel(path: str, name: str, entry: Any, out: dict) -> None:
+    key = f"channels.{name}"
+    table = output_table(1)
+    if name not in INPUT_CHANNELS + MEASURED_OUTPUTS:
+        raise SidecarError(f"{path}: key {key!r}: unknown channel; expected inputs {', '.join(INPUT_CHANNELS)} "
+                           f"or outputs {', '.join(MEASURED_OUTPUTS)}")
+    if not isinstance(entry, dict):
+        raise SidecarError(f"{path}: key {key!r}: expected an object with {', '.join(CHANNEL_KEYS)}")
+    for k, v in entry.items():
+        if k not in CHANNEL_KEYS:
+            raise SidecarError(f"{path}: key '{key}.{k}': unknown; expected {', '.join(CHANNEL_KEYS)}")
+    if "unit" in entry:
+        unit = table[name].unit
+        if entry["unit"] != unit:
+            raise SidecarError(f"{path}: key '{key}.unit': {entry['unit']!r}, but column {name} is in {unit!r} "
+                               "(SI, docs/log_format.md); convert the log")
+        out["units"][name] = unit
+    if "intersample" in entry:
+        if name not in INPUT_CHANNELS:
+            raise SidecarError(f"{path}: key '{key}.intersample': {name} is an output; intersample is for inputs")
+        try:
+            out["intersample"][name] = intersample_kind(str(entry["intersample"]))
+        except ValueError:
+            raise SidecarError(f"{path}: key '{key}.intersample': {entry['intersample']!r}; expected one of "
+                               f"{', '.join(INTERSAMPLE)}") from None
+    if "noise" in entry:
+        sigma = entry["noise"]
+        if name not in MEASURED_OUTPUTS:
+            raise SidecarError(f"{path}: key '{key}.noise': {name} is an input; noise is for outputs")
+        if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not (math.isfinite(sigma) and sigma > 0):
+            raise SidecarError(f"{path}: key '{key}.noise': expected a noise standard deviation > 0 in {table[name].unit}, "
+                               f"got {sigma!r}")
+        out["noise"][name] = float(sigma)
+
+
+def load_sidecar(log_path: str | os.PathLike) -> Sidecar | None:
+    """The sidecar of `log_path`, or None if there is none."""
+    path = sidecar_path(log_path)
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except (OSError, UnicodeDecodeError) as e:
+        raise SidecarError(f"{path}: cannot read: {getattr(e, 'strerror', None) or e}") from None
+    except json.JSONDecodeError as e:
+        raise SidecarError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    if not isinstance(data, dict):
+        raise SidecarError(f"{path}: expected a JSON object with keys among {', '.join(KEYS)}")
+    for key in data:
+        if key not in KEYS:
+            raise SidecarError(f"{path}: key {key!r}: unknown; expected {', '.join(KEYS)}")
+    rig = data.get("rig")
+    if rig is not None and rig not in RIGS:
+        raise SidecarError(f"{path}: key 'rig': {rig!r}; expected one of {', '.join(RIGS)}")
+    params = data.get("params", {})
+    if not isinstance(params, dict):
+        raise SidecarError(f"{path}: key 'params': expected an object {{name: value}}")
+    channels = data.get("channels", {})
+    if not isinstance(channels, dict):
+        raise SidecarError(f"{path}: key 'channels': expected an object {{column: {{unit, intersample, noise}}}}")
+    out: dict[str, dict] = {"units": {}, "intersample": {}, "noise": {}}
+    for name, entry in channels.items():
+        _channel(path, name, entry, out)
+    return Sidecar(path=path, rig=rig, params=dict(params), **out)

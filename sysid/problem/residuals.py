@@ -1,0 +1,195 @@
+"""Residuals of a fit: simulated minus measured outputs, weighted, masked and stacked.
+
+Each output column of each log is divided by its noise standard deviation
+(`sysid.problem.noise`: given, or estimated from the residuals), so that the cost is the
+negative log-likelihood of independent Gaussian noise, up to constants, and
+metres, radians and amperes weigh by how well they are measured, not by how much
+they move. Missing samples (NaN in the log) contribute exactly zero, with zero
+derivative. Several experiments stack into one vector. A simulated sample that
+is not finite (the solver failed, or the simulated robot fell where the real one
+did not) gives the residual `FAILED_RESIDUAL` spreads of its output (in units of
+the noise), so the optimiser sees a bad point and steps back.
+
+`Problem` is a pytree: the data, inputs and parameter values are runtime arrays,
+while the rig, options, output names and free-element names are static, so one
+compiled residual/Jacobian serves every log of the same shape and new noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from twfbip_jax.control.digital import DigitalController, batched_model, closed_loop
+from twfbip_jax.structure.model import Model
+from twfbip_jax.integration.options import SolverOptions
+from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.physics.params import Params
+from twfbip_jax.integration.simulate import simulate
+from twfbip_jax.structure.state import reduce_state
+
+from twfbip_jax.inputs.signals import Sampled
+
+from sysid.problem.experiment import Experiment, ExperimentError
+from sysid.problem.free import FreeParameters
+from sysid.problem.grid import fit_options
+from sysid.problem.noise import first_guess
+
+FAILED_RESIDUAL = 1e3  # in units of the output's spread
+# Forward mode for the Jacobian (few parameters, many residuals), reverse for gradients.
+ADJOINTS = {"forward": diffrax.ForwardMode(), "recursive": diffrax.RecursiveCheckpointAdjoint()}
+
+
+def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
+    """Standard deviation of each output over all logs' measured samples (1 if flat)."""
+    pooled: dict[str, list[np.ndarray]] = {}
+    for exp in experiments:
+        for name, v in exp.log.outputs.items():
+            pooled.setdefault(name, []).append(v[np.isfinite(v)])
+    spreads = {}
+    for name, parts in pooled.items():
+        v = np.concatenate(parts)
+        s = float(np.std(v))
+        # A constant measured output (e.g. a current that stays at 0 A) cannot set a
+        # scale of its own: fall back to its size, then to 1 in its SI unit.
+        spreads[name] = s if s > 0 else (float(np.max(np.abs(v))) or 1.0)
+    return spreads
+
+
+class ExperimentData(eqx.Module):
+    """One experiment in runtime arrays: what its residual needs."""
+
+    model: Model = eqx.field(static=True)
+    outputs: tuple[str, ...] = eqx.field(static=True)
+    options: SolverOptions  # its fixed step times are runtime arrays
+    params: Params
+    piezo: Sampled
+    motor: eqx.Module
+    ts: Float[Array, " K"]
+    y0: Float[Array, " S"]
+    state_matrix: Float[Array, "p S"]
+    measured: Float[Array, "K m"]
+    mask: Bool[Array, "K m"]
+    scale: Float[Array, " m"]
+    failed: Float[Array, " m"]
+
+    @classmethod
+    def build(
+        cls, experiment: Experiment, free: FreeParameters, k: int, spreads: dict[str, float], sigmas: dict[str, float],
+    ) -> "ExperimentData":
+        log = experiment.log
+        names = log.output_names
+        measured = np.stack([log.outputs[n] for n in names], axis=1)
+        mask = np.isfinite(measured)
+        scale = np.array([sigmas[n] for n in names])
+        return cls(
+            model=experiment.model, outputs=names, options=fit_options(experiment),
+            params=experiment.params, piezo=experiment.piezo(), motor=experiment.motor_policy(),
+            ts=jnp.asarray(experiment.times), y0=jnp.asarray(experiment.initial_state()),
+            state_matrix=jnp.asarray(free.state_matrix(experiment, k)),
+            # Missing samples hold 0 so that no NaN enters the arithmetic at all.
+            measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask),
+            scale=jnp.asarray(scale), failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / scale),
+        )
+
+    def simulate_outputs(self, free: FreeParameters, values, adjoint: str) -> Float[Array, "K m"]:
+        params = free.params(self.params, values)
+        state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
+        y0 = self.y0 + self.state_matrix.T @ state_values
+        options = dataclasses.replace(self.options, adjoint=ADJOINTS[adjoint])
+        if isinstance(self.motor, DigitalController):  # closed loop (--policy gains.json)
+            y0_r = reduce_state(self.model.rig, params.n_modes, y0)
+            sim = closed_loop(batched_model(self.model), options, params, self.piezo, self.motor, y0_r, self.ts)
+        else:
+            sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
+                           check=False)
+        return output_columns(sim, self.outputs)
+
+    def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:
+        r = (simulated - self.measured) / self.scale
+        r = jnp.where(jnp.isfinite(simulated), r, self.failed)
+        return jnp.where(self.mask, r, 0.0)
+
+
+class Problem(eqx.Module):
+    """A fit: the free parameters and the experiments they are shared by."""
+
+    free: FreeParameters
+    experiments: tuple[ExperimentData, ...]
+
+    @classmethod
+    def build(
+        cls, experiments: Sequence[Experiment], free: FreeParameters, sigmas: Sequence[dict[str, float]] | None = None,
+    ) -> "Problem":
+        """The fit of `experiments`; `sigmas`: each log's output noise `{name: sigma}`
+        (default `noise.first_guess`: the given ones, else robust guesses)."""
+        informative = [
+            name for exp in experiments for name, v in exp.log.outputs.items() if np.ptp(v[np.isfinite(v)]) > 0
+        ]
+        if not informative:
+            names = sorted({name for exp in experiments for name in exp.log.outputs})
+            raise ExperimentError(
+                f"every output column ({', '.join(names)}) is constant over all logs: the data hold no "
+                "information to fit; check the logs"
+            )
+        spreads = output_spreads(experiments)
+        sigmas = [first_guess(e) for e in experiments] if sigmas is None else sigmas
+        data = tuple(ExperimentData.build(e, free, k, spreads, s) for k, (e, s) in enumerate(zip(experiments, sigmas)))
+        return cls(free=free, experiments=data)
+
+    def with_sigmas(self, sigmas: Sequence[Float[np.ndarray, " m"]]) -> "Problem":
+        """The same fit with other noise standard deviations (same compiled solver)."""
+        spreads = [d.failed * d.scale for d in self.experiments]
+        new = [jnp.asarray(s, dtype=float) for s in sigmas]
+        return eqx.tree_at(
+            lambda p: [x for d in p.experiments for x in (d.scale, d.failed)], self,
+            [x for s, f in zip(new, spreads) for x in (s, f / s)],
+        )
+
+    def failed(self, simulated: Sequence[Float[np.ndarray, "K m"]]) -> bool:
+        """Whether a measured sample was not simulated (the solver failed or the robot fell)."""
+        return any(not np.all(np.isfinite(np.asarray(s)[np.asarray(d.mask)])) for d, s in zip(self.experiments, simulated))
+
+    @property
+    def n_samples(self) -> int:
+        """Measured (unmasked) samples over all outputs and logs."""
+        return int(sum(np.sum(np.asarray(d.mask)) for d in self.experiments))
+
+    def simulate_outputs(self, z: Float[Array, " p"], adjoint: str = "forward") -> list[Float[Array, "K m"]]:
+        values = self.free.values(z)
+        return [d.simulate_outputs(self.free, values, adjoint) for d in self.experiments]
+
+    def residuals(self, z: Float[Array, " p"], adjoint: str = "forward") -> Float[Array, " M"]:
+        """The stacked residual vector; `adjoint` "forward" for Jacobians, "recursive" for gradients."""
+        sims = self.simulate_outputs(z, adjoint)
+        return jnp.concatenate([d.residuals(s).reshape(-1) for d, s in zip(self.experiments, sims)])
+
+
+def residuals_and_jacobian(
+    z: Float[Array, " p"], problem: Problem
+) -> tuple[Float[Array, " M"], Float[Array, "M p"], list[Float[Array, "K m"]]]:
+    """Residuals, their Jacobian in `z` (forward mode through the ODE solver) and the
+    simulated outputs, from one forward-mode pass."""
+
+    def f(zz):
+        sims = problem.simulate_outputs(zz, "forward")
+        r = jnp.concatenate([d.residuals(s).reshape(-1) for d, s in zip(problem.experiments, sims)])
+        return r, (r, sims)
+
+    J, (r, sims) = jax.jacfwd(f, has_aux=True)(z)
+    return r, J, sims
+
+
+residual_jacobian = eqx.filter_jit(residuals_and_jacobian)
+
+
+@eqx.filter_jit
+def residual_vector(z: Float[Array, " p"], problem: Problem) -> Float[Array, " M"]:
+    return problem.residuals(z, "forward")

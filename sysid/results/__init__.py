@@ -1,0 +1,1 @@
+"""Results: estimates and uncertainty, identifiability, residual analysis, adequacy, validation and plots."""

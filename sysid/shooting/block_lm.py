@@ -1,0 +1,278 @@
+"""Levenberg-Marquardt on the block structure of multiple shooting.
+
+Unknowns: one state `s_k` (size `d`) per segment and the shared parameters `z`
+(size `p`). Residual rows come in two kinds:
+
+- measurements of segment k: `r_k(s_k, z)`, Jacobian blocks `A_k = dr_k/ds_k`,
+  `B_k = dr_k/dz`;
+- the continuity defect after segment k: `c_k = w_k (F_k(s_k, z) - s_{k+1})`, with
+  `F_k` the simulated end state, `Phi_k = dF_k/ds_k`, `G_k = dF_k/dz` and the
+  weight `w_k` (the penalty; zero where segment k+1 starts another log).
+
+So `J^T J` is block tridiagonal in the states, bordered by the parameters. The
+step eliminates the states block by block (a block Cholesky / Thomas sweep over
+the segments, `lax.scan`), then solves the `p x p` Schur complement for `z`:
+`O(N (d + p)^3)` work and no dense `(N d + p)^2` matrix. The same Schur
+complement at zero damping is the parameters' information with the segment states
+as nuisance values: its inverse times the residual variance is their covariance.
+`dense_jacobian` assembles the full matrix, for tests only.
+
+The loop, the acceptance rule, the damping update and the statistical stop are
+those of `sysid.solvers.lm` (its docstring says why), on this structure.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int, PyTree
+
+from sysid.solvers.lm import LAMBDA_MAX, LAMBDA_MIN, MAX_STEP, Status
+from sysid.solvers.progress import Progress, as_progress
+from sysid.solvers.lm import _report
+
+
+class Blocks(eqx.Module):
+    """Residuals and Jacobian blocks at one point (`N` segments, `R` rows each)."""
+
+    r: Float[Array, "N R"]
+    A: Float[Array, "N R d"]
+    B: Float[Array, "N R p"]
+    e: Float[Array, "N d"]  # F_k - s_{k+1} (unweighted; anything where w_k = 0)
+    Phi: Float[Array, "N d d"]
+    G: Float[Array, "N d p"]
+    w: Float[Array, " N"]
+
+    def residuals(self) -> Float[Array, " M"]:
+        return jnp.concatenate([self.r.reshape(-1), (self.w[:, None] * self.e).reshape(-1)])
+
+    def cost(self) -> Float[Array, ""]:
+        return 0.5 * jnp.sum(self.residuals() ** 2)
+
+    def apply(self, ds: Float[Array, "N d"], dz: Float[Array, " p"]) -> Float[Array, " M"]:
+        """`J @ (ds, dz)`."""
+        meas = jnp.einsum("nrd,nd->nr", self.A, ds) + jnp.einsum("nrp,p->nr", self.B, dz)
+        next_ds = jnp.concatenate([ds[1:], jnp.zeros_like(ds[:1])])
+        defect = self.w[:, None] * (jnp.einsum("nij,nj->ni", self.Phi, ds) + self.G @ dz - next_ds)
+        return jnp.concatenate([meas.reshape(-1), defect.reshape(-1)])
+
+
+class Normal(eqx.Module):
+    """`J^T J` and `J^T r` in blocks: diagonal and upper off-diagonal state blocks, the border."""
+
+    D: Float[Array, "N d d"]
+    U: Float[Array, "N d d"]  # U_k = H[k, k+1] (U_{N-1} unused)
+    C: Float[Array, "N d p"]  # H[k, z]
+    P: Float[Array, "p p"]  # H[z, z]
+    gs: Float[Array, "N d"]
+    gz: Float[Array, " p"]
+
+
+def normal_equations(b: Blocks) -> Normal:
+    w2 = b.w**2
+    w2_prev = jnp.concatenate([jnp.zeros(1), w2[:-1]])
+    e_prev = jnp.concatenate([jnp.zeros_like(b.e[:1]), b.e[:-1]])
+    G_prev = jnp.concatenate([jnp.zeros_like(b.G[:1]), b.G[:-1]])
+    eye = jnp.eye(b.A.shape[-1])
+    PhiT = jnp.swapaxes(b.Phi, 1, 2)
+    D = (jnp.einsum("nri,nrj->nij", b.A, b.A) + w2[:, None, None] * PhiT @ b.Phi
+         + w2_prev[:, None, None] * eye)
+    U = -w2[:, None, None] * PhiT
+    C = jnp.einsum("nri,nrj->nij", b.A, b.B) + w2[:, None, None] * PhiT @ b.G - w2_prev[:, None, None] * G_prev
+    P = jnp.einsum("nri,nrj->ij", b.B, b.B) + jnp.einsum("n,nki,nkj->ij", w2, b.G, b.G)
+    gs = jnp.einsum("nri,nr->ni", b.A, b.r) + w2[:, None] * jnp.einsum("nji,nj->ni", b.Phi, b.e) - w2_prev[:, None] * e_prev
+    gz = jnp.einsum("nri,nr->i", b.B, b.r) + jnp.einsum("n,nki,nk->i", w2, b.G, b.e)
+    return Normal(D, U, C, P, gs, gz)
+
+
+def _tridiagonal_solve(D, U, Rhs):
+    """Solve the symmetric block-tridiagonal system (diagonal `D`, upper `U`) for each column of `Rhs` `(N, d, q)`."""
+
+    def forward(carry, xs):
+        D_prev, U_prev, R_prev = carry
+        D_k, U_k, R_k = xs
+        L = jnp.linalg.solve(D_prev, U_prev).T  # U_{k-1}^T D'_{k-1}^{-1} (D' symmetric)
+        D_new = D_k - L @ U_prev
+        R_new = R_k - L @ R_prev
+        return (D_new, U_k, R_new), (D_new, R_new)
+
+    d = D.shape[-1]
+    zero = (jnp.eye(d), jnp.zeros((d, d)), jnp.zeros_like(Rhs[0]))
+    _, (Dp, Rp) = jax.lax.scan(forward, zero, (D, U, Rhs))
+
+    def backward(x_next, xs):
+        D_k, U_k, R_k = xs
+        x = jnp.linalg.solve(D_k, R_k - U_k @ x_next)
+        return x, x
+
+    U_used = jnp.concatenate([U[:-1], jnp.zeros_like(U[:1])])  # no block after the last
+    _, X = jax.lax.scan(backward, jnp.zeros_like(Rhs[0]), (Dp, U_used, Rp), reverse=True)
+    return X
+
+
+def schur(H: Normal, damping=0.0):
+    """`(S, Xz, Xg)`: the parameters' Schur complement and `H_ss^{-1} [H_sz, g_s]` (damped
+    by `damping * diag`, Marquardt's scaling)."""
+    D = H.D + damping * jax.vmap(lambda M: jnp.diag(jnp.diag(M)))(H.D)
+    P = H.P + damping * jnp.diag(jnp.diag(H.P))
+    X = _tridiagonal_solve(D, H.U, jnp.concatenate([H.C, H.gs[:, :, None]], axis=2))
+    Xz, Xg = X[..., :-1], X[..., -1]
+    S = P - jnp.einsum("ndi,ndj->ij", H.C, Xz)
+    return S, Xz, Xg
+
+
+def step(H: Normal, damping=0.0) -> tuple[Float[Array, "N d"], Float[Array, " p"]]:
+    """The (damped) Gauss-Newton step `(ds, dz)` solving `(J^T J + damping diag) delta = -J^T r`."""
+    S, Xz, Xg = schur(H, damping)
+    dz = -jnp.linalg.solve(S, H.gz - jnp.einsum("ndi,nd->i", H.C, Xg))
+    ds = -Xg - jnp.einsum("ndp,p->nd", Xz, dz)
+    return ds, dz
+
+
+def dense_jacobian(b: Blocks) -> Float[Array, "M q"]:
+    """The full Jacobian in the unknowns `(s_0, ..., s_{N-1}, z)` (tests and small problems)."""
+    N, _, d = b.A.shape
+    p = b.B.shape[-1]
+    eye = jnp.eye(N * d + p)
+    cols = jax.vmap(lambda v: b.apply(v[: N * d].reshape(N, d), v[N * d:]), out_axes=1)(eye)
+    return cols
+
+
+def n_unknowns(b: Blocks) -> int:
+    return b.A.shape[0] * b.A.shape[2] + b.B.shape[2]
+
+
+def _distance(H: Normal, cost, n_free_dof):
+    """Gauss-Newton step length in standard errors over all unknowns: sqrt(g^T H^-1 g) / s."""
+    # A whisker of damping: a state the data see only through the penalty stays solvable.
+    ds, dz = step(H, 1e-12)
+    quad = -(jnp.sum(H.gs * ds) + H.gz @ dz)
+    variance = 2 * cost / jnp.maximum(n_free_dof, 1)
+    return jnp.sqrt(jnp.maximum(quad, 0.0) / jnp.maximum(variance, 1e-300))
+
+
+class _State(eqx.Module):
+    s: Float[Array, "N d"]
+    z: Float[Array, " p"]
+    blocks: Blocks
+    aux: PyTree
+    cost: Float[Array, ""]
+    distance: Float[Array, ""]
+    damping: Float[Array, ""]
+    growth: Float[Array, ""]
+    steps: Int[Array, ""]
+    status: Int[Array, ""]
+
+
+class BlockSolution(eqx.Module):
+    s: Float[Array, "N d"]
+    z: Float[Array, " p"]
+    blocks: Blocks
+    aux: PyTree
+    cost: Float[Array, ""]
+    distance: Float[Array, ""]
+    steps: Int[Array, ""]
+    status: Int[Array, ""]
+
+
+@eqx.filter_jit
+def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key, start) -> BlockSolution:
+    def evaluate(s, z):
+        b, aux = linearise(s, z, args)
+        cost = b.cost()
+        finite = jax.tree.leaves(jax.tree.map(lambda a: jnp.all(jnp.isfinite(a)), b))
+        ok = jnp.isfinite(cost) & jnp.all(jnp.stack(finite))
+        return b, aux, jnp.where(ok, cost, jnp.inf)
+
+    dof = n_samples - (s0.size + z0.size)
+    # `linearise` is traced once, in the loop: its first pass evaluates the start point
+    # (taken whatever its cost) and counts no step. An evaluation before the loop would
+    # compile the vmapped segment Jacobians a second time (about half the compile).
+    # A continuation round (`start`: the previous round's blocks at this round's weights,
+    # its outputs, and True) skips that pass: a runtime flag, so both share one compile.
+    b0, aux0, given = start
+    cost0 = jnp.where(given, b0.cost(), jnp.inf)
+    dist0 = jnp.where(given, _distance(normal_equations(b0), cost0, dof), jnp.inf)
+    status0 = jnp.where(given & (dist0 < tol), Status.CONVERGED, Status.RUNNING)
+    init = _State(s0, z0, b0, aux0, cost0, dist0, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), status0)
+    first_pass = ~given
+
+    def body(carry):
+        st, first = carry
+        H = normal_equations(st.blocks)
+        ds, dz = step(H, st.damping)
+        big = jnp.maximum(jnp.max(jnp.abs(ds)), jnp.max(jnp.abs(dz)))
+        cap = jnp.minimum(1.0, MAX_STEP / big)
+        ds, dz = jnp.where(first, 0.0, ds * cap), jnp.where(first, 0.0, dz * cap)
+        b_new, aux_new, cost_new = evaluate(st.s + ds, st.z + dz)
+        dist_new = _distance(normal_equations(b_new), cost_new, dof)
+        Jd = st.blocks.apply(ds, dz)
+        predicted = -(jnp.sum(H.gs * ds) + H.gz @ dz + 0.5 * Jd @ Jd)
+        rho = (st.cost - cost_new) / jnp.maximum(predicted, 1e-300)
+        variance = 2 * st.cost / jnp.maximum(dof, 1)
+        closer = (dist_new < st.distance) & (cost_new < st.cost + 0.5 * variance)
+        accept = first | (jnp.isfinite(cost_new) & ((rho > 1e-4) | closer))
+        damping = jnp.where(accept, st.damping * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), st.damping * st.growth)
+        damping = jnp.where(first, st.damping, jnp.clip(damping, LAMBDA_MIN, LAMBDA_MAX))
+        growth = jnp.where(first, st.growth, jnp.where(accept, 2.0, 2 * st.growth))
+        s, z, b, aux, cost, dist = jax.tree.map(
+            lambda new, old: jnp.where(accept, new, old),
+            (st.s + ds, st.z + dz, b_new, aux_new, cost_new, dist_new),
+            (st.s, st.z, st.blocks, st.aux, st.cost, st.distance),
+        )
+        steps = st.steps + jnp.where(first, 0, 1)
+        jax.debug.callback(_report, progress_key, steps, cost, dist)
+        start_status = jnp.where(jnp.isfinite(cost), jnp.where(dist < tol, Status.CONVERGED, Status.RUNNING),
+                                 Status.FAILED)
+        status = jnp.where(
+            dist < tol, Status.CONVERGED,
+            jnp.where(steps >= max_steps, Status.MAX_STEPS,
+                      jnp.where(~accept & (st.damping >= LAMBDA_MAX), Status.STALLED, Status.RUNNING)),
+        )
+        status = jnp.where(first, start_status, status)
+        return _State(s, z, b, aux, cost, dist, damping, growth, steps, status), jnp.asarray(False)
+
+    st, _ = jax.lax.while_loop(lambda c: c[0].status == Status.RUNNING, body, (init, first_pass))
+    return BlockSolution(st.s, st.z, st.blocks, st.aux, st.cost, st.distance, st.steps, st.status)
+
+
+def block_levenberg_marquardt(
+    linearise: Callable[[Array, Array, Any], tuple[Blocks, PyTree]], s0, z0, args: Any = None, *,
+    n_samples: int, max_steps: int = 100, tol: float = 0.1, progress: bool | Progress = False,
+    desc: str = "fit (multiple shooting)", start: tuple[Blocks, PyTree] | None = None,
+) -> BlockSolution:
+    """Levenberg-Marquardt from `(s0, z0)` on `linearise(s, z, args) -> (Blocks, aux)`.
+
+    `n_samples`: measured residuals (the dof of the stop's variance are
+    `n_samples - N d - p`). Compiled once per structure: `args`' arrays (the penalty
+    among them), the limits and the tolerance are runtime values. `start`: the blocks
+    and outputs of `linearise` at `(s0, z0)` with `args` when known (a continuation
+    round re-weights the last round's), which saves evaluating them again.
+    """
+    s0, z0 = jnp.asarray(s0, float), jnp.asarray(z0, float)
+    if start is None:
+        shapes = jax.eval_shape(linearise, s0, z0, args)
+        b0, aux0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+        start = (b0, aux0, jnp.asarray(False))
+    else:
+        start = (*start, jnp.asarray(True))
+    progress = as_progress(progress)
+    progress.start(max_steps, desc)
+    try:
+        out = _solve(linearise, s0, z0, args, jnp.asarray(n_samples),
+                     jnp.asarray(max_steps), jnp.asarray(tol, dtype=float), progress.key, start)
+        return jax.block_until_ready(out)
+    finally:
+        progress.close()
+
+
+def parameter_information(b: Blocks) -> Float[np.ndarray, "p p"]:
+    """The Schur complement `H_zz - H_zs H_ss^-1 H_sz` at zero damping: the parameters'
+    information with every segment state a nuisance value (its inverse is their covariance
+    up to the residual variance; the diagonal of the full inverse's `zz` block, not of `H_zz^-1`)."""
+    S, _, _ = schur(normal_equations(b), 0.0)
+    return np.asarray(S)

@@ -1,0 +1,590 @@
+"""Multiple shooting: fit logs whose open-loop replay diverges (the balancing robot).
+
+Each log is cut into segments of `segment_s` seconds. Every segment starts from its
+own state, estimated with the parameters (the first segment's too), and is
+simulated only over its own span, so a growing tilt mode cannot carry an error
+from one end of the log to the other. Continuity comes back as residuals: the
+defect `F_k(s_k, z) - s_{k+1}` (simulated end of segment k minus the start of
+k+1, in units of each state's typical size) enters with a weight `penalty` that is
+raised (`PENALTIES`) until every defect is below `DEFECT_TOL`; at that weight the
+defects cost nothing measurable against the measurement residuals and the estimate
+is the single-shooting one with a free initial state (docs/shooting.md).
+
+Structure: segments are independent given the parameters, so all of them are
+simulated in one `vmap`, and each segment's Jacobian block is one `jacfwd` over its
+own state and the parameters (`d + p` tangents). `sysid.shooting.block_lm` solves the
+block-tridiagonal normal equations. States are minimal coordinates
+(`twfbip_jax.structure.state.to_minimal`): on the robot the forward speed replaces
+`(X_dot, Y_dot)`, so no estimated state slips sideways.
+
+Starting states come from the data (`start_states`, the rule in docs/shooting.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from twfbip_jax.structure.coordinates import coordinate_names, n_coordinates
+from twfbip_jax.control.digital import DigitalController, batched_model, integrate, simulation_at
+from twfbip_jax.eom.dynamics import System
+from twfbip_jax.physics.integrals import modal_integrals
+from twfbip_jax.physics.kinematics import tip_deflection
+from twfbip_jax.structure.model import Model
+from twfbip_jax.integration.options import SolverOptions, step_grid
+from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.physics.params import Params
+from twfbip_jax.inputs.policies import GivenVoltages
+from twfbip_jax.inputs.signals import Sampled, join_jump_times, pchip_slopes
+from twfbip_jax.structure.state import from_minimal, minimal_names, minimal_size, to_minimal
+
+from sysid.shooting.block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
+from sysid.problem.experiment import Experiment
+from sysid.problem.free import FreeParameters
+from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
+from sysid.solvers.lm import Status
+from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
+from sysid.problem.noise import first_guess
+from sysid.problem.residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads
+from sysid.data.smoothing import value_and_rate
+from sysid.solvers.solution import SolverOutput
+
+DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state's typical size
+# The segments' solve: tolerances this fraction of the defect tolerance (rtol) and of it
+# times the smallest state scale (atol), so that the integration's error and its jitter
+# (adaptive steps change with the states) stay below the defects the fit must reach. At
+# the fit's rtol 1e-6 / atol 1e-10 a clamped beam's modal state (scale 5e-6 m) is only
+# held to 2e-5 of its scale: the defects stalled at 4.5e-5 (docs/shooting.md).
+SOLVE_FRACTION = 1e-3
+PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
+# Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
+STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
+
+
+class ShootingError(ValueError):
+    """The logs or settings do not allow multiple shooting; the message says why."""
+
+
+class Segments(eqx.Module):
+    """Every segment of every log, stacked on a leading axis `N`."""
+
+    params: Params
+    piezo: Sampled
+    motor: eqx.Module
+    measured: Float[Array, "N K m"]
+    mask: Bool[Array, "N K m"]
+    scale: Float[Array, "N m"]  # each output's noise sigma in the segment's log (`noise.first_guess`)
+    failed: Float[Array, "N m"]  # the residual of a sample that was not simulated
+
+
+class ShootingProblem(eqx.Module):
+    """The multiple-shooting fit: segments, weights and the static structure."""
+
+    model: Model = eqx.field(static=True)
+    options: SolverOptions  # its fixed step times (`segment_grid`) are runtime arrays
+    outputs: tuple[str, ...] = eqx.field(static=True)
+    hold: bool = eqx.field(static=True)
+    free: FreeParameters
+    segments: Segments
+    ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length
+    state_scale: Float[Array, " d"]
+    link: Float[Array, " N"]  # 1 where segment k+1 continues segment k, else 0
+    penalty: Float[Array, ""]
+
+    @property
+    def n_modes(self) -> int:
+        return int(np.shape(self.segments.params.zeta)[-1])
+
+    @property
+    def n_segments(self) -> int:
+        return int(self.link.shape[0])
+
+    @property
+    def state_size(self) -> int:
+        return minimal_size(self.model.rig, self.n_modes)
+
+    @property
+    def n_samples(self) -> int:
+        return int(np.sum(np.asarray(self.segments.mask)))
+
+
+@dataclass(frozen=True)
+class Layout:
+    """How one log is cut: `m` samples per segment, `n` segments, `padded` samples in all."""
+
+    m: int
+    n: int
+    K: int
+
+    @property
+    def padded(self) -> int:
+        return self.n * self.m + 1
+
+
+def layout(experiment: Experiment, segment_s: float) -> Layout:
+    t = experiment.times
+    dt = np.diff(t)
+    if t.size < 3 or not np.allclose(dt, dt.mean(), rtol=1e-6):
+        raise ShootingError(f"{experiment.log.path}: multiple shooting needs uniformly sampled logs")
+    m = int(round(segment_s / dt.mean()))
+    if m < 2:
+        raise ShootingError(f"--shooting {segment_s:g}: a segment needs at least 2 sample intervals "
+                            f"({2 * dt.mean():g} s at this log's rate)")
+    n = -(-(t.size - 1) // m)
+    return Layout(m, n, t.size)
+
+
+def _pad(a: np.ndarray, L: int, fill=None) -> np.ndarray:
+    extra = L - a.shape[0]
+    if extra <= 0:
+        return a[:L]
+    tail = np.repeat(a[-1:], extra, axis=0) if fill is None else np.full((extra,) + a.shape[1:], fill)
+    return np.concatenate([a, tail], axis=0)
+
+
+def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Sampled:
+    """The held voltages of one segment: a `zoh` signal with a sample at the segment's start
+    and at every change (its jump times), padded past the segment's end (never reached)
+    to `n_ticks` + 2 samples so that every segment's signal has the same shape."""
+    change = np.concatenate([[True], np.any(np.diff(values, axis=0) != 0, axis=1)])
+    change[-1] = False  # a change at the end sample belongs to the next segment
+    ticks, held = local[change], values[change]
+    pad = n_ticks + 2 - ticks.size
+    # Pads 1, 2, 4, ... s past the end: never a uniform grid, so every segment reads its
+    # samples by search (`Sampled.uniform` is static structure and must agree to stack).
+    ticks = np.concatenate([ticks, local[-1] + 2.0 ** np.arange(pad)])
+    held = np.concatenate([held, np.repeat(held[-1:], pad, axis=0)])
+    signal = Sampled(ticks, held, "zoh")
+    assert not signal.uniform
+    return signal
+
+
+def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool) -> list[dict]:
+    """Per segment: its parameters, inputs and measured samples (local times from 0)."""
+    L, m = lay.padded, lay.m
+    dt = float(np.mean(np.diff(exp.times)))
+    t = np.arange(L) * dt
+    piezo = _pad(exp.log.piezo, L)
+    piezo_kinds = tuple(exp.kinds[c] for c in PIEZO_COLUMNS)
+    motor_kinds = tuple(exp.kinds[c] for c in MOTOR_COLUMNS)
+    # The whole log's pchip slopes, so that a segment reads its inputs as the whole log does.
+    slopes = pchip_slopes(t, piezo)
+    slopes[:, [j for j in range(2) if piezo_kinds[j] != "pchip"]] = 0.0
+    motor = None if exp.log.motor is None else _pad(exp.log.motor, L)
+    motor_slopes = None
+    if motor is not None:
+        motor_slopes = pchip_slopes(t, motor)
+        motor_slopes[:, [j for j in range(2) if motor_kinds[j] != "pchip"]] = 0.0
+    meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
+    local = t[: m + 1]
+    out = []
+    # Jump times: the samples where a held voltage changes (every one of them at most);
+    # the same count for every segment, so that they stack.
+    hold_ticks = 1
+    if motor is not None and hold:
+        changes = np.any(np.diff(motor, axis=0) != 0, axis=1)
+        hold_ticks = max(1 + int(np.sum(changes[k * m: k * m + m])) for k in range(lay.n))
+    for k in range(lay.n):
+        sl = slice(k * m, k * m + m + 1)
+        pz = eqx.tree_at(lambda x: x.slopes, Sampled(local, piezo[sl], piezo_kinds), jnp.asarray(slopes[sl]))
+        if motor is None:
+            mo = exp.motor
+        elif hold:
+            mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks))
+        else:
+            mo = GivenVoltages(eqx.tree_at(lambda x: x.slopes, Sampled(local, motor[sl], motor_kinds),
+                                           jnp.asarray(motor_slopes[sl])))
+        y = meas[sl].copy()
+        if k < lay.n - 1:
+            y[-1] = np.nan  # the shared end sample belongs to the next segment
+        out.append(dict(params=exp.params, piezo=pz, motor=mo, measured=y))
+    return out
+
+
+def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False) -> ShootingProblem:
+    """The multiple-shooting problem of `experiments` (same model, options, outputs, sample rate)."""
+    if any(e.is_state for e in free.elements):
+        raise ShootingError("with --shooting every segment's state is estimated: drop the y0.* free elements")
+    first = experiments[0]
+    for exp in experiments[1:]:
+        if exp.model != first.model or exp.options != first.options or exp.log.output_names != first.log.output_names:
+            raise ShootingError(f"{exp.log.path}: multiple shooting fits logs of one model with the same output columns")
+        if exp.params.n_modes != first.params.n_modes:
+            raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
+    if any(isinstance(e.motor, DigitalController) for e in experiments):
+        raise ShootingError("--shooting replays the logged Va1, Va2 (--hold-motor for a digital controller's): "
+                            "drop --policy GAINS.json, or drop --shooting to fit the closed loop")
+    encoders = [n for n in first.log.output_names if n.startswith("enc")]
+    if encoders:
+        raise ShootingError(f"--shooting cannot fit the encoder columns ({', '.join(encoders)}): they count from t = 0 "
+                            "and a segment starts from its own state; leave them out with --outputs")
+    if hold and any(e.log.motor is None for e in experiments):
+        raise ShootingError("--hold-motor holds the logged Va1, Va2, but a log has no such columns")
+    if not isinstance(segment_s, (int, float)) or not segment_s > 0:
+        raise ShootingError(f"segment length must be > 0 s, got {segment_s!r}")
+    layouts = [layout(e, segment_s) for e in experiments]
+    if len({lay.m for lay in layouts}) > 1:
+        raise ShootingError("multiple shooting needs every log at the same sample rate")
+    names = first.log.output_names
+    spreads = output_spreads(experiments)
+    rows, link, sigma = [], [], []
+    for exp, lay in zip(experiments, layouts):
+        rows += _segments_of(exp, lay, names, hold)
+        link += [1.0] * (lay.n - 1) + [0.0]
+        noise = first_guess(exp)
+        sigma += [[noise[n] for n in names]] * lay.n
+    sigma = np.asarray(sigma)
+    stack = lambda *xs: jnp.stack([jnp.asarray(x) for x in xs])
+    measured = np.stack([r["measured"] for r in rows])
+    mask = np.isfinite(measured)
+    segments = Segments(
+        params=jax.tree.map(stack, *[r["params"] for r in rows]),
+        piezo=jax.tree.map(stack, *[r["piezo"] for r in rows]),
+        motor=jax.tree.map(stack, *[r["motor"] for r in rows]),
+        measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask), scale=jnp.asarray(sigma),
+        failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / sigma),
+    )
+    m = layouts[0].m
+    dt = float(np.mean(np.diff(first.times)))
+    d = minimal_size(first.model.rig, first.params.n_modes)
+    return ShootingProblem(
+        model=batched_model(first.model), options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
+        outputs=names, hold=hold, free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
+        state_scale=jnp.ones(d), link=jnp.asarray(link),
+        penalty=jnp.asarray(PENALTIES[0]),
+    )
+
+
+def _segment(problem: ShootingProblem, s, z, seg: Segments):
+    """One segment from scaled minimal state `s`: scaled residual rows, scaled end state, outputs."""
+    rig, n = problem.model.rig, problem.n_modes
+    params = problem.free.params(seg.params, problem.free.values(z))
+    system = System.build(problem.model, params, seg.piezo, seg.motor)
+    y0 = from_minimal(rig, n, s * problem.state_scale)
+    # Held voltages jump where the log's change (zoh inputs at every sample): the solver
+    # stops exactly there (`integrate` reads the inputs' jump times).
+    (ys, travel), (y_end, _), _ = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
+    q0 = jnp.asarray(system.embedding) @ y0[: y0.shape[0] // 2]
+    out = output_columns(simulation_at(system, q0, problem.ts, ys, travel), problem.outputs)
+    r = (out - seg.measured) / seg.scale
+    r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
+    return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out
+
+
+def linearise(s: Float[Array, "N d"], z: Float[Array, " p"], problem: ShootingProblem) -> tuple[Blocks, Array]:
+    """Residual and Jacobian blocks of every segment: one vmapped `jacfwd` over `(s_k, z)`."""
+    d = s.shape[1]
+
+    def one(s_k, seg):
+        def f(x):
+            r, end, out = _segment(problem, x[:d], x[d:], seg)
+            return (r, end), (r, end, out)
+
+        (Jr, Je), (r, end, out) = jax.jacfwd(f, has_aux=True)(jnp.concatenate([s_k, z]))
+        return Jr, Je, r, end, out
+
+    Jr, Je, r, end, out = jax.vmap(one)(s, problem.segments)
+    e = end - jnp.concatenate([s[1:], s[-1:]])
+    w = problem.link * problem.penalty
+    return Blocks(r=r, A=Jr[..., :d], B=Jr[..., d:], e=e, Phi=Je[..., :d], G=Je[..., d:], w=w), out
+
+
+# --- starting states from the data ----------------------------------------------------------
+
+
+def measurement_rows(model: Model, params: Params, names: tuple[str, ...]) -> tuple[list[str], np.ndarray]:
+    """The outputs that are linear in the state and their rows on the rig's state `(q_r, q_r_dot)`:
+    coordinates (`X`, `theta1`, ...) and tip deflections (`w_j = W(L) . q_j`); each gives a
+    value row and a rate row."""
+    n = params.n_modes
+    N = n_coordinates(n)
+    coords = coordinate_names(n)
+    E = model.rig.embedding(n)
+    tips = np.asarray(jax.jacfwd(lambda q: tip_deflection(q, params, modal_integrals(params, model.basis)))(jnp.zeros(N)))
+    used, rows = [], []
+    for name in names:
+        if name in coords:
+            row = np.eye(N)[coords.index(name)]
+        elif name in ("w1_tip", "w2_tip"):
+            row = tips[int(name[1]) - 1]
+        else:
+            continue
+        q_row = row @ E
+        if not np.any(q_row):
+            continue
+        used.append(name)
+        z = np.zeros_like(q_row)
+        rows += [np.concatenate([q_row, z]), np.concatenate([z, q_row])]
+    return used, np.array(rows).reshape(-1, 2 * E.shape[1])
+
+
+@eqx.filter_jit
+def _propagate(problem: ShootingProblem, z, targets, C, C_pinv, first, rest):
+    rig, n = problem.model.rig, problem.n_modes
+
+    def body(y_end_prev, xs):
+        seg, target, Ck, Pk, first_k = xs
+        y = jnp.where(first_k, rest, y_end_prev)
+        y = y + Pk @ (target - Ck @ y)  # minimal-norm change that matches the smoothed data
+        s = to_minimal(rig, n, y) / problem.state_scale
+        _, end, _ = _segment(problem, s, z, seg)
+        return from_minimal(rig, n, end * problem.state_scale), s
+
+    _, S = jax.lax.scan(body, rest, (problem.segments, targets, C, C_pinv, first))
+    return S
+
+
+def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float, z) -> np.ndarray:
+    """Minimal start states `(N, d)` [SI] by the rule of docs/shooting.md.
+
+    At each segment start: a propagated state (rest for a log's first segment, else the
+    end of simulating the previous segment from its own start, at the initial parameters),
+    changed by the least amount that makes every measured coordinate and tip deflection
+    and their rates equal to the smoothed data (a local quadratic whose window follows
+    from the output's noise, `smoothing.value_and_rate`).
+    """
+    names = problem.outputs
+    used, rows = measurement_rows(problem.model, experiments[0].params, names)
+    targets, Cs, Ps, first = [], [], [], []
+    for exp in experiments:
+        lay = layout(exp, segment_s)
+        t = exp.times
+        sigma = first_guess(exp)
+        for k in range(lay.n):
+            i = min(k * lay.m, t.size - 1)
+            vals = []
+            for name in used:
+                vals += list(value_and_rate(t, np.asarray(exp.log.outputs[name], float), i, sigma[name]))
+            vals = np.asarray(vals)
+            ok = np.isfinite(vals)
+            C = np.where(ok[:, None], rows, 0.0)
+            targets.append(np.where(ok, vals, 0.0))
+            Cs.append(C)
+            Ps.append(np.linalg.pinv(C, rcond=1e-10))
+            first.append(k == 0)
+    R = rows.shape[1]
+    if not used:
+        targets, Cs, Ps = [np.zeros(1)] * len(first), [np.zeros((1, R))] * len(first), [np.zeros((R, 1))] * len(first)
+    unit = eqx.tree_at(lambda p: p.state_scale, problem, jnp.ones_like(problem.state_scale))
+    S = _propagate(unit, jnp.asarray(z), jnp.asarray(np.array(targets)), jnp.asarray(np.array(Cs)),
+                   jnp.asarray(np.array(Ps)), jnp.asarray(first), jnp.zeros(R))
+    return np.asarray(S)
+
+
+def state_scales(problem: ShootingProblem, S: np.ndarray) -> np.ndarray:
+    """Typical size of each minimal state (RMS over segments, with `STATE_FLOORS`)."""
+    names = minimal_names(problem.model.rig, problem.n_modes)
+    floors = []
+    for name in names:
+        modal = name.startswith("q")
+        rate = name.endswith("_dot") or name == "v"
+        floors.append(STATE_FLOORS[("modal" if modal else "rigid") + ("_rate" if rate else "")])
+    rms = np.sqrt(np.mean(np.asarray(S) ** 2, axis=0))
+    return np.maximum(rms, np.asarray(floors))
+
+
+# --- the fit --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ShootingFit:
+    """The result of `fit`: the problem at the final penalty, the solution, and per round
+    `(penalty, iterations, largest defect, cost, status)`."""
+
+    problem: ShootingProblem
+    solution: BlockSolution
+    rounds: list[tuple[float, int, float, float, Status]]
+    segment_s: float
+    steps: GridCheck  # the segments' fixed steps (`segment_grid`; substeps 0: adaptive)
+
+    @property
+    def max_defect(self) -> float:
+        return self.rounds[-1][2]
+
+    @property
+    def iterations(self) -> int:
+        return sum(r[1] for r in self.rounds)
+
+    @property
+    def converged(self) -> bool:
+        return self.rounds[-1][4] is Status.CONVERGED and self.max_defect < DEFECT_TOL
+
+
+def segment_options(options: SolverOptions, scale: np.ndarray, defect_tol: float = DEFECT_TOL) -> SolverOptions:
+    """`options` with tolerances tight enough for defects of `defect_tol` (`SOLVE_FRACTION`)."""
+    rtol = min(float(options.rtol), SOLVE_FRACTION * defect_tol)
+    atol = min(float(options.atol), SOLVE_FRACTION * defect_tol * float(np.min(scale)))
+    return dataclasses.replace(options, rtol=rtol, atol=atol)
+
+
+@eqx.filter_jit
+def _forward(problem: ShootingProblem, s, z):
+    """Every segment's outputs and scaled end state from scaled starts `s`."""
+    _, end, out = jax.vmap(lambda s_k, seg: _segment(problem, s_k, z, seg))(s, problem.segments)
+    return out, end
+
+
+def _jump_times(problem: ShootingProblem) -> np.ndarray | None:
+    """The local times inside a segment where any segment's inputs jump (held voltages, zoh)."""
+    T = float(problem.ts[-1])
+    found = []
+    for k in range(problem.n_segments):
+        seg = jax.tree.map(lambda x: x[k], problem.segments)
+        j = join_jump_times(seg.piezo, seg.motor)
+        if j is not None:
+            j = np.asarray(j, float).ravel()
+            found.append(j[(j > 0) & (j < T)])
+    return np.unique(np.concatenate(found)) if found else None
+
+
+def segment_grid(problem: ShootingProblem, s, z) -> tuple[ShootingProblem | None, GridCheck]:
+    """Fixed steps on the segments' sample grid, as `sysid.problem.grid` gives single shooting.
+
+    Adaptive segment solves need tolerances far below the defect tolerance
+    (`SOLVE_FRACTION`), because their steps, and with them the end states, jitter with
+    the parameters; on fixed steps the segment map is a smooth function and the defects
+    can vanish whatever the step. The grid (each sample interval cut into `m` substeps,
+    every input jump stepped to) is accepted at the smallest `m` whose outputs, from the
+    starting states at the initial parameters, are within the fit's tolerances
+    (`rtol * max|y| + atol` per output) of an adaptive solve `REFERENCE_FACTOR` tighter.
+    Returns the problem on that grid (None if no grid up to `MAX_SUBSTEPS` is) and the check.
+    """
+    options = problem.options
+    tight = dataclasses.replace(options, rtol=options.rtol * REFERENCE_FACTOR, atol=options.atol * REFERENCE_FACTOR)
+    reference, _ = _forward(dataclasses.replace(problem, options=tight), s, z)
+    reference = np.asarray(reference)
+    if not np.all(np.isfinite(reference)):
+        return None, GridCheck(0, 0, np.nan)
+    tolerance = options.rtol * np.max(np.abs(reference), axis=(0, 1)) + options.atol
+    jumps = _jump_times(problem)
+    ratio, m = np.inf, 1
+    while m <= MAX_SUBSTEPS:
+        grid = step_grid(np.asarray(problem.ts), m, jumps)
+        fixed = dataclasses.replace(problem, options=dataclasses.replace(options, step_ts=jnp.asarray(grid)))
+        out, _ = _forward(fixed, s, z)
+        out = np.asarray(out)
+        ratio = float(np.max(np.abs(out - reference) / tolerance)) if np.all(np.isfinite(out)) else np.inf
+        if ratio <= 1.0:
+            return fixed, GridCheck(m, len(grid) - 1, ratio)
+        m *= 2
+    return None, GridCheck(0, 0, ratio)
+
+
+def max_defect(b: Blocks) -> float:
+    e = np.abs(np.asarray(b.e)) * (np.asarray(b.w)[:, None] > 0)
+    return float(np.max(e)) if e.size else 0.0
+
+
+def fit(
+    experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False,
+    z0=None, max_steps: int = 100, tol: float = 0.1, penalties: Sequence[float] = PENALTIES,
+    defect_tol: float = DEFECT_TOL, progress=False,
+) -> ShootingFit:
+    """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`."""
+    problem = build(experiments, free, segment_s, hold=hold)
+    z = jnp.zeros(len(free)) if z0 is None else jnp.asarray(z0, float)
+    S = start_states(problem, experiments, segment_s, z)
+    scale = state_scales(problem, S)
+    problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
+    s = jnp.asarray(S / scale)
+    on_grid, steps = (None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive" else segment_grid(problem, s, z)
+    problem = on_grid if on_grid is not None else dataclasses.replace(
+        problem, options=segment_options(problem.options, scale, defect_tol))
+    rounds, start = [], None
+    penalties = [float(mu) for mu in penalties]
+    for i, mu in enumerate(penalties):
+        problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(mu))
+        sol = block_levenberg_marquardt(linearise, s, z, problem, n_samples=problem.n_samples, max_steps=max_steps,
+                                        tol=tol, progress=progress, start=start,
+                                        desc=f"fit (multiple shooting, penalty {mu:g})")
+        status = Status(int(sol.status))
+        defect = max_defect(sol.blocks)
+        rounds.append((mu, int(sol.steps), defect, float(sol.cost), status))
+        s, z = sol.s, sol.z
+        if status is Status.FAILED or (status is Status.CONVERGED and defect < defect_tol):
+            break
+        # The next round starts where this one ended, already linearised: its blocks with
+        # the defect rows re-weighted (`linearise` only scales them by the penalty).
+        if i + 1 < len(penalties):
+            start = (eqx.tree_at(lambda b: b.w, sol.blocks, problem.link * penalties[i + 1]), sol.aux)
+    return ShootingFit(problem, sol, rounds, float(segment_s), steps)
+
+
+def stitched(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[np.ndarray]:
+    """Simulated outputs of every log at its own samples, each from its segment's start."""
+    out = np.asarray(fit.solution.aux)  # (N, m + 1, outputs)
+    logs, k0 = [], 0
+    for exp in experiments:
+        lay = layout(exp, fit.segment_s)
+        parts = [out[k0 + k, : lay.m] for k in range(lay.n)] + [out[k0 + lay.n - 1, lay.m:]]
+        logs.append(np.concatenate(parts)[: lay.K])
+        k0 += lay.n
+    return logs
+
+
+def solver_output(fit: ShootingFit, experiments: Sequence[Experiment]) -> tuple[SolverOutput, int]:
+    """A `SolverOutput` for `sysid.results.result.summarize` and the nuisance count (segment states).
+
+    Its `J` is a square root of the parameters' Schur complement (`J^T J = S`), so the
+    covariance `summarize` forms is that of the parameters with the states eliminated.
+    """
+    sol = fit.solution
+    S = parameter_information(sol.blocks)
+    lam, Q = np.linalg.eigh((S + S.T) / 2)
+    J = np.sqrt(np.maximum(lam, 0.0))[:, None] * Q.T
+    status = Status(int(sol.status))
+    message = status.message(tol=0.1, max_steps=0, distance=float(sol.distance))
+    message += (f"; multiple shooting, {fit.problem.n_segments} segments of {fit.segment_s:g} s, penalty "
+                f"{fit.rounds[-1][0]:g}, largest continuity defect {fit.max_defect:.2g} (tolerance {DEFECT_TOL:g})")
+    out = SolverOutput(
+        solver="lm", z=np.asarray(sol.z), cost=float(sol.cost), iterations=fit.iterations, converged=fit.converged,
+        message=message, r=np.asarray(sol.blocks.residuals()), J=J, simulated=stitched(fit, experiments),
+    )
+    return out, int(np.asarray(sol.s).size)
+
+
+def report(fit: ShootingFit) -> dict:
+    """The `shooting` entry of a result file (docs/shooting.md)."""
+    p = fit.problem
+    S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
+    names = minimal_names(p.model.rig, p.n_modes)
+    return {
+        "segment_s": fit.segment_s,
+        "segments": p.n_segments,
+        "state": names,
+        "segment_states": S.tolist(),
+        "state_scale": np.asarray(p.state_scale).tolist(),
+        "defect_tolerance": DEFECT_TOL,
+        "steps": fit.steps.to_json(),
+        "max_defect": fit.max_defect,
+        "rounds": [{"penalty": mu, "iterations": it, "max_defect": dmax, "cost": c, "status": st.name.lower()}
+                   for mu, it, dmax, c, st in fit.rounds],
+    }
+
+
+def summarize(fit: ShootingFit, experiments: Sequence[Experiment]):
+    """The `FitResult` of a multiple-shooting fit (standard errors with the states as nuisance values)."""
+    from sysid.results.result import summarize as summarize_fit
+
+    out, nuisance = solver_output(fit, experiments)
+    # The logs' data, for fit percent and plots; adaptive steps, so that no step grid is
+    # checked (the check simulates each whole log three times and is not used here).
+    problem = Problem.build([dataclasses.replace(e, steps="adaptive") for e in experiments], fit.problem.free)
+    result = summarize_fit(problem, experiments, out, nuisance=nuisance)
+    p = fit.problem
+    S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
+    names = [f"{c}" for c in p.model.rig.free_names(p.n_modes)]
+    starts, k0 = [], 0
+    for exp in experiments:
+        y = np.asarray(from_minimal(p.model.rig, p.n_modes, jnp.asarray(S[k0])))
+        k = len(names)
+        starts.append({**{c: float(v) for c, v in zip(names, y[:k])}, **{f"{c}_dot": float(v) for c, v in zip(names, y[k:])}})
+        k0 += layout(exp, fit.segment_s).n
+    return dataclasses.replace(result, initial_states=starts)

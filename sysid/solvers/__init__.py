@@ -1,0 +1,1 @@
+"""The optimisers: Levenberg-Marquardt, Adam, multi-start, their outputs and progress."""

@@ -1,0 +1,1 @@
+"""Analysis: linearisation, natural frequencies and spectra."""

@@ -1,0 +1,1 @@
+"""Control: LQR design, controllability, tracking, gradient tuning, gains files and digital control."""

@@ -1,0 +1,1 @@
+"""Ensembles: batched runs over devices and processes, parameter draws and per-run metrics."""

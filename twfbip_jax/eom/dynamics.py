@@ -1,0 +1,250 @@
+"""Equations of motion from the Lagrangian, and the ODE vector field.
+
+`d/dt(dL/dq_dot) - dL/dq = Q + A(q)^T lambda`, `A(q) q_dot = 0` (no side slip).
+The mass matrix comes from the energies in one of three ways (`Model.mass_matrix`,
+tested against each other to 1e-12 in tests/test_fast_dynamics.py): by default written
+entry by entry in the heading frame (`body_frame.py`), with the velocity terms by one
+`grad` of `L` and one `jvp` of the momentum; from the blocks of `T = 1/2 sum tr(V^T W V)`
+of `kinematics.py` (`"blocks"`); or from `L = T - U` as a whole by `jacfwd` of `grad`
+(`"autodiff"`, the reference). On the rolling robot the KKT system is solved by block
+elimination in the heading frame (`constrained_solve.py`, `Model.linear_solve =
+"elimination"`); elsewhere `M` is factored as `Model.linear_solve` says
+(`small_linalg.METHODS`) and the multiplier follows from its Schur complement. A
+Baumgarte term pulls any numerical drift of `A q_dot` back to zero (it vanishes on
+exact trajectories).
+
+State layout of `vector_field`: `y = (q_r, q_r_dot)`, where `q_r` are the rig's
+free coordinates (`rig.free_names(n)`, `state.reduce_state`); the full coordinates are `q = E q_r`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from twfbip_jax.physics.forces import generalized_forces
+from twfbip_jax.physics.integrals import ModalIntegrals, modal_integrals
+from twfbip_jax.physics import body_frame
+from twfbip_jax.eom import constrained_solve, small_linalg
+from twfbip_jax.physics.kinematics import inertia_blocks, kinetic_energy, potential_energy, velocity_blocks
+from twfbip_jax.structure.model import Model
+from twfbip_jax.physics.params import Params
+from twfbip_jax.inputs.policies import AbstractPolicy, NoMotor
+from twfbip_jax.inputs.signals import AbstractSignal, Zero
+
+BAUMGARTE_RATE = 20.0  # 1/s: decay rate imposed on constraint drift
+# The factorisation `linear_solve="elimination"` falls back on where it does not apply
+# (other rigs, other terms): pure XLA like the elimination, and its compile does not grow with N.
+ELIMINATION_FALLBACK = "loop"
+
+
+class System(eqx.Module):
+    """Everything the vector field needs: model, parameters, their integrals and inputs."""
+
+    model: Model
+    params: Params
+    integrals: ModalIntegrals
+    piezo: AbstractSignal
+    motor: AbstractPolicy
+
+    @classmethod
+    def build(cls, model: Model, params: Params, piezo=None, motor=None) -> "System":
+        return cls(
+            model=model,
+            params=params,
+            integrals=modal_integrals(params, model.basis),
+            piezo=Zero() if piezo is None else piezo,
+            motor=NoMotor() if motor is None else motor,
+        )
+
+    @property
+    def embedding(self) -> np.ndarray:
+        return self.model.rig.embedding(self.params.n_modes)
+
+
+def lagrangian(q, q_dot, system: System):
+    p, I = system.params, system.integrals
+    return kinetic_energy(q, q_dot, p, I) - potential_energy(q, p, I, system.model.self_weight_stiffness)
+
+
+def total_energy(q, q_dot, system: System):
+    """T + U in full coordinates [J] (U up to a constant)."""
+    p, I = system.params, system.integrals
+    return kinetic_energy(q, q_dot, p, I) + potential_energy(q, p, I, system.model.self_weight_stiffness)
+
+
+def constraint_row(q) -> Float[Array, " N"]:
+    """`A(q) = (sin phi, -cos phi, 0, ...)`: the no-side-slip constraint `A q_dot = 0`."""
+    return jnp.zeros_like(q).at[0].set(jnp.sin(q[2])).at[1].set(-jnp.cos(q[2]))
+
+
+def inputs(t, q, q_dot, system: System):
+    """Piezo and motor voltages as the rig applies them."""
+    rig = system.model.rig
+    # A feedback policy may drive the patches too (active damping): added to the signal.
+    V_feedback, V_a = system.motor.voltages(t, q, q_dot, system.params)
+    V_piezo = rig.tie_inputs(system.piezo(t) + V_feedback)
+    V_a = rig.tie_inputs(V_a)
+    return V_piezo, V_a
+
+
+def _terms_autodiff(q_r, q_r_dot, system: System):
+    """`(M, dL/dq - (d/dq dL/dq_dot) q_dot)` by autodiff of `L` as a whole (the reference).
+
+    `M = d^2 L / dq_dot^2` by `jacfwd` of `grad`: `N` forward-over-reverse passes.
+    """
+    E = jnp.asarray(system.embedding)
+    L_r = lambda qr, qrd: lagrangian(E @ qr, E @ qrd, system)
+    dL_dqd = jax.grad(L_r, argnums=1)
+    M = jax.jacfwd(dL_dqd, argnums=1)(q_r, q_r_dot)
+    # d/dt(dL/dq_dot) = M q_ddot + (d/dq dL/dq_dot) q_dot
+    _, mixed = jax.jvp(lambda qr: dL_dqd(qr, q_r_dot), (q_r,), (q_r_dot,))
+    dL_dq = jax.grad(L_r, argnums=0)(q_r, q_r_dot)
+    return M, dL_dq - mixed
+
+
+def _terms_blocks(q_r, q_r_dot, system: System):
+    """The same `(M, dL/dq - (d/dq dL/dq_dot) q_dot)` from the structure of T.
+
+    `T = 1/2 sum tr(V^T W V)` with body velocities `V = J(q) q_dot` (`velocity_blocks`)
+    and constant `W` (`inertia_blocks`), so `M = sum J^T W J`, `dT/dq_dot = sum J^T W V`
+    and its rate at fixed `q_dot` is `sum J_dot^T W V + J^T W V_dot`. `J` and `V` come
+    from one `jacfwd` of the small velocity map, `J_dot` and `V_dot` from one `jvp` of
+    that along `q_dot`; `dL/dq` needs one reverse pass.
+    """
+    E = jnp.asarray(system.embedding)
+    p, I = system.params, system.integrals
+    W = inertia_blocks(p, I)
+
+    def jacobian(qr):
+        # V is linear in q_dot: its Jacobian at q_r_dot is exact for every rate.
+        V_of = lambda qrd: (lambda V: (V, V))(velocity_blocks(E @ qr, E @ qrd, p))
+        return jax.jacfwd(V_of, has_aux=True)(q_r_dot)
+
+    (J, V), (J_dot, V_dot) = jax.jvp(jacobian, (q_r,), (q_r_dot,))
+    M, mixed = 0.0, 0.0
+    for J_b, V_b, Jd_b, Vd_b, W_b in zip(J, V, J_dot, V_dot, W):
+        WJ = jnp.einsum("ab,bcN->acN", W_b, J_b)
+        M = M + jnp.einsum("acN,acM->NM", J_b, WJ)
+        mixed = mixed + jnp.einsum("acN,ab,bc->N", Jd_b, W_b, V_b) + jnp.einsum("acN,ac->N", WJ, Vd_b)
+    L_r = lambda qr: lagrangian(E @ qr, E @ q_r_dot, system)
+    return M, jax.grad(L_r)(q_r) - mixed
+
+
+def _embedded(system: System):
+    """`E` as a constant, or None when the rig frees every coordinate (no product needed)."""
+    E = system.embedding
+    return None if E.shape[0] == E.shape[1] and np.array_equal(E, np.eye(E.shape[0])) else jnp.asarray(E)
+
+
+def _terms_body_frame(q_r, q_r_dot, system: System):
+    """The same `(M, dL/dq - (d/dq dL/dq_dot) q_dot)` from `M(q)` written entry by entry.
+
+    `M(q)` comes from `body_frame.mass_matrix` (no derivative); the velocity terms from
+    `_velocity_terms`. Both in full coordinates, then projected on the rig's.
+    """
+    E = _embedded(system)
+    p, I = system.params, system.integrals
+    q, q_dot = (q_r, q_r_dot) if E is None else (E @ q_r, E @ q_r_dot)
+    M = body_frame.mass_matrix(q, p, I)
+    conservative = jnp.stack(_velocity_terms(body_frame.unpack(q), body_frame.unpack(q_dot), system))
+    if E is None:
+        return M, conservative
+    return E.T @ M @ E, E.T @ conservative
+
+
+def _velocity_terms(q, q_dot, system: System):
+    """`dL/dq - (d/dq dL/dq_dot) q_dot` on tuples of scalars (`body_frame`): one reverse
+    pass through `L` and one `jvp` of the momentum `M(q) q_dot` along `q_dot`."""
+    p, I = system.params, system.integrals
+    L = lambda q_: body_frame.kinetic_energy_s(q_, q_dot, p, I) - potential_energy(
+        q_, p, I, system.model.self_weight_stiffness
+    )
+    _, mixed = jax.jvp(lambda q_: body_frame.momentum_s(q_, q_dot, p, I), (q,), (q_dot,))
+    return tuple(a - b for a, b in zip(jax.grad(L)(q), mixed))
+
+
+def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
+    """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
+
+    `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
+    `extras` holds the inputs, motor current and torque at that instant. The terms and
+    the factorisation are the model's `mass_matrix` and `linear_solve`; `reference`
+    forces the autodiff-of-`L` terms and LAPACK's Cholesky on the full system (tests).
+    """
+    model = system.model
+    E = _embedded(system)
+    q, q_dot = (q_r, q_r_dot) if E is None else (E @ q_r, E @ q_r_dot)
+    V_piezo, V_a = inputs(t, q, q_dot, system)
+    Q, current, torque = generalized_forces(
+        q, q_dot, system.params, system.integrals, V_piezo, V_a, model.motor_reaction
+    )
+    if not reference and _eliminates(system):
+        q_r_ddot, lam = _rolling(q, q_dot, Q, system)
+    else:
+        q_r_ddot, lam = _kkt(q_r, q_r_dot, Q, system, reference)
+    extras = dict(piezo_voltage=V_piezo, motor_voltage=V_a, motor_current=current, motor_torque=torque)
+    return q_r_ddot, lam, extras
+
+
+def _eliminates(system: System) -> bool:
+    """Whether `linear_solve="elimination"` applies: the rolling robot with `body_frame` terms."""
+    model = system.model
+    return (
+        model.linear_solve == "elimination"
+        and model.mass_matrix == "body_frame"
+        and model.rig.nonholonomic
+        and _embedded(system) is None
+    )
+
+
+def _rolling(q, q_dot, Q, system: System):
+    """`(q_ddot, lambda)` by block elimination in the heading frame (`constrained_solve`)."""
+    p, I = system.params, system.integrals
+    qs, q_dots = body_frame.unpack(q), body_frame.unpack(q_dot)
+    r = tuple(a + b for a, b in zip(body_frame.unpack(Q), _velocity_terms(qs, q_dots, system)))
+    phi = qs[2]
+    u, v = body_frame.to_quasi(phi, q_dots[:2])
+    # The lateral acceleration the constraint imposes: A_dot q_dot + 2 beta A q_dot, A q_dot = -v.
+    lateral = q_dots[2] * u - 2 * BAUMGARTE_RATE * v
+    q_ddot, lam = constrained_solve.solve_rolling(body_frame.entries(qs, p, I), phi, r, lateral)
+    return jnp.stack(q_ddot), lam
+
+
+def _kkt(q_r, q_r_dot, Q, system: System, reference: bool):
+    """`(q_r_ddot, lambda)` from `M` and the velocity terms in the rig's coordinates, by
+    a Cholesky factor of `M` and, with the constraint, the multiplier's Schur complement."""
+    model = system.model
+    E = jnp.asarray(system.embedding)
+    M, conservative = _TERMS["autodiff" if reference else model.mass_matrix](q_r, q_r_dot, system)
+    q, q_dot = E @ q_r, E @ q_r_dot
+    rhs = E.T @ Q + conservative
+    solve_name = "lapack" if reference else model.linear_solve
+    factor, cho_solve = small_linalg.METHODS[ELIMINATION_FALLBACK if solve_name == "elimination" else solve_name]
+    chol = factor(M)
+    solve = lambda B: cho_solve(chol, B)
+    if model.rig.nonholonomic:
+        A = E.T @ constraint_row(q)
+        # d/dt(A) q_dot for A = (sin phi, -cos phi): phi_dot (cos phi X_dot + sin phi Y_dot)
+        A_dot_qd = q_dot[2] * (jnp.cos(q[2]) * q_dot[0] + jnp.sin(q[2]) * q_dot[1])
+        drift = A @ q_r_dot
+        # One factorisation, both right-hand sides at once.
+        q_ddot_free, Minv_A = solve(jnp.stack([rhs, A], axis=1)).T
+        lam = -(A @ q_ddot_free + A_dot_qd + 2 * BAUMGARTE_RATE * drift) / (A @ Minv_A)
+        return q_ddot_free + Minv_A * lam, lam
+    return solve(rhs[:, None])[:, 0], jnp.zeros(())
+
+
+#: `Model.mass_matrix` names: how `accelerations` gets `M` and the velocity terms.
+_TERMS = {"body_frame": _terms_body_frame, "blocks": _terms_blocks, "autodiff": _terms_autodiff}
+
+
+def vector_field(t, y: Float[Array, " S"], system: System) -> Float[Array, " S"]:
+    """`dy/dt` for `y = (q_r, q_r_dot)` (see the module docstring)."""
+    k = y.shape[0] // 2
+    q_r, q_r_dot = y[:k], y[k:]
+    q_r_ddot, _, _ = accelerations(t, q_r, q_r_dot, system)
+    return jnp.concatenate([q_r_dot, q_r_ddot])

@@ -1,0 +1,1 @@
+"""Inputs: voltage signals, motor policies and the paper's scenarios."""

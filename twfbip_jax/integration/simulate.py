@@ -1,0 +1,389 @@
+"""Time integration with diffrax, and the physical outputs of a run.
+
+`simulate(params, piezo, motor, *, model, options, ...)` is a pure function of
+arrays: parameters, inputs, initial state, output times and tolerances are
+runtime values, so new values never recompile; only the structure (`Model`, the
+solver and adjoint of `SolverOptions`, `max_steps`, the number of modes and of
+output samples) is static. It composes with `jax.vmap`, `jax.grad` and
+`jax.jacfwd`. `simulate_batch` runs a leading batch axis in chunks, compiled
+once per structure and shape.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Mapping
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from twfbip_jax.structure.coordinates import coordinate_names
+from twfbip_jax.eom.dynamics import System, accelerations, constraint_row, total_energy, vector_field
+from twfbip_jax.integration import program_cache
+from twfbip_jax.integration.fixed_steps import StepToJumps
+from twfbip_jax.physics.kinematics import forward_speed, tip_deflection
+from twfbip_jax.structure.model import Model
+from twfbip_jax.integration.options import DEFAULT_TILT_LIMIT, SolverOptions
+from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.physics.params import Params
+from twfbip_jax.physics.sensors import encoder_angles, gauge_strain, tip_specific_force
+from twfbip_jax.inputs.signals import join_jump_times
+from twfbip_jax.structure.state import full_state, reduce_state
+
+class SimulationError(RuntimeError):
+    """The ODE solver failed (too many steps, step size collapse, non-finite state)."""
+
+
+class SolveStatus(enum.IntEnum):
+    """How one solve ended (our codes: diffrax's own are private)."""
+
+    SUCCESSFUL = 0
+    FELL = 1  # a base tilt reached the tilt limit: a terminating event, not a failure
+    MAX_STEPS = 2
+    FAILED = 3  # step size collapsed or the state became non-finite
+    INVALID_PARAMS = 4  # a parameter outside its constraint (under vmap): not integrated
+
+
+def _status(result) -> Int[Array, ""]:
+    R = diffrax.RESULTS
+    return jnp.select(
+        [result == R.successful, result == R.event_occurred, result == R.max_steps_reached],
+        [SolveStatus.SUCCESSFUL, SolveStatus.FELL, SolveStatus.MAX_STEPS],
+        SolveStatus.FAILED,
+    )
+
+
+class Simulation(eqx.Module):
+    """The result of `simulate`: samples at `t` and the derived physical outputs.
+
+    Shapes: `K` samples, `N = 2n + 5` coordinates. Samples after a fall (`t > t_fall`)
+    are NaN and `valid` is False there.
+
+    t `(K,)` [s]; q, q_dot `(K, N)` full coordinates (see `coordinate_names`) [m, rad]
+    and rates; tip_deflection `(K, 2)` `w_j(L)` [m]; lateral_force `(K,)` `F_s`,
+    positive to the left [N]; motor_voltage, motor_current, motor_torque `(K, 2)`
+    [V, A, N m]; piezo_voltage `(K, 2)` [V]; energy `(K,)` `T + U` [J];
+    constraint `(K,)` `sin(phi) X_dot - cos(phi) Y_dot` [m/s]; travel `(K,)` distance
+    rolled along the heading since t = 0 [m]; the sensors (`sensors.py`): strain `(K, 2)`
+    at `x_gauge` [-], tip_specific_force `(K, 2)` the tip accelerometers [m/s^2],
+    encoder `(K, 2)` wheel angle relative to the base since t = 0 [rad]; valid `(K,)`;
+    fell: a base tilt passed `tilt_limit`; t_fall [s] (inf if not); n_steps.
+    """
+
+    t: Float[Array, " K"]
+    q: Float[Array, "K N"]
+    q_dot: Float[Array, "K N"]
+    tip_deflection: Float[Array, "K 2"]
+    lateral_force: Float[Array, " K"]
+    motor_voltage: Float[Array, "K 2"]
+    motor_current: Float[Array, "K 2"]
+    motor_torque: Float[Array, "K 2"]
+    piezo_voltage: Float[Array, "K 2"]
+    energy: Float[Array, " K"]
+    constraint: Float[Array, " K"]
+    travel: Float[Array, " K"]
+    strain: Float[Array, "K 2"]
+    tip_specific_force: Float[Array, "K 2"]
+    encoder: Float[Array, "K 2"]
+    valid: Bool[Array, " K"]
+    fell: Bool[Array, ""]
+    t_fall: Float[Array, ""]
+    n_steps: Int[Array, ""]
+
+    def coordinate(self, name: str) -> Float[Array, " K"]:
+        """One coordinate or rate by name (`theta1`, `phi_dot`, ...)."""
+        n = (self.q.shape[-1] - 5) // 2
+        names = coordinate_names(n)
+        base = name[:-4] if name.endswith("_dot") else name
+        if base not in names:
+            raise KeyError(f"unknown coordinate {name!r}; valid: {', '.join(names)} (rates add _dot)")
+        arr = self.q_dot if name.endswith("_dot") else self.q
+        return arr[..., names.index(base)]
+
+    def output(self, name: str) -> Float[Array, " K"]:
+        """One column by its name in `outputs.output_table` (`w1_tip`, `Fs`, `i2`, ...)."""
+        return output_columns(self, (name,))[..., 0]
+
+
+def initial_state(n: int, values: Mapping[str, float] | None = None, model: Model | None = None) -> Float[Array, " S"]:
+    """Full state `(q, q_dot)` of length `2(2n+5)`, zero but for the named entries (`state.full_state`)."""
+    return jnp.asarray(full_state((model or DEFAULT_MODEL).rig, n, values))
+
+
+def _with_travel(t, y, system: System):
+    """The vector field on `(y_r, travel)`: the state and the distance rolled along the heading.
+
+    `travel` is the one nonholonomic quantity the encoders need (`sensors.encoder_angles`);
+    it feeds nothing back, so the step-size controller leaves it out of its error norm
+    (`_state_norm`) and the state's steps are those of the plain vector field. Its
+    quadrature by the same Runge-Kutta stages is as accurate as the state itself.
+    """
+    y_r, _ = y
+    k = y_r.shape[0] // 2
+    E = jnp.asarray(system.embedding)
+    return vector_field(t, y_r, system), forward_speed(E @ y_r[:k], E @ y_r[k:])
+
+
+def _state_norm(error):
+    return optx.rms_norm(error[0])
+
+
+def _outputs(system: System, q0, t, y_r, travel, valid):
+    E = jnp.asarray(system.embedding)
+    k = y_r.shape[0] // 2
+    q_r, q_r_dot = y_r[:k], y_r[k:]
+    q_r_ddot, lam, extras = accelerations(t, q_r, q_r_dot, system)
+    q, q_dot, q_ddot = E @ q_r, E @ q_r_dot, E @ q_r_ddot
+    p, I = system.params, system.integrals
+    nan = jnp.nan
+    out = dict(
+        q=q,
+        q_dot=q_dot,
+        tip_deflection=tip_deflection(q, p, I),
+        lateral_force=-lam,
+        energy=total_energy(q, q_dot, system),
+        constraint=constraint_row(q) @ q_dot,
+        travel=travel,
+        strain=gauge_strain(q, p, I),
+        tip_specific_force=tip_specific_force(q, q_dot, q_ddot, p, I),
+        encoder=encoder_angles(q, q0, travel, p),
+        **extras,
+    )
+    return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, nan), out)
+
+
+OUTPUT_CHUNK = 256  # samples per step of the output evaluation of a long record
+OUTPUT_CHUNK_ABOVE = 4096  # records longer than this are evaluated in chunks
+DEFAULT_MODEL = Model()
+DEFAULT_OPTIONS = SolverOptions()
+
+
+@eqx.filter_jit
+def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances):
+    # Built inside the compiled function: the modal integrals are computed once per
+    # call (per parameter set under vmap), outside the time loop.
+    rtol, atol, dt0, tilt_limit = tolerances
+    # Parameters that reached here unchecked (traced under vmap, or set past the
+    # constructor) and are out of range would run to the step limit: integrate the
+    # paper's values in their place and mark the run invalid.
+    admissible = params.admissible()
+    params = jax.tree_util.tree_map(
+        lambda value, safe: jnp.where(admissible, value, safe), params, Params.paper(params.n_modes)
+    )
+    system = System.build(model, params, piezo, motor)
+    E = jnp.asarray(system.embedding)
+    event = None
+    if options.tilt_limit is not None and model.rig.can_fall:
+        def fallen(t, y, args, **kwargs):
+            y_r, _ = y
+            q = E @ y_r[: y_r.shape[0] // 2]
+            return tilt_limit - jnp.max(jnp.abs(q[3:5]))
+
+        # Without a root finder the run stops at the end of the step that crossed the limit.
+        root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
+        event = diffrax.Event(fallen, root_finder=root_finder)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_with_travel),
+        options.solver,
+        t0=jnp.zeros_like(t1),
+        t1=t1,
+        dt0=dt0,
+        y0=(y0, jnp.zeros_like(t1)),
+        args=system,
+        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        stepsize_controller=_controller(options, piezo, motor, rtol, atol),
+        max_steps=options.max_steps,
+        event=event,
+        adjoint=options.adjoint,
+        throw=False,
+    )
+    # With SaveAt(ts=ts, t1=True) diffrax stores the requested samples reached, then
+    # the final state, then inf padding: after an event the final state sits right
+    # after the last sample before it.
+    K = ts.shape[0]
+    n_saved = jnp.sum(jnp.isfinite(sol.ts)) - 1
+    t_end = sol.ts[n_saved]
+    ys_all, travel_all = sol.ys
+    y_end, travel_end = ys_all[n_saved], travel_all[n_saved]
+    ys, travel = ys_all[:K], travel_all[:K]
+    status = jnp.where(admissible, _status(sol.result), SolveStatus.INVALID_PARAMS)
+    fell = status == SolveStatus.FELL
+    valid = (jnp.arange(K) < n_saved) & admissible
+    # Replace unsaved samples by the last state before evaluating outputs, so that
+    # neither the forward values nor the gradients see diffrax's inf padding.
+    ys_safe = jnp.where(valid[:, None], ys, y_end[None, :])
+    travel_safe = jnp.where(valid, travel, travel_end)
+    q0 = E @ y0[: y0.shape[0] // 2]
+    # Evaluating the outputs needs the accelerations (autodiff temporaries of ~25 kB
+    # per sample at n = 2). Long records go in chunks of samples so that memory does
+    # not scale with K; short ones in one vmap, which compiles faster (measured: the
+    # chunked form adds ~35 % to the compile of a 201-sample run).
+    if K > OUTPUT_CHUNK_ABOVE:
+        out = jax.lax.map(
+            lambda a: _outputs(system, q0, *a), (ts, ys_safe, travel_safe, valid), batch_size=OUTPUT_CHUNK
+        )
+    else:
+        out = jax.vmap(lambda t, y, s, v: _outputs(system, q0, t, y, s, v))(ts, ys_safe, travel_safe, valid)
+    return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], status
+
+
+def _controller(options: SolverOptions, piezo, motor, rtol, atol):
+    """Fixed steps at `options.step_ts`, else the PID controller, stepping exactly to the
+    inputs' jumps: an adaptive solver that meets a jump unannounced rejects steps until
+    it has bracketed it, and its error estimate there is meaningless."""
+    if options.step_ts is not None:
+        return StepToJumps(ts=jnp.asarray(options.step_ts, dtype=float))
+    # The travel integral rides along without a say in the step size (`_state_norm`).
+    pid = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
+    jumps = join_jump_times(piezo, motor)
+    return pid if jumps is None else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
+
+
+def _sample_times(t1, ts, n_samples: int):
+    """`(t1, ts)` as float arrays; concrete values are checked."""
+    if ts is None:
+        t1 = 2.0 if t1 is None else t1
+        if not isinstance(t1, jax.core.Tracer):
+            t1_f = float(t1)
+            if not (math.isfinite(t1_f) and t1_f > 0):
+                raise ValueError(f"t1 must be a finite end time > 0 s, got {t1!r}")
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
+            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
+        t1 = jnp.asarray(t1, dtype=float)
+        return t1, jnp.linspace(0.0, t1, n_samples)
+    ts = jnp.asarray(ts, dtype=float)
+    if ts.ndim != 1 or ts.shape[0] < 1:
+        raise ValueError(f"ts must be a 1-D array of sample times, got shape {ts.shape}")
+    t1 = ts[-1] if t1 is None else jnp.asarray(t1, dtype=float)
+    if not isinstance(ts, jax.core.Tracer) and not isinstance(t1, jax.core.Tracer):
+        ts_np, t1_f = np.asarray(ts), float(t1)
+        if not (np.all(np.isfinite(ts_np)) and math.isfinite(t1_f)):
+            raise ValueError("ts and t1 must be finite")
+        if not (t1_f > 0 and ts_np[0] >= 0 and np.all(np.diff(ts_np) >= 0) and ts_np[-1] <= t1_f * (1 + 1e-12)):
+            raise ValueError(
+                f"ts must be non-decreasing within [0, t1] with t1 > 0; got ts in [{ts_np.min():g}, {ts_np.max():g}] s, "
+                f"t1 = {t1_f:g} s"
+            )
+    return t1, ts
+
+
+def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_samples, y0):
+    """Checked runtime arguments of `_solve`: reduced initial state, times, tolerances."""
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a twfbip_jax.Model, got {type(model).__name__}")
+    if not isinstance(options, SolverOptions):
+        raise TypeError(f"options must be a twfbip_jax.SolverOptions, got {type(options).__name__}")
+    params.validate()
+    n = params.n_modes
+    if y0 is None or isinstance(y0, Mapping):
+        y0 = full_state(model.rig, n, y0)
+    y0_r = reduce_state(model.rig, n, y0)
+    t1, ts = _sample_times(t1, ts, n_samples)
+    f = lambda v: jnp.asarray(v, dtype=float)
+    # The tilt limit is a runtime value; with no limit the event is not built at all.
+    tilt = DEFAULT_TILT_LIMIT if options.tilt_limit is None else options.tilt_limit
+    # Fixed steps (`step_ts`) leave no first step to choose.
+    dt0 = None if options.dt0 is None or options.step_ts is not None else f(options.dt0)
+    tolerances = (f(options.rtol), f(options.atol), dt0, f(tilt))
+    return y0_r, t1, ts, tolerances
+
+
+def simulate(
+    params: Params,
+    piezo=None,
+    motor=None,
+    *,
+    model: Model = DEFAULT_MODEL,
+    options: SolverOptions = DEFAULT_OPTIONS,
+    t1: float | None = None,
+    ts=None,
+    n_samples: int = 201,
+    y0=None,
+    check: bool = True,
+) -> Simulation:
+    """Simulate the robot from rest (or `y0`) to `t1`, sampled at `ts`.
+
+    Args:
+        params: the physical parameters (`Params.paper()` for docs/model.md's defaults).
+        piezo: piezo voltage signal (`signals.py`); None for 0 V.
+        motor: motor voltage policy (`policies.py`); None for unpowered motors.
+        model: rig, basis and modelling switches (`Model`; default the robot, uniform basis).
+        options: solver, tolerances, step limit, fall event, adjoint (`SolverOptions`).
+        t1: end time [s] (default 2 s, or the last of `ts`); ts: output times in
+            [0, t1] (default `n_samples` evenly spaced from 0 to t1 inclusive).
+        y0: full initial state `(q, q_dot)` of length `2(2n+5)` (`initial_state`), or
+            a dict of named coordinates/rates (`state.full_state`); default rest.
+        check: raise `SimulationError` when the solver fails. Under `jit`/`vmap`/`grad`
+            tracing a Python exception is impossible; then failed samples are NaN
+            and `valid` is False, which the caller must check.
+    """
+    y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
+    args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
+    # A stored program skips the Python tracing of the solve in a new process (program_cache.py).
+    stored = program_cache.cached_call("simulate", _solve, args)
+    out, valid, fell, t_fall, n_steps, status = _solve(*args) if stored is None else stored
+    if check and not isinstance(status, jax.core.Tracer):
+        codes = np.unique(np.asarray(status))
+        failed = [SolveStatus(int(c)) for c in codes if c not in (SolveStatus.SUCCESSFUL, SolveStatus.FELL)]
+        if failed:
+            reasons = {
+                SolveStatus.MAX_STEPS: f"max_steps = {options.max_steps} reached (raise max_steps, loosen rtol/atol, "
+                                       "or use an implicit solver)",
+                SolveStatus.FAILED: "step size collapsed or the state became non-finite",
+                SolveStatus.INVALID_PARAMS: "a parameter is outside its constraint (Params.validate names it)",
+            }
+            msg = "; ".join(reasons[c] for c in failed)
+            raise SimulationError(f"simulation failed ({options.describe()}): {msg}")
+    return Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
+
+
+@eqx.filter_jit
+def _batch(params, piezo, motor, model, options, ts, t1, y0_r, tolerances, chunk_size: int, batched_inputs: bool):
+    if batched_inputs:
+        xs = (params, piezo, motor)
+        one = lambda args: _solve(model, options, args[0], args[1], args[2], y0_r, ts, t1, tolerances)
+    else:
+        xs = params
+        one = lambda p: _solve(model, options, p, piezo, motor, y0_r, ts, t1, tolerances)
+    return jax.lax.map(one, xs, batch_size=chunk_size)
+
+
+def simulate_batch(
+    params: Params,
+    piezo=None,
+    motor=None,
+    *,
+    model: Model = DEFAULT_MODEL,
+    options: SolverOptions = DEFAULT_OPTIONS,
+    t1: float | None = None,
+    ts=None,
+    n_samples: int = 201,
+    y0=None,
+    chunk_size: int = 256,
+    batched_inputs: bool = False,
+    check: bool = True,
+) -> Simulation:
+    """`simulate` over a leading batch axis of `params` (and of `piezo`/`motor` if batched).
+
+    Every array leaf of `params` must have the batch axis (`stack_params`); with
+    `batched_inputs=True` the leaves of `piezo` and `motor` have it too. Chunks of
+    `chunk_size` runs go through one vmapped solve (`jax.lax.map` with `batch_size`),
+    which bounds memory; the whole is compiled once per structure and shape.
+    """
+    y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
+    out, valid, fell, t_fall, n_steps, status = _batch(
+        params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs)
+    )
+    ts_b = jnp.broadcast_to(ts, valid.shape)
+    result = Simulation(t=ts_b, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
+    if check:
+        bad = ~np.isin(np.asarray(status), (SolveStatus.SUCCESSFUL, SolveStatus.FELL))
+        if bad.any():
+            raise SimulationError(f"{int(bad.sum())} of {bad.size} runs failed in the solver (first: run {int(np.argmax(bad))})")
+    return result
