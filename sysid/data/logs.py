@@ -8,6 +8,8 @@ error names the file, and the row (line number of the file, the header is row 1)
 and column where it applies, with what was expected. The other columns that
 `twfbip simulate` writes (torques, energy, modal coordinates, rates) are known and
 ignored, so its CSV is a log as it stands; `outputs=` picks the fitted columns.
+MATLAB `.mat`, Parquet and HDF5 files with the same columns are read by
+`sysid.data.formats` into the same rows, and validated the same way.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from jaxtyping import Float
 from twfbip_jax.files import atomic_path
 from twfbip_jax.structure.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
 from twfbip_jax.physics.params import MAX_MODES
+
+from sysid.data import formats
 
 TIME_COLUMN = "t"
 INPUT_COLUMNS = INPUT_CHANNELS
@@ -139,8 +143,13 @@ def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) ->
     """
     path = os.fspath(path)
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
+        if os.path.splitext(path)[1].lower() in formats.SUFFIXES:  # .mat, .parquet, .h5: the same rows
+            rows = formats.read_rows(path)
+        else:
+            with open(path, newline="", encoding="utf-8-sig") as fh:
+                rows = list(csv.reader(fh))
+    except formats.FormatError as e:
+        raise LogError(str(e)) from None
     except FileNotFoundError:
         raise LogError(f"{path}: no such file") from None
     except IsADirectoryError:

@@ -3,12 +3,17 @@
     {"rig": "clamped",
      "params": {"L": 0.27},
      "channels": {"V1": {"unit": "V", "intersample": "zoh"},
-                  "w1_tip": {"unit": "m", "noise": 2e-8}}}
+                  "w1_tip": {"unit": "m", "noise": 2e-8, "delay": 0.003, "offset": 1e-5},
+                  "strain1": {"gain": 1.04, "quantum": 1e-7}}}
 
 Every key is optional. `channels.NAME.unit` is checked against the log format's
 SI unit (a log in mm is refused, not fitted); `intersample` (inputs only) is as
 `--intersample`, `noise` (outputs only) a known noise standard deviation in the
-channel's unit; `rig` and `params` (fixed values, as `--set`) are those of this
+channel's unit; `offset`, `gain`, `delay`, `drift` (outputs only) are known terms
+of the channel's measurement model (`sysid.problem.measurement`: a calibration,
+held fixed unless `--free` names them); `quantum` (outputs only) the DAQ's
+quantisation step in the channel's unit (its noise floor is at least
+`quantum / sqrt(12)`; without it the step is detected from the logged values); `rig` and `params` (fixed values, as `--set`) are those of this
 test. The command line overrides each of them. Bad content is a `SidecarError`
 naming the file and the key.
 """
@@ -25,8 +30,11 @@ from twfbip_jax.structure.model import RIGS
 from twfbip_jax.structure.outputs import INPUT_CHANNELS, MEASURED_OUTPUTS, output_table
 from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
 
+from sysid.problem.measurement import MeasurementError, check_fixed
+
 KEYS = ("rig", "params", "channels")
-CHANNEL_KEYS = ("unit", "intersample", "noise")
+MEASUREMENT_KEYS = ("offset", "gain", "delay", "drift")
+CHANNEL_KEYS = ("unit", "intersample", "noise", "quantum") + MEASUREMENT_KEYS
 
 
 class SidecarError(ValueError):
@@ -36,7 +44,8 @@ class SidecarError(ValueError):
 @dataclass(frozen=True)
 class Sidecar:
     """A sidecar's content: `rig` name or None, `params` overrides, per-channel `units`,
-    `intersample` of inputs and `noise` sigmas of outputs."""
+    `intersample` of inputs, `noise` sigmas and `quantum` steps of outputs, and fixed
+    `measurement` terms `{"gain.strain1": 1.04}`."""
 
     path: str
     rig: str | None = None
@@ -44,6 +53,8 @@ class Sidecar:
     units: dict[str, str] = field(default_factory=dict)
     intersample: dict[str, str] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)
+    quantum: dict[str, float] = field(default_factory=dict)
+    measurement: dict[str, float] = field(default_factory=dict)
 
 
 def sidecar_path(log_path: str | os.PathLike) -> str:
@@ -84,6 +95,23 @@ def _channel(path: str, name: str, entry: Any, out: dict) -> None:
             raise SidecarError(f"{path}: key '{key}.noise': expected a noise standard deviation > 0 in {table[name].unit}, "
                                f"got {sigma!r}")
         out["noise"][name] = float(sigma)
+    if "quantum" in entry:
+        q = entry["quantum"]
+        if name not in MEASURED_OUTPUTS:
+            raise SidecarError(f"{path}: key '{key}.quantum': {name} is an input; quantum is for outputs")
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not (math.isfinite(q) and q > 0):
+            raise SidecarError(f"{path}: key '{key}.quantum': expected a quantisation step > 0 in {table[name].unit}, "
+                               f"got {q!r}")
+        out["quantum"][name] = float(q)
+    for term in MEASUREMENT_KEYS:
+        if term not in entry:
+            continue
+        if name not in MEASURED_OUTPUTS:
+            raise SidecarError(f"{path}: key '{key}.{term}': {name} is an input; measurement terms are for outputs")
+        try:
+            out["measurement"].update(check_fixed({f"{term}.{name}": entry[term]}, (name,), f"{path}: key '{key}.{term}'"))
+        except MeasurementError as e:
+            raise SidecarError(str(e)) from None
 
 
 def load_sidecar(log_path: str | os.PathLike) -> Sidecar | None:
@@ -111,8 +139,8 @@ def load_sidecar(log_path: str | os.PathLike) -> Sidecar | None:
         raise SidecarError(f"{path}: key 'params': expected an object {{name: value}}")
     channels = data.get("channels", {})
     if not isinstance(channels, dict):
-        raise SidecarError(f"{path}: key 'channels': expected an object {{column: {{unit, intersample, noise}}}}")
-    out: dict[str, dict] = {"units": {}, "intersample": {}, "noise": {}}
+        raise SidecarError(f"{path}: key 'channels': expected an object {{column: {{{', '.join(CHANNEL_KEYS)}}}}}")
+    out: dict[str, dict] = {"units": {}, "intersample": {}, "noise": {}, "quantum": {}, "measurement": {}}
     for name, entry in channels.items():
         _channel(path, name, entry, out)
     return Sidecar(path=path, rig=rig, params=dict(params), **out)

@@ -33,6 +33,7 @@ from twfbip_jax.inputs.signals import Sampled
 
 from sysid.data.inputs import channel_kinds, step_warnings
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS, Log, LogError
+from sysid.problem.measurement import MeasurementError, check_fixed
 
 # A fit needs the response to well below the measurement noise, not to 1e-8, and
 # its Jacobian is the exact derivative of the discretised solution (forward mode),
@@ -59,7 +60,11 @@ class Experiment:
     motor policy when the log has no `Va1, Va2`, or a `DigitalController` that closes the loop
     whatever the log's `Va` columns say; `noise`: known noise standard
     deviations of outputs `{name: sigma}` in their SI units (the others are
-    estimated); `steps`: "grid" for the fit's fixed steps on the sample grid
+    estimated); `measurement`: fixed terms of the outputs' measurement model
+    `{"gain.strain1": 1.02, "delay.w1_tip": 0.003}` (`sysid.problem.measurement`;
+    the others are an ideal sensor's unless free); `quantum`: known quantisation
+    steps of outputs `{name: step}` (the noise model's floor, `sysid.problem.noise`);
+    `steps`: "grid" for the fit's fixed steps on the sample grid
     (`sysid.problem.grid`), "adaptive" for the adaptive solver at `options`' tolerances.
     """
 
@@ -73,6 +78,8 @@ class Experiment:
     motor: AbstractPolicy | DigitalController = field(default_factory=PaperLaw)
     noise: Mapping[str, float] = field(default_factory=dict)
     steps: str = "grid"
+    measurement: Mapping[str, float] = field(default_factory=dict)
+    quantum: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.model, Model):
@@ -91,6 +98,10 @@ class Experiment:
                 )
             if not (isinstance(sigma, (int, float)) and not isinstance(sigma, bool) and np.isfinite(sigma) and sigma > 0):
                 raise ExperimentError(f"{self.log.path}: noise of {name!r} must be a finite number > 0, got {sigma!r}")
+        try:
+            check_fixed(self.measurement, self.log.output_names, self.log.path)
+        except MeasurementError as e:
+            raise ExperimentError(str(e)) from None
         zero = self.model.rig.zero_outputs
         for name in self.log.output_names:
             if name in zero:

@@ -1,8 +1,9 @@
 """The free parameters of a fit: which values move, and how they are parametrised.
 
 A free element is one entry of a `Params` field (`zeta[0,1]`, `K_t`, or every
-entry of a field named whole) or one entry of an experiment's initial state
-(`y0.theta1`). The optimiser works on `z`, one real per element:
+entry of a field named whole), one entry of an experiment's initial state
+(`y0.theta1`) or a term of an output's measurement model (`offset.w1_tip`,
+`delay.w1_tip[0]`: `sysid.problem.measurement`). The optimiser works on `z`, one real per element:
 
     u = u0 + scale * z,   value = constraint.from_unconstrained(u)
 
@@ -32,6 +33,7 @@ from twfbip_jax.physics.params import Params
 
 from twfbip_jax.structure.state import StateError, state_direction
 
+from sysid.problem import measurement
 from sysid.problem.experiment import Experiment
 from sysid.problem.start_state import logged_start
 
@@ -64,8 +66,17 @@ class FreeElement:
         return self.name[len(STATE_PREFIX):]
 
     @property
+    def is_measurement(self) -> bool:
+        """A term of an output's measurement model (`offset.w1_tip`); `experiment` None: every log's."""
+        return measurement.is_measurement_name(self.name)
+
+    def applies_to(self, k: int) -> bool:
+        """Whether this measurement term acts on log `k`."""
+        return self.experiment is None or self.experiment == k
+
+    @property
     def label(self) -> str:
-        if self.is_state:
+        if self.is_state or (self.is_measurement and self.experiment is not None):
             return f"{self.name}[{self.experiment}]"
         if not self.index:
             return self.name
@@ -73,7 +84,11 @@ class FreeElement:
 
     @property
     def constraint(self) -> AbstractConstraint:
-        return Real() if self.is_state else Params.constraint(self.name)
+        if self.is_state:
+            return Real()
+        if self.is_measurement:
+            return measurement.TERMS[measurement.split_name(self.name)[0]].constraint
+        return Params.constraint(self.name)
 
 
 def split_names(spec: str | Sequence[str]) -> list[str]:
@@ -104,6 +119,20 @@ def parse_name(token: str, params: Params, n_experiments: int) -> list[FreeEleme
     if not m:
         raise FreeParameterError(f"cannot read free parameter {token!r}; expected NAME or NAME[i] or NAME[i,j]")
     name, index_text = m.group(1), m.group(2)
+    if measurement.is_measurement_name(name):
+        try:
+            measurement.split_name(name)
+        except measurement.MeasurementError as e:
+            raise FreeParameterError(str(e)) from None
+        if index_text is None:
+            return [FreeElement(name)]
+        try:
+            k = int(index_text)
+        except ValueError:
+            raise FreeParameterError(f"free measurement term {token!r}: index must be a log number 0..{n_experiments - 1}") from None
+        if not 0 <= k < n_experiments:
+            raise FreeParameterError(f"free measurement term {token!r}: log number {k} out of range 0..{n_experiments - 1}")
+        return [FreeElement(name, (), k)]
     if name.startswith(STATE_PREFIX):
         state = name[len(STATE_PREFIX):]
         valid = state_names(params.n_modes)
@@ -123,8 +152,8 @@ def parse_name(token: str, params: Params, n_experiments: int) -> list[FreeEleme
         return [FreeElement(name, (), k)]
     if name not in Params.names():
         raise FreeParameterError(
-            f"unknown free parameter {name!r}; expected a parameter name ({', '.join(Params.names())}) "
-            "or y0.<coordinate>"
+            f"unknown free parameter {name!r}; expected a parameter name ({', '.join(Params.names())}), "
+            "y0.<coordinate> or a measurement term (offset, gain, delay, drift).<output column>"
         )
     shape = np.shape(getattr(params, name))
     if index_text is None:
@@ -168,9 +197,12 @@ def _as_unconstrained(e: FreeElement, value: float) -> float:
     return float(np.asarray(c.to_unconstrained(jnp.asarray(value))))
 
 
-def _scale(e: FreeElement, value: float) -> float:
+def _scale(e: FreeElement, value: float, size: float = 1.0) -> float:
+    """`size`: the typical magnitude of an unconstrained measurement term (its column's spread)."""
     if isinstance(e.constraint, (Positive, NonNegative, Bounded)):
         return 1.0
+    if e.is_measurement:
+        return size
     if e.is_state:
         modal = e.state.startswith("q")
         return STATE_SCALE_MODAL if modal else STATE_SCALE_RIGID
@@ -200,7 +232,7 @@ class FreeParameters(eqx.Module):
         """`base` with the free parameter elements set to `values`."""
         fields: dict[str, Any] = {}
         for i, e in enumerate(self.elements):
-            if e.is_state:
+            if e.is_state or e.is_measurement:
                 continue
             arr = fields.get(e.name, jnp.asarray(getattr(base, e.name)))
             fields[e.name] = arr.at[e.index].set(values[i])
@@ -230,7 +262,18 @@ def build_free(
     params = experiments[0].params
     elements = parse_free(spec, params, len(experiments))
     for e in elements:
-        if e.is_state:
+        if e.is_measurement:
+            column = measurement.split_name(e.name)[1]
+            logs = [k for k, exp in enumerate(experiments) if e.applies_to(k) and column in exp.log.outputs]
+            if not logs:
+                where = f"log {e.experiment}" if e.experiment is not None else "any log"
+                raise FreeParameterError(f"free measurement term {e.label}: {column!r} is not a fitted output of {where}")
+            for k in logs:
+                if e.name in experiments[k].measurement:
+                    raise FreeParameterError(f"free measurement term {e.label}: log {k} fixes it "
+                                             f"({experiments[k].log.path}: {experiments[k].measurement[e.name]:g}); "
+                                             "free it or fix it, not both")
+        elif e.is_state:
             exp = experiments[e.experiment]
             try:
                 state_direction(exp.model.rig, exp.params.n_modes, e.state)
@@ -240,9 +283,11 @@ def build_free(
             for k, exp in enumerate(experiments[1:], start=1):
                 if np.shape(getattr(exp.params, e.name)) != np.shape(getattr(params, e.name)):
                     raise FreeParameterError(f"free parameter {e.label}: log {k} has another shape of {e.name!r}")
-    start = {}
+    start, size = {}, {}
     for e in elements:
-        if e.is_state:
+        if e.is_measurement:
+            start[e], size[e] = _measurement_start(e, experiments)
+        elif e.is_state:
             exp = experiments[e.experiment]
             y = exp.initial_state()
             d = state_direction(exp.model.rig, params.n_modes, e.state)
@@ -281,5 +326,23 @@ def build_free(
         for e, v in zip(named, arr):
             start[e] = float(v)
     u0 = np.array([_as_unconstrained(e, start[e]) for e in elements])
-    scale = np.array([_scale(e, start[e]) for e in elements])
+    scale = np.array([_scale(e, start[e], size.get(e, 1.0)) for e in elements])
     return FreeParameters(elements=elements, u0=jnp.asarray(u0), scale=jnp.asarray(scale))
+
+
+def _measurement_start(e: FreeElement, experiments: Sequence[Experiment]) -> tuple[float, float]:
+    """The start of a free measurement term and its step scale, from the logs it acts on.
+
+    The ideal sensor's value, except a delay: its log-space coordinate needs a start
+    above zero, one sample interval (a DAQ's latency is rarely much more; `--init`
+    gives another). The step scale of an offset is its column's spread, of a drift
+    the spread per duration of the log.
+    """
+    term, column = measurement.split_name(e.name)
+    logs = [exp.log for k, exp in enumerate(experiments) if e.applies_to(k) and column in exp.log.outputs]
+    values = np.concatenate([log.outputs[column][np.isfinite(log.outputs[column])] for log in logs])
+    spread = float(np.std(values)) or float(np.max(np.abs(values))) or 1.0
+    duration = max(float(log.t[-1] - log.t[0]) for log in logs)
+    if term == "delay":
+        return float(np.median(np.concatenate([np.diff(log.t) for log in logs]))), 1.0
+    return measurement.TERMS[term].default, spread / duration if term == "drift" else spread

@@ -13,7 +13,14 @@ Every sigma is floored at what the simulation itself resolves for that output,
 `rtol * max|y| + atol`, the error the ODE solve is held to: a residual below it is
 numerical error, not information. A channel that is numerically zero (a
 symmetric run's heading, ~1e-18 rad) then carries no weight, instead of the
-weight of a sigma of 1e-18.
+weight of a sigma of 1e-18. It is floored as well at the DAQ's quantisation: a
+column whose values lie on a grid of step `q` (stated in the sidecar as
+`channels.COL.quantum`, else detected from the logged values, `quantum`) cannot be
+known better than the rounding's standard deviation `q / sqrt(12)`.
+
+With a robust loss (`sysid.problem.robust`), each round also recomputes the samples'
+weights from the residuals, and an estimated sigma is the residuals' robust scale
+(median absolute value), which spikes do not inflate.
 """
 
 from __future__ import annotations
@@ -27,17 +34,45 @@ from jaxtyping import Float
 from twfbip_jax.structure.outputs import output_table
 
 from sysid.problem.experiment import Experiment
+from sysid.problem.robust import Loss, Outliers, robust_sigma
 
 MAD_TO_SIGMA = 1.482602218505602  # sigma / MAD of a Gaussian
 SETTLED = 0.02  # relative change of every sigma between rounds below which they have settled
 MAX_ROUNDS = 8
+ROBUST_ROUNDS = 25  # rounds of reweighting a robust loss may take (each a short warm-started solve)
+WEIGHTS_SETTLED = 0.01  # largest change of a robust weight between rounds below which they have settled
+# A value grid must hold every sample to this fraction of its step to count as quantisation.
+GRID_TOLERANCE = 1e-3
+# ... and have at most this many distinct levels per sample: a continuous signal's samples
+# are all distinct, and a step found among them would be an accident of rounding.
+MAX_LEVELS_PER_SAMPLE = 0.5
+
+
+def quantum(y: Float[np.ndarray, " K"]) -> float:
+    """The step of the value grid the samples lie on (an ADC's LSB), or 0 if they lie on none.
+
+    The step is the smallest gap between distinct values; the samples are quantised when
+    every value is a whole number of steps from the smallest, to `GRID_TOLERANCE` of a step.
+    """
+    v = np.unique(np.asarray(y, float)[np.isfinite(y)])
+    if v.size < 2 or v.size > MAX_LEVELS_PER_SAMPLE * np.sum(np.isfinite(y)):
+        return 0.0
+    gaps = np.diff(v)
+    q = float(np.min(gaps))
+    if q <= 1e-12 * float(np.max(np.abs(v))):
+        return 0.0
+    steps = (v - v[0]) / q
+    return q if float(np.max(np.abs(steps - np.round(steps)))) < GRID_TOLERANCE else 0.0
 
 
 def resolution(experiment: Experiment, name: str) -> float:
-    """The smallest noise sigma of output `name` the simulation can resolve: `rtol * max|y| + atol`."""
+    """The smallest noise sigma of output `name` the data and the simulation resolve: the solver's
+    error `rtol * max|y| + atol`, and at least the quantisation's `q / sqrt(12)` (the sidecar's
+    step, else the one detected from the values)."""
     y = experiment.log.outputs[name]
     scale = float(np.max(np.abs(y[np.isfinite(y)])))
-    return experiment.options.rtol * scale + experiment.options.atol
+    q = experiment.quantum.get(name) or quantum(y)
+    return max(experiment.options.rtol * scale + experiment.options.atol, q / np.sqrt(12.0))
 
 
 def differenced_mad(y: Float[np.ndarray, " K"]) -> float:
@@ -64,13 +99,15 @@ def first_guess(experiment: Experiment) -> dict[str, float]:
 @dataclass(frozen=True)
 class NoiseModel:
     """Per log, per output: `sigma` [SI unit], whether it was `given`, its `floor`
-    (`resolution`), and the solver's `iterations` in each round of re-estimation."""
+    (`resolution`), and the solver's `iterations` in each round of re-estimation;
+    `outliers`: what a robust loss down-weighted (None for least squares)."""
 
     names: list[tuple[str, ...]]
     sigma: list[Float[np.ndarray, " m"]]
     given: list[Float[np.ndarray, " m"]]
     floor: list[Float[np.ndarray, " m"]]
     iterations: list[int]
+    outliers: Outliers | None = None
 
     @property
     def rounds(self) -> int:
@@ -100,39 +137,71 @@ class NoiseModel:
         return logs
 
 
-def _ml_sigmas(problem, out) -> list[Float[np.ndarray, " m"]]:
-    """sqrt(mean raw residual^2) per log and output, from the weighted residual vector."""
-    sigmas, start = [], 0
+def raw_residuals(problem, r: Float[np.ndarray, " M"]) -> list[Float[np.ndarray, "K m"]]:
+    """Each log's residuals in the outputs' units, without the robust weights (masked samples 0)."""
+    out, start = [], 0
     for d in problem.experiments:
         K, m = d.mask.shape
-        r = np.asarray(out.r[start:start + K * m]).reshape(K, m) * np.asarray(d.scale)
+        w = np.asarray(d.root_weight)
+        part = np.asarray(r[start:start + K * m]).reshape(K, m) / np.where(w > 0, w, 1.0) * np.asarray(d.scale)
         start += K * m
+        out.append(np.where(np.asarray(d.mask), part, 0.0))
+    return out
+
+
+def _sigmas(problem, out, loss: Loss) -> list[Float[np.ndarray, " m"]]:
+    """Per log and output: sqrt(mean raw residual^2) (the maximum-likelihood sigma), or with a
+    robust loss the residuals' robust scale."""
+    sigmas = []
+    for d, r in zip(problem.experiments, raw_residuals(problem, out.r)):
         mask = np.asarray(d.mask)
-        sigmas.append(np.sqrt(np.sum(np.where(mask, r, 0.0) ** 2, axis=0) / np.maximum(mask.sum(axis=0), 1)))
+        if loss.robust:
+            sigmas.append(np.array([robust_sigma(r[mask[:, j], j]) for j in range(r.shape[1])]))
+        else:
+            sigmas.append(np.sqrt(np.sum(r**2, axis=0) / np.maximum(mask.sum(axis=0), 1)))
     return sigmas
+
+
+def robust_weights(problem, r: Float[np.ndarray, " M"], sigma, loss: Loss) -> list[Float[np.ndarray, "K m"]]:
+    """The loss's weights of every sample at the residual vector `r`, with the sigmas `sigma`."""
+    return [loss.weights(raw / s) for raw, s in zip(raw_residuals(problem, r), sigma)]
 
 
 def fit_noise(
     problem, experiments: Sequence[Experiment], z0: Float[np.ndarray, "S p"], solve: Callable,
+    loss: Loss | None = None,
 ) -> tuple[object, object, NoiseModel]:
     """Fit with the noise model: `solve(problem, z0)` (a `SolverOutput`), re-estimating
-    the sigmas that are not given from its residuals until they settle.
+    the sigmas that are not given from its residuals until they settle; with a robust
+    `loss`, the samples' weights too (iteratively reweighted least squares).
 
-    Returns the problem with the final sigmas, the last solver output and the `NoiseModel`.
+    Returns the problem with the final sigmas (and weights), the last solver output and
+    the `NoiseModel` (its `outliers` with a robust loss).
     """
+    loss = loss or Loss()
     names = [e.log.output_names for e in experiments]
     given = [np.array([n in e.noise for n in ns]) for e, ns in zip(experiments, names)]
     floor = [np.array([resolution(e, n) for n in ns]) for e, ns in zip(experiments, names)]
     sigma = [np.asarray(d.scale) for d in problem.experiments]
+    weights = [np.ones(d.mask.shape) for d in problem.experiments]
     out = solve(problem, z0)
     iterations = [out.iterations]
-    while len(iterations) < MAX_ROUNDS and not all(g.all() for g in given) and out.converged:
-        new = [np.where(g, s, np.maximum(ml, f)) for g, s, ml, f in zip(given, sigma, _ml_sigmas(problem, out), floor)]
+    max_rounds = ROBUST_ROUNDS if loss.robust else MAX_ROUNDS
+    while len(iterations) < max_rounds and (loss.robust or not all(g.all() for g in given)) and out.converged:
+        new = [np.where(g, s, np.maximum(ml, f)) for g, s, ml, f in zip(given, sigma, _sigmas(problem, out, loss), floor)]
         change = max(float(np.max(np.abs(n / s - 1))) for n, s in zip(new, sigma))
-        if change < SETTLED:
+        new_weights = robust_weights(problem, out.r, new, loss) if loss.robust else weights
+        moved = max(float(np.max(np.abs(a - b))) for a, b in zip(new_weights, weights))
+        if change < SETTLED and moved < WEIGHTS_SETTLED:
             break
-        sigma = new
+        sigma, weights = new, new_weights
         problem = problem.with_sigmas(sigma)
+        if loss.robust:
+            problem = problem.with_weights(weights)
         out = solve(problem, out.z[None])
         iterations.append(out.iterations)
-    return problem, out, NoiseModel(names, sigma, given, floor, iterations)
+    outliers = None
+    if loss.robust:
+        outliers = Outliers.find(loss, names, [e.log.t for e in experiments], weights,
+                                 [np.asarray(d.mask) for d in problem.experiments])
+    return problem, out, NoiseModel(names, sigma, given, floor, iterations, outliers)

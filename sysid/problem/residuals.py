@@ -10,6 +10,12 @@ is not finite (the solver failed, or the simulated robot fell where the real one
 did not) gives the residual `FAILED_RESIDUAL` spreads of its output (in units of
 the noise), so the optimiser sees a bad point and steps back.
 
+The simulated outputs pass through the log's measurement model
+(`sysid.problem.measurement`: gain, offset, delay, drift, fixed or free) before they
+are compared, so "simulated" below means what the sensor would have logged. A
+robust loss (`sysid.problem.robust`) multiplies each residual by the square root of
+its weight, recomputed between solves (iteratively reweighted least squares).
+
 `Problem` is a pytree: the data, inputs and parameter values are runtime arrays,
 while the rig, options, output names and free-element names are static, so one
 compiled residual/Jacobian serves every log of the same shape and new noise.
@@ -40,6 +46,7 @@ from twfbip_jax.inputs.signals import Sampled
 from sysid.problem.experiment import Experiment, ExperimentError
 from sysid.problem.free import FreeParameters
 from sysid.problem.grid import fit_options
+from sysid.problem.measurement import Measurement, split_name
 from sysid.problem.noise import first_guess
 
 FAILED_RESIDUAL = 1e3  # in units of the output's spread
@@ -79,6 +86,13 @@ class ExperimentData(eqx.Module):
     mask: Bool[Array, "K m"]
     scale: Float[Array, " m"]
     failed: Float[Array, " m"]
+    measurement: Measurement
+    #: Free measurement terms acting on this log: (index in z, term, output column index).
+    measurement_terms: tuple[tuple[int, str, int], ...] = eqx.field(static=True)
+    #: Whether the measurement model acts at all (an ideal sensor on every column skips it).
+    observed: bool = eqx.field(static=True)
+    #: Square roots of the robust loss's weights (ones: least squares).
+    root_weight: Float[Array, "K m"]
 
     @classmethod
     def build(
@@ -89,6 +103,11 @@ class ExperimentData(eqx.Module):
         measured = np.stack([log.outputs[n] for n in names], axis=1)
         mask = np.isfinite(measured)
         scale = np.array([sigmas[n] for n in names])
+        terms = tuple(
+            (i, split_name(e.name)[0], names.index(split_name(e.name)[1]))
+            for i, e in enumerate(free.elements)
+            if e.is_measurement and e.applies_to(k) and split_name(e.name)[1] in names
+        )
         return cls(
             model=experiment.model, outputs=names, options=fit_options(experiment),
             params=experiment.params, piezo=experiment.piezo(), motor=experiment.motor_policy(),
@@ -97,7 +116,16 @@ class ExperimentData(eqx.Module):
             # Missing samples hold 0 so that no NaN enters the arithmetic at all.
             measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask),
             scale=jnp.asarray(scale), failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / scale),
+            measurement=Measurement.build(names, experiment.measurement), measurement_terms=terms,
+            observed=bool(terms or experiment.measurement), root_weight=jnp.ones(measured.shape),
         )
+
+    def sensors(self, values) -> Measurement:
+        """The measurement model at the free values `values`."""
+        m = self.measurement
+        for i, term, j in self.measurement_terms:
+            m = m.set(term, j, values[i])
+        return m
 
     def simulate_outputs(self, free: FreeParameters, values, adjoint: str) -> Float[Array, "K m"]:
         params = free.params(self.params, values)
@@ -110,10 +138,11 @@ class ExperimentData(eqx.Module):
         else:
             sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
                            check=False)
-        return output_columns(sim, self.outputs)
+        y = output_columns(sim, self.outputs)
+        return self.sensors(values)(self.ts, y) if self.observed else y
 
     def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:
-        r = (simulated - self.measured) / self.scale
+        r = self.root_weight * (simulated - self.measured) / self.scale
         r = jnp.where(jnp.isfinite(simulated), r, self.failed)
         return jnp.where(self.mask, r, 0.0)
 
@@ -152,6 +181,11 @@ class Problem(eqx.Module):
             lambda p: [x for d in p.experiments for x in (d.scale, d.failed)], self,
             [x for s, f in zip(new, spreads) for x in (s, f / s)],
         )
+
+    def with_weights(self, weights: Sequence[Float[np.ndarray, "K m"]]) -> "Problem":
+        """The same fit with other robust-loss weights per sample (same compiled solver)."""
+        return eqx.tree_at(lambda p: [d.root_weight for d in p.experiments], self,
+                           [jnp.sqrt(jnp.asarray(w, dtype=float)) for w in weights])
 
     def failed(self, simulated: Sequence[Float[np.ndarray, "K m"]]) -> bool:
         """Whether a measured sample was not simulated (the solver failed or the robot fell)."""

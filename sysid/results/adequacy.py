@@ -32,9 +32,10 @@ def low_fit_percent(result) -> list[str]:
 
 def residuals_not_white(result) -> list[str]:
     """The residual analysis (`residual_analysis.py`): residuals that are not white or that
-    correlate with an input say the model misses dynamics."""
+    correlate with an input say the model misses dynamics; a sensor defect it diagnoses
+    (`diagnosis.py`) says the measurement model does."""
     ra = result.extra.get("residual_analysis")
-    if ra is None or (ra["white"] and ra["independent"]):
+    if ra is None or (ra["white"] and ra["independent"] and not ra.get("diagnosis")):
         return []
     return [ra["summary"]]
 

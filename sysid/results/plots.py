@@ -2,7 +2,8 @@
 
 One row per (log, output): the left panel overlays the measured samples and the
 simulated response with the fit percent in the title, the right one shows the
-residual (simulated minus measured). Units come from `twfbip_jax.structure.outputs`. Uses
+residual (simulated minus measured). A fit with a robust loss marks the samples it
+treated as outliers (`sysid.problem.robust`) with red crosses. Units come from `twfbip_jax.structure.outputs`. Uses
 matplotlib's Agg backend (no display).
 """
 
@@ -31,18 +32,20 @@ def _display_scale(name: str, measured) -> tuple[float, str]:
     return 1.0, unit
 
 
-def response_figure(rows, title: str):
+def response_figure(rows, title: str, marks=None):
     """Measured vs simulated, one row per `(log_name, name, t, measured, simulated, mask, percent)`.
 
     The left panel overlays the measured samples and the simulated response with the
     fit percent in its title; the right one shows the residual where `mask` is set.
+    `marks`: per row, the sample indices to mark as outliers (or None).
     """
+    marks = [None] * len(rows) if marks is None else marks
     # Constrained layout: tight_layout warns (and gives up) on a suptitle over many rows.
     fig, axes = plt.subplots(
         len(rows), 2, figsize=(11, 2.4 * len(rows) + 1.0), squeeze=False,
         gridspec_kw=dict(width_ratios=(3, 2)), layout="constrained",
     )
-    for ax_row, (log_name, name, t, measured, simulated, mask, pct) in zip(axes, rows):
+    for ax_row, (log_name, name, t, measured, simulated, mask, pct), marked in zip(axes, rows, marks):
         scale, unit = _display_scale(name, measured)
         measured, simulated = measured * scale, simulated * scale
         ax, ax_r = ax_row
@@ -55,25 +58,34 @@ def response_figure(rows, title: str):
         ax_r.axhline(0.0, color="0.3", lw=0.6)
         ax_r.set_title(f"residual (simulated - measured), rms {np.sqrt(np.nanmean(resid**2)):.3g} {unit}", fontsize=9)
         ax_r.set_ylabel(f"residual of {name} [{unit}]")
+        if marked is not None and len(marked):
+            ax.plot(t[marked], measured[marked], "x", ms=5, color="C3", label="outlier (down-weighted)")
+            ax_r.plot(t[marked], resid[marked], "x", ms=5, color="C3")
     for ax in axes.ravel():
         ax.set_xlabel("time t [s]")
     fig.suptitle(title, fontsize=10)
     # One legend for all rows, below them: inside a panel it covered the largest response.
-    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=8)
+    handles = {}
+    for ax in axes[:, 0]:
+        handles.update(zip(*reversed(ax.get_legend_handles_labels())))
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=len(handles), fontsize=8)
     return fig
 
 
 def fit_figure(result: FitResult):
     """The figure of a fit, not yet saved (tests inspect its labels and layout)."""
-    rows = []
+    rows, marks = [], []
+    robust = result.extra.get("robust")
     for k, data in enumerate(result.problem.experiments):
         exp = result.experiments[k]
         mask = np.asarray(data.mask)
         for j, name in enumerate(data.outputs):
             rows.append((exp.log.name, name, exp.log.t, exp.log.outputs[name], result.simulated[k][:, j], mask[:, j],
                          result.fit_percent_per_log[k][name]))
+            times = robust["logs"][k][name]["outlier_times"] if robust else []
+            marks.append(np.flatnonzero(np.isin(exp.log.t, times)))
     status = "converged" if result.converged else "NOT converged"
-    return response_figure(rows, f"fit of {', '.join(result.labels)}: {status}, cost {result.cost:.4g}")
+    return response_figure(rows, f"fit of {', '.join(result.labels)}: {status}, cost {result.cost:.4g}", marks)
 
 
 def save_figure(fig, path: str | os.PathLike) -> None:

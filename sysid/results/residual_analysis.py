@@ -19,7 +19,14 @@ missing samples left out) is de-meaned and tested two ways at `CONFIDENCE` (99 %
   the band would overstate the evidence; `S` counts each direction once. (It assumes
   a white `e`; when `e` is not, the whiteness test has failed already.)
 
-The model is judged adequate when every test passes. A model that misses dynamics
+A column whose logged signal and residual both lie below its noise floor (a
+symmetric run's heading, numerically zero) carries no information and is not tested.
+When a test fails, or even when none does, `sysid.results.diagnosis` measures which
+term of a sensor chain (offset, gain, delay, drift, spikes) would explain the
+residual; each it finds is a line naming the `--free` term (or `--loss`) that fixes
+it, and makes the fit inadequate (an offset leaves the de-meaned residual white).
+
+The model is judged adequate when every test passes and no sensor defect is found. A model that misses dynamics
 leaves them in the residual: coloured, and correlated with the input that drives them.
 With `m` outputs and `k` inputs there are `m (k + 1)` tests, each wrong 1 % of the
 time for a right model. Missing samples are set to zero after de-meaning (they add
@@ -34,6 +41,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from jaxtyping import Float
 from scipy.stats import chi2, norm
+
+from sysid.results.diagnosis import Diagnosis, diagnose_logs
 
 MAX_LAG = 25  # MATLAB resid's default
 CONFIDENCE = 0.99
@@ -107,22 +116,36 @@ class ResidualAnalysis:
 
     outputs: list[OutputResiduals]
     max_lag: int = MAX_LAG
+    #: Sensor defects that would explain the residuals (`sysid.results.diagnosis`).
+    diagnoses: list[Diagnosis] = field(default_factory=list)
+    #: `(log, output)` of the columns below their noise floor, not tested.
+    below_floor: list[tuple[str, str]] = field(default_factory=list)
 
     @property
-    def adequate(self) -> bool:
+    def passed(self) -> bool:
+        """Whether every whiteness and independence test passed."""
         return all(o.white and o.independent for o in self.outputs)
 
     @property
+    def adequate(self) -> bool:
+        return self.passed and not self.diagnoses
+
+    @property
     def reason(self) -> str:
-        return "; ".join(p for o in self.outputs for p in o.problems())
+        return "; ".join([p for o in self.outputs for p in o.problems()] + [d.message for d in self.diagnoses])
 
     @property
     def summary(self) -> str:
-        """One line: white and independent of the inputs, or what is not."""
+        """One line: white and independent of the inputs, or what is not and which sensor term would explain it."""
         level = f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags"
         if self.adequate:
             return f"residual analysis: white and independent of the inputs ({level}): no sign of missed dynamics"
-        return f"residual analysis: FAILED ({level}): {self.reason}: the model misses dynamics (or the noise is coloured)"
+        tests = "; ".join(p for o in self.outputs for p in o.problems())
+        if self.diagnoses:
+            causes = "; ".join(d.message for d in self.diagnoses)
+            head = f"FAILED ({level}): {tests}" if tests else f"a sensor defect ({level})"
+            return f"residual analysis: {head}; the measurement model would explain it: {causes}"
+        return f"residual analysis: FAILED ({level}): {tests}: the model misses dynamics (or the noise is coloured)"
 
     def to_json(self) -> dict:
         return {
@@ -131,6 +154,8 @@ class ResidualAnalysis:
                 "white": all(o.white for o in self.outputs),
                 "independent": all(o.independent for o in self.outputs),
                 "summary": self.summary,
+                "diagnosis": [d.to_json() for d in self.diagnoses],
+                "below_noise_floor": [{"log": log, "output": name} for log, name in self.below_floor],
                 "outputs": [
                     {"log": o.log, "output": o.output, "n_samples": o.n_samples,
                      "autocorrelation": o.autocorrelation.to_json("white"),
@@ -226,14 +251,30 @@ def log_inputs(log) -> dict[str, Float[np.ndarray, " K"]]:
     return inputs
 
 
+def below_floor(measured: Float[np.ndarray, " K"], residual: Float[np.ndarray, " K"], floor: float) -> bool:
+    """Whether a column's signal (its spread) and its residual (RMS) are both below its noise floor."""
+    ok = np.isfinite(residual)
+    return bool(np.std(measured[ok]) <= floor and np.sqrt(np.mean(residual[ok] ** 2)) <= floor)
+
+
 def analyse_logs(
-    logs: Sequence, simulated: Sequence[Float[np.ndarray, "K m"]], max_lag: int = MAX_LAG
+    logs: Sequence, simulated: Sequence[Float[np.ndarray, "K m"]], max_lag: int = MAX_LAG,
+    floors: Sequence[Mapping[str, float]] | None = None, free: Sequence[str] = (),
 ) -> ResidualAnalysis:
-    """The analysis of logs against their simulated outputs (columns in each log's output order)."""
-    outputs = []
-    for log, sim in zip(logs, simulated):
+    """The analysis of logs against their simulated outputs (columns in each log's output order).
+
+    `floors`: per log, each output's noise floor (`sysid.problem.noise.resolution`); a
+    column below it is not tested. `free`: the measurement terms the fit had free, which
+    the diagnoses do not suggest again.
+    """
+    outputs, skipped = [], []
+    for k, (log, sim) in enumerate(zip(logs, simulated)):
         inputs = log_inputs(log)
         for j, name in enumerate(log.output_names):
             residual = log.outputs[name] - np.asarray(sim)[:, j]
+            if floors is not None and below_floor(log.outputs[name], residual, floors[k].get(name, 0.0)):
+                skipped.append((log.name, name))
+                continue
             outputs.append(analyse_output(log.name, name, residual, inputs, max_lag))
-    return ResidualAnalysis(outputs, max_lag)
+    diagnoses = diagnose_logs(logs, simulated, floors, free)
+    return ResidualAnalysis(outputs, max_lag, diagnoses, skipped)

@@ -26,6 +26,7 @@ from sysid.problem.fitted import settings_json
 from sysid.results.identifiability import Z95, Identifiability, analyse
 from twfbip_jax.files import json_safe, write_json
 from sysid.problem.residuals import Problem
+from sysid.problem.robust import Loss, sandwich
 from sysid.solvers.solution import SolverOutput
 
 
@@ -92,7 +93,11 @@ class FitResult:
         ci = self.ci95
         n_logs = len(self.experiments)
         for i, e in enumerate(elements):
-            if e.is_state:
+            if e.is_measurement and e.experiment is None:  # one sensor chain for every log
+                estimates[e.name], stderr[e.name], ci95[e.name] = float(self.values[i]), float(self.stderr[i]), ci[i]
+                free_mask[e.name] = True
+                continue
+            if e.is_state or e.is_measurement:
                 key = e.name
                 if key not in estimates:
                     estimates[key], stderr[key], ci95[key] = [None] * n_logs, [None] * n_logs, [None] * n_logs
@@ -162,7 +167,7 @@ def _intervals(x):
 
 def summarize(
     problem: Problem, experiments: Sequence[Experiment], out: SolverOutput, *, noise_model: bool = False,
-    nuisance: int = 0,
+    nuisance: int = 0, loss: Loss | None = None,
 ) -> FitResult:
     """The `FitResult` at the solver's final point.
 
@@ -172,6 +177,9 @@ def summarize(
 
     `nuisance`: unknowns estimated besides `out.z` and already eliminated from `out.J`
     (multiple shooting's segment states): they take degrees of freedom from the residual variance.
+
+    `loss`: a robust loss (`sysid.problem.robust`) the fit used; the standard errors and
+    correlations are then the sandwich covariance's.
     """
     free = problem.free
     z = jnp.asarray(out.z)
@@ -181,6 +189,8 @@ def summarize(
     log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
     stderr, corr, ident, variance = analyse(out.J, out.r, n_samples - nuisance, values, dvalues, free.labels,
                                             log_space, scale_by_residuals=not noise_model)
+    if loss is not None and loss.robust:
+        stderr, corr = _robust_covariance(problem, out, loss, dvalues, stderr, corr)
     per_log, pooled_y, pooled_yhat = [], {}, {}
     for data, sim in zip(problem.experiments, out.simulated):
         meas = np.where(np.asarray(data.mask), np.asarray(data.measured), np.nan)
@@ -204,3 +214,19 @@ def summarize(
         fit_percent_per_log=per_log, params=params, initial_states=states, problem=problem,
         experiments=experiments, simulated=out.simulated, start_costs=out.start_costs,
     )
+
+
+def _robust_covariance(problem, out, loss, dvalues, stderr, corr):
+    """Standard errors and correlations from the sandwich covariance of an M-estimate; the
+    parameters the identifiability analysis left without (NaN) stay so."""
+    root = np.concatenate([np.asarray(d.root_weight).reshape(-1) for d in problem.experiments])
+    root = np.where(root > 0, root, 1.0)
+    u, J = np.asarray(out.r) / root, np.asarray(out.J) / root[:, None]
+    cov = sandwich(u, J, loss) * np.outer(dvalues, dvalues)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        robust_corr = cov / np.outer(sd, sd)
+    keep = np.isfinite(stderr)
+    stderr = np.where(keep, sd, np.nan)
+    corr = np.where(np.outer(keep, keep), robust_corr, corr)
+    return stderr, corr
