@@ -4,7 +4,11 @@
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
         [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
         [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
-        [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}]
+        [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}] [--loss {squared,huber[:K],cauchy[:K]}]
+
+`--free` also takes the terms of each output's measurement model (`offset.COL`,
+`gain.COL`, `delay.COL`, `drift.COL`; `sysid.problem.measurement`), fitted with the
+parameters and reported under the same names; a sidecar fixes known ones.
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
@@ -36,7 +40,8 @@ from sysid.problem.fitted import MOTOR_POLICIES
 from sysid.problem.free import FreeParameterError, build_free, split_names
 from sysid.problem.grid import check_grid
 from sysid.data.logs import OUTPUT_COLUMNS, LogError, load_log
-from sysid.problem.noise import fit_noise
+from sysid.problem.noise import fit_noise, resolution
+from sysid.problem.robust import LossError, Loss
 from sysid.results.plots import plot_fit
 from sysid.results.residual_analysis import analyse_logs
 from sysid.results.residual_plots import plot_residuals
@@ -105,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "iddata InterSample; zoh holds each sample until the next, exactly")
     p.add_argument("--noise", action="append", default=[], metavar="NAME=SIGMA",
                    help="known noise standard deviation of an output [its SI unit]; the others are estimated")
+    p.add_argument("--loss", default="squared", metavar="{squared,huber[:K],cauchy[:K]}",
+                   help="loss on the residuals (default squared: least squares); huber or cauchy down-weight spikes "
+                        "(K in noise sigmas, default 1.345 and 2.385), by iteratively reweighted least squares with "
+                        "standard errors from the robust (sandwich) covariance")
     p.add_argument("--steps", choices=STEPS, default="grid",
                    help="ODE steps of the fit: fixed on the sample grid, checked against the adaptive solve (default; "
                         "a cost smooth in the parameters), or adaptive")
@@ -161,16 +170,22 @@ def run(args: argparse.Namespace) -> int:
             Experiment(log, model=_model(args, log, side), n_modes=base.n_modes, overrides={**side_params(side), **sets},
                        y0=y0, options=options, intersample={**_all(args.interp), **side_field(side, "intersample"), **intersample},
                        motor=motor, steps=args.steps,
-                       noise={k: v for k, v in {**side_field(side, "noise"), **noise}.items() if k in log.outputs})
+                       noise={k: v for k, v in {**side_field(side, "noise"), **noise}.items() if k in log.outputs},
+                       measurement={k: v for k, v in side_field(side, "measurement").items()
+                                    if k.split(".", 1)[1] in log.outputs},
+                       quantum={k: v for k, v in side_field(side, "quantum").items() if k in log.outputs})
             for log, side in zip(logs, sidecars)
         ]
         unknown_noise = [k for k in noise if not any(k in log.outputs for log in logs)]
         if unknown_noise:
             raise UsageError(f"--noise {unknown_noise[0]}: not a fitted output of any log")
         free = build_free(args.free, experiments, inits)
-    except (LogError, ParameterError, FreeParameterError, ExperimentError, SidecarError) as e:
+        loss = Loss.parse(args.loss)
+    except (LogError, ParameterError, FreeParameterError, ExperimentError, SidecarError, LossError) as e:
         raise UsageError(str(e)) from None
     if args.shooting is not None:
+        if loss.robust:
+            raise UsageError("--loss is solved in single shooting only: drop --shooting or --loss")
         return run_shooting(args, experiments, free, say)
     for log in logs:
         say(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs {', '.join(log.output_names)}")
@@ -205,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
     if args.max_steps is not None:
         kwargs["max_steps"] = args.max_steps
     started = time.perf_counter()
-    problem, out, noise_model = fit_noise(problem, experiments, z0, lambda p, z: run_solver(p, z, args.solver, **kwargs))
+    problem, out, noise_model = fit_noise(problem, experiments, z0, lambda p, z: run_solver(p, z, args.solver, **kwargs),
+                                          loss)
     say(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
     if not np.isfinite(out.cost) or problem.failed(out.simulated):
         print("twfbip fit: error: the simulation fails at the solver's final point (solver diverged or the "
@@ -222,8 +238,8 @@ def run(args: argparse.Namespace) -> int:
               f"({hint}){_unstable_hint(experiments)}",
               file=sys.stderr)
         return EXIT_FAILED
-    result = summarize(problem, experiments, out, noise_model=True)
-    analysis = analyse_logs(logs, result.simulated)
+    result = summarize(problem, experiments, out, noise_model=True, loss=loss)
+    analysis = analyse_logs(logs, result.simulated, floors=noise_floors(noise_model), free=measurement_terms(free))
     result = with_reports(result, problem, experiments, noise_model, analysis)
     return _report_and_write(result, analysis, args, say)
 
@@ -232,6 +248,12 @@ def _report_and_write(result, analysis, args, say) -> int:
     """The summary, the residual analysis and the adequacy warnings; then the result files."""
     _print_summary(result)
     print(analysis.summary)
+    if "robust" in result.extra:
+        robust = result.extra["robust"]
+        counts = [f"{n} {v['outliers']} of {v['down_weighted']} down-weighted" for log in robust["logs"]
+                  for n, v in log.items() if v["down_weighted"]]
+        print(f"robust loss {robust['loss']}: outliers (weight < {robust['outlier_weight']:g}) per column: "
+              + (", ".join(counts) or "none"))
     for reason in result.extra["adequacy"]["reasons"]:
         print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
     writers = (
@@ -248,9 +270,21 @@ def with_reports(result, problem, experiments, noise_model, analysis):
     extra = {"noise": noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments]), "iterations_per_round": noise_model.iterations,
              "steps": [check_grid(e)[1].to_json() for e in experiments],
              "residual_analysis": analysis.to_json()["residual_analysis"]}
+    if noise_model.outliers is not None:
+        extra["robust"] = noise_model.outliers.to_json()
     result = dataclasses.replace(result, extra=extra)
     verdict = adequacy(result)
     return dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
+
+
+def noise_floors(noise_model) -> list[dict[str, float]]:
+    """Each log's noise floor per output (`sysid.problem.noise.resolution`), for the residual analysis."""
+    return [dict(zip(names, map(float, floor))) for names, floor in zip(noise_model.names, noise_model.floor)]
+
+
+def measurement_terms(free) -> list[str]:
+    """The free measurement terms' names (`offset.w1_tip`): the diagnoses do not suggest them again."""
+    return [e.name for e in free.elements if e.is_measurement]
 
 
 def _output_names(text: str | None) -> tuple[str, ...] | None:
@@ -378,7 +412,8 @@ def run_shooting(args, experiments, free, say) -> int:
         print(f"twfbip fit: error: the multiple-shooting fit did not converge: {result.message}; no result written "
               "(try --max-steps or shorter --shooting segments)", file=sys.stderr)
         return EXIT_FAILED
-    analysis = analyse_logs([e.log for e in experiments], result.simulated)
+    floors = [{n: resolution(e, n) for n in e.log.output_names} for e in experiments]
+    analysis = analyse_logs([e.log for e in experiments], result.simulated, floors=floors)
     extra = {"steps": [{"kind": "adaptive", "substeps": 0, "n_steps": 0, "error_ratio": None}] * len(experiments),
              "residual_analysis": analysis.to_json()["residual_analysis"], "shooting": shooting.report(fit)}
     result = dataclasses.replace(result, extra=extra)

@@ -29,10 +29,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
 from twfbip_jax.structure.outputs import output_table
+
+from sysid.problem.measurement import delayed
 
 SPIKE_SIGMAS = 6.0
 MIN_SPIKES = 2
@@ -63,6 +66,43 @@ class Diagnosis:
     def to_json(self) -> dict:
         return {"log": self.log, "output": self.output, "term": self.term, "estimate": self.estimate,
                 "share": self.share, "fix": self.fix, "message": self.message}
+
+
+@dataclass
+class _Regression:
+    """The residual regressed on the terms' shapes: per term its estimate (in its unit), t
+    statistic, share of the residual's sum of squares and RMS size; and the fit's RSS."""
+
+    estimates: np.ndarray
+    tstat: np.ndarray
+    share: np.ndarray
+    size: np.ndarray
+    rss: float
+    total: float
+
+
+def _regress(t, e, s, use, terms=(0, 1, 2, 3)) -> _Regression:
+    """Least squares of `e` on `[1, s, -ds/dt, t - t0]` (the columns `terms`) over `use`."""
+    rate = np.gradient(s, t)
+    X = np.stack([np.ones_like(t), s, -rate, t - t[0]], axis=1)[use][:, list(terms)]
+    # Unit-norm columns: the design's condition does not depend on the units.
+    norms = np.linalg.norm(X, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    Xn = X / norms
+    r = e[use]
+    coef, *_ = np.linalg.lstsq(Xn, r, rcond=1e-12)
+    rss = float(np.sum((r - Xn @ coef) ** 2))
+    total = float(np.sum(r**2))
+    cov = np.linalg.pinv(Xn.T @ Xn) * rss / max(r.size - len(terms), 1)
+    out = _Regression(*(np.zeros(len(TERMS)) for _ in range(4)), rss, total)
+    for k, i in enumerate(terms):
+        others = [m for m in range(len(terms)) if m != k]
+        c, *_ = np.linalg.lstsq(Xn[:, others], r, rcond=1e-12)
+        out.share[i] = (float(np.sum((r - Xn[:, others] @ c) ** 2)) - rss) / max(total, 1e-300)
+        out.estimates[i] = coef[k] / norms[k]
+        out.tstat[i] = coef[k] / np.sqrt(max(cov[k, k], 1e-300))
+        out.size[i] = abs(coef[k]) / np.sqrt(r.size)
+    return out
 
 
 def _robust_sigma(e: Float[np.ndarray, " N"]) -> float:
@@ -119,33 +159,35 @@ def diagnose_output(
                                f"(heavy tails, excess kurtosis {kurtosis:.3g}; first at t = {t[spikes][0]:.4g} s): "
                                "a robust loss down-weights them: --loss huber"))
     use = ok & ~spikes
-    rate = np.gradient(s, t)
-    X = np.stack([np.ones_like(t), s, -rate, t - t[0]], axis=1)[use]
-    # Unit-norm columns: the design's condition does not depend on the units.
-    norms = np.linalg.norm(X, axis=0)
-    norms = np.where(norms > 0, norms, 1.0)
-    Xn = X / norms
-    r = e[use]
-    coef, *_ = np.linalg.lstsq(Xn, r, rcond=1e-12)
-    rss = float(np.sum((r - Xn @ coef) ** 2))
-    total = float(np.sum(r**2))
-    dof = max(int(np.sum(use)) - X.shape[1], 1)
-    s2 = rss / dof
-    cov = np.linalg.pinv(Xn.T @ Xn) * s2
-    estimates = coef / norms
-    tstat = coef / np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    # A latency of a good fraction of a period is not linear in the delay (it also looks
+    # like a gain below 1): once the first regression sees one, shift the simulation by it
+    # until the delay's coefficient vanishes (Gauss-Newton on the delay), then regress again.
+    delay = 0.0
+    shifted = s
+    fit = _regress(t, e, s, use)
+    for _ in range(8):
+        if fit.tstat[2] < T_MIN or not np.isfinite(fit.estimates[2]):
+            break
+        delay = max(delay + float(fit.estimates[2]) / max(1.0 + float(fit.estimates[1]), 0.1), 0.0)
+        shifted = np.asarray(delayed(jnp.asarray(t), jnp.asarray(s)[:, None], jnp.asarray([delay])))[:, 0]
+        fit = _regress(t, y - shifted, shifted, use)
+        if abs(fit.estimates[2]) < 1e-3 * delay:
+            break
+    if delay > 0:
+        # The delay's share: what the shift removes from the residual of the other three terms.
+        without = _regress(t, e, s, use, terms=(0, 1, 3))
+        fit.share[2] = (without.rss - fit.rss) / max(fit.total, 1e-300)
+        fit.tstat[2] = np.inf if fit.share[2] > 0 else 0.0
+        fit.estimates[2] += delay
     for i, term in enumerate(TERMS):
         name = f"{term}.{output}"
         if name in free:
             continue
-        others = [k for k in range(len(TERMS)) if k != i]
-        c_drop, *_ = np.linalg.lstsq(Xn[:, others], r, rcond=1e-12)
-        share = (float(np.sum((r - Xn[:, others] @ c_drop) ** 2)) - rss) / max(total, 1e-300)
+        share = float(fit.share[i])
         # The term's part of the residual must also stand above the noise floor.
-        size = abs(coef[i]) / np.sqrt(np.sum(use))
-        if abs(tstat[i]) < T_MIN or share < SHARE_MIN or size <= floor:
+        if abs(fit.tstat[i]) < T_MIN or share < SHARE_MIN or fit.size[i] <= floor:
             continue
-        value = float(estimates[i])
+        value = float(fit.estimates[i])
         if term == "delay" and value <= 0:
             continue  # the log leads the simulation: no latency explains that
         if term == "offset":
@@ -158,9 +200,10 @@ def diagnose_output(
                     f"samples)")
         else:
             what = f"residual grows linearly in time: a drift of {value:.4g} {unit}/s"
+        strength = f"t = {fit.tstat[i]:.3g}, " if np.isfinite(fit.tstat[i]) else ""
         found.append(Diagnosis(log, output, term, value if term != "gain" else 1 + value, share,
                                f"{output} in {log}: {what}, explaining {100 * share:.0f} % of the residual "
-                               f"(t = {tstat[i]:.3g}): --free {name}"))
+                               f"({strength}{int(np.sum(use))} samples): --free {name}"))
     return found
 
 

@@ -212,6 +212,9 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     """The multiple-shooting problem of `experiments` (same model, options, outputs, sample rate)."""
     if any(e.is_state for e in free.elements):
         raise ShootingError("with --shooting every segment's state is estimated: drop the y0.* free elements")
+    if any(e.is_measurement for e in free.elements) or any(e.measurement for e in experiments):
+        raise ShootingError("measurement terms (offset.COL, gain.COL, delay.COL, drift.COL) are fitted by single "
+                            "shooting: drop --shooting, or drop the terms from --free and the sidecar")
     first = experiments[0]
     for exp in experiments[1:]:
         if exp.model != first.model or exp.options != first.options or exp.log.output_names != first.log.output_names:

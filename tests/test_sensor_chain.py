@@ -1,0 +1,201 @@
+"""Fits through real sensor chains, on clamped-rig logs the fit did not make.
+
+The truth is simulated at tight tolerance under a chirp; its clean outputs pass through a
+sensor chain written here, independently of `sysid.problem.measurement`: an exact delay
+(a second tight solve at the delayed times, not an interpolation), a gain, an offset, a
+drift, a quantiser and a spike injector (a laser losing its target), then Gaussian noise.
+One defect at a time and all together: with the terms free, every physical estimate and
+every term is within 3 standard errors of the truth; without them the fit is inadequate
+and the diagnosis names the term. A robust loss keeps the estimates within 3 standard
+errors of the truth under 0.5 % spikes of 10-40 sigma, and on a log without spikes it
+lands within 0.1 standard errors of least squares.
+
+Three compiled fits serve every log (the free sets `PHYSICS`, `TERMS`, `TERMS_DELAY`):
+the logs share one shape, and the sigmas and the robust weights are runtime arrays.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from daq import TIGHT
+from sysid import Experiment, Problem, build_free, fit_noise, levenberg_marquardt, load_log, start_points, summarize, write_log
+from sysid.problem.noise import resolution
+from sysid.problem.robust import Loss
+from sysid.results.residual_analysis import analyse_logs
+from twfbip_jax.structure.outputs import output_columns
+
+CLAMPED = tj.Model(rig=tj.Clamped())
+OUTPUTS = ("w1_tip", "w2_tip", "strain1", "strain2")
+T = np.arange(1000) / 500.0  # 2 s at 500 Hz
+NOISE = 0.01  # of each output's spread
+PHYSICS = "zeta,gamma"
+TERMS = PHYSICS + ",offset.w1_tip,gain.strain1,offset.strain1,drift.w2_tip"
+TERMS_DELAY = PHYSICS + ",offset.w1_tip,gain.strain1,offset.strain1,delay.w1_tip"
+# The sensor chain's true terms when a log has them.
+DELAY, OFFSET_W1, GAIN_S1, OFFSET_S1, DRIFT_W2 = 0.0046, 4e-6, 1.06, 2e-8, 3e-6
+TIMES: dict[str, float] = {}
+
+
+@pytest.fixture(scope="module")
+def truth_runs():
+    """The truth's clean outputs at the sample times and at the times a 4.6 ms latency shows."""
+    p = tj.Params.paper(1)
+    truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
+    chirp = tj.LinearChirp([1.0, 0.8], 2.0, 60.0, T[-1])
+    V = np.asarray(jax.vmap(chirp)(jnp.asarray(T)))
+    piezo = tj.Sampled(T, V, "pchip")
+
+    def clean(ts):
+        sim = tj.simulate(truth, piezo, tj.NoMotor(), model=CLAMPED, options=TIGHT, ts=ts, check=True)
+        return np.asarray(output_columns(sim, OUTPUTS))
+
+    y = clean(T)
+    late = T >= DELAY
+    delayed = np.empty_like(y)
+    delayed[late] = clean(T[late] - DELAY)
+    delayed[~late] = y[0]  # the rig at rest before the first sample
+    return truth, V, y, delayed
+
+
+def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift=False, spikes=False,
+               quantum=False, seed=0):
+    """A log through the named defects (the laser w1_tip: delay, offset, spikes; the strain
+    gauge strain1: gain, bridge offset; the laser w2_tip: drift; both gauges quantised)."""
+    _, V, y, delayed = truth_runs
+    spread = y.std(axis=0)
+    logged = y.copy()
+    if delay:  # the laser's latency; the other columns are on time
+        logged[:, 0] = delayed[:, 0]
+    if offset:
+        logged[:, 0] += OFFSET_W1
+        logged[:, 2] += OFFSET_S1
+    if gain:
+        logged[:, 2] *= GAIN_S1
+    if drift:
+        logged[:, 1] += DRIFT_W2 * (T - T[0])
+    rng = np.random.default_rng(seed)
+    logged += rng.normal(size=y.shape) * NOISE * spread
+    if quantum:  # a 16-level-per-spread ADC on the gauges: a step of 6 noise sigmas
+        q = 6 * NOISE * spread[2:]
+        logged[:, 2:] = np.round(logged[:, 2:] / q) * q
+    if spikes:  # 0.5 % of the laser's samples lose the target, 10-40 sigma out
+        idx = rng.choice(len(T), size=len(T) // 200, replace=False)
+        logged[idx, 0] += rng.choice([-1, 1], idx.size) * rng.uniform(10, 40, idx.size) * NOISE * spread[0]
+    write_log(path, T, {n: logged[:, j] for j, n in enumerate(OUTPUTS)}, piezo=V)
+    return str(path)
+
+
+def fit(path, spec, loss=None, key=None):
+    log = load_log(path)
+    exp = Experiment(log, model=CLAMPED, n_modes=1)
+    free = build_free(spec, [exp])
+    started = time.perf_counter()
+    problem, out, noise = fit_noise(Problem.build([exp], free), [exp], start_points(len(free)), levenberg_marquardt,
+                                    Loss.parse(loss))
+    result = summarize(problem, [exp], out, noise_model=True, loss=Loss.parse(loss))
+    TIMES[key or f"{path} {spec} {loss}"] = time.perf_counter() - started
+    floors = [{n: resolution(exp, n) for n in log.output_names}]
+    terms = [e.name for e in free.elements if e.is_measurement]
+    analysis = analyse_logs([log], result.simulated, floors=floors, free=terms)
+    assert out.converged, out.message
+    return result, analysis, noise
+
+
+def errors(result, truth, terms=None):
+    """Each estimate's error in standard errors: physical ones against `truth`, terms against `terms`."""
+    out = {}
+    for label, v, s in zip(result.labels, result.values, result.stderr):
+        e = next(e for e in result.problem.free.elements if e.label == label)
+        if e.is_measurement:
+            want = (terms or {}).get(e.name, {"gain": 1.0}.get(e.name.split(".")[0], 0.0))
+        else:
+            want = float(np.asarray(getattr(truth, e.name))[e.index])
+        out[label] = (v - want) / s
+    return out
+
+
+CASES = {
+    "offset": (dict(offset=True), TERMS, {"offset.w1_tip": OFFSET_W1, "offset.strain1": OFFSET_S1}, {"offset"}),
+    "gain": (dict(gain=True), TERMS, {"gain.strain1": GAIN_S1}, {"gain"}),
+    "drift": (dict(drift=True), TERMS, {"drift.w2_tip": DRIFT_W2}, {"drift"}),
+    "delay": (dict(delay=True), TERMS_DELAY, {"delay.w1_tip": DELAY}, {"delay"}),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_one_defect(case, truth_runs, tmp_path):
+    defects, spec, terms, named = CASES[case]
+    truth = truth_runs[0]
+    path = sensor_log(tmp_path / f"{case}.csv", truth_runs, seed=11, **defects)
+    result, analysis, _ = fit(path, spec, key=f"{case}: with terms")
+    err = errors(result, truth, terms)
+    print(f"{case} with terms ({TIMES[f'{case}: with terms']:.1f} s): errors in stderr",
+          {k: round(float(v), 2) for k, v in err.items()})
+    assert all(abs(v) < 3 for v in err.values()), err
+    assert analysis.adequate, analysis.summary
+    # Without the terms: inadequate, and the diagnosis names the defect.
+    bare, analysis, _ = fit(path, PHYSICS, key=f"{case}: without terms")
+    print(f"{case} without terms ({TIMES[f'{case}: without terms']:.1f} s): errors in stderr",
+          {k: round(float(v), 2) for k, v in errors(bare, truth).items()})
+    for d in analysis.diagnoses:
+        print("  diagnosis:", d.message)
+    assert not analysis.adequate
+    assert named <= {d.term for d in analysis.diagnoses}, analysis.summary
+    assert not {d.term for d in analysis.diagnoses} & ({"spikes", "delay"} - named), analysis.summary
+
+
+def test_spikes_robust_loss_and_diagnosis(truth_runs, tmp_path):
+    truth = truth_runs[0]
+    clean = sensor_log(tmp_path / "clean.csv", truth_runs, seed=21)
+    spiky = sensor_log(tmp_path / "spikes.csv", truth_runs, spikes=True, seed=21)
+    ls, analysis, _ = fit(clean, PHYSICS, key="clean: least squares")
+    assert analysis.adequate, analysis.summary
+    bare, analysis, _ = fit(spiky, PHYSICS, key="spikes: least squares")
+    print("spikes, least squares: errors in stderr", {k: round(float(v), 2) for k, v in errors(bare, truth).items()})
+    for d in analysis.diagnoses:
+        print("  diagnosis:", d.message)
+    assert "spikes" in {d.term for d in analysis.diagnoses}, analysis.summary
+    for loss in ("huber", "cauchy"):
+        robust, analysis, noise = fit(spiky, PHYSICS, loss, key=f"spikes: {loss}")
+        err = errors(robust, truth)
+        print(f"spikes, {loss} ({TIMES[f'spikes: {loss}']:.1f} s, {noise.rounds} rounds): errors in stderr",
+              {k: round(float(v), 2) for k, v in err.items()}, noise.outliers.summary)
+        assert all(abs(v) < 3 for v in err.values()), err
+        found = noise.outliers.rows[0][0]
+        assert len(found) >= 4 and noise.outliers.rows[0][1].size == 0, noise.outliers.summary
+    # Without spikes a robust loss costs little: huber:2.5 within 0.1 stderr of least squares
+    # (the default K = 1.345 keeps 95 % efficiency, which leaves about 0.23 stderr between them).
+    for loss, bound in (("huber:2.5", 0.1), ("huber", 0.75)):
+        robust, _, _ = fit(clean, PHYSICS, loss, key=f"clean: {loss}")
+        diff = (robust.values - ls.values) / ls.stderr
+        print(f"clean, {loss} - least squares in stderr: {np.round(diff, 3)}; stderr ratio "
+              f"{np.round(robust.stderr / ls.stderr, 3)}")
+        assert np.all(np.abs(diff) < bound), diff
+        np.testing.assert_allclose(robust.stderr, ls.stderr, rtol=0.15)
+
+
+def test_all_defects_together(truth_runs, tmp_path):
+    truth = truth_runs[0]
+    path = sensor_log(tmp_path / "all.csv", truth_runs, delay=True, offset=True, gain=True, spikes=True, quantum=True,
+                      seed=31)
+    terms = {"offset.w1_tip": OFFSET_W1, "offset.strain1": OFFSET_S1, "gain.strain1": GAIN_S1, "delay.w1_tip": DELAY}
+    result, analysis, noise = fit(path, TERMS_DELAY, "huber", key="all: with terms, huber")
+    err = errors(result, truth, terms)
+    print(f"all defects, terms and huber ({TIMES['all: with terms, huber']:.1f} s): errors in stderr",
+          {k: round(float(v), 2) for k, v in err.items()}, noise.outliers.summary)
+    assert all(abs(v) < 3 for v in err.values()), err
+    bare, analysis, _ = fit(path, PHYSICS, key="all: without terms")
+    print(f"all defects, without terms ({TIMES['all: without terms']:.1f} s): errors in stderr",
+          {k: round(float(v), 2) for k, v in errors(bare, truth).items()})
+    for d in analysis.diagnoses:
+        print("  diagnosis:", d.message)
+    named = {(d.term, d.output) for d in analysis.diagnoses}
+    assert {("delay", "w1_tip"), ("spikes", "w1_tip"), ("gain", "strain1")} <= named, analysis.summary
+    assert not analysis.adequate
