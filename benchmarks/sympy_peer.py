@@ -1,20 +1,20 @@
-"""An independent SymPy + scipy model of MODEL.md's robot: the peer of issue 13.
+"""An independent SymPy + scipy model of the robot (docs/model.md): the project's peer.
 
-Issue 13 asks to compare the project with "a SymPy-derived model of the same physics
-integrated with scipy solve_ivp DOP853, which is what a Python user would otherwise
-write". This module is that model. It shares no dynamics code with `twfbip_jax`:
+The peer is a SymPy-derived model of the same physics integrated with scipy's
+`solve_ivp` DOP853, which is what a Python user would otherwise write. It shares no
+dynamics code with `twfbip_jax`:
 
 - the clamped-free modes of the uniform beam are computed here (mpmath, 30 digits:
   roots of `1 + cos z cosh z = 0`, `W_i`, `W_i'`, `W_i''`), and every modal integral
   `int mu(x) x^a prod W_i^b_i dx` and `int EI(x) W_i'' W_k'' dx` by Gauss-Legendre
   quadrature on `[0, L_p]` and `[L_p, L]` (`mu`, `EI` piecewise constant);
-- the kinetic and potential energies are written with SymPy exactly as MODEL.md writes
+- the kinetic and potential energies are written with SymPy exactly as docs/model.md writes
   them (wheel and base points, the beam material point `r_j(x)`), the beam integrals
   replaced monomial by monomial by symbols for the modal integrals, so one derivation
   serves every parameter set;
 - `M(q)` is the Hessian of `T` in the rates, the remaining terms of Lagrange's
   equations are `dT/dq - (d(M q_dot)/dq) q_dot - dU/dq`, and the generalised forces
-  come from the virtual works of MODEL.md (DC motors on the wheel spin, piezo moment
+  come from the virtual works of docs/model.md (DC motors on the wheel spin, piezo moment
   pairs, modal damping);
 - the no-slip constraint `A(q) q_dot = 0` is kept with a Lagrange multiplier: at
   every evaluation the KKT system `[[M, -A^T], [A, 0]] [q_ddot, lambda] =
@@ -23,7 +23,7 @@ write". This module is that model. It shares no dynamics code with `twfbip_jax`:
   function, and `scipy.integrate.solve_ivp(method="DOP853")` integrates.
 
 Only plain numbers are taken from the project: the fields of `twfbip_jax.Params`
-(the paper's table and MODEL.md's assumed values, and the draws of
+(the paper's table and the model's assumed values, and the draws of
 `twfbip_jax.sample_params`), and the project's inputs (1 V piezo steps, the paper's
 motor law) are re-implemented here. The side-by-side measurement is this file's `main`:
 
@@ -50,7 +50,7 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-RTOL, ATOL = 1e-8, 1e-10  # the issue's peer settings (and the project's defaults)
+RTOL, ATOL = 1e-8, 1e-10  # the peer's settings (the project's defaults)
 N_QUAD = 48  # Gauss-Legendre nodes per segment: the integrands are smooth on each
 SIDES = ((0, 1), (1, -1))  # (index j - 1, s_j): right side s_1 = +1, left s_2 = -1
 
@@ -137,7 +137,7 @@ def pythagoras(expr, angles):
 
 
 def derive(n: int, simplify: bool = True) -> Derivation:
-    """Derive MODEL.md's equations of motion for `n` modes per beam with SymPy."""
+    """Derive the model's equations of motion for `n` modes per beam with SymPy."""
     t_start = time.perf_counter()
     names = ["X", "Y", "phi", "theta1", "theta2"] + [f"q{j}{i}" for j in (1, 2) for i in range(1, n + 1)]
     q = sp.Matrix(sp.symbols(names, real=True))
@@ -210,7 +210,7 @@ def derive(n: int, simplify: bool = True) -> Derivation:
     grad_T = sp.Matrix([sp.diff(T, v) for v in q])
     grad_U = sp.Matrix([sp.diff(U, v) for v in q])
 
-    # Generalised forces from the virtual works (MODEL.md).
+    # Generalised forces from the virtual works (docs/model.md).
     Q = sp.zeros(len(names), 1)
     for j, s in SIDES:
         current = (V_motor[j] - K_B * alpha_dot[j]) / R_a  # DC motor, inductance neglected
@@ -246,10 +246,10 @@ def derive(n: int, simplify: bool = True) -> Derivation:
 # --- numbers for one parameter set -------------------------------------------------
 
 def numeric_params(derivation: Derivation, values: dict) -> np.ndarray:
-    """The parameter vector of `derivation.terms` from plain values (MODEL.md's names).
+    """The parameter vector of `derivation.terms` from plain values (the model's names).
 
     `values` holds the fields of `twfbip_jax.Params` as floats/arrays (`zeta` (2, n),
-    `gamma` (2,)). mu and EI are MODEL.md's piecewise-constant mass per length and
+    `gamma` (2,)). mu and EI are the model's piecewise-constant mass per length and
     bending stiffness; the modal integrals are taken here by quadrature.
     """
     n = derivation.n
@@ -304,7 +304,7 @@ def params_values(p, index: int | None = None) -> dict:
 def step_inputs(t: float, q: np.ndarray, k_theta: float, piezo: tuple[float, float]) -> np.ndarray:
     """Piezo steps `V_j = piezo_j H(t)` (on from t = 0) and the paper's motor law (eq 46).
 
-    `piezo = (1, 1)` is MODEL.md's straight run, `(1, 0.9)` its turn.
+    `piezo = (1, 1)` is the paper's straight run, `(1, 0.9)` its turn.
     """
     on = 1.0 if t >= 0.0 else 0.0
     motors = k_theta * np.maximum(q[3:5], 0.0)

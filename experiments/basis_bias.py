@@ -6,7 +6,7 @@ the first two modes' band. It is then fitted by least squares (sysid's
 Levenberg-Marquardt, `sysid.solvers.lm.solve`, forward-mode Jacobians through `simulate`)
 with a 2-mode model:
 
-- `uniform`, free `zeta` (2x2) and `gamma` (2): the paper's model and the issue's question;
+- `uniform`, free `zeta` (2x2) and `gamma` (2): the paper's model, whose bias is the question;
 - `uniform+E_b`: the same with the beam modulus free too, which lets the fit move the
   resonances onto the log's (what an identification would do in practice);
 - `stepped`, free `zeta` and `gamma`: the control, the truncation error of the exact basis.

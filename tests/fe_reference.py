@@ -30,7 +30,7 @@ class SteppedBeam:
 
     @classmethod
     def from_fields(cls, L, t_b, b, E_b, rho_b, L_p, t_p, b_p, E_p, rho_p) -> "SteppedBeam":
-        """MODEL.md's section properties: `I_b = b t_b^3/12`, `I_p = b_p t_p^3/12 + b_p t_p zbar^2`."""
+        """The model's section properties (docs/model.md): `I_b = b t_b^3/12`, `I_p = b_p t_p^3/12 + b_p t_p zbar^2`."""
         zbar = (t_b + t_p) / 2
         EI_b = E_b * b * t_b**3 / 12
         EI_p = E_p * (b_p * t_p**3 / 12 + b_p * t_p * zbar**2)

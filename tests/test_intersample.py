@@ -1,4 +1,4 @@
-"""Intersample behaviour per input channel (issue 9, item 1): one sampled signal for
+"""Intersample behaviour per input channel: one sampled signal for
 the core and `sysid`, a zero-order hold that is exact (the solver steps to its jumps),
 and a warning when a step is read smoothly.
 

@@ -1,5 +1,5 @@
-"""Weights from a noise model (issue 9, item 2), a cost smooth in the parameters (item 3)
-and plain use of `twfbip simulate`'s CSV (item 7), on logs the fitter did not make.
+"""Weights from a noise model, a cost smooth in the parameters and plain use of
+`twfbip simulate`'s CSV, on logs the fitter did not make.
 
 A symmetric robot run: the heading `phi` is numerical zero, carries no weight and
 the fit converges. Non-uniform sample times with missing samples, noise-free: the

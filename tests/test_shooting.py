@@ -1,10 +1,10 @@
-"""Identification of the unstable robot from closed-loop logs (issue 10).
+"""Identification of the unstable robot from closed-loop logs.
 
 The digital controller (held voltages, exact jumps) keeps the robot up; multiple
 shooting fits a noisy balancing log that single shooting cannot; on a stable
 clamped log it agrees with single shooting; the block-sparse step equals the dense
 one. Problem sizes are small: one mode, four free values in the balancing fit, and the
-issue's 6 s balancing log at 200 Hz (12 segments) instead of 1 kHz; the other logs are
+benchmark's 6 s balancing log (benchmarks/shooting.py) at 200 Hz (12 segments) instead of 1 kHz; the other logs are
 1 s at 200-400 Hz.
 """
 
@@ -34,7 +34,7 @@ TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
 OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
 TRUTH = dict(K_t=0.024, K_B=0.023)
 SEGMENT_S = 0.5
-BALANCE_T1 = 6.0  # the issue's balancing log: 6 s (at 200 Hz and one mode, so that CI can fit it)
+BALANCE_T1 = 6.0  # the benchmark's balancing log: 6 s (at 200 Hz and one mode, so that CI can fit it)
 
 
 def closed_loop(t1, params):

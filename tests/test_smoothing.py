@@ -1,7 +1,7 @@
 """The start states' rates from noisy samples (`sysid.data.smoothing`), against analytic rates.
 
 No simulation: signals with known derivatives, sampled at 1 kHz with noise, as the
-balancing log of issue 10 is. The window chosen from the noise must beat the fixed
+balancing log of benchmarks/shooting.py is. The window chosen from the noise must beat the fixed
 5 ms window it replaced where noise dominates (a slow coordinate, a log's first
 sample), and must stay short where the signal's curvature does (a fast beam mode).
 """

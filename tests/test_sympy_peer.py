@@ -1,6 +1,6 @@
-"""The project against an independent implementation of MODEL.md (`benchmarks/sympy_peer.py`).
+"""The project against an independent implementation of the model (docs/model.md, `benchmarks/sympy_peer.py`).
 
-The peer derives the equations of motion with SymPy from MODEL.md's energies and
+The peer derives the equations of motion with SymPy from the model's energies and
 virtual works, keeps the no-slip constraint with a Lagrange multiplier (KKT solve)
 and integrates with scipy's DOP853; it shares no dynamics code with `twfbip_jax`.
 Run on the turn's inputs (V_1 = 1 V, V_2 = 0.9 V, paper's motor law) from a moving,

@@ -1,4 +1,4 @@
-"""Bad inputs of `twfbip fit` (issue 4, item 7) and the log reader.
+"""Bad inputs of `twfbip fit` and the log reader.
 
 Every bad input must exit with status 2 and one line on stderr that names the
 file, row or column (or the parameter) and what was expected. None of these

@@ -122,7 +122,7 @@ def momentum_s(q: Sequence, q_dot: Sequence, p: Params, I: ModalIntegrals) -> Sc
 
 
 def kinetic_energy_s(q: Sequence, q_dot: Sequence, p: Params, I: ModalIntegrals):
-    """T of MODEL.md (eq 14) as `1/2 nu^T M_nu nu`, on tuples of scalars."""
+    """T of docs/model.md (paper eq 14) as `1/2 nu^T M_nu nu`, on tuples of scalars."""
     nu = to_quasi(q[2], q_dot)
     return 0.5 * dot(nu, momentum_nu(entries(q, p, I), nu))
 

@@ -1,4 +1,4 @@
-"""Generalised forces of the non-conservative effects (MODEL.md, virtual work).
+"""Generalised forces of the non-conservative effects (docs/model.md, virtual work).
 
 Piezo patches, modal damping of the beams and the DC motors. All in full
 coordinates; rigs project them with `E^T`.

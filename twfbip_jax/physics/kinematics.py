@@ -1,4 +1,4 @@
-"""Positions and velocities of the robot's bodies, and its energies (MODEL.md).
+"""Positions and velocities of the robot's bodies, and its energies (docs/model.md).
 
 This is the one place where the physics is written down. The kinetic energy is
 kept in the form `T = 1/2 sum tr(V^T W V)`: body velocities `V` linear in `q_dot`
@@ -93,7 +93,7 @@ def velocity_blocks(q, q_dot, p: Params) -> list[Float[Array, "k c"]]:
 
 
 def inertia_blocks(p: Params, I: ModalIntegrals) -> list[Float[Array, "k k"]]:
-    """The weights of `velocity_blocks`, same order: MODEL.md's T (eq 14).
+    """The weights of `velocity_blocks`, same order: the model's T (paper eq 14).
 
     Base and beam: `int mu |r_dot|^2 + m_b |v_pivot|^2 = m |v_pivot|^2 + 2 v_pivot . (first^T
     R_dot) + tr(R_dot^T second R_dot) + m_b |v_pivot|^2`, i.e. the Gram matrix
@@ -110,13 +110,13 @@ def inertia_blocks(p: Params, I: ModalIntegrals) -> list[Float[Array, "k k"]]:
 
 
 def kinetic_energy(q, q_dot, p: Params, I: ModalIntegrals) -> Float[Array, ""]:
-    """T of MODEL.md (eq 14): wheels, bases and beams of both sides, `1/2 sum tr(V^T W V)`."""
+    """T of docs/model.md (paper eq 14): wheels, bases and beams of both sides, `1/2 sum tr(V^T W V)`."""
     V, W = velocity_blocks(q, q_dot, p), inertia_blocks(p, I)
     return 0.5 * sum(jnp.sum(v * (w @ v)) for v, w in zip(V, W))
 
 
 def potential_energy(q, p: Params, I: ModalIntegrals, self_weight_stiffness: bool = False):
-    """U of MODEL.md (eq 16): bending strain energy and the beams' weight.
+    """U of docs/model.md (paper eq 16): bending strain energy and the beams' weight.
 
     `q` is an array or a tuple of scalars (`scalars.py`): the sums are unrolled so that
     the fast vector field can call it on scalars. With `self_weight_stiffness`, adds the

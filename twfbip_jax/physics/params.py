@@ -1,8 +1,8 @@
 """Physical parameters of the robot as one `equinox.Module` pytree.
 
 Every field is in SI units and carries its constraint (see `constraints.py`).
-`Params.paper()` gives MODEL.md's defaults: Table I of the paper plus the values
-MODEL.md marks *assumed*. Derived quantities (bending stiffness, mass per length,
+`Params.paper()` gives the model's defaults (docs/model.md): Table I of the paper plus the
+values marked *assumed* there. Derived quantities (bending stiffness, mass per length,
 ...) are functions of the fields, never stored, so they cannot drift from them.
 """
 
@@ -33,7 +33,7 @@ class ParameterError(ValueError):
     """A parameter value, name or shape is not acceptable."""
 
 
-# The *assumed* d31 of MODEL.md (Macro Fiber Composite, P2 type, high field), used
+# The *assumed* d31 of the model (docs/model.md; Macro Fiber Composite, P2 type, high field), used
 # only to build the default piezo gain `gamma`.
 D31_ASSUMED = 2.1e-10  # m/V
 # The stepped basis and the tabulated beta_i L go to 8 modes; more than 8 uniform
@@ -154,7 +154,7 @@ class Params(eqx.Module):
 
     @classmethod
     def paper(cls, n_modes: int = 2) -> "Params":
-        """MODEL.md's defaults (Table I + the marked assumptions) with `n_modes` modes."""
+        """The model's defaults (docs/model.md: Table I + the marked assumptions) with `n_modes` modes."""
         check_n_modes(n_modes, "n_modes")
         t_b, t_p, b_p, E_p = 0.5e-3, 0.3e-3, 23e-3, 30.33e9
         zbar = (t_b + t_p) / 2
@@ -224,7 +224,7 @@ class Params(eqx.Module):
         """Change the number of modes: keeps the given ratios, pads with the last one."""
         check_n_modes(n_modes)
         z = np.asarray(self.zeta)
-        # MODEL.md: modes above the second default to a ratio of 0.015.
+        # docs/model.md: modes above the second default to a ratio of 0.015.
         new = np.concatenate([z, np.full((2, max(0, n_modes - z.shape[1])), 0.015)], axis=1)
         new = new[:, :n_modes]
         return self.replace(zeta=new)

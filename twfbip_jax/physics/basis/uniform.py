@@ -1,4 +1,4 @@
-"""Modes of the uniform clamped-free Euler-Bernoulli beam (the paper's basis, MODEL.md).
+"""Modes of the uniform clamped-free Euler-Bernoulli beam (the paper's basis, docs/model.md).
 
 `W_i(x) = cosh(b x) - cos(b x) - sigma_i (sinh(b x) - sin(b x))`, `b = beta_i`, with
 `beta_i L` the roots of `1 + cos z cosh z = 0`. Written naively, `cosh - sigma sinh`
