@@ -7,12 +7,18 @@ Straight scenario (1 V piezo steps, the paper's motor law), Dopri8 rtol 1e-8, at
 memory of the compiled batch per trajectory (`memory_analysis`), and the vector field's
 cost per evaluation (batch 1024 of random states) with XLA's FLOP count, so its FLOP rate
 can be set against a float64 matmul on the same machine (printed first).
-Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 0.5 1 2 4] [--batch 256]`.
+Batch rows (`--batches`, n = 2, 2 s): the same straight runs through `simulate_ensemble` on
+one device with each run reduced to its metrics inside the compiled call (chunks of at most
+`--chunk` runs), so that batches up to 1e5 fit in memory; per trajectory steady time and the
+host's peak resident memory after the row (`resource.getrusage`).
+Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 0.5 1 2 4] [--batch 256]
+[--batches 1 16 256 4096 100000]`.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import jax
@@ -64,12 +70,27 @@ def batch_row(n: int, t1: float, batch: int, repeats: int) -> dict:
                 temp=temp / batch)
 
 
+def ensemble_row(batch: int, chunk: int, repeats: int) -> dict:
+    from twfbip_jax.ensembles.metrics import run_metrics
+
+    draws = tj.sample_params(tj.Params.paper(2), batch, SPREAD, seed=0)
+    chunk = min(chunk, batch)
+    run = lambda: tj.simulate_ensemble(draws, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=201, chunk_size=chunk,
+                                       n_devices=1, progress=False, reduce=run_metrics)
+    first, best = timed(run, repeats)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return dict(per=best / batch, compile=max(first - best, 0.0), chunk=chunk, rss=rss)
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--modes", type=int, nargs="+", default=[1, 2, 4, 8])
-    ap.add_argument("--horizons", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0])
+    ap.add_argument("--modes", type=int, nargs="*", default=[1, 2, 4, 8])
+    ap.add_argument("--horizons", type=float, nargs="*", default=[0.5, 1.0, 2.0, 4.0])
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--batches", type=int, nargs="*", default=[1, 16, 256, 4096],
+                    help="batch sizes of the ensemble rows (n = 2, 2 s; default 1 16 256 4096)")
+    ap.add_argument("--chunk", type=int, default=1024, help="runs per compiled call in the batch rows")
     a = ap.parse_args()
     print(header(f", batch {a.batch}"))
     print(f"float64 matmul 1024 x 1024: {matmul_gflops():.1f} GFLOP/s")
@@ -83,6 +104,13 @@ def main():
         rate = flops / us / 1e3 if t1 == 2.0 else float("nan")
         print(f"| {n} | {t1:g} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
               f"| {us:.3f} | {flops:.0f} | {rate:.2f} |", flush=True)
+    if a.batches:
+        print("\n| batch | chunk | per trajectory [ms] | compile [s] | peak host RSS [GB] |")
+        print("|---|---|---|---|---|")
+        for b in a.batches:
+            r = ensemble_row(b, a.chunk, a.repeats)
+            print(f"| {b} | {r['chunk']} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['rss'] / 1e9:.2f} |",
+                  flush=True)
     print(header(" (end)"))
 
 
