@@ -19,6 +19,9 @@ from sysid.problem.grid import GridCheck, check_grid
 from sysid.data.inputs import channel_kinds, step_warnings
 from sysid.data.logs import INPUT_COLUMNS, OUTPUT_COLUMNS, Log, LogError, load_log, write_log
 from sysid.problem.noise import NoiseModel, first_guess, fit_noise
+from sysid.problem.measurement import Measurement, MeasurementError
+from sysid.problem.robust import Loss, LossError
+from sysid.results.diagnosis import Diagnosis, diagnose_logs
 from sysid.problem.residuals import Problem, residual_jacobian, residual_vector
 from sysid.solvers.adam import adam
 from sysid.results.identifiability import Combination, Identifiability, analyse
@@ -38,7 +41,8 @@ __all__ = [
     "FIT_OPTIONS", "Experiment", "ExperimentError",
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
     "adequacy", "GridCheck", "check_grid", "channel_kinds", "step_warnings",
-    "NoiseModel", "first_guess", "fit_noise", "Sidecar", "SidecarError", "load_sidecar",
+    "NoiseModel", "first_guess", "fit_noise", "Measurement", "MeasurementError", "Loss", "LossError",
+    "Diagnosis", "diagnose_logs", "Sidecar", "SidecarError", "load_sidecar",
     "INPUT_COLUMNS", "OUTPUT_COLUMNS", "Log", "LogError", "load_log", "write_log",
     "Problem", "residual_jacobian", "residual_vector",
     "Combination", "Identifiability", "analyse", "json_safe",

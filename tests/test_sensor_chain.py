@@ -103,7 +103,7 @@ def fit(path, spec, loss=None, key=None):
     TIMES[key or f"{path} {spec} {loss}"] = time.perf_counter() - started
     floors = [{n: resolution(exp, n) for n in log.output_names}]
     terms = [e.name for e in free.elements if e.is_measurement]
-    analysis = analyse_logs([log], result.simulated, floors=floors, free=terms)
+    analysis = analyse_logs([log], result.simulated, floors=floors, free=terms, robust=Loss.parse(loss).robust)
     assert out.converged, out.message
     return result, analysis, noise
 
@@ -199,3 +199,40 @@ def test_all_defects_together(truth_runs, tmp_path):
     named = {(d.term, d.output) for d in analysis.diagnoses}
     assert {("delay", "w1_tip"), ("spikes", "w1_tip"), ("gain", "strain1")} <= named, analysis.summary
     assert not analysis.adequate
+
+
+def test_command_line_fit_and_compare_through_the_chain(truth_runs, tmp_path, capsys):
+    """`twfbip fit --free ...,delay.w1_tip,... --loss huber` (the compiled fit of the tests above),
+    the terms in the JSON under their names, the outliers marked; `twfbip compare` simulates
+    through the fitted chain."""
+    import json
+
+    from twfbip_cli.main import main
+
+    path = sensor_log(tmp_path / "rig.csv", truth_runs, delay=True, offset=True, gain=True, spikes=True, seed=41)
+    (tmp_path / "rig.json").write_text(json.dumps({"rig": "clamped", "channels": {"strain2": {"quantum": 1e-12}}}))
+    out, fig = tmp_path / "fit.json", tmp_path / "fit.png"
+    started = time.perf_counter()
+    rc = main(["fit", path, "--modes", "1", "--free", TERMS_DELAY, "--loss", "huber", "--out", str(out),
+               "--plot", str(fig), "--quiet"])
+    TIMES["command line: with terms, huber"] = time.perf_counter() - started
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    data = json.loads(out.read_text())
+    for name in ("delay.w1_tip", "offset.w1_tip", "gain.strain1", "offset.strain1"):
+        assert name in data["estimates"] and name in data["stderr"] and name in data["correlation"]["labels"]
+        assert len(data["ci95"][name]) == 2
+    assert abs(data["estimates"]["delay.w1_tip"] - DELAY) < 3 * data["stderr"]["delay.w1_tip"]
+    assert data["measurement"]["gain.strain1"] == data["estimates"]["gain.strain1"]
+    robust = data["robust"]["logs"][0]["w1_tip"]
+    assert robust["outliers"] >= 4 and data["robust"]["loss"] == "huber:1.345", data["robust"]
+    assert "robust loss huber:1.345: outliers" in captured.out and fig.stat().st_size > 0
+    assert data["residual_analysis"]["diagnosis"] == [], data["residual_analysis"]["diagnosis"]
+    cmp = tmp_path / "cmp.json"
+    rc = main(["compare", str(out), path, "--json", str(cmp)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    compared = json.loads(cmp.read_text())
+    for name, pct in data["fit_percent"].items():
+        assert compared["fit_percent"][name] == pytest.approx(pct, abs=0.5), (name, compared["fit_percent"])
+    print("times [s]:", {k: round(v, 1) for k, v in TIMES.items()})

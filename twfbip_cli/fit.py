@@ -239,7 +239,8 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FAILED
     result = summarize(problem, experiments, out, noise_model=True, loss=loss)
-    analysis = analyse_logs(logs, result.simulated, floors=noise_floors(noise_model), free=measurement_terms(free))
+    analysis = analyse_logs(logs, result.simulated, floors=noise_floors(noise_model), free=measurement_terms(free),
+                            robust=loss.robust)
     result = with_reports(result, problem, experiments, noise_model, analysis)
     return _report_and_write(result, analysis, args, say)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from twfbip_jax.structure.model import BASES, RIGS, Model, ModelError
@@ -22,6 +22,7 @@ from twfbip_jax.inputs.policies import AbstractPolicy, NoMotor, PaperLaw
 from sysid.problem.experiment import FIT_OPTIONS, Experiment
 from sysid.data.inputs import channel_kinds
 from sysid.data.logs import Log
+from sysid.problem.measurement import MeasurementError, check_fixed, split_name
 
 #: Motor policies for logs without `Va1, Va2`, by the name a result file records.
 MOTOR_POLICIES: dict[str, type[AbstractPolicy]] = {"paper": PaperLaw, "none": NoMotor}
@@ -60,6 +61,8 @@ class FittedModel:
     options: SolverOptions
     intersample: Mapping[str, str]
     motor: AbstractPolicy
+    #: The fit's measurement terms `{"delay.w1_tip": 0.004}` (`sysid.problem.measurement`).
+    measurement: Mapping[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any], path: str = "<result>") -> "FittedModel":
@@ -112,7 +115,15 @@ class FittedModel:
         if policy not in MOTOR_POLICIES:
             raise FittedModelError(f"{path}: 'motor_policy' {policy!r} cannot be rebuilt; expected one of "
                                    f"{', '.join(MOTOR_POLICIES)}")
-        return cls(path, model, params, options, intersample, MOTOR_POLICIES[policy]())
+        measurement = data.get("measurement", {})
+        try:
+            if not isinstance(measurement, Mapping):
+                raise MeasurementError("expected an object {term.column: value}")
+            for name, value in measurement.items():
+                check_fixed({name: value}, (split_name(name)[1],), "")
+        except MeasurementError as e:
+            raise FittedModelError(f"{path}: entry 'measurement': {str(e).lstrip(': ')}") from None
+        return cls(path, model, params, options, intersample, MOTOR_POLICIES[policy](), dict(measurement))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "FittedModel":
@@ -138,4 +149,5 @@ class FittedModel:
         return Experiment(
             log, model=self.model, n_modes=self.params.n_modes, overrides=self.params.to_dict(), y0=dict(y0 or {}),
             options=self.options, intersample=dict(self.intersample), motor=self.motor,
+            measurement={k: v for k, v in self.measurement.items() if split_name(k)[1] in log.outputs},
         )

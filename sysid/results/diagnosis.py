@@ -129,12 +129,14 @@ def peak_lag(t: Float[np.ndarray, " K"], measured: Float[np.ndarray, " K"], simu
 
 def diagnose_output(
     log: str, output: str, t: Float[np.ndarray, " K"], measured: Float[np.ndarray, " K"],
-    simulated: Float[np.ndarray, " K"], floor: float = 0.0, free: Sequence[str] = (),
+    simulated: Float[np.ndarray, " K"], floor: float = 0.0, free: Sequence[str] = (), robust: bool = False,
 ) -> list[Diagnosis]:
     """The sensor defects that would explain one output's residual (empty: none found).
 
     `floor`: the column's noise floor (a column below it is not diagnosed); `free`: the
-    measurement terms already fitted (`offset.w1_tip`), not suggested again.
+    measurement terms already fitted (`offset.w1_tip`), not suggested again; `robust`: the
+    fit used a robust loss, which has dealt with the spikes (they are still left out of
+    the regression).
     """
     t, y, s = (np.asarray(a, float) for a in (t, measured, simulated))
     ok = np.isfinite(y) & np.isfinite(s)
@@ -150,7 +152,7 @@ def diagnose_output(
     # error, whose tails say nothing of the sensor.
     spikes = ok & (np.abs(e - np.median(e[ok])) > SPIKE_SIGMAS * max(sigma, floor, 1e-300))
     n_spikes = int(np.sum(spikes))
-    if n_spikes >= MIN_SPIKES:
+    if n_spikes >= MIN_SPIKES and not robust:
         z = (e[ok] - np.mean(e[ok])) / np.std(e[ok])
         kurtosis = float(np.mean(z**4) - 3.0)
         share = float(np.sum((e[spikes] - np.median(e[ok])) ** 2) / np.sum((e[ok] - np.median(e[ok])) ** 2))
@@ -209,7 +211,7 @@ def diagnose_output(
 
 def diagnose_logs(
     logs: Sequence, simulated: Sequence[Float[np.ndarray, "K m"]], floors: Sequence[dict[str, float]] | None = None,
-    free: Sequence[str] = (),
+    free: Sequence[str] = (), robust: bool = False,
 ) -> list[Diagnosis]:
     """Every log's and output's diagnoses (columns of `simulated` in each log's output order)."""
     found = []
@@ -217,5 +219,5 @@ def diagnose_logs(
         floor = floors[k] if floors is not None else {}
         for j, name in enumerate(log.output_names):
             found += diagnose_output(log.name, name, log.t, log.outputs[name], np.asarray(sim)[:, j],
-                                     floor.get(name, 0.0), free)
+                                     floor.get(name, 0.0), free, robust)
     return found

@@ -259,13 +259,14 @@ def below_floor(measured: Float[np.ndarray, " K"], residual: Float[np.ndarray, "
 
 def analyse_logs(
     logs: Sequence, simulated: Sequence[Float[np.ndarray, "K m"]], max_lag: int = MAX_LAG,
-    floors: Sequence[Mapping[str, float]] | None = None, free: Sequence[str] = (),
+    floors: Sequence[Mapping[str, float]] | None = None, free: Sequence[str] = (), robust: bool = False,
 ) -> ResidualAnalysis:
     """The analysis of logs against their simulated outputs (columns in each log's output order).
 
     `floors`: per log, each output's noise floor (`sysid.problem.noise.resolution`); a
     column below it is not tested. `free`: the measurement terms the fit had free, which
-    the diagnoses do not suggest again.
+    the diagnoses do not suggest again; `robust`: the fit used a robust loss (spikes are
+    not diagnosed).
     """
     outputs, skipped = [], []
     for k, (log, sim) in enumerate(zip(logs, simulated)):
@@ -276,5 +277,5 @@ def analyse_logs(
                 skipped.append((log.name, name))
                 continue
             outputs.append(analyse_output(log.name, name, residual, inputs, max_lag))
-    diagnoses = diagnose_logs(logs, simulated, floors, free)
+    diagnoses = diagnose_logs(logs, simulated, floors, free, robust)
     return ResidualAnalysis(outputs, max_lag, diagnoses, skipped)

@@ -144,6 +144,11 @@ class FitResult:
             # What rebuilds the simulation (`twfbip compare`): model, solver settings, inputs.
             **settings_json(self.experiments[0]),
         }
+        # The sensor chain a held-out log is compared through (`twfbip compare`): the first
+        # log's fixed terms and the shared free ones (a log's own terms stay with it).
+        out["measurement"] = {**dict(self.experiments[0].measurement),
+                              **{e.name: float(self.values[i]) for i, e in enumerate(elements)
+                                 if e.is_measurement and e.experiment is None}}
         out["ci95"] = {k: _intervals(v) for k, v in ci95.items()}
         out.update(self.extra)
         return json_safe(out)

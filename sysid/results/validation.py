@@ -2,7 +2,8 @@
 
 Each log is simulated with the fitted model as its result file records it
 (`fitted.FittedModel`): its inputs, from rest (or a given initial state), at its
-sample times. Reported per output: the fit percent `100 (1 - |y - y_hat| / |y - mean y|)`
+sample times, through the fit's measurement model (its fixed and shared fitted terms:
+offset, gain, delay, drift). Reported per output: the fit percent `100 (1 - |y - y_hat| / |y - mean y|)`
 (`result.fit_percent`), per log and pooled over the logs, and the residual analysis
 (`residual_analysis`).
 """
@@ -12,12 +13,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
 from twfbip_jax.structure.outputs import output_columns
 
 from sysid.problem.experiment import Experiment
+from sysid.problem.measurement import Measurement
+from sysid.problem.noise import resolution
 from sysid.problem.fitted import FittedModel
 from sysid.data.logs import Log
 from sysid.results.residual_analysis import ResidualAnalysis, analyse_logs
@@ -57,7 +61,10 @@ def compare(fitted: FittedModel, logs: Sequence[Log], y0: Mapping[str, float] | 
     pooled: dict[str, tuple[list, list]] = {}
     for exp in experiments:
         names = exp.log.output_names
-        sim = np.asarray(output_columns(exp.simulate(fitted.params, check=True), names))
+        sim = output_columns(exp.simulate(fitted.params, check=True), names)
+        if exp.measurement:  # through the fit's sensor chain
+            sim = Measurement.build(names, exp.measurement)(jnp.asarray(exp.times), sim)
+        sim = np.asarray(sim)
         simulated.append(sim)
         per_log.append({name: fit_percent(exp.log.outputs[name], sim[:, j]) for j, name in enumerate(names)})
         for j, name in enumerate(names):
@@ -65,4 +72,5 @@ def compare(fitted: FittedModel, logs: Sequence[Log], y0: Mapping[str, float] | 
             measured.append(exp.log.outputs[name])
             model.append(sim[:, j])
     overall = {name: fit_percent(np.concatenate(y), np.concatenate(y_hat)) for name, (y, y_hat) in pooled.items()}
-    return Comparison(fitted, experiments, simulated, per_log, overall, analyse_logs(logs, simulated))
+    floors = [{n: resolution(e, n) for n in e.log.output_names} for e in experiments]
+    return Comparison(fitted, experiments, simulated, per_log, overall, analyse_logs(logs, simulated, floors=floors))
