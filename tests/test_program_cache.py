@@ -1,11 +1,17 @@
 """The stored-program cache (`program_cache.py`): same results as a traced run, one file per
-static structure, nothing stored under tracing, and a damaged file replaced."""
+static structure, nothing stored under tracing, a damaged file replaced; a planted pickle
+never runs, a program of another structure is rebuilt, an unusable folder is one warning."""
 
 import importlib
+import os
+import pickle
+import stat
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import twfbip_jax as tj
 from twfbip_jax.integration import program_cache
@@ -70,3 +76,130 @@ def _split(args):
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
     return static, treedef, leaves
+
+
+# --- what a stored file may and may not do (a small function: compiles in a moment) ---------
+
+class _Scale(eqx.Module):
+    """A static part (the factor) and an array part, like simulate's arguments."""
+
+    factor: float = eqx.field(static=True)
+    x: jax.Array
+
+
+def _toy(s: _Scale):
+    return {"y": s.factor * jnp.sin(s.x)}, jnp.sum(s.x)
+
+
+def _toy_call(x, factor=2.0):
+    args = (_Scale(factor, jnp.asarray(x)),)
+    got = program_cache.cached_call("toy", _toy, args)
+    want = _toy(*args)
+    return got, want, program_cache._key("toy", *_split(args))
+
+
+def _assert_same(got, want):
+    assert got is not None
+    np.testing.assert_allclose(np.asarray(got[0]["y"]), np.asarray(want[0]["y"]), rtol=1e-15, atol=0)
+    np.testing.assert_allclose(np.asarray(got[1]), np.asarray(want[1]), rtol=1e-15, atol=0)
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv(program_cache.ENVIRONMENT, str(tmp_path / "programs"))
+    monkeypatch.setattr(program_cache, "_off", {})
+    program_cache._usable.cache_clear()
+    program_cache._load.cache_clear()
+    yield tmp_path / "programs"
+    program_cache._usable.cache_clear()
+    program_cache._load.cache_clear()
+
+
+class _Planted:
+    """A pickle whose loading creates a file: the side effect a planted program would have."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_planted_pickle_never_runs(cache, tmp_path):
+    _, _, key = _toy_call(np.linspace(0, 1, 5))  # makes the folder and the file
+    path = cache / f"toy-{key}.jaxexport"
+    marker = tmp_path / "pwned"
+    path.write_bytes(pickle.dumps(_Planted(str(marker))))
+    assert not marker.exists()  # pickling it did not run it either
+    got, want, _ = _toy_call(np.linspace(0, 1, 5))
+    _assert_same(got, want)
+    assert not marker.exists()
+    # Replaced by a real program, which jax.export reads back.
+    assert jax.export.deserialize(bytearray(path.read_bytes())).fun_name == f"toy_{key}"
+
+
+def test_a_program_of_another_structure_is_rebuilt(cache):
+    _, _, key3 = _toy_call(np.linspace(0, 1, 3))
+    _, _, key4 = _toy_call(np.linspace(0, 1, 4))
+    _, _, key_f = _toy_call(np.linspace(0, 1, 4), factor=3.0)
+    three, four = cache / f"toy-{key3}.jaxexport", cache / f"toy-{key4}.jaxexport"
+    other_factor = cache / f"toy-{key_f}.jaxexport"
+    # Another shape under the key, then another static part with the same shapes.
+    for planted in (three, other_factor):
+        four.write_bytes(planted.read_bytes())
+        program_cache._load.cache_clear()
+        got, want, _ = _toy_call(np.linspace(0, 1, 4))
+        _assert_same(got, want)
+        assert jax.export.deserialize(bytearray(four.read_bytes())).fun_name == f"toy_{key4}"
+
+
+def test_files_others_can_write_are_not_used_and_shared_folders_get_private_files(cache):
+    _, _, key = _toy_call(np.linspace(0, 1, 5))
+    path = cache / f"toy-{key}.jaxexport"
+    assert not path.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+    os.chmod(path, 0o666)
+    got, want, _ = _toy_call(np.linspace(0, 1, 5))  # not trusted: exported anew
+    _assert_same(got, want)
+    assert not path.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+    os.chmod(cache, 0o777)  # a shared folder: the owner alone reads what is written there
+    path.unlink()
+    _toy_call(np.linspace(0, 1, 5))
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+
+
+@pytest.mark.parametrize("where", ["file", "proc", "read-only"])
+def test_an_unusable_folder_is_one_warning_and_a_run_without_the_cache(tmp_path, monkeypatch, capsys, where):
+    if where == "read-only" and os.geteuid() == 0:
+        pytest.skip("root writes in a read-only folder")
+    folder = {"file": tmp_path / "a-file", "proc": "/proc/twfbip-programs", "read-only": tmp_path / "ro"}[where]
+    if where == "file":
+        folder.write_bytes(b"old")
+    if where == "read-only":
+        folder.mkdir()
+        os.chmod(folder, 0o500)
+    monkeypatch.setenv(program_cache.ENVIRONMENT, str(folder))
+    monkeypatch.setattr(program_cache, "_off", {})
+    program_cache._usable.cache_clear()
+    for _ in range(2):
+        assert program_cache.cached_call("toy", _toy, (_Scale(2.0, jnp.ones(3)),)) is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(folder) in err[0] and "running without it" in err[0], err
+    if where == "file":
+        assert folder.read_bytes() == b"old"
+    program_cache._usable.cache_clear()
+
+
+def test_a_full_disk_is_one_warning_and_the_result(cache, monkeypatch, capsys):
+    def full(path, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(program_cache, "_write", full)
+    for n in (5, 6):
+        got, want, _ = _toy_call(np.linspace(0, 1, n))
+        if n == 5:
+            _assert_same(got, want)
+        else:  # the cache is off for the rest of the process
+            assert got is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0], err
+    assert not list(cache.glob("*.jaxexport"))

@@ -1,8 +1,8 @@
 """`twfbip`: the command line, one module per subcommand over `twfbip_jax`, `sysid`, `experiments`.
 
 Every subcommand reports bad input in one line on standard error and exits 2, a
-runtime failure exits 1 (nothing written), Ctrl-C exits 130 with one line
-(docs/errors.md).
+runtime failure exits 1 (nothing written), Ctrl-C exits 130, SIGTERM 143 and SIGHUP
+129, each with one line (docs/errors.md).
 """
 
 from __future__ import annotations
@@ -37,12 +37,14 @@ USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
 )
 
 
-def _use_compilation_cache() -> None:
+def _use_compilation_cache(command: str) -> None:
     """JAX's persistent compilation cache, so that a second run skips XLA's compile, and
     the program cache of single runs (`twfbip_jax.integration.program_cache`), so that it skips tracing.
 
     `TWFBIP_CACHE_DIR` sets the folder (default `~/.cache/twfbip-jax`);
     `TWFBIP_NO_CACHE=1` turns it off (the tests do, to leave the home folder alone).
+    A folder that cannot be used (a file, read-only, `/proc`, a full disk) gives one
+    warning line and a run without either cache.
     """
     if os.environ.get("TWFBIP_NO_CACHE"):
         return
@@ -52,11 +54,18 @@ def _use_compilation_cache() -> None:
     os.environ.setdefault("EQX_ON_ERROR", "nan")
     import jax
 
-    folder = os.environ.get("TWFBIP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
-    jax.config.update("jax_compilation_cache_dir", folder)
-    # And the traced programs of single runs, so that a second run skips Python tracing too.
     from twfbip_jax.integration import program_cache
 
+    given = os.environ.get("TWFBIP_CACHE_DIR")
+    folder = given or os.path.join(os.path.expanduser("~"), ".cache", "twfbip-jax")
+    problem = program_cache.folder_problem(folder)
+    if problem is not None:
+        where = "TWFBIP_CACHE_DIR" if given else "the default cache folder"
+        print(f"twfbip {command}: warning: {where} {folder}: {problem}; running without the cache "
+              "(TWFBIP_NO_CACHE=1 turns it off)", file=sys.stderr, flush=True)
+        return
+    jax.config.update("jax_compilation_cache_dir", folder)
+    # And the traced programs of single runs, so that a second run skips Python tracing too.
     os.environ.setdefault(program_cache.ENVIRONMENT, os.path.join(folder, "programs"))
     # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -79,20 +88,33 @@ def _host_devices(command: str) -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
 
 
+# The signals a user or a scheduler sends to stop a run: one line, status 128 + signal.
+STOP_SIGNALS = {"SIGINT": "interrupted", "SIGTERM": "terminated (SIGTERM)", "SIGHUP": "hung up (SIGHUP)"}
+
+
 def _exit_on_interrupt(command: str) -> None:
-    """Ctrl-C ends the process at once with one line and status 130.
+    """Ctrl-C (SIGINT), SIGTERM (a scheduler's stop, `kill`) and SIGHUP (the terminal
+    closed) end the process at once with one line and status 130, 143 and 129.
 
     A KeyboardInterrupt can land inside a callback that swallows it (jaxlib's GC hook
     prints "Exception ignored" and the fit goes on), so the console entry point
-    handles the signal itself. Nothing is half-written: results go through
-    `files.atomic_path`, and the work before them writes nothing.
+    handles the signals itself. Nothing is half-written: results go through
+    `files.atomic_path`, whose temporary file of a write under way is removed here
+    (the old result stays whole), and the work before them writes nothing.
     """
 
     def handler(signum, frame):
-        print(f"twfbip {command}: interrupted; no partial files written", file=sys.stderr, flush=True)
-        os._exit(EXIT_INTERRUPTED)
+        # Not imported here: twfbip_jax loads equinox, which must see EQX_ON_ERROR first.
+        files = sys.modules.get("twfbip_jax.files")
+        if files is not None:
+            files.remove_temporaries()
+        what = STOP_SIGNALS.get(signal.Signals(signum).name, "stopped")
+        print(f"twfbip {command}: {what}; no partial files written", file=sys.stderr, flush=True)
+        os._exit(EXIT_INTERRUPTED if signum == signal.SIGINT else 128 + signum)
 
-    signal.signal(signal.SIGINT, handler)
+    for name in STOP_SIGNALS:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
         if not (rest and rest[0] in ("-h", "--help")):
             _host_devices(command)
-            _use_compilation_cache()
+            _use_compilation_cache(command)
         module = importlib.import_module(COMMANDS[command][0])
         return module.main(rest)
     except UsageError as e:

@@ -5,18 +5,26 @@ temporary file in the destination folder, then `os.replace` onto the final name
 (atomic on one file system), so a reader never sees a half-written file and an
 old result survives any failure. `check_writable` tries the folder before the
 work starts, so that a long run does not end in a write error.
+
+Results go to regular files only: a name that is a device, FIFO or socket is refused
+(`check_writable` before the work, `atomic_path` again at the write), because the
+rename would put a regular file in the node's place (`--out /dev/null` run as root
+would replace the system's device). A symbolic link is written through: the file it
+points to is replaced and the link stays (docs/errors.md).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
+import stat
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -32,22 +40,68 @@ def _umask() -> int:
     return mask
 
 
+def special_kind(path: str | os.PathLike) -> str | None:
+    """What `path` is when it exists and is neither a regular file nor a folder (after
+    following symbolic links): "a character device", "a FIFO", ...; else None."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:  # missing (or a dangling link): a new file is made there
+        return None
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return None
+    for test, kind in ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
+def destination(path: str | os.PathLike) -> Path:
+    """The file a result for `path` replaces: `path`, or where it points if it is a
+    symbolic link (a link is written through, never replaced by a file)."""
+    path = Path(path)
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
+# Temporary files of the writes under way, removed by a signal handler that ends the process.
+_PENDING: set[str] = set()
+
+
+def remove_temporaries() -> None:
+    """Remove the temporary files of the writes under way (a process about to end at a
+    signal: the old results stay whole, and no stray temporary stays behind)."""
+    for tmp in list(_PENDING):
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+    _PENDING.clear()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[str]:
-    """Yield a temporary path beside `path`; on success it replaces `path`."""
-    path = Path(path)
+    """Yield a temporary path beside `path`; on success it replaces `path`.
+
+    `path` a symbolic link: the file it points to is replaced, the link stays. `path`
+    a device, FIFO or socket: `OSError` (EINVAL) before anything is written.
+    """
+    path = destination(path)
+    kind = special_kind(path)
+    if kind is not None:
+        raise OSError(errno.EINVAL, f"{path} is {kind}, not a regular file; results are written to regular files only")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    _PENDING.add(tmp)
     os.close(fd)
-    # mkstemp makes the file private (0600); results are for everyone the umask allows.
-    os.chmod(tmp, 0o666 & ~_umask())
     try:
+        # mkstemp makes the file private (0600); results are for everyone the umask allows.
+        os.chmod(tmp, 0o666 & ~_umask())
         yield tmp
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    finally:
+        _PENDING.discard(tmp)
 
 
 def write_text(path: str | os.PathLike, text: str) -> Path:
@@ -79,27 +133,41 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     return write_text(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
 
 
-def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False) -> None:
+def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False, names: Sequence[str] = ()) -> None:
     """Raise `OutputPathError` unless `path` can be written: tried now, before the work.
 
-    `folder=False`: `path` is a file whose folder exists and takes a new file;
-    `folder=True`: `path` is a folder (created if missing) that takes new files.
+    `folder=False`: `path` is a file whose folder exists and takes a new file, and
+    `path` is not a device, FIFO or socket (a symbolic link is followed: its target is
+    checked); `folder=True`: `path` is a folder (created if missing) that takes new
+    files, and none of the `names` the command writes in it is a special file.
     """
+    shown = path
     path = Path(path)
     if folder:
         if path.exists() and not path.is_dir():
             raise OutputPathError(f"{option} {path}: exists and is not a folder")
+        for name in names:
+            kind = special_kind(path / name)
+            if kind is not None:
+                raise OutputPathError(f"{option} {path}: {path / name} is {kind}, not a regular file; "
+                                      "results are written to regular files only")
         try:
             path.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise OutputPathError(f"{option} {path}: cannot create the folder: {e.strerror}") from None
         target = path
     else:
+        path = destination(path)
         if path.is_dir():
-            raise OutputPathError(f"{option} {path}: is a folder, expected a file name")
+            raise OutputPathError(f"{option} {shown}: is a folder, expected a file name")
+        kind = special_kind(path)
+        if kind is not None:
+            where = "" if os.fspath(path) == os.fspath(shown) else f" (the link's target {path})"
+            raise OutputPathError(f"{option} {shown}: is {kind}{where}, not a regular file; "
+                                  "results are written to regular files only")
         target = path.parent if str(path.parent) else Path(".")
         if not target.is_dir():
-            raise OutputPathError(f"{option} {path}: folder {target} does not exist")
+            raise OutputPathError(f"{option} {shown}: folder {target} does not exist")
     try:
         fd, probe = tempfile.mkstemp(prefix=".twfbip-write-test-", dir=target)
     except OSError as e:

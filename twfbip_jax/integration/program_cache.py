@@ -5,9 +5,17 @@ the solve in Python to find the cache key (about 2.4 s of a 4.4 s warm `twfbip s
 BENCHMARKS.md). Here the traced program itself is stored: `cached_call(name, fn, args)`
 exports `fn` for the shapes and static structure of `args` on first use, writes the
 program atomically, and later processes load and call it; its compile then comes from the
-compilation cache. The file is the pickled `jax.export.Exported` (jax's own
-`Exported.serialize` needs the optional `flatbuffers` package, not a dependency here);
-like any pickle, load only a folder you own.
+compilation cache.
+
+A stored file is data, never code: it is `jax.export`'s own serialization
+(`Exported.serialize`, a flatbuffer holding StableHLO and the pytree structure of the
+inputs and outputs, read back by `jax.export.deserialize`), not a pickle. A file is used
+only when it is owned by this user and no one else can write it, it deserializes, it was
+exported under the same key (the key is its function name), for this backend on one
+device, its inputs are the flat arrays of the call with the same shapes and dtypes, and
+it has no effects and no host callbacks; anything else is exported anew and replaced.
+Files are written never group- or world-writable, and readable by the owner only in a
+folder others can write (docs/errors.md).
 
 It is on only where the environment names a folder (`TWFBIP_PROGRAM_CACHE`; the command
 line sets it inside its cache folder). The key is the name, the static part of `args`
@@ -15,17 +23,21 @@ line sets it inside its cache folder). The key is the name, the static part of `
 the versions of jax, jaxlib, diffrax and equinox, and a hash of this package's source
 files: any edit to the code makes a new key. Where a static part has no stable `repr`
 (one with a memory address in it), under tracing, or when export fails (a host callback
-in the program), `cached_call` returns `None` and the caller runs `fn` as usual.
+in the program), `cached_call` returns `None` and the caller runs `fn` as usual. A folder
+that cannot be used (a file, read-only, `/proc`, a full disk) gives one warning line on
+standard error and the process runs without the cache.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import os
 import pathlib
-import pickle
+import re
+import stat
+import sys
+import tempfile
 from typing import Any, Callable
 
 import equinox as eqx
@@ -35,6 +47,10 @@ from jax import export
 from twfbip_jax.files import atomic_path
 
 ENVIRONMENT = "TWFBIP_PROGRAM_CACHE"
+SUFFIX = ".jaxexport"
+# A host callback in a stored program would call into whatever this process registered.
+_CALLBACK = re.compile(r"callback", re.IGNORECASE)
+_off: dict[str, str] = {}  # folder -> why the cache is off there (warned once)
 
 
 @functools.cache
@@ -65,41 +81,133 @@ def _key(name: str, static, treedef, leaves) -> str | None:
     return h.hexdigest()[:32]
 
 
+def folder_problem(folder: str | os.PathLike) -> str | None:
+    """Why `folder` cannot hold cache files (created if missing, a file written and
+    removed), or None when it can."""
+    folder = pathlib.Path(folder)
+    if folder.exists() and not folder.is_dir():
+        return "exists and is not a folder"
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as e:
+        return f"cannot create the folder ({e.strerror or e})"
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".twfbip-write-test-", dir=folder)
+    except OSError as e:
+        return f"cannot write in it ({e.strerror or e})"
+    try:
+        os.write(fd, b"\0" * 4096)  # a full disk refuses data, not always the empty file
+    except OSError as e:
+        return f"cannot write in it ({e.strerror or e})"
+    finally:
+        os.close(fd)
+        os.unlink(probe)
+    return None
+
+
+def _turn_off(folder: str, reason: str) -> None:
+    if folder not in _off:
+        _off[folder] = reason
+        print(f"twfbip: program cache {folder}: {reason}; running without it", file=sys.stderr, flush=True)
+
+
+@functools.cache
+def _usable(folder: str) -> bool:
+    reason = folder_problem(folder)
+    if reason is not None:
+        _turn_off(folder, reason)
+    return reason is None
+
+
+def _shared(folder: pathlib.Path) -> bool:
+    return bool(folder.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH))
+
+
+def _trusted(st: os.stat_result) -> bool:
+    """A regular file of this user that no one else can write (a planted file is not used)."""
+    own = not hasattr(os, "getuid") or st.st_uid == os.getuid()
+    return stat.S_ISREG(st.st_mode) and own and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
+
+def _fits(exported: export.Exported, fun_name: str, leaves) -> bool:
+    """The program was exported for this call: same key, flat array inputs of the call's
+    shapes and dtypes, this backend, one device, no effects, no host callbacks."""
+    if exported.fun_name != fun_name or exported.nr_devices != 1:
+        return False
+    if jax.default_backend() not in exported.platforms:
+        return False
+    if exported.ordered_effects or exported.unordered_effects:
+        return False
+    if exported.in_tree != jax.tree_util.tree_structure((tuple(leaves), {})):
+        return False
+    if len(exported.in_avals) != len(leaves) or any(
+        a.shape != tuple(x.shape) or a.dtype != x.dtype for a, x in zip(exported.in_avals, leaves)
+    ):
+        return False
+    if not exported.out_avals:
+        return False
+    return _CALLBACK.search(exported.mlir_module()) is None
+
+
 @functools.lru_cache(maxsize=64)
-def _load(path: str, mtime: float) -> Callable:
-    return jax.jit(pickle.loads(pathlib.Path(path).read_bytes()).call)
+def _load(path: str, mtime_ns: int, size: int) -> export.Exported:
+    return export.deserialize(bytearray(pathlib.Path(path).read_bytes()))
+
+
+def _stored(path: pathlib.Path, fun_name: str, leaves) -> Callable | None:
+    """The program at `path` if it can be trusted and fits the call, else None."""
+    try:
+        st = path.stat()
+        if not _trusted(st):
+            return None
+        exported = _load(str(path), st.st_mtime_ns, st.st_size)
+    except Exception:  # noqa: BLE001 - missing, unreadable, truncated, another jax's format: export anew
+        return None
+    return jax.jit(exported.call) if _fits(exported, fun_name, leaves) else None
+
+
+def _write(path: pathlib.Path, data: bytes) -> None:
+    folder = path.parent
+    mode = 0o600 if _shared(folder) else 0o644
+    mask = os.umask(0)
+    os.umask(mask)
+    with atomic_path(path) as tmp:
+        pathlib.Path(tmp).write_bytes(data)
+        os.chmod(tmp, mode & ~mask)
 
 
 def cached_call(name: str, fn: Callable, args: tuple) -> Any | None:
     """`fn(*args)` through a stored program, or None where the cache is off or cannot serve."""
     folder = os.environ.get(ENVIRONMENT)
-    if not folder:
+    if not folder or folder in _off:
         return None
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
     if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
         return None
     key = _key(name, static, treedef, leaves)
-    if key is None:
+    if key is None or not _usable(folder):
         return None
-    path = pathlib.Path(folder) / f"{name}-{key}.jaxexport"
-    if path.exists():
+    fun_name = f"{name}_{key}"
+    path = pathlib.Path(folder) / f"{name}-{key}{SUFFIX}"
+    program = _stored(path, fun_name, leaves)
+    if program is not None:
         try:
-            program = _load(str(path), path.stat().st_mtime)
-        except Exception:  # noqa: BLE001 - unreadable (truncated by hand, another jax): export anew
-            program = None
-        if program is not None:
             return program(*leaves)
+        except Exception:  # noqa: BLE001 - a program this jax cannot run after all: export anew
+            pass
 
     def flat(*arrays):
         return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, arrays), static))
 
+    flat.__name__ = flat.__qualname__ = fun_name  # the key travels inside the file
     try:
         exported = export.export(jax.jit(flat))(*(jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves))
-        # Its reverse-mode hook is a closure: dropped (a traced call never comes here).
-        data = pickle.dumps(dataclasses.replace(exported, _get_vjp=None))
-    except Exception:  # noqa: BLE001 - e.g. a host callback: not exportable, run as usual
+        data = bytes(exported.serialize())
+    except Exception:  # noqa: BLE001 - e.g. a host callback, an output type without serialization: run as usual
         return None
-    with atomic_path(path) as tmp:
-        pathlib.Path(tmp).write_bytes(data)
+    try:
+        _write(path, data)
+    except OSError as e:  # the disk filled, the folder vanished: the run goes on without the cache
+        _turn_off(folder, f"cannot write {path.name} ({e.strerror or e})")
     return jax.jit(exported.call)(*leaves)
