@@ -48,6 +48,29 @@ def _reducer(band_outputs: tuple[str, ...]):
     return reduce
 
 
+def ensemble_bytes(study: Study, base: tj.Params, n_draws: int, chunk_size: int, n_devices: int,
+                   n_drawn: int = 0) -> int:
+    """Memory [bytes] an ensemble of `n_draws` of `base` holds at once, estimated before
+    any draw is made.
+
+    The runs in flight: `chunk_size` per device on `n_devices` devices (no more than
+    the draws), each holding its whole `Simulation` before `reduce` keeps the metrics
+    and bands (`outputs.output_bytes`, the estimate `twfbip simulate` refuses by).
+    What is kept over all draws, three times over (the pieces per chunk, their stack,
+    the gathered result): the metrics, the band outputs `(K, m)`, the success flag.
+    The draws themselves: every parameter value twice (host and device) and the
+    `n_drawn` varied values per draw that the metrics table lists, in float64.
+    """
+    from twfbip_jax.structure.outputs import output_bytes
+
+    values = sum(int(np.size(getattr(base, k))) for k in tj.Params.names())
+    per_call = min(chunk_size, -(-n_draws // n_devices)) * n_devices
+    running = per_call * output_bytes(base.n_modes, study.n_samples)
+    kept = 3 * 8 * n_draws * (len(METRICS) + study.n_samples * len(study.band_outputs) + 1)
+    draws = 8 * n_draws * (2 * values + n_drawn)
+    return running + kept + draws
+
+
 def run_ensemble(study: Study, draws: tj.Params, *, chunk_size: int = 64, progress: bool = True) -> dict:
     """Metrics `(n,)` per name and band outputs `(n, K, m)` of every draw."""
     sc = tj.get_scenario(study.scenario)

@@ -152,6 +152,13 @@ def add_solver_options(p: argparse.ArgumentParser, *, solver: str, rtol: float, 
                    help="stop when |theta_j| reaches it [rad] (default pi/2); 'none' never stops")
 
 
+def add_log_options(p: argparse.ArgumentParser) -> None:
+    """`--allow-slow-sampling` of the commands that read logs (`sysid.data.logs.load_log`)."""
+    p.add_argument("--allow-slow-sampling", action="store_true",
+                   help="accept a log sampled slower than 4 Hz (refused by default as a t in milliseconds; "
+                        "docs/log_format.md)")
+
+
 def check_output_paths(files: dict[str, str | None], figures: Sequence[str] = ()) -> None:
     """Every `{option: path}` given can be written (tried now, before the work); the
     options in `figures` need a format matplotlib writes."""
@@ -166,6 +173,25 @@ def check_output_paths(files: dict[str, str | None], figures: Sequence[str] = ()
             raise UsageError(str(e)) from None
         if option in figures and not path.lower().endswith(PLOT_FORMATS):
             raise UsageError(f"{option} {path}: unsupported format; expected one of {', '.join(PLOT_FORMATS)}")
+
+
+def available_bytes() -> int | None:
+    """Physical memory available now [bytes], or None where the platform does not say."""
+    import os
+
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(need: int, what: str, fix: str, *, share: float = 0.8) -> None:
+    """`UsageError` when `need` bytes exceed `share` of the memory available, before the
+    work: one line with the figure, what needs it and how to need less (`fix`)."""
+    have = available_bytes()
+    if have is not None and need > share * have:
+        raise UsageError(f"{what} needs about {need / 2**30:.3g} GiB, more than the {have / 2**30:.1f} GiB of "
+                         f"memory available; {fix}")
 
 
 def write_results(writers, who: str, say) -> int:

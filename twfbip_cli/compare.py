@@ -29,7 +29,7 @@ from sysid.results.plots import response_figure, save_figure
 from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
 
-from .args import EXIT_FAILED, Parser, UsageError, assignments, check_output_paths, write_results
+from .args import EXIT_FAILED, Parser, UsageError, add_log_options, assignments, check_output_paths, write_results
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE",
                    help="initial state of every log, e.g. theta1=0.05 (default rest)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_log_options(p)
     return p
 
 
@@ -79,7 +80,7 @@ def main(argv: list[str]) -> int:
     y0 = assignments(args.y0, "--y0", json_values=False)
     try:
         fitted = FittedModel.load(args.result)
-        logs = [load_log(path) for path in args.logs]
+        logs = [load_log(path, allow_slow_sampling=args.allow_slow_sampling) for path in args.logs]
         # Built once here so that a log the rig cannot take is bad input, before any simulation.
         for log in logs:
             fitted.experiment(log, y0)

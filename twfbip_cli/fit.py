@@ -50,6 +50,7 @@ from .args import (
     EXIT_FAILED,
     Parser,
     UsageError,
+    add_log_options,
     add_model_options,
     add_parameter_options,
     add_tolerance_options,
@@ -110,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "a cost smooth in the parameters), or adaptive")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_log_options(p)
     return p
 
 
@@ -155,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
         motor = motor_policy(args.policy, base.n_modes)
-        logs = [load_log(path, outputs) for path in args.logs]
+        logs = [load_log(path, outputs, allow_slow_sampling=args.allow_slow_sampling) for path in args.logs]
         sidecars = [_sidecar(path) for path in args.logs]
         experiments = [
             Experiment(log, model=_model(args, log, side), n_modes=base.n_modes, overrides={**side_params(side), **sets},

@@ -23,6 +23,7 @@ from .args import (
     Parser,
     UsageError,
     add_model_options,
+    check_memory,
     add_parameter_options,
     add_solver_options,
     int_at_least,
@@ -90,9 +91,8 @@ def _band_outputs(text: str) -> tuple[str, ...]:
 _GRID = re.compile(r"^\s*([A-Za-z_]\w*)(?:\[(\d+(?:\s*,\s*\d+)*)\])?\s*=\s*([^:]+):([^:]+):(\d+)\s*$")
 
 
-def _grid_axis(text: str):
-    from experiments.montecarlo import GridAxis
-
+def _grid_spec(text: str) -> tuple[str, tuple[int, ...] | None, float, float, int]:
+    """`NAME=lo:hi:count` into its parts, checked (no values made yet: count may be huge)."""
     m = _GRID.match(text)
     if not m:
         raise UsageError(f"--grid {text!r}: expected NAME=lo:hi:count (e.g. K_t=0.01:0.04:7)")
@@ -104,7 +104,31 @@ def _grid_axis(text: str):
     if not (np.isfinite(lo_f) and np.isfinite(hi_f)) or int(count) < 2:
         raise UsageError(f"--grid {text!r}: lo and hi must be finite and count >= 2")
     idx = None if index is None else tuple(int(i) for i in index.split(","))
-    return GridAxis(name, idx, np.linspace(lo_f, hi_f, int(count)))
+    return name, idx, lo_f, hi_f, int(count)
+
+
+def _grid_axis(spec):
+    from experiments.montecarlo import GridAxis
+
+    name, idx, lo, hi, count = spec
+    return GridAxis(name, idx, np.linspace(lo, hi, count))
+
+
+# What `twfbip montecarlo` and `twfbip sweep` write into --out (checked before the work).
+OUTPUT_FILES = ("summary.json", "metrics.csv", "bands.png", "bands.csv", "sweep.png", "sweep.csv")
+
+
+def _check_memory(prog: str, study, base, n_draws: int, chunk: int, n_drawn: int) -> None:
+    """Refuse, before any draw is made, an ensemble that would not fit in memory."""
+    import jax
+
+    from experiments.montecarlo import ensemble_bytes
+
+    need = ensemble_bytes(study, base, n_draws, chunk, len(jax.local_devices()), n_drawn)
+    fewer = f"--draws {n_draws}" if prog == "montecarlo" else f"{n_draws} grid points"
+    fix = ("use fewer --draws, fewer --samples or a smaller --chunk (or several runs with other --seed)"
+           if prog == "montecarlo" else "use fewer grid points, fewer --samples or a smaller --chunk")
+    check_memory(need, f"{fewer} of {study.n_samples} samples (--chunk {chunk})", fix)
 
 
 def _from_fit(path: str, base, n: int, seed: int):
@@ -151,7 +175,7 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
     writer = jax.process_index() == 0
     if writer:
         try:
-            check_writable(a.out, "--out", folder=True)
+            check_writable(a.out, "--out", folder=True, names=OUTPUT_FILES)
         except OutputPathError as e:
             raise UsageError(str(e)) from None
     base = params_from_args(a)
@@ -171,6 +195,8 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
                     varies.append(Vary.parse(text))
                 except ValueError as e:
                     raise UsageError(f"--vary {e}") from None
+            n_drawn = sum(1 if v.index is not None else int(np.size(getattr(base, v.name, 0))) for v in varies)
+            _check_memory(prog, study, base, a.draws, a.chunk, n_drawn)
             draws, drawn = (_from_fit(a.from_fit, base, a.draws, a.seed) if a.from_fit else (base, {}))
             if varies:  # on top of the fit's draws, with their own stream of random numbers
                 draws, more = draw_params(draws, varies, a.draws, a.seed + 1 if a.from_fit else a.seed)
@@ -179,7 +205,10 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
         else:
             if not 1 <= len(a.grid) <= 2:
                 raise UsageError("give one or two --grid 'NAME=lo:hi:count'")
-            axes = [_grid_axis(g) for g in a.grid]
+            specs = [_grid_spec(g) for g in a.grid]
+            _check_memory(prog, study, base, int(np.prod([spec[-1] for spec in specs], dtype=object)), a.chunk,
+                          len(specs))
+            axes = [_grid_axis(spec) for spec in specs]
             draws, drawn = mc.grid_draws(base, axes)
             extra = {"grid": {ax.label: ax.values.tolist() for ax in axes}}
     except tj.ParameterError as e:

@@ -33,6 +33,12 @@ KNOWN_COLUMNS = (TIME_COLUMN,) + INPUT_COLUMNS + OUTPUT_COLUMNS
 # Columns `twfbip simulate` writes that a log may carry and the fit ignores.
 SIMULATED_COLUMNS = tuple(c for c in output_table(MAX_MODES) if c not in KNOWN_COLUMNS)
 MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
+# The slowest beam mode of every rig at the paper's parameters (the clamped beam's first
+# bending mode, `twfbip modes --rig clamped`) and the longest median sample interval a log
+# in seconds may have: sampled slower than 4 Hz, a log sees no beam dynamics at all, and
+# its `t` is far more likely in milliseconds (1 kHz in ms: an interval of exactly 1).
+SLOWEST_BEAM_HZ = 7.0
+MAX_SAMPLE_INTERVAL_S = 0.25
 
 
 class LogError(ValueError):
@@ -131,11 +137,27 @@ def _check_header(header: list[str], path: str) -> list[str]:
     return names
 
 
-def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) -> Log:
+def _check_time_unit(t: np.ndarray, path: str) -> None:
+    """`LogError` for a log whose median sample interval exceeds `MAX_SAMPLE_INTERVAL_S`."""
+    dt = float(np.median(np.diff(t)))
+    if dt > MAX_SAMPLE_INTERVAL_S:
+        raise LogError(
+            f"{path}: column {TIME_COLUMN!r}: the median sample interval is {dt:g} s over {t.size} samples (a "
+            f"{t[-1] - t[0]:g} s log), longer than the period of every beam mode of the rigs (the slowest, "
+            f"{SLOWEST_BEAM_HZ:g} Hz, lasts {1 / SLOWEST_BEAM_HZ:.2f} s): is t in milliseconds? t is in seconds "
+            "(docs/log_format.md); a log really sampled this slowly: --allow-slow-sampling"
+        )
+
+
+def load_log(
+    path: str | os.PathLike, outputs: tuple[str, ...] | None = None, *, allow_slow_sampling: bool = False
+) -> Log:
     """Read and validate one log file; raises `LogError` naming file, row and column.
 
     `outputs`: the output columns to fit (default every one the file has); the
     file's other output columns are then ignored like its derived ones.
+    `allow_slow_sampling`: accept a median sample interval longer than
+    `MAX_SAMPLE_INTERVAL_S` (refused by default as a `t` in milliseconds).
     """
     path = os.fspath(path)
     try:
@@ -190,6 +212,8 @@ def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) ->
             f"{path}: row {data[i][0]}, column {TIME_COLUMN!r}: {t[i]:g} does not exceed the previous time "
             f"{t[i - 1]:g}; t must be strictly increasing"
         )
+    if not allow_slow_sampling:
+        _check_time_unit(t, path)
     for name in OUTPUT_COLUMNS:
         if name in col and not np.any(np.isfinite(col[name])):
             raise LogError(f"{path}: column {name!r}: no values (every cell empty or NaN); drop the column or fill it")
