@@ -8,6 +8,7 @@ byte-for-byte unchanged. Library cases run in-process.
 import math
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -141,6 +142,154 @@ def test_simulate_csv_has_the_umask_permissions(tmp_path, straight_run):
     finally:
         os.umask(old)
     assert out.stat().st_mode & 0o777 == 0o644
+
+
+# --- special files, memory, units of time, the cache folder, signals ------------------------
+
+def assert_one_line(proc, status, *fragments):
+    """Exit `status`, exactly one line on standard error, holding every fragment."""
+    err = proc.stderr.strip()
+    assert proc.returncode == status, (proc.returncode, err)
+    assert len(err.splitlines()) == 1, err
+    for fragment in fragments:
+        assert fragment in err, (fragment, err)
+
+
+def _nodes(tmp_path):
+    """A FIFO, and a copy of /dev/full where mknod is allowed: `{name: (path, what it is)}`."""
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    nodes = {"fifo": (fifo, "FIFO")}
+    device = tmp_path / "full"
+    try:
+        os.mknod(device, 0o666 | stat.S_IFCHR, os.makedev(1, 7))
+        nodes["device"] = (device, "character device")
+    except (PermissionError, OSError):
+        pass
+    return nodes
+
+
+def _same_node(path, before):
+    after = os.lstat(path)
+    return stat.S_IFMT(after.st_mode) == stat.S_IFMT(before.st_mode) and after.st_rdev == before.st_rdev
+
+
+def test_outputs_onto_special_files_are_refused_before_the_work(tmp_path, old_result):
+    nodes = _nodes(tmp_path)
+    if "device" not in nodes:
+        print("mknod not allowed here: the device-node case is skipped, the FIFO case runs")
+    log = clamped_log(tmp_path, "log.csv", 1e-5, 2e-5)
+    link = tmp_path / "link.json"
+    link.symlink_to(nodes["fifo"][0])
+    cases = [(["simulate", "--scenario", "straight", "--out"], nodes["fifo"][0], "--out"),
+             (["fit", log, "--rig", "clamped", "--free", "gamma", "--out", str(old_result), "--plot"], link, "--plot")]
+    if "device" in nodes:
+        cases.append((["fit", log, "--rig", "clamped", "--free", "gamma", "--out"], nodes["device"][0], "--out"))
+    for argv, target, option in cases:
+        before = os.lstat(target)
+        proc = twfbip(*argv, str(target))
+        assert_one_line(proc, 2, option, str(target), "not a regular file")
+        assert _same_node(target, before) and link.is_symlink()
+    assert old_result.read_bytes() == OLD
+    # Inside an output folder: montecarlo's summary.json a FIFO.
+    out = tmp_path / "mc"
+    out.mkdir()
+    os.mkfifo(out / "summary.json")
+    before = os.lstat(out / "summary.json")
+    proc = twfbip("montecarlo", "--scenario", "straight", "--draws", "4", "--vary", "K_t~normal(0.03,0.001)",
+                  "--out", str(out))
+    assert_one_line(proc, 2, "summary.json", "FIFO")
+    assert _same_node(out / "summary.json", before) and sorted(p.name for p in out.iterdir()) == ["summary.json"]
+
+
+def test_a_symlink_is_written_through(tmp_path):
+    from twfbip_jax.files import check_writable, write_json
+
+    target = tmp_path / "real.json"
+    target.write_bytes(OLD)
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    check_writable(link, "--out")
+    write_json(link, {"new": 1})
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert target.read_text() == '{\n  "new": 1\n}\n'
+
+
+@pytest.mark.parametrize("argv", [
+    ["montecarlo", "--scenario", "straight", "--draws", "1000000000", "--vary", "K_t~normal(0.03,0.001)"],
+    ["sweep", "--scenario", "straight", "--grid", "K_t=0.01:0.04:100000", "--grid", "zeta[0,0]=0.01:0.02:100000"],
+])
+def test_an_ensemble_that_cannot_fit_in_memory_is_refused_at_once(tmp_path, argv):
+    out = tmp_path / "mc"
+    out.mkdir()
+    (out / "summary.json").write_bytes(OLD)
+    started = time.monotonic()
+    proc = twfbip(*argv, "--out", str(out))
+    assert_one_line(proc, 2, "GiB", "memory available", "fewer")
+    assert time.monotonic() - started < 60  # no draw made, nothing compiled
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"] and (out / "summary.json").read_bytes() == OLD
+
+
+def test_ensemble_memory_estimate_counts_draws_and_runs_in_flight():
+    from experiments.montecarlo import Study, ensemble_bytes
+    from twfbip_jax.structure.outputs import output_bytes
+
+    base = tj.Params.paper(2)
+    study = Study("straight", tj.Model(), tj.SolverOptions(), 1.0, 101, ("theta1",))
+    per_draw = ensemble_bytes(study, base, 2, 1, 1) - ensemble_bytes(study, base, 1, 1, 1)
+    assert per_draw >= 3 * 8 * 101  # every draw's band is kept (pieces, stack, gathered)
+    many = ensemble_bytes(study, base, 10**6, 64, 2)
+    assert many - ensemble_bytes(study, base, 10**6 - 1, 64, 2) == per_draw
+    # In flight: chunk x devices runs, each its whole simulation (simulate's estimate).
+    assert many - ensemble_bytes(study, base, 10**6, 32, 2) == 64 * output_bytes(2, 101)
+    assert ensemble_bytes(study, base, 3, 64, 2) - 3 * per_draw == ensemble_bytes(study, base, 4, 64, 2) - 4 * per_draw
+
+
+def test_a_log_in_milliseconds_is_refused(tmp_path, old_result):
+    t = np.arange(4001.0)  # 0, 1, ... 4000: milliseconds read as seconds
+    path = tmp_path / "ms.csv"
+    write_log(path, t, {"w1_tip": 1e-5 * np.sin(t / 50)}, piezo=np.stack([np.sin(t / 50)] * 2, axis=1))
+    proc = twfbip("fit", str(path), "--rig", "clamped", "--free", "gamma", "--out", str(old_result))
+    assert_one_line(proc, 2, "ms.csv", "column 't'", "is t in milliseconds?", "--allow-slow-sampling")
+    assert old_result.read_bytes() == OLD
+    from sysid.data.logs import LogError, load_log
+
+    with pytest.raises(LogError, match="milliseconds"):
+        load_log(path)
+    assert len(load_log(path, allow_slow_sampling=True)) == 4001
+    assert len(load_log(clamped_log(tmp_path, "s.csv", 1e-5, 2e-5))) == 11  # 100 Hz in seconds: fine
+
+
+def test_an_unusable_cache_folder_is_one_warning_and_the_run_goes_on(tmp_path):
+    cache = tmp_path / "a-file"
+    cache.write_bytes(OLD)
+    env = dict(os.environ, TWFBIP_CACHE_DIR=str(cache))
+    env.pop("TWFBIP_NO_CACHE", None)
+    env.pop("TWFBIP_PROGRAM_CACHE", None)
+    proc = subprocess.run([sys.executable, "-m", "twfbip_cli.main", "modes", "--rig", "clamped", "--modes", "1"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert_one_line(proc, 0, "TWFBIP_CACHE_DIR", str(cache), "running without the cache")
+    assert "natural frequencies" in proc.stdout
+    assert cache.read_bytes() == OLD
+
+
+@pytest.mark.parametrize("name, status, word", [("SIGTERM", 143, "terminated"), ("SIGHUP", 129, "hung up")])
+def test_a_stop_signal_during_a_write_leaves_the_old_file_and_no_temporary(tmp_path, old_result, name, status, word):
+    # The handler the console installs, a write under way, then the signal.
+    code = (
+        "import os, signal, sys\n"
+        "from twfbip_cli.main import _exit_on_interrupt\n"
+        "from twfbip_jax.files import atomic_path\n"
+        "_exit_on_interrupt('fit')\n"
+        f"with atomic_path({str(old_result)!r}) as tmp:\n"
+        "    open(tmp, 'w').write('half')\n"
+        f"    os.kill(os.getpid(), signal.{name})\n"
+        "    import time; time.sleep(30)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert_one_line(proc, status, "twfbip fit:", word, "no partial files written")
+    assert old_result.read_bytes() == OLD
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res.json"]
 
 
 # --- the library ------------------------------------------------------------------------------
