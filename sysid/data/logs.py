@@ -36,9 +36,11 @@ MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
 # The slowest beam mode of every rig at the paper's parameters (the clamped beam's first
 # bending mode, `twfbip modes --rig clamped`) and the longest median sample interval a log
 # in seconds may have: sampled slower than 4 Hz, a log sees no beam dynamics at all, and
-# its `t` is far more likely in milliseconds (1 kHz in ms: an interval of exactly 1).
+# its `t` is far more likely in milliseconds (1 kHz in ms: an interval of exactly 1). A log
+# of a few rows (an example typed by hand) is not a recording: checked from 100 samples.
 SLOWEST_BEAM_HZ = 7.0
 MAX_SAMPLE_INTERVAL_S = 0.25
+SLOW_SAMPLING_MIN_SAMPLES = 100
 
 
 class LogError(ValueError):
@@ -138,9 +140,10 @@ def _check_header(header: list[str], path: str) -> list[str]:
 
 
 def _check_time_unit(t: np.ndarray, path: str) -> None:
-    """`LogError` for a log whose median sample interval exceeds `MAX_SAMPLE_INTERVAL_S`."""
+    """`LogError` for a log of `SLOW_SAMPLING_MIN_SAMPLES` or more whose median sample
+    interval exceeds `MAX_SAMPLE_INTERVAL_S`."""
     dt = float(np.median(np.diff(t)))
-    if dt > MAX_SAMPLE_INTERVAL_S:
+    if t.size >= SLOW_SAMPLING_MIN_SAMPLES and dt > MAX_SAMPLE_INTERVAL_S:
         raise LogError(
             f"{path}: column {TIME_COLUMN!r}: the median sample interval is {dt:g} s over {t.size} samples (a "
             f"{t[-1] - t[0]:g} s log), longer than the period of every beam mode of the rigs (the slowest, "
@@ -156,8 +159,9 @@ def load_log(
 
     `outputs`: the output columns to fit (default every one the file has); the
     file's other output columns are then ignored like its derived ones.
-    `allow_slow_sampling`: accept a median sample interval longer than
-    `MAX_SAMPLE_INTERVAL_S` (refused by default as a `t` in milliseconds).
+    `allow_slow_sampling`: accept a log of 100 samples or more whose median sample
+    interval is longer than `MAX_SAMPLE_INTERVAL_S` (refused by default as a `t` in
+    milliseconds).
     """
     path = os.fspath(path)
     try:
