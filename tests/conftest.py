@@ -1,14 +1,37 @@
-"""Shared fixtures. Float64 is switched on by importing twfbip_jax."""
+"""Shared fixtures, the compilation cache of the run and the order files run in.
 
+Float64 is switched on by importing twfbip_jax. The suite runs as `python -m pytest -q
+-n 2 --dist loadgroup --no-loadscope-reorder` (README): two worker processes, each taking
+whole groups of tests; see `pytest_collection_modifyitems` for what a group is.
+"""
+
+import collections
 import os
+import pathlib
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 # Two host devices, so that the ensemble tests exercise shard_map; set before JAX starts.
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
-# The CLI's persistent compilation cache stays off in tests (no writes to the home folder).
+# The CLI's persistent compilation cache stays off in tests (no writes to the home folder,
+# and no `EQX_ON_ERROR=nan` or stored programs changing what the tests run).
 os.environ.setdefault("TWFBIP_NO_CACHE", "1")
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# JAX's persistent compilation cache, one folder for both workers and every `twfbip`
+# subprocess they start (JAX reads these variables when it loads, so children inherit
+# them): a program compiled by one process is loaded by the others, and by the next run.
+# The key is the program's HLO, the JAX version and the flags, so a changed program
+# compiles afresh. Executables with host callbacks (equinox's runtime checks, the fits'
+# progress) are not cached by JAX; the small ones and the callback-free solves are.
+# The folder grows with changed code: delete `.pytest_cache` to empty it.
+_CACHE_DIR = ROOT / ".pytest_cache" / "jax-compilation-cache"
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_CACHE_DIR)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 
 import pytest
 
@@ -42,6 +65,83 @@ def _bounded_mappings():
 
         jax.clear_caches()
         gc.collect()
+
+
+# --- Which tests run together, and in which order --------------------------------------
+#
+# A group runs whole on one worker (`--dist loadgroup`): every file is its own group, so
+# its module fixtures compile once, except that the files using one expensive session
+# fixture form one group, so that the fixture runs once in the whole run, not once per
+# worker. Groups run longest first (`--no-loadscope-reorder` keeps this order), so that
+# the last group to start is a short one and both workers finish together. Each file's
+# time is taken from the last full run (pytest's cache, `twfbip/file_seconds`); a file
+# without one is assumed to take `NEW_FILE_SECONDS` and runs early.
+SHARED_SESSION_FIXTURES = ("quick_reproduce",)
+COSTS_KEY = "twfbip/file_seconds"
+NEW_FILE_SECONDS = 120.0
+
+
+def _file(nodeid: str) -> str:
+    return nodeid.split("::")[0]
+
+
+def _saved_costs(config) -> dict:
+    cache = getattr(config, "cache", None)
+    return dict(cache.get(COSTS_KEY, {})) if cache is not None else {}
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """The controller hands its one reading of the costs to each worker, so that both
+    order the collection identically (xdist refuses differing collections)."""
+    node.workerinput["twfbip_file_seconds"] = _saved_costs(node.config)
+
+
+def pytest_collection_modifyitems(config, items):
+    workerinput = getattr(config, "workerinput", None)
+    costs = workerinput.get("twfbip_file_seconds", {}) if workerinput else _saved_costs(config)
+    group = {}
+    for item in items:
+        name = _file(item.nodeid)
+        group.setdefault(name, name)
+        shared = [f for f in SHARED_SESSION_FIXTURES if f in item.fixturenames]
+        if shared:
+            group[name] = shared[0]
+    seconds = collections.defaultdict(float)
+    for name, g in group.items():
+        seconds[g] += float(costs.get(name, NEW_FILE_SECONDS))
+    first = {}
+    for index, item in enumerate(items):
+        first.setdefault(_file(item.nodeid), index)
+    position = {id(item): index for index, item in enumerate(items)}
+
+    def key(item):
+        name = _file(item.nodeid)
+        return (-seconds[group[name]], group[name], first[name], position[id(item)])
+
+    items.sort(key=key)
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(group[_file(item.nodeid)]))
+
+
+_measured = collections.defaultdict(float)
+
+
+def pytest_runtest_logreport(report):
+    # Under xdist the controller sees every worker's reports; a worker keeps none.
+    _measured[_file(report.nodeid)] += report.duration
+
+
+def pytest_sessionfinish(session, exitstatus):
+    config = session.config
+    cache = getattr(config, "cache", None)
+    full_run = (config.args_source == pytest.Config.ArgsSource.TESTPATHS and not config.option.keyword
+                and not config.option.markexpr)
+    if cache is None or hasattr(config, "workerinput") or not full_run or not _measured:
+        return
+    costs = _saved_costs(config)
+    costs.update({name: round(seconds, 1) for name, seconds in _measured.items()})
+    cache.set(COSTS_KEY, costs)
 
 
 # Tight tolerances shared by the reference runs (one compiled solve for all of them).
