@@ -1,12 +1,12 @@
 """twfbip-jax: a differentiable, batched simulator of the two-wheeled two-flexible-beam robot.
 
-Physics: `kinematics` (positions, energies), `forces`, `basis` (modes), `integrals`.
-Structure: `params`, `constraints`, `coordinates`, `rigs`, `model`, `state`, `outputs`.
-Numerics: `dynamics` (equations of motion by autodiff), `options`, `simulate`
-(diffrax), `ensemble` (batches over devices), `linearize`, `spectrum`.
-Inputs: `signals`, `policies`, `scenarios`. Control: `control`, `controllability`,
-`tracking`, `tuning`, `gains` (docs/control.md). Files: `files`.
-docs/architecture.md maps the layers.
+Subpackages, one concept each: `physics` (positions, energies, forces, mode shapes, modal
+integrals, sensors, parameters), `structure` (coordinates, rigs, `Model`, states, outputs),
+`inputs` (signals, motor policies, scenarios), `eom` (equations of motion by autodiff),
+`integration` (`SolverOptions`, `simulate` with diffrax), `analysis` (linearisation,
+spectra), `ensembles` (batches over devices), `control` (LQR, tracking, tuning, gains,
+digital control, docs/control.md); `files` (atomic writes). The public names are
+re-exported here; docs/architecture.md maps the layers.
 """
 
 import jax as _jax
