@@ -76,3 +76,19 @@ def test_quantum_is_detected_from_the_value_grid():
     assert quantum(np.round(y / q) * q + 1.234e-7) == pytest.approx(q, rel=1e-9)  # a grid with an offset
     assert quantum(y) == 0.0  # continuous values lie on no grid
     assert quantum(np.full(T.size, 0.25)) == 0.0
+
+
+def test_quantisation_floors_the_noise_sigma():
+    """A gauge read through a coarse ADC: most consecutive samples repeat, so the differenced
+    MAD sees no noise; the floor is the rounding's q / sqrt(12), detected or from the sidecar."""
+    import twfbip_jax as tj
+    from sysid.problem.experiment import Experiment
+    from sysid.problem.noise import first_guess
+
+    q = 1e-7
+    strain = np.round(3e-7 * np.sin(2 * np.pi * 0.5 * T) / q) * q
+    log = Log(path="adc.csv", t=T, piezo=np.zeros((T.size, 2)), motor=None, outputs={"strain1": strain})
+    clamped = tj.Model(rig=tj.Clamped())
+    assert first_guess(Experiment(log, model=clamped, n_modes=1))["strain1"] == pytest.approx(q / np.sqrt(12))
+    stated = Experiment(log, model=clamped, n_modes=1, quantum={"strain1": 4 * q})
+    assert first_guess(stated)["strain1"] == pytest.approx(4 * q / np.sqrt(12))

@@ -83,3 +83,22 @@ def test_names_units_and_fixed_values():
         check_fixed({"delay.strain1": 0.001}, ("w1_tip",), "log.csv")
     with pytest.raises(MeasurementError, match="must be >= 0"):
         check_fixed({"delay.w1_tip": -0.001}, ("w1_tip",), "log.csv")
+
+
+def test_sidecar_fixes_terms_and_states_the_quantum(tmp_path):
+    import json
+
+    from sysid.data.sidecar import SidecarError, load_sidecar
+
+    side = tmp_path / "log.json"
+    side.write_text(json.dumps({"channels": {"w1_tip": {"delay": 0.003, "offset": 1e-5},
+                                             "strain1": {"gain": 1.04, "quantum": 1e-7}}}))
+    s = load_sidecar(tmp_path / "log.csv")
+    assert s.measurement == {"delay.w1_tip": 0.003, "offset.w1_tip": 1e-5, "gain.strain1": 1.04}
+    assert s.quantum == {"strain1": 1e-7}
+    for entry, message in (({"w1_tip": {"gain": 0}}, "key 'channels.w1_tip.gain': measurement term 'gain.w1_tip' must be > 0"),
+                           ({"V1": {"offset": 1.0}}, "key 'channels.V1.offset': V1 is an input"),
+                           ({"strain1": {"quantum": -1}}, "key 'channels.strain1.quantum': expected a quantisation step > 0")):
+        side.write_text(json.dumps({"channels": entry}))
+        with pytest.raises(SidecarError, match=message):
+            load_sidecar(tmp_path / "log.csv")
