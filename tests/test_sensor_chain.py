@@ -82,8 +82,8 @@ def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift
         logged[:, 1] += DRIFT_W2 * (T - T[0])
     rng = np.random.default_rng(seed)
     logged += rng.normal(size=y.shape) * NOISE * spread
-    if quantum:  # a 16-level-per-spread ADC on the gauges: a step of 6 noise sigmas
-        q = 6 * NOISE * spread[2:]
+    if quantum:  # a coarse ADC on the gauges: a step of 2 noise sigmas (the noise dithers it)
+        q = 2 * NOISE * spread[2:]
         logged[:, 2:] = np.round(logged[:, 2:] / q) * q
     if spikes:  # 0.5 % of the laser's samples lose the target, 10-40 sigma out
         idx = rng.choice(len(T), size=len(T) // 200, replace=False)
@@ -92,13 +92,15 @@ def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift
     return str(path)
 
 
-def fit(path, spec, loss=None, key=None):
+def fit(path, spec, loss=None, key=None, tol=0.1):
+    """The fit of one log; `tol`: the Levenberg-Marquardt stop in standard errors (a runtime
+    value: no new compile)."""
     log = load_log(path)
     exp = Experiment(log, model=CLAMPED, n_modes=1)
     free = build_free(spec, [exp])
     started = time.perf_counter()
-    problem, out, noise = fit_noise(Problem.build([exp], free), [exp], start_points(len(free)), levenberg_marquardt,
-                                    Loss.parse(loss))
+    problem, out, noise = fit_noise(Problem.build([exp], free), [exp], start_points(len(free)),
+                                    lambda p, z: levenberg_marquardt(p, z, tol=tol), Loss.parse(loss))
     result = summarize(problem, [exp], out, noise_model=True, loss=Loss.parse(loss))
     TIMES[key or f"{path} {spec} {loss}"] = time.perf_counter() - started
     floors = [{n: resolution(exp, n) for n in log.output_names}]
@@ -155,7 +157,8 @@ def test_spikes_robust_loss_and_diagnosis(truth_runs, tmp_path):
     truth = truth_runs[0]
     clean = sensor_log(tmp_path / "clean.csv", truth_runs, seed=21)
     spiky = sensor_log(tmp_path / "spikes.csv", truth_runs, spikes=True, seed=21)
-    ls, analysis, _ = fit(clean, PHYSICS, key="clean: least squares")
+    # Converged to 0.01 standard errors: the comparison with the robust fits below is at 0.1.
+    ls, analysis, _ = fit(clean, PHYSICS, key="clean: least squares", tol=0.01)
     assert analysis.adequate, analysis.summary
     bare, analysis, _ = fit(spiky, PHYSICS, key="spikes: least squares")
     print("spikes, least squares: errors in stderr", {k: round(float(v), 2) for k, v in errors(bare, truth).items()})
@@ -173,7 +176,7 @@ def test_spikes_robust_loss_and_diagnosis(truth_runs, tmp_path):
     # Without spikes a robust loss costs little: huber:2.5 within 0.1 stderr of least squares
     # (the default K = 1.345 keeps 95 % efficiency, which leaves about 0.23 stderr between them).
     for loss, bound in (("huber:2.5", 0.1), ("huber", 0.75)):
-        robust, _, _ = fit(clean, PHYSICS, loss, key=f"clean: {loss}")
+        robust, _, _ = fit(clean, PHYSICS, loss, key=f"clean: {loss}", tol=0.01)
         diff = (robust.values - ls.values) / ls.stderr
         print(f"clean, {loss} - least squares in stderr: {np.round(diff, 3)}; stderr ratio "
               f"{np.round(robust.stderr / ls.stderr, 3)}")

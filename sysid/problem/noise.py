@@ -20,7 +20,7 @@ known better than the rounding's standard deviation `q / sqrt(12)`.
 
 With a robust loss (`sysid.problem.robust`), each round also recomputes the samples'
 weights from the residuals, and an estimated sigma is the residuals' robust scale
-(median absolute value), which spikes do not inflate.
+(`robust.robust_sigma`), which spikes do not inflate.
 """
 
 from __future__ import annotations

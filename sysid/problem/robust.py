@@ -12,8 +12,8 @@ by the square root of its weight `w = psi(u) / u` (Huber: `min(1, K / |u|)`, Cau
 weights are recomputed from its residuals, and so on until they settle
 (`sysid.problem.noise.fit_noise` does the rounds, with the noise model's). The
 defaults are the usual ones: 95 % of least squares' efficiency on Gaussian noise.
-With a robust loss, a noise sigma that is estimated is the residuals' median
-absolute value (times 1.4826), which the spikes do not inflate.
+With a robust loss, a noise sigma that is estimated is the RMS of the residuals
+within 3 robust sigmas (corrected for the cut), which spikes do not inflate.
 
 The covariance of an M-estimate is the sandwich `A^-1 B A^-1` with `A = J^T diag(psi'(u)) J`
 and `B = J^T diag(psi(u)^2) J` (Huber, *Robust Statistics*, 1981, sec. 7.6), `J` the
@@ -35,6 +35,9 @@ LOSSES = ("squared",) + tuple(DEFAULT_K)
 #: A sample with less than this weight is an outlier (Huber: |u| > 4 K, 5.4 sigmas at the default).
 OUTLIER_WEIGHT = 0.25
 MAD_TO_SIGMA = 1.482602218505602
+SCALE_CUT = 3.0
+# E[u^2 | |u| <= 3] of a standard normal: the variance the cut leaves.
+TRUNCATED_VARIANCE = 1.0 - 2 * SCALE_CUT * np.exp(-SCALE_CUT**2 / 2) / np.sqrt(2 * np.pi) / 0.9973002039367398
 
 
 class LossError(ValueError):
@@ -102,9 +105,19 @@ class Loss:
 
 
 def robust_sigma(r: Float[np.ndarray, " K"]) -> float:
-    """Noise sigma from residuals that may hold spikes: 1.4826 median |r|."""
+    """Noise sigma from residuals that may hold spikes: the RMS of those within
+    `SCALE_CUT` robust sigmas (1.4826 median |r|), corrected for the cut.
+
+    On Gaussian residuals it is the maximum-likelihood sigma of least squares to a
+    fraction of a percent (the median alone would differ by several percent, and move
+    the columns' relative weights), while a spike does not enter it.
+    """
     r = np.asarray(r, float)
-    return float(MAD_TO_SIGMA * np.median(np.abs(r))) if r.size else 0.0
+    if not r.size:
+        return 0.0
+    s0 = MAD_TO_SIGMA * np.median(np.abs(r))
+    kept = r[np.abs(r) <= SCALE_CUT * s0]
+    return float(np.sqrt(np.mean(kept**2) / TRUNCATED_VARIANCE)) if kept.size else float(s0)
 
 
 def sandwich(u: Float[np.ndarray, " M"], J: Float[np.ndarray, "M p"], loss: Loss) -> Float[np.ndarray, "p p"]:

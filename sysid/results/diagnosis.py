@@ -178,7 +178,7 @@ def diagnose_output(
     if delay > 0:
         # The delay's share: what the shift removes from the residual of the other three terms.
         without = _regress(t, e, s, use, terms=(0, 1, 3))
-        fit.share[2] = (without.rss - fit.rss) / max(fit.total, 1e-300)
+        fit.share[2] = (without.rss - fit.rss) / max(without.total, 1e-300)
         fit.tstat[2] = np.inf if fit.share[2] > 0 else 0.0
         fit.estimates[2] += delay
     for i, term in enumerate(TERMS):
