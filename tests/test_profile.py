@@ -1,0 +1,141 @@
+"""Profile likelihood: against the Wald interval where the model is linear, flat where the data
+see only a combination, and through the command line on a clamped-rig fit.
+
+The clamped rig's tip response is linear in the piezo gains `gamma` (the input enters as
+`gamma * V` into linear beam dynamics, and the fixed-step solve is linear in its right-hand
+side), and `gamma` is fitted on its own scale: the profile of a gain is exactly quadratic, so
+its interval is the Wald one. The log is made by `tests/daq.py` (the truth at tight tolerance,
+sampled, with noise), not by the fit's own path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twfbip_jax as tj
+from daq import daq_log
+from sysid.solvers.lm import ForwardJacobian
+from sysid.uncertainty.profile import CHI2_95, ProfileError, covariance_z, element_indices, profile_likelihood
+
+
+def _linear(z, args):
+    A, y = args
+    return A @ z - y
+
+
+def _product(z, x):
+    a, b, c = jnp.exp(z)
+    return (a * b * x + c - (2.0 * x + 0.3)) / 0.01
+
+
+def test_linear_least_squares_profile_is_the_wald_interval():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(200, 3)) * np.array([1.0, 3.0, 0.2])
+    y = A @ np.array([1.0, -2.0, 0.5]) + rng.normal(size=200)
+    prof = profile_likelihood(ForwardJacobian(_linear), (jnp.asarray(A), jnp.asarray(y)), np.zeros(3), [0, 2],
+                              labels=["a", "b", "c"], to_values=lambda z: z, n_samples=200)
+    z_hat = np.linalg.lstsq(A, y, rcond=None)[0]
+    se = np.sqrt(np.diag(np.linalg.inv(A.T @ A)))
+    for k, i in enumerate((0, 2)):
+        p = prof.profiles[k]
+        half = math.sqrt(CHI2_95) * se[i]
+        np.testing.assert_allclose(p.interval, [z_hat[i] - half, z_hat[i] + half], rtol=0, atol=1e-6 * half)
+        np.testing.assert_allclose(p.wald, p.interval, rtol=0, atol=1e-6 * half)
+        # The profile itself is the quadratic of the Wald approximation at every grid point.
+        np.testing.assert_allclose(p.q, ((p.values - z_hat[i]) / se[i]) ** 2, rtol=1e-6, atol=1e-9)
+        assert p.identifiable and p.verdict == "identifiable"
+    assert prof.non_identifiable == []
+    assert abs(prof.min_q) < 1e-8
+
+
+def test_only_a_product_is_seen_the_profile_is_flat_and_says_so():
+    x = jnp.linspace(0.0, 1.0, 50)
+    prof = profile_likelihood(ForwardJacobian(_product), x, np.zeros(3), [0, 2], labels=["a", "b", "c"],
+                              to_values=jnp.exp, n_samples=50)
+    a, c = prof.profiles
+    assert a.open == ("lower", "upper") and a.interval == (None, None)
+    assert "non-identifiable" in a.verdict and "flat" in a.verdict
+    assert np.max(np.abs(a.q)) < 1e-6  # b follows a: the cost does not move
+    assert a.values.min() < 1e-4 * a.estimate and a.values.max() > 1e4 * a.estimate  # walked to the bounds
+    assert math.isnan(a.wald[0])  # and the linearisation has no interval at all
+    assert c.identifiable and c.interval[0] < 0.3 < c.interval[1]
+    assert prof.non_identifiable == ["a"]
+    text = prof.summary()
+    assert "a" in text and "open" in text and "non-identifiable" in text
+    data = prof.to_json()
+    assert data["intervals"]["a"] == [None, None] and data["wald"]["a"] == [None, None]
+    assert data["non_identifiable"] == ["a"]
+
+
+def test_covariance_marks_unseen_values():
+    x = np.linspace(0, 1, 20)
+    J = np.stack([x, 2 * x, np.ones_like(x)], axis=1)  # the first two only together
+    cov = covariance_z(J, 1.0)
+    assert np.all(np.isnan(cov[:2, :2])) and np.isfinite(cov[2, 2])
+
+
+def test_element_names():
+    labels = ["zeta[0,0]", "zeta[1,0]", "gamma[0]", "gamma[1]", "y0.theta1[0]"]
+    assert element_indices(labels, ["gamma"]) == [2, 3]
+    assert element_indices(labels, ["zeta[1,0]", "zeta"]) == [1, 0]
+    assert element_indices(labels, ["y0.theta1[0]"]) == [4]
+    with pytest.raises(ProfileError, match="K_t.*free values are zeta"):
+        element_indices(labels, ["K_t"])
+
+
+# --- the command line on a clamped-rig fit ---------------------------------------------------
+
+T, FS = 0.5, 200.0
+
+
+@pytest.fixture(scope="module")
+def clamped_fit(tmp_path_factory):
+    from twfbip_cli.main import main as twfbip
+
+    folder = tmp_path_factory.mktemp("profile")
+    t = np.arange(int(T * FS) + 1) / FS
+    p1 = tj.Params.paper(1)
+    truth = p1.replace(gamma=np.asarray(p1.gamma) * np.array([0.8, 0.9]))
+    log = str(folder / "clamped.csv")
+    daq_log(log, t, truth, tj.LinearChirp(1.0, 2.0, 40.0, T), model=tj.Model(rig=tj.Clamped()),
+            outputs=("w1_tip", "w2_tip"), noise=0.02, seed=3)
+    result = str(folder / "result.json")
+    assert twfbip(["fit", log, "--rig", "clamped", "--modes", "1", "--free", "gamma", "--out", result, "--quiet"]) == 0
+    return {"folder": folder, "log": log, "result": result, "truth": np.asarray(truth.gamma)}
+
+
+def test_cli_profile_of_a_piezo_gain_is_the_wald_interval(clamped_fit, capsys):
+    from twfbip_cli.main import main as twfbip
+
+    folder = clamped_fit["folder"]
+    out, png = folder / "profile.json", folder / "profile.png"
+    rc = twfbip(["profile", clamped_fit["result"], clamped_fit["log"], "--param", "gamma", "--points", "3",
+                 "--out", str(out), "--plot", str(png), "--quiet"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "gamma[0]" in captured.out and "identifiable" in captured.out
+    data = json.loads(out.read_text())
+    fit = json.loads(open(clamped_fit["result"]).read())
+    for k, label in enumerate(("gamma[0]", "gamma[1]")):
+        lo, hi = data["intervals"][label]
+        w_lo, w_hi = fit["ci95"]["gamma"][k]
+        half = (w_hi - w_lo) / 2
+        assert data["wald"][label] == pytest.approx([w_lo, w_hi], abs=1e-3 * half)
+        assert abs(lo - w_lo) < 1e-3 * half and abs(hi - w_hi) < 1e-3 * half, (label, lo, hi, w_lo, w_hi)
+        assert lo < data["estimates"][label] < hi
+    assert data["non_identifiable"] == []
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_profile_bad_input(clamped_fit, capsys):
+    from twfbip_cli.main import main as twfbip
+
+    rc = twfbip(["profile", clamped_fit["result"], clamped_fit["log"], "--param", "K_t", "--quiet"])
+    assert rc == 2 and "K_t" in capsys.readouterr().err
+    rc = twfbip(["profile", clamped_fit["result"], "--param", "gamma", "--quiet"])
+    assert rc == 2
