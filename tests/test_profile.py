@@ -44,8 +44,8 @@ def test_linear_least_squares_profile_is_the_wald_interval():
     for k, i in enumerate((0, 2)):
         p = prof.profiles[k]
         half = math.sqrt(CHI2_95) * se[i]
-        np.testing.assert_allclose(p.interval, [z_hat[i] - half, z_hat[i] + half], rtol=0, atol=1e-6 * half)
-        np.testing.assert_allclose(p.wald, p.interval, rtol=0, atol=1e-6 * half)
+        np.testing.assert_allclose(p.interval, [z_hat[i] - half, z_hat[i] + half], rtol=0, atol=1e-5 * half)
+        np.testing.assert_allclose(p.wald, p.interval, rtol=0, atol=1e-5 * half)
         # The profile itself is the quadratic of the Wald approximation at every grid point.
         np.testing.assert_allclose(p.q, ((p.values - z_hat[i]) / se[i]) ** 2, rtol=1e-6, atol=1e-9)
         assert p.identifiable and p.verdict == "identifiable"

@@ -27,6 +27,7 @@ COMMANDS = {
     "fit": ("twfbip_cli.fit", "identify parameters from CSV logs (sysid)"),
     "compare": ("twfbip_cli.compare", "validate a fitted model on other logs: fit % and residual analysis"),
     "profile": ("twfbip_cli.profile", "profile likelihood intervals of a fit, beside its Wald intervals"),
+    "posterior": ("twfbip_cli.posterior", "sample the posterior of a fit (NUTS): draws, R-hat, ESS, corner plot"),
     "reproduce": ("twfbip_cli.reproduce", "the paper's section IV: figures and report"),
     "montecarlo": ("twfbip_cli.montecarlo", "Monte Carlo of a scenario over parameter draws (or a fit's covariance)"),
     "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),

@@ -1,6 +1,7 @@
 """`twfbip montecarlo` and `twfbip sweep`: ensembles of a scenario over parameter draws or a grid.
 
     twfbip montecarlo --scenario S [--rig R] --draws N --vary 'NAME~DIST(a,b)' ... [--from-fit RESULT.json]
+                      [--from-posterior POST.npz]
                       [--seed K] [--chunk C] [--out DIR] [--outputs theta1,w1_tip,X]
     twfbip sweep --scenario S --grid 'NAME=lo:hi:count' [--grid ...] [--out DIR]
 
@@ -67,6 +68,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         p.add_argument("--from-fit", default=None, metavar="RESULT.json",
                        help="draw the fitted parameters from a `twfbip fit` result (estimates and covariance, on the "
                             "fit's log/logit scale)")
+        p.add_argument("--from-posterior", default=None, metavar="POST.npz",
+                       help="draw the fitted parameters from the draws of `twfbip posterior --out` (thinned evenly "
+                            "without replacement; with replacement when --draws exceeds them) (default: not used)")
         p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the draws (same draws on any number of devices)")
     else:
         p = Parser(prog="twfbip sweep", description="A grid of one or two parameters through a scenario: "
@@ -132,6 +136,16 @@ def _from_fit(path: str, base, n: int, seed: int):
         raise UsageError(f"--from-fit {path}: {e}") from None
 
 
+def _from_posterior(path: str, base, n: int, seed: int):
+    from sysid.uncertainty.posterior import PosteriorError, posterior_params, read_samples
+
+    try:
+        labels, samples = read_samples(path)
+        return posterior_params(base, labels, samples, n, seed)
+    except PosteriorError as e:
+        raise UsageError(f"--from-posterior {e}") from None
+
+
 def main(argv: list[str], prog: str = "montecarlo") -> int:
     a = build_parser(prog).parse_args(argv)
 
@@ -163,19 +177,26 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
         if prog == "montecarlo":
             from twfbip_jax.ensembles.distributions import Vary, draw_params
 
-            if not a.vary and not a.from_fit:
-                raise UsageError("nothing varies: give --vary 'NAME~DIST(a,b)' (repeatable) or --from-fit RESULT.json")
+            if not a.vary and not a.from_fit and not a.from_posterior:
+                raise UsageError("nothing varies: give --vary 'NAME~DIST(a,b)' (repeatable), --from-fit RESULT.json "
+                                 "or --from-posterior POST.npz")
+            if a.from_fit and a.from_posterior:
+                raise UsageError("--from-fit and --from-posterior both draw the fitted parameters: give one")
             varies = []
             for text in a.vary:
                 try:
                     varies.append(Vary.parse(text))
                 except ValueError as e:
                     raise UsageError(f"--vary {e}") from None
-            draws, drawn = (_from_fit(a.from_fit, base, a.draws, a.seed) if a.from_fit else (base, {}))
+            draws, drawn = (_from_fit(a.from_fit, base, a.draws, a.seed) if a.from_fit else
+                            _from_posterior(a.from_posterior, base, a.draws, a.seed) if a.from_posterior else (base, {}))
+            fitted = bool(a.from_fit or a.from_posterior)
             if varies:  # on top of the fit's draws, with their own stream of random numbers
-                draws, more = draw_params(draws, varies, a.draws, a.seed + 1 if a.from_fit else a.seed)
+                draws, more = draw_params(draws, varies, a.draws, a.seed + 1 if fitted else a.seed)
                 drawn.update(more)
             extra = {"seed": a.seed, "vary": list(a.vary), "from_fit": a.from_fit}
+            if a.from_posterior:
+                extra["from_posterior"] = a.from_posterior
         else:
             if not 1 <= len(a.grid) <= 2:
                 raise UsageError("give one or two --grid 'NAME=lo:hi:count'")

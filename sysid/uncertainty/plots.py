@@ -56,3 +56,40 @@ def profile_figure(profile: Profile):
 def plot_profile(profile: Profile, path: str | os.PathLike) -> None:
     """Write `profile_figure` to `path` (format from the extension), atomically."""
     save_figure(profile_figure(profile), path)
+
+
+def corner_figure(labels, samples, estimate=None, stderr=None, max_points: int = 2000):
+    """Pairwise scatter of posterior draws under per-value histograms; the fit's estimate and its
+    Wald normal density where given."""
+    samples = np.asarray(samples, dtype=float)
+    p = samples.shape[1]
+    step = max(1, len(samples) // max_points)
+    fig, axes = plt.subplots(p, p, figsize=(2.3 * p + 0.8, 2.3 * p + 0.6), squeeze=False, layout="constrained")
+    for i in range(p):
+        for j in range(p):
+            ax = axes[i, j]
+            if j > i:
+                ax.set_visible(False)
+                continue
+            if i == j:
+                ax.hist(samples[:, i], bins=40, density=True, color="C0", alpha=0.6, label="posterior draws")
+                if estimate is not None and stderr is not None and np.isfinite(stderr[i]) and stderr[i] > 0:
+                    v = np.linspace(samples[:, i].min(), samples[:, i].max(), 200)
+                    ax.plot(v, np.exp(-0.5 * ((v - estimate[i]) / stderr[i]) ** 2) / (np.sqrt(2 * np.pi) * stderr[i]),
+                            color="C3", lw=1.0, label="fit (Wald)")
+                ax.set_ylabel(f"density [1/{_unit(labels[i])}]", fontsize=7)
+            else:
+                ax.plot(samples[::step, j], samples[::step, i], ".", ms=1.5, color="C0", alpha=0.4)
+                if estimate is not None:
+                    ax.plot(estimate[j], estimate[i], "x", color="C3", ms=6)
+                ax.set_ylabel(f"{labels[i]} [{_unit(labels[i])}]", fontsize=7)
+            ax.set_xlabel(f"{labels[j]} [{_unit(labels[j])}]", fontsize=7)
+            ax.tick_params(labelsize=6)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=8)
+    fig.suptitle("posterior draws (NUTS)", fontsize=10)
+    return fig
+
+
+def plot_corner(labels, samples, path, estimate=None, stderr=None) -> None:
+    """Write `corner_figure` to `path`, atomically."""
+    save_figure(corner_figure(labels, samples, estimate, stderr), path)

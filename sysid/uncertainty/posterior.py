@@ -221,3 +221,57 @@ def sample_problem(problem, z_hat, cov_z, *, priors: Priors | None = None, sigma
                              "undefined; give them a prior and refit, or fix them")
     return nuts(log_posterior(problem, priors, sigma2), starts(np.asarray(z_hat), cov_z, chains, seed), cov_z,
                 draws=draws, warmup=warmup, seed=seed, labels=problem.free.labels, to_values=problem.free.values)
+
+
+def write_npz(path, chains: Chains) -> None:
+    """The draws as `.npz`, atomically: `labels`, `values` `(C, N, p)` and `z`, `samples` `(C N, p)`
+    (what `twfbip montecarlo --from-posterior` reads), `divergent`, `step_size`."""
+    from twfbip_jax.files import atomic_path
+
+    with atomic_path(path, ".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, labels=np.array(chains.labels), values=chains.values, z=chains.z, samples=chains.flat(),
+                     divergent=chains.divergent, step_size=chains.step_size)
+
+
+def read_samples(path) -> tuple[list[str], np.ndarray]:
+    """`(labels, samples (n, p))` of a posterior file written by `write_npz`; `PosteriorError` names the file."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            labels, samples = [str(s) for s in data["labels"]], np.asarray(data["samples"], dtype=float)
+    except FileNotFoundError:
+        raise PosteriorError(f"{path}: no such file") from None
+    except (OSError, ValueError, KeyError) as e:
+        raise PosteriorError(f"{path}: not a posterior file of `twfbip posterior` ({type(e).__name__}: {e})") from None
+    if samples.ndim != 2 or samples.shape[1] != len(labels) or not len(samples):
+        raise PosteriorError(f"{path}: 'samples' must be (draws, {len(labels)}), got {samples.shape}")
+    return labels, samples
+
+
+def posterior_params(base, labels: Sequence[str], samples: Float[np.ndarray, "n p"], n: int, seed: int = 0):
+    """`n` parameter sets from posterior `samples` over `base` (stacked `Params`, and the drawn values per label):
+    an even thinning of the draws when there are at least `n`, else draws with replacement."""
+    import re
+
+    from twfbip_jax.physics.params import Params
+
+    rng = np.random.default_rng(seed)
+    pick = np.sort(rng.choice(len(samples), n, replace=False)) if n <= len(samples) else rng.choice(len(samples), n)
+    fields = {k: np.broadcast_to(np.asarray(getattr(base, k), dtype=float), (n,) + np.shape(getattr(base, k))).copy()
+              for k in Params.names()}
+    drawn = {}
+    for j, label in enumerate(labels):
+        m = re.fullmatch(r"([A-Za-z_]\w*)(?:\[(\d+(?:,\d+)*)\])?", label)
+        if not m or m.group(1) not in fields:
+            raise PosteriorError(f"posterior label {label!r} is not a parameter element (initial states cannot be drawn)")
+        idx = () if m.group(2) is None else tuple(int(i) for i in m.group(2).split(","))
+        if len(idx) != fields[m.group(1)].ndim - 1:
+            raise PosteriorError(f"posterior label {label!r}: index does not fit {m.group(1)!r} of shape "
+                                 f"{fields[m.group(1)].shape[1:]}")
+        try:
+            fields[m.group(1)][(slice(None),) + idx] = samples[pick, j]
+        except IndexError:
+            raise PosteriorError(f"posterior label {label!r} is out of range for {m.group(1)!r} of shape "
+                                 f"{fields[m.group(1)].shape[1:]} (another number of modes: --modes)") from None
+        drawn[label] = samples[pick, j]
+    return Params(**{k: jnp.asarray(a) for k, a in fields.items()}), drawn

@@ -159,3 +159,24 @@ def map_levenberg_marquardt(problem, z0: Float[np.ndarray, "S p"], priors: Prior
                 for st, d in zip(sol.statuses(), sol.distance)]
     at = lambda k: (sol.r[k], sol.J[k], [x[k] for x in sol.aux])
     return keep_best("lm", sol.z, sol.cost, sol.steps, messages, at)
+
+
+class MAP(eqx.Module):
+    """A solver for `sysid.fit`'s settings (as `LevenbergMarquardt`): the MAP fit under the priors
+    `specs` (`NAME~DIST(a,b)` texts), resolved against the problem's free values when it runs.
+
+    The result's covariance is then the posterior's Gauss-Newton one (data and prior rows), its
+    cost includes the priors' terms, and a value with a prior is identifiable even where the
+    data alone do not bound it.
+    """
+
+    specs: tuple[str, ...]
+    max_steps: int = 100
+    tol: float = 0.1
+
+    name = "map"
+    title = "Levenberg-Marquardt (MAP, with priors)"
+
+    def __call__(self, problem, z0, progress=False):
+        priors = Priors.build(self.specs, problem.free.labels)
+        return map_levenberg_marquardt(problem, z0, priors, max_steps=self.max_steps, tol=self.tol, progress=progress)

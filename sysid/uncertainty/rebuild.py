@@ -96,3 +96,21 @@ def rebuild(result: str | os.PathLike, logs: Sequence[str | os.PathLike]) -> Reb
     problem = Problem.build(experiments, free, sigmas)
     sigma2 = 1.0 if data.get("covariance_from") == "noise sigmas" else float(data.get("residual_variance", 1.0))
     return Rebuilt(problem, experiments, data, sigma2)
+
+
+def wald(data: Mapping[str, Any], labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fit's estimates, standard errors (NaN where the fit has none) and correlation matrix, one
+    entry per free label, from a result file's `estimates`, `stderr` and `correlation`."""
+    values, stderr = [], []
+    for label in labels:
+        name, _, rest = label.partition("[")
+        idx = tuple(int(i) for i in rest.rstrip("]").split(",")) if rest else ()
+        for key, out in (("estimates", values), ("stderr", stderr)):
+            entry = data.get(key, {}).get(name)
+            if name.startswith("y0."):
+                v = entry[idx[0]] if isinstance(entry, list) else None
+            else:
+                v = np.asarray(entry if entry is not None else np.nan, dtype=float)[idx] if entry is not None else None
+            out.append(np.nan if v is None else float(v))
+    corr = np.asarray((data.get("correlation") or {}).get("matrix") or np.full((len(labels),) * 2, np.nan), dtype=float)
+    return np.asarray(values), np.asarray(stderr), corr
