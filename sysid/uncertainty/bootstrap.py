@@ -48,7 +48,7 @@ class Replicate(eqx.Module):
 
     def __call__(self, w: Float[Array, " p1"], args):
         problem, measured = args
-        b = w[-1].astype(jnp.int32)
+        b = jnp.round(w[-1]).astype(jnp.int32)  # its step is zero; rounding guards against any drift
         data = eqx.tree_at(lambda p: [d.measured for d in p.experiments], problem, [m[b] for m in measured])
         r, J, _ = self.linearise(w[:-1], data)
         return r, jnp.concatenate([J, jnp.zeros((J.shape[0], 1), J.dtype)], axis=1), None
@@ -184,3 +184,9 @@ def bootstrap(problem, z_hat: Float[np.ndarray, " p"], simulated: Sequence[np.nd
     Z, ok, seconds = refit_replicates(problem, z_hat, measured, chunk=chunk, max_steps=max_steps, tol=tol, say=say)
     values = np.asarray(jax.vmap(problem.free.values)(jnp.asarray(Z)))
     return Bootstrap(problem.free.labels, kind, values, ok, seconds, min(chunk, B))
+
+
+def z_of_values(free, values: Float[np.ndarray, " p"]) -> np.ndarray:
+    """The optimiser's coordinates of physical `values` (the inverse of `FreeParameters.values`)."""
+    u = np.array([float(e.constraint.to_unconstrained(jnp.asarray(v))) for e, v in zip(free.elements, values)])
+    return (u - np.asarray(free.u0)) / np.asarray(free.scale)

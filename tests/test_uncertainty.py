@@ -139,3 +139,55 @@ def test_cli_profile_bad_input(clamped_fit, capsys):
     assert rc == 2 and "K_t" in capsys.readouterr().err
     rc = twfbip(["profile", clamped_fit["result"], "--param", "gamma", "--quiet"])
     assert rc == 2
+
+
+# --- the bootstrap, on the same fit -----------------------------------------------------------
+
+def test_block_resampling_keeps_blocks_of_the_residuals():
+    from types import SimpleNamespace
+
+    from sysid.uncertainty.bootstrap import replicate_outputs
+
+    K = 64
+    rng = np.random.default_rng(0)
+    measured = rng.normal(size=(K, 2))
+    sim = np.zeros((K, 2))
+    mask = np.ones((K, 2), bool)
+    data = SimpleNamespace(mask=mask, measured=measured, scale=np.ones(2))
+    (reps,) = replicate_outputs(SimpleNamespace(experiments=[data]), [sim], 5, "residual", seed=1, block=8)
+    assert reps.shape == (5, K, 2)
+    for rep in reps:
+        for start in range(0, K, 8):  # each block is a circular run of the residuals, the same for both outputs
+            i = int(np.flatnonzero(np.all(measured == rep[start], axis=1))[0])
+            np.testing.assert_array_equal(rep[start:start + 8], measured[(i + np.arange(8)) % K])
+
+
+def test_vmapped_bootstrap_replicates_equal_separate_fits(clamped_fit):
+    import equinox as eqx
+
+    from sysid.solvers.lm import levenberg_marquardt
+    from sysid.uncertainty.bootstrap import bootstrap, refit_replicates, replicate_outputs
+    from sysid.uncertainty.rebuild import rebuild
+
+    fit = rebuild(clamped_fit["result"], [clamped_fit["log"]])
+    problem, p = fit.problem, len(fit.labels)
+    z0 = np.zeros(p)
+    sims = [np.asarray(s) for s in problem.simulate_outputs(jnp.zeros(p))]
+    measured = replicate_outputs(problem, sims, 3, "parametric", seed=5)
+    Z, ok, _ = refit_replicates(problem, z0, measured, chunk=2, tol=1e-3)  # the last chunk is padded
+    assert ok.all()
+    stderr = np.asarray(json.loads(open(clamped_fit["result"]).read())["stderr"]["gamma"])
+    for b in (0, 2):
+        single = eqx.tree_at(lambda q: q.experiments[0].measured, problem, jnp.asarray(measured[0][b]))
+        out = levenberg_marquardt(single, z0[None], tol=1e-3)
+        assert out.converged
+        diff = np.asarray(problem.free.values(jnp.asarray(Z[b]))) - np.asarray(single.free.values(jnp.asarray(out.z)))
+        assert np.all(np.abs(diff) < 1e-3 * stderr), (b, diff, stderr)
+    # The parametric bootstrap of a model linear in its values spreads as the Wald standard errors.
+    boot = bootstrap(problem, z0, sims, 40, kind="parametric", seed=2, chunk=20)
+    assert boot.converged.all()
+    ratio = boot.stderr / stderr
+    assert np.all((ratio > 0.65) & (ratio < 1.45)), ratio
+    data = boot.to_json(json.loads(open(clamped_fit["result"]).read())["estimates"])
+    assert data["replicates"] == 40 and np.shape(data["ci95"]["gamma"]) == (2, 2)
+    assert np.shape(data["stderr"]["gamma"]) == (2,)
