@@ -162,32 +162,58 @@ def test_block_resampling_keeps_blocks_of_the_residuals():
             np.testing.assert_array_equal(rep[start:start + 8], measured[(i + np.arange(8)) % K])
 
 
+# Replicates and chunks of one shape for the bootstrap and the coverage: one compiled batch.
+REPLICATES, CHUNK = 40, 30
+
+
 def test_vmapped_bootstrap_replicates_equal_separate_fits(clamped_fit):
     import equinox as eqx
 
     from sysid.solvers.lm import levenberg_marquardt
-    from sysid.uncertainty.bootstrap import bootstrap, refit_replicates, replicate_outputs
+    from sysid.uncertainty.bootstrap import bootstrap, replicate_outputs
     from sysid.uncertainty.rebuild import rebuild
 
     fit = rebuild(clamped_fit["result"], [clamped_fit["log"]])
     problem, p = fit.problem, len(fit.labels)
     z0 = np.zeros(p)
     sims = [np.asarray(s) for s in problem.simulate_outputs(jnp.zeros(p))]
-    measured = replicate_outputs(problem, sims, 3, "parametric", seed=5)
-    Z, ok, _ = refit_replicates(problem, z0, measured, chunk=2, tol=1e-3)  # the last chunk is padded
-    assert ok.all()
-    stderr = np.asarray(json.loads(open(clamped_fit["result"]).read())["stderr"]["gamma"])
-    for b in (0, 2):
+    boot = bootstrap(problem, z0, sims, REPLICATES, kind="parametric", seed=2, chunk=CHUNK, tol=1e-3)
+    assert boot.converged.all()
+    result = json.loads(open(clamped_fit["result"]).read())
+    stderr = np.asarray(result["stderr"]["gamma"])
+    # The first replicate, and the last (in the second chunk, padded with repeats), fitted on their own.
+    measured = replicate_outputs(problem, sims, REPLICATES, "parametric", seed=2)
+    for b in (0, REPLICATES - 1):
         single = eqx.tree_at(lambda q: q.experiments[0].measured, problem, jnp.asarray(measured[0][b]))
         out = levenberg_marquardt(single, z0[None], tol=1e-3)
         assert out.converged
-        diff = np.asarray(problem.free.values(jnp.asarray(Z[b]))) - np.asarray(single.free.values(jnp.asarray(out.z)))
+        diff = boot.values[b] - np.asarray(single.free.values(jnp.asarray(out.z)))
         assert np.all(np.abs(diff) < 1e-3 * stderr), (b, diff, stderr)
     # The parametric bootstrap of a model linear in its values spreads as the Wald standard errors.
-    boot = bootstrap(problem, z0, sims, 40, kind="parametric", seed=2, chunk=20)
-    assert boot.converged.all()
     ratio = boot.stderr / stderr
     assert np.all((ratio > 0.65) & (ratio < 1.45)), ratio
-    data = boot.to_json(json.loads(open(clamped_fit["result"]).read())["estimates"])
-    assert data["replicates"] == 40 and np.shape(data["ci95"]["gamma"]) == (2, 2)
+    data = boot.to_json(result["estimates"])
+    assert data["replicates"] == REPLICATES and np.shape(data["ci95"]["gamma"]) == (2, 2)
     assert np.shape(data["stderr"]["gamma"]) == (2,)
+    lo, hi = np.asarray(data["ci95"]["gamma"]).T
+    assert np.all(lo < np.asarray(result["estimates"]["gamma"])) and np.all(np.asarray(result["estimates"]["gamma"]) < hi)
+
+
+def test_coverage_of_the_wald_interval_of_a_linear_model(clamped_fit):
+    from sysid.uncertainty.bootstrap import z_of_values
+    from sysid.uncertainty.coverage import coverage
+    from sysid.uncertainty.rebuild import rebuild
+
+    fit = rebuild(clamped_fit["result"], [clamped_fit["log"]])
+    z_true = z_of_values(fit.problem.free, clamped_fit["truth"])
+    # From the fit's estimate (z = 0), in the bootstrap test's shapes: the same compiled solve.
+    cov = coverage(fit.problem, z_true, REPLICATES, seed=7, chunk=CHUNK)
+    assert cov.converged.all()
+    np.testing.assert_allclose(cov.truth, clamped_fit["truth"], rtol=1e-12)
+    # 95 % nominal; 40 replicates: binomial standard error 3.4 %.
+    assert np.all(np.abs(cov.fractions()["wald"] - 0.95) < 0.11), cov.fractions()
+    z_std = cov.z_scores.std(axis=0, ddof=1)
+    assert np.all((z_std > 0.7) & (z_std < 1.35)), z_std
+    data = cov.to_json()
+    assert set(data["coverage"]) == {"wald"} and data["replicates"] == REPLICATES
+    assert "gamma[0]" in cov.table()

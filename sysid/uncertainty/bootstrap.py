@@ -151,28 +151,34 @@ def _pairs(a: np.ndarray):
 
 def refit_replicates(problem, z_hat: Float[np.ndarray, " p"], measured: Sequence[np.ndarray], *, chunk: int = 32,
                      max_steps: int = 100, tol: float = 0.1, say: Callable[[str], None] | None = None,
-                     linearise: Callable | None = None) -> tuple[np.ndarray, np.ndarray, float]:
-    """Refit every replicate (`measured`: per log `(B, K, m)`) from `z_hat` in batches of `chunk`;
-    returns the replicates' `z` `(B, p)`, whether each converged, and the wall time."""
+                     jacobians: bool = False):
+    """Refit every replicate (`measured`: per log `(B, K, m)`) from `z_hat` (one start, or one per
+    replicate `(B, p)`) in batches of `chunk`; returns the replicates' `z` `(B, p)`, whether each
+    converged, and the wall time (and, with `jacobians`, each refit's Jacobian `(B, M, p)` at its end)."""
     from sysid.problem.residuals import residuals_and_jacobian
 
     say = say or (lambda msg: None)
     B = measured[0].shape[0]
     chunk = max(1, min(chunk, B))
-    solver = Replicate(linearise or residuals_and_jacobian)
+    solver = Replicate(residuals_and_jacobian)
     stack = [jnp.asarray(m) for m in measured]
-    z_hat = np.asarray(z_hat, dtype=float)
-    Z, ok = np.empty((B, len(z_hat))), np.empty(B, bool)
+    starts = np.broadcast_to(np.asarray(z_hat, dtype=float), (B, np.shape(z_hat)[-1]))
+    p = starts.shape[1]
+    Z, ok = np.empty((B, p)), np.empty(B, bool)
+    Js = [] if jacobians else None
     started = time.perf_counter()
     for first in range(0, B, chunk):
         rows = np.arange(first, first + chunk) % B  # the last chunk padded with repeats: one shape, one compile
-        W = np.concatenate([np.tile(z_hat, (chunk, 1)), rows[:, None].astype(float)], axis=1)
+        W = np.concatenate([starts[rows], rows[:, None].astype(float)], axis=1)
         sol = solve(solver, W, (problem, stack), n_samples=problem.n_samples, max_steps=max_steps, tol=tol)
         n = min(chunk, B - first)
         Z[first:first + n] = np.asarray(sol.z)[:n, :-1]
         ok[first:first + n] = np.asarray(sol.status)[:n] == Status.CONVERGED
-        say(f"bootstrap: {first + n} of {B} replicates refitted")
-    return Z, ok, time.perf_counter() - started
+        if jacobians:
+            Js.append(np.asarray(sol.J)[:n, :, :-1])
+        say(f"refitted {first + n} of {B} replicates")
+    seconds = time.perf_counter() - started
+    return (Z, ok, seconds, np.concatenate(Js)) if jacobians else (Z, ok, seconds)
 
 
 def bootstrap(problem, z_hat: Float[np.ndarray, " p"], simulated: Sequence[np.ndarray], B: int, *,

@@ -61,8 +61,12 @@ def forward_gradient(value: Callable[[Float[Array, " p"]], Float[Array, ""]]) ->
     def f(z):
         return value(z)
 
+    def both(z):
+        v = value(z)
+        return v, v  # the value again as aux: one solve gives both
+
     def fwd(z):
-        v, g = jax.jacfwd(lambda zz: (value(zz), value(zz)), has_aux=True)(z)[::-1]
+        g, v = jax.jacfwd(both, has_aux=True)(z)
         return v, g
 
     def bwd(g, ct):
