@@ -5,6 +5,8 @@
     twfbip study fit-benchmark [--duration 4] [--rate 1000] [--seed 1] [--scipy] [--json FILE]
     twfbip study control-tuning --out DIR [--modes 1] [--steps 10] [--t1 1] [--samples 11] [--tilts 0.05,0.1]
         [--held-out 0.07,0.12] [--vary 'K_t~lognormal(0.02,1.1)'] [--learning-rate 0.05]
+    twfbip study coverage --out DIR [--case well-excited|weak] [--replicates 100] [--bootstrap 0]
+        [--duration 1] [--rate 300] [--seed 0]
 """
 
 from __future__ import annotations
@@ -59,6 +61,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--vary", action="append", default=[], metavar="NAME~DIST",
                    help="parameter draws per run (default: K_t~lognormal(0.02,1.1))")
     t.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam's learning rate")
+    v = sub.add_parser("coverage", help="how often the 95 % Wald and bootstrap intervals of a clamped fit hold the truth")
+    v.add_argument("--out", required=True, metavar="DIR", help="output folder (coverage.md, coverage.json)")
+    v.add_argument("--case", choices=("well-excited", "weak"), default="well-excited",
+                   help="chirp to 60 Hz (both modes) or to 25 Hz (second modes barely excited) (default well-excited)")
+    v.add_argument("--replicates", type=_int_in(2, 100000), default=100, help="replicate logs (default 100)")
+    v.add_argument("--bootstrap", type=_int_in(0, 100000), default=0,
+                   help="bootstrap replicates per fit for the percentile interval (default 0: Wald only)")
+    v.add_argument("--duration", type=positive_float, default=1.0, help="log length [s] (default 1)")
+    v.add_argument("--rate", type=positive_float, default=300.0, help="sample rate [Hz] (default 300)")
+    v.add_argument("--seed", type=int_at_least(0), default=0, help="noise seed (default 0)")
     return p
 
 
@@ -127,6 +139,16 @@ def main(argv: list[str]) -> int:
                 raise UsageError(f"--vary {v!r}: {e}") from None
         print(run(str(out), modes=a.modes, steps=a.steps, t1=a.t1, samples=a.samples, tilts=tilts, held_out=held_out,
                   vary=vary, learning_rate=a.learning_rate))
+    elif a.study == "coverage":
+        from experiments.coverage import run
+
+        out = _check_folder(a.out)
+        text, data, _ = run(a.case, a.replicates, a.bootstrap, a.duration, a.rate, a.seed,
+                            say=lambda msg: print(msg, file=sys.stderr, flush=True))
+        write_text(out / "coverage.md", text)
+        write_json(out / "coverage.json", data)
+        print(text)
+        print(f"wrote {out / 'coverage.md'}, {out / 'coverage.json'}", file=sys.stderr)
     else:
         from experiments.fit_benchmark import format_report, run
         from twfbip_jax.files import OutputPathError, check_writable

@@ -1,0 +1,68 @@
+"""Coverage study: how often the 95 % Wald and bootstrap intervals of a clamped-rig fit hold the truth.
+
+Two cases of the fit benchmark's experiment (`experiments.fit_benchmark`: damping ratios and
+piezo gains away from the defaults, `zeta` and `gamma` free, fitted from the defaults):
+
+- `well-excited`: a 2-60 Hz chirp passes both modes of both beams (7.0 and 42.9 Hz);
+- `weak`: a 2-25 Hz chirp stops below the second modes, which the response then hardly shows:
+  their damping ratios are weakly identified, where the linearisation is least to be trusted.
+
+`R` replicate logs are the truth's clean response plus fresh Gaussian noise of 1.5 % of each
+output's spread, fitted with the sigmas known (`sysid.uncertainty.coverage`).
+
+    twfbip study coverage --out DIR [--case well-excited|weak] [--replicates 100] [--bootstrap 0]
+        [--duration 1] [--rate 300] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import twfbip_jax as tj
+from experiments.fit_benchmark import CLAMPED, GAMMA_FACTORS, NOISE, ZETA_FACTORS
+from sysid.data.logs import Log
+from sysid.problem.experiment import Experiment
+from sysid.problem.free import build_free
+from sysid.problem.residuals import Problem
+from sysid.uncertainty.bootstrap import z_of_values
+from sysid.uncertainty.coverage import Coverage, coverage
+
+CASES = {"well-excited": 60.0, "weak": 25.0}  # the chirp's end frequency [Hz]
+
+
+def problem_at_truth(case: str, duration: float, rate: float, seed: int):
+    """The fit's problem on one noisy log of `case`, with the noise sigmas known, and the truth in `z`."""
+    p0 = tj.Params.paper(2)
+    truth = p0.replace(zeta=np.asarray(p0.zeta) * ZETA_FACTORS, gamma=np.asarray(p0.gamma) * GAMMA_FACTORS)
+    t = np.arange(int(round(duration * rate)) + 1) / rate
+    chirp = np.asarray(jax.vmap(tj.LinearChirp(1.0, 2.0, CASES[case], duration))(jnp.asarray(t)))
+    piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
+    outputs = ("w1_tip", "w2_tip")
+    blank = Log("coverage.csv", t, piezo, None, {n: np.zeros_like(t) for n in outputs})
+    tight = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13, max_steps=100_000)
+    clean = np.asarray(tj.output_columns(Experiment(blank, model=CLAMPED, options=tight).simulate(truth, check=True),
+                                         outputs))
+    sigma = NOISE * clean.std(axis=0)
+    rng = np.random.default_rng(seed)
+    measured = clean + rng.normal(size=clean.shape) * sigma
+    log = Log("coverage.csv", t, piezo, None, {n: measured[:, j] for j, n in enumerate(outputs)})
+    exp = Experiment(log, model=CLAMPED, noise={n: float(s) for n, s in zip(outputs, sigma)})
+    free = build_free("zeta,gamma", [exp])
+    problem = Problem.build([exp], free, [dict(zip(outputs, map(float, sigma)))])
+    values = np.concatenate([np.asarray(truth.zeta).ravel(), np.asarray(truth.gamma)])
+    return problem, z_of_values(free, values)
+
+
+def run(case: str = "well-excited", replicates: int = 100, bootstrap: int = 0, duration: float = 1.0,
+        rate: float = 300.0, seed: int = 0, say=None) -> tuple[str, dict, Coverage]:
+    """The study's markdown table, its JSON and the `Coverage`."""
+    problem, z_true = problem_at_truth(case, duration, rate, seed)
+    cov = coverage(problem, z_true, replicates, bootstrap=bootstrap, seed=seed + 1, say=say)
+    text = (f"# Coverage of 95 % intervals: clamped rig, {case} ({duration:g} s at {rate:g} Hz, chirp to "
+            f"{CASES[case]:g} Hz), {replicates} replicate logs" + (f", {bootstrap} bootstrap replicates each" if bootstrap
+                                                                     else "") + "\n\n```\n" + cov.table() + "\n```\n")
+    data = {"case": case, "duration_s": duration, "rate_hz": rate, "chirp_hz": [2.0, CASES[case]],
+            "bootstrap": bootstrap, **cov.to_json()}
+    return text, data, cov
