@@ -1,16 +1,22 @@
 """System identification from test logs: measured logs in, parameters with uncertainty out.
 
-    log = load_log("sweep.csv")
-    exp = Experiment(log, model=Model(rig=Clamped()))
-    free = build_free("zeta,gamma", [exp])
-    problem, out, noise = fit_noise(Problem.build([exp], free), [exp], start_points(len(free)), levenberg_marquardt)
-    result = summarize(problem, [exp], out, noise_model=True)  # stderr from the noise model's sigmas
-    result.write_json("result.json")
+    result = fit(["sweep.csv"], "zeta,gamma", FitSettings(model=Model(rig=Clamped())))
+    result.write_json("result.json")  # what `twfbip fit --out` writes
+
+    log = Log.from_arrays(t=t, inputs={"V1": v1}, outputs={"w1_tip": w1})  # or Log.from_dataframe(df)
+    result = fit([log], ["zeta", "gamma[0]"], FitSettings(model=Model(rig=Clamped()), solver=LevenbergMarquardt(max_steps=50)))
+
+The steps inside (`sysid.fitting`): experiments (`Experiment`), free parameters
+(`build_free`), the noise-model rounds (`fit_noise`) around a solver
+(`levenberg_marquardt`, `adam`), `summarize`.
 
 The command line is `twfbip fit` (`twfbip_cli.fit`); the log format is in
 docs/log_format.md.
 """
 
+from sysid.fitting import (
+    Adam, FitError, FitSettings, LevenbergMarquardt, ShootingSettings, StartStateError, fit, select_outputs,
+)
 from sysid.problem.experiment import FIT_OPTIONS, Experiment, ExperimentError
 from sysid.problem.fitted import FittedModel, FittedModelError
 from sysid.problem.free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
@@ -23,7 +29,8 @@ from sysid.problem.residuals import Problem, residual_jacobian, residual_vector
 from sysid.solvers.adam import adam
 from sysid.results.identifiability import Combination, Identifiability, analyse
 from twfbip_jax.files import json_safe
-from sysid.solvers.lm import ForwardJacobian, Status, gauss_newton_distance, levenberg_marquardt
+from sysid.solvers.lm import ForwardJacobian, gauss_newton_distance, levenberg_marquardt
+from sysid.solvers.status import Status
 from sysid.solvers.multistart import start_points
 from sysid.solvers.progress import Progress
 from sysid.results.result import FitResult, fit_percent, summarize
@@ -35,6 +42,8 @@ from sysid.data.sidecar import Sidecar, SidecarError, load_sidecar
 from sysid.problem.start_state import StartMismatch, start_mismatches
 
 __all__ = [
+    "fit", "FitSettings", "FitError", "StartStateError", "LevenbergMarquardt", "Adam", "ShootingSettings",
+    "select_outputs",
     "FIT_OPTIONS", "Experiment", "ExperimentError",
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
     "adequacy", "GridCheck", "check_grid", "channel_kinds", "step_warnings",

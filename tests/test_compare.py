@@ -104,6 +104,13 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     assert "steps.csv" in cap.out and "w1_tip" in cap.out
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(folder.glob("*.tmp*"))
+    # `--outputs` picks columns as `fit --outputs` does: the same simulation, one column scored.
+    one = folder / "compare_one.json"
+    assert twfbip(["compare", str(folder / "n2.json"), steps, "--outputs", "w1_tip", "--json", str(one), "--quiet"]) == 0
+    capsys.readouterr()
+    picked = json.loads(one.read_text())
+    assert list(picked["fit_percent"]) == ["w1_tip"]
+    assert picked["fit_percent"]["w1_tip"] == pytest.approx(result["fit_percent"]["w1_tip"], rel=1e-12)
 
     # Given sigmas set the standard errors as they are. Given at half the true noise, the
     # residuals are twice the sigma: the standard errors halve (with estimated sigmas they
@@ -169,6 +176,12 @@ def _result_file(path, **changes):
         ("bad_params", ["'params'", "m_w"]),
         ("missing_log", ["no-log.csv", "no such file"]),
         ("other_rig", ["robot.csv", "theta1", "clamped"]),
+        ("nan_estimate", ["nan.json", "'estimates'", "zeta[1,0]", "not a finite number"]),
+        ("null_estimate", ["null.json", "'estimates'", "gamma[1]", "not a finite number"]),
+        ("inadmissible_estimate", ["neg.json", "'estimates'", "zeta[0,1]", "-0.01"]),
+        ("other_modes", ["modal.csv", "3 modes", "fitted with 2"]),
+        ("unknown_output", ["--outputs", "'w3_tip'"]),
+        ("missing_output", ["log.csv", "'acc1_tip'"]),
     ],
 )
 def test_compare_bad_input_exits_2_with_one_line(case, words, tmp_path, capsys):
@@ -179,6 +192,17 @@ def test_compare_bad_input_exits_2_with_one_line(case, words, tmp_path, capsys):
     robot = tmp_path / "robot.csv"
     write_log(robot, t, {"theta1": np.zeros_like(t), "w1_tip": np.zeros_like(t)}, piezo=np.zeros((11, 2)))
     (tmp_path / "bad.json").write_text("{not json")
+    modal = tmp_path / "modal.csv"
+    (modal).write_text("t,V1,w1_tip,q1_1,q1_2,q1_3\n" + "".join(f"{x},0,0,0,0,0\n" for x in t))
+    zeta = np.asarray(tj.Params.paper(2).zeta)
+    mask = {"zeta": [[True, True], [True, True]], "gamma": [True, True]}
+    def estimates(name, **values):
+        est = {"zeta": zeta.tolist(), "gamma": np.asarray(tj.Params.paper(2).gamma).tolist()}
+        for key, (index, v) in values.items():
+            a = np.asarray(est[key], dtype=object)
+            a[index] = v
+            est[key] = a.tolist()
+        return _result_file(tmp_path / name, estimates=est, free_mask=mask)
     argv = {
         "missing_result": [str(tmp_path / "no-such.json"), str(log)],
         "not_json": [str(tmp_path / "bad.json"), str(log)],
@@ -189,6 +213,12 @@ def test_compare_bad_input_exits_2_with_one_line(case, words, tmp_path, capsys):
         "bad_params": [_result_file(tmp_path / "p.json", params={**tj.Params.paper(2).to_dict(), "m_w": -1.0}), str(log)],
         "missing_log": [good, str(tmp_path / "no-log.csv")],
         "other_rig": [good, str(robot)],
+        "nan_estimate": [estimates("nan.json", zeta=((1, 0), float("nan"))), str(log)],
+        "null_estimate": [estimates("null.json", gamma=((1,), None)), str(log)],
+        "inadmissible_estimate": [estimates("neg.json", zeta=((0, 1), -0.01)), str(log)],
+        "other_modes": [good, str(modal)],
+        "unknown_output": [good, str(log), "--outputs", "w3_tip"],
+        "missing_output": [good, str(log), "--outputs", "acc1_tip"],
     }[case]
     assert twfbip(["compare", *argv]) == 2
     cap = capsys.readouterr()
@@ -198,6 +228,20 @@ def test_compare_bad_input_exits_2_with_one_line(case, words, tmp_path, capsys):
     for w in words:
         assert w in lines[0], (w, lines[0])
     assert cap.out == ""
+
+
+def test_compare_simulates_the_estimates_of_the_result(tmp_path):
+    """The model `compare` simulates has the file's estimates where `free_mask` marks them,
+    its `params` elsewhere (a result file whose `params` were left at the defaults)."""
+    from sysid.problem.fitted import FittedModel
+
+    p0 = tj.Params.paper(2)
+    zeta = np.asarray(p0.zeta) * np.array([[1.4, 1.0], [1.0, 1.0]])
+    path = _result_file(tmp_path / "r.json", estimates={"zeta": zeta.tolist(), "K_t": 0.5},
+                        free_mask={"zeta": [[True, False], [False, False]], "K_t": False})
+    fitted = FittedModel.load(path)
+    np.testing.assert_array_equal(np.asarray(fitted.params.zeta), np.where([[True, False], [False, False]], zeta, p0.zeta))
+    assert float(fitted.params.K_t) == float(p0.K_t)  # not free: the recorded params' value
 
 
 def test_compare_usage_errors(tmp_path, capsys):

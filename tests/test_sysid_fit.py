@@ -10,6 +10,8 @@ writes its JSON and plot. Compiled functions are shared through module fixtures
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import equinox as eqx
@@ -23,7 +25,7 @@ from sysid.problem.experiment import Experiment
 from sysid.problem.free import build_free
 from sysid.results.identifiability import analyse
 from sysid.solvers.lm import ForwardJacobian, Status, levenberg_marquardt, solve
-from sysid.data.logs import Log, write_log
+from sysid.data.logs import Log, LogError, write_log
 from sysid.solvers.multistart import best_index
 from sysid.solvers.progress import Progress
 from sysid.problem.noise import fit_noise
@@ -134,19 +136,29 @@ def test_clamped_stderr_agrees_with_monte_carlo(clamped):
     assert np.all(np.abs(bias) < 4.0), dict(zip(result.labels, bias))
 
 
-def test_cli_round_trip_writes_result_and_plot(clamped, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def clamped_cli(clamped, tmp_path_factory):
+    """`twfbip fit` on the clamped log written as CSV: its exit status, stdout and files."""
     log = clamped["log"]
-    path = str(tmp_path / "clamped.csv")
+    folder = tmp_path_factory.mktemp("clamped_cli")
+    path = str(folder / "clamped.csv")
     write_log(path, log.t, log.outputs, piezo=log.piezo)
-    out_json, out_png = tmp_path / "result.json", tmp_path / "fit.png"
-    rc = main([path, "--rig", "clamped", "--free", "zeta,gamma", "--out", str(out_json), "--plot", str(out_png), "--quiet"])
-    captured = capsys.readouterr()
-    assert rc == 0, captured.err
-    assert "zeta[1,1]" in captured.out
+    out_json, out_png = folder / "result.json", folder / "fit.png"
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        rc = main([path, "--rig", "clamped", "--free", "zeta,gamma", "--out", str(out_json), "--plot", str(out_png),
+                   "--quiet"])
+    return dict(rc=rc, out=stdout.getvalue(), err=stderr.getvalue(), json=out_json, png=out_png, folder=folder)
+
+
+def test_cli_round_trip_writes_result_and_plot(clamped, clamped_cli):
+    assert clamped_cli["rc"] == 0, clamped_cli["err"]
+    assert "zeta[1,1]" in clamped_cli["out"]
+    out_json, out_png = clamped_cli["json"], clamped_cli["png"]
     data = json.loads(out_json.read_text())
     for key in ("estimates", "stderr", "ci95", "fit_percent", "cost", "iterations", "converged", "message"):
         assert key in data
-    assert data["converged"] is True
+    assert data["converged"] is True and data["status"] == "converged"
     assert np.shape(data["estimates"]["zeta"]) == (2, 2) and np.shape(data["estimates"]["gamma"]) == (2,)
     assert np.shape(data["stderr"]["zeta"]) == (2, 2) and np.shape(data["ci95"]["zeta"]) == (2, 2, 2)
     assert data["free_mask"]["zeta"] == [[True, True], [True, True]]
@@ -158,7 +170,72 @@ def test_cli_round_trip_writes_result_and_plot(clamped, tmp_path, capsys):
     assert np.all(lo < data["estimates"]["gamma"]) and np.all(np.asarray(data["estimates"]["gamma"]) < hi)
     assert data["params"]["K_t"] == pytest.approx(0.02)  # fixed parameters are reported as used
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not list(tmp_path.glob("*.tmp*"))
+    assert not list(clamped_cli["folder"].glob("*.tmp*"))
+
+
+def test_library_fit_on_arrays_equals_the_cli(clamped, clamped_cli):
+    """`sysid.fit` on the log held as arrays gives what `twfbip fit` wrote for it as CSV."""
+    import sysid
+
+    log = clamped["log"]
+    arrays = Log.from_arrays(t=log.t, inputs={"V1": log.piezo[:, 0], "V2": log.piezo[:, 1]}, outputs=log.outputs)
+    result = sysid.fit([arrays], "zeta,gamma", sysid.FitSettings(model=RIGS["clamped"]))
+    data = json.loads(clamped_cli["json"].read_text())
+    np.testing.assert_allclose(np.ravel(data["estimates"]["zeta"]), result.values[:4], rtol=1e-10, atol=0)
+    np.testing.assert_allclose(data["estimates"]["gamma"], result.values[4:], rtol=1e-10, atol=0)
+    np.testing.assert_allclose(np.ravel(data["stderr"]["zeta"]), result.stderr[:4], rtol=1e-8)
+    mine = result.to_json()
+    assert mine["status"] == data["status"] == "converged"
+    # Every noise-model round is reported, and the iterations are their total.
+    rounds = data["rounds"]
+    assert len(rounds) == len(data["iterations_per_round"]) >= 2
+    assert [r["iterations"] for r in rounds] == data["iterations_per_round"] == [r["iterations"] for r in mine["rounds"]]
+    assert data["iterations"] == data["iterations_total"] == sum(r["iterations"] for r in rounds)
+    assert rounds[-1]["cost"] == pytest.approx(data["cost"], rel=1e-12)
+    assert all(r["status"] == "converged" for r in rounds)
+    assert data["steps"][0]["kind"] == "grid" and mine["steps"] == data["steps"]
+
+
+def test_log_from_arrays_is_checked_as_a_file_is():
+    t = np.arange(20) / 100.0
+    with pytest.raises(LogError, match=r"sample 5, column 't'.*strictly increasing"):
+        Log.from_arrays(t=np.r_[t[:5], t[4], t[6:]], outputs={"w1_tip": np.zeros(20)})
+    with pytest.raises(LogError, match=r"column 'w1_tip'.*physical range"):
+        Log.from_arrays(t=t, outputs={"w1_tip": np.full(20, 40.0)})  # millimetres
+    with pytest.raises(LogError, match=r"unknown output column 'w1'"):
+        Log.from_arrays(t=t, outputs={"w1": np.zeros(20)})
+    with pytest.raises(LogError, match=r"column 'V1' has 19 samples"):
+        Log.from_arrays(t=t, inputs={"V1": np.zeros(19)}, outputs={"w1_tip": np.zeros(20)})
+    with pytest.raises(LogError, match=r"sample 3, column 'V2'.*finite"):
+        Log.from_arrays(t=t, inputs={"V2": np.where(np.arange(20) == 3, np.nan, 0.0)}, outputs={"w1_tip": np.zeros(20)})
+    with pytest.raises(LogError, match=r"sample 0, column 't'.*strictly increasing"):
+        Log("raw", t[::-1], np.zeros((20, 2)), None, {"w1_tip": np.zeros(20)})  # the constructor checks too
+
+
+def test_log_from_dataframe_reads_a_frame_like_a_file(tmp_path):
+    class Frame:  # what `from_dataframe` needs of a pandas DataFrame
+        def __init__(self, columns):
+            self._c = columns
+            self.columns = list(columns)
+
+        def __getitem__(self, name):
+            return type("Series", (), {"to_numpy": lambda _, dtype=None: np.asarray(self._c[name], dtype)})()
+
+    t = np.arange(20) / 100.0
+    w = 1e-5 * np.sin(t)
+    w[4] = np.nan
+    path = str(tmp_path / "log.csv")
+    write_log(path, t, {"w1_tip": w, "theta1": 0 * t}, piezo=np.stack([t, 0 * t], axis=1))
+    from sysid.data.logs import load_log
+
+    from_file = load_log(path, ("w1_tip",))
+    frame = Log.from_dataframe(Frame({"t": t, "V1": t, "V2": 0 * t, "w1_tip": w, "theta1": 0 * t}), fitted=("w1_tip",))
+    np.testing.assert_array_equal(frame.t, from_file.t)
+    np.testing.assert_array_equal(frame.piezo, from_file.piezo)
+    np.testing.assert_array_equal(frame.outputs["w1_tip"], from_file.outputs["w1_tip"])
+    assert frame.output_names == from_file.output_names and frame.ignored == ("theta1",)
+    with pytest.raises(LogError, match="unknown column 'w9'"):
+        Log.from_dataframe(Frame({"t": t, "w9": t}))
 
 
 def test_cli_failed_fit_writes_nothing(clamped, tmp_path, capsys):

@@ -1,11 +1,12 @@
 """`twfbip compare`: a fitted model against logs the fit did not use (MATLAB's `compare` and `resid`).
 
     twfbip compare RESULT.json LOG.csv [LOG2.csv ...] [--json FILE.json] [--plot FILE.png]
-        [--resid FILE.png] [--y0 NAME=VALUE]...
+        [--resid FILE.png] [--y0 NAME=VALUE]... [--outputs NAMES]
 
 Simulates each log with the model the result file records (rig, basis, modes,
-switches, solver settings, input intersample per channel, motor policy, and the estimates with
-every fixed parameter), from rest unless `--y0` says otherwise, and prints the fit
+switches, solver settings, input intersample per channel, motor policy, and its
+`estimates` over every fixed parameter; a non-finite or inadmissible estimate is bad
+input), from rest unless `--y0` says otherwise, and prints the fit
 percent per log and output and the residual analysis' verdict in one line.
 Exit status: 0 compared (also when the residual analysis fails: a warning line says
 so), 1 a simulation failed (nothing written), 2 bad input (one line on stderr naming
@@ -29,6 +30,7 @@ from sysid.results.plots import response_figure, save_figure
 from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
 
+from .fit import output_names
 from .args import EXIT_FAILED, Parser, UsageError, assignments, check_output_paths, write_results
 
 
@@ -45,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resid", metavar="FILE.png", help="plot the residual analysis (.png, .pdf, .svg)")
     p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE",
                    help="initial state of every log, e.g. theta1=0.05 (default rest)")
+    p.add_argument("--outputs", metavar="NAMES", default=None,
+                   help="comma list of the output columns to compare (default: every output column of the log), "
+                        "as `twfbip fit --outputs`")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -77,9 +82,10 @@ def main(argv: list[str]) -> int:
     say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     check_output_paths({"--json": args.json, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     y0 = assignments(args.y0, "--y0", json_values=False)
+    outputs = output_names(args.outputs)
     try:
         fitted = FittedModel.load(args.result)
-        logs = [load_log(path) for path in args.logs]
+        logs = [load_log(path, outputs) for path in args.logs]
         # Built once here so that a log the rig cannot take is bad input, before any simulation.
         for log in logs:
             fitted.experiment(log, y0)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-import time
 
 import numpy as np
 
@@ -30,21 +29,19 @@ from twfbip_jax.physics.params import ParameterError, Params
 from twfbip_jax.inputs.signals import INTERSAMPLE
 from twfbip_jax.structure.state import STATE_NAME_PATTERN
 
-from sysid.results.adequacy import adequacy
-from sysid.problem.experiment import FIT_OPTIONS, STEPS, Experiment, ExperimentError
-from sysid.problem.fitted import MOTOR_POLICIES
-from sysid.problem.free import FreeParameterError, build_free, split_names
-from sysid.problem.grid import check_grid
 from sysid.data.logs import OUTPUT_COLUMNS, LogError, load_log
-from sysid.problem.noise import fit_noise
-from sysid.results.plots import plot_fit
-from sysid.results.residual_analysis import analyse_logs
-from sysid.results.residual_plots import plot_residuals
-from sysid.problem.residuals import Problem
-from sysid.results.result import fit_percent, summarize
 from sysid.data.sidecar import SidecarError, load_sidecar
-from sysid.solvers.registry import run_solver, start_points
-from sysid.problem.start_state import start_mismatches
+from sysid.fitting import (
+    Adam, FitError, FitSettings, LevenbergMarquardt, ShootingSettings, StartStateError, fit,
+)
+from sysid.problem.experiment import FIT_OPTIONS, STEPS, ExperimentError
+from sysid.problem.fitted import MOTOR_POLICIES
+from sysid.problem.free import FreeParameterError, FreeParameters, build_free, split_names
+from sysid.results.plots import plot_fit
+from sysid.results.residual_plots import plot_residuals
+from sysid.shooting.multiple import ShootingError
+from sysid.solvers.progress import Progress, ProgressBar
+from sysid.solvers.status import Status
 
 from .args import (
     EXIT_FAILED,
@@ -61,8 +58,6 @@ from .args import (
     positive_float,
     write_results,
 )
-
-DIVERGED_FIT = -300.0  # percent: the tilt error of the replay at the initial guess is 4x the tilt's spread
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,12 +122,11 @@ def _print_summary(result, file=None) -> None:
     fits = ", ".join(f"{k} {v:.1f} %" for k, v in result.fit_percent.items())
     print(f"fit: {fits}; cost {result.cost:.6g}; {result.iterations} iterations; {result.message}", file=file)
     if result.identifiability.note:
-        print(f"note: {result.identifiability.note}", file=file)
+        print(f"note: {result.identifiability.note.replace('fix some of them', 'fix some of them (--set)')}", file=file)
 
 
-def run(args: argparse.Namespace) -> int:
-    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
+def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, FitSettings]:
+    """The logs (as experiments: sidecars merged under the options), the free list and the settings."""
     sets = assignments(args.set, "--set")
     inits = assignments(args.init, "--init")
     y0 = assignments(args.y0, "--y0")
@@ -143,117 +137,122 @@ def run(args: argparse.Namespace) -> int:
     for name, value in y0.items():
         if not isinstance(value, (int, float)):
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
-    options = dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol)
     if args.hold_motor and args.shooting is None:
         raise UsageError("--hold-motor needs --shooting (single shooting reads the logged inputs as --intersample says)")
     if args.shooting is not None and (args.solver != "lm" or args.starts > 1):
         raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --solver adam / --starts")
     check_modes(args.modes, sets)
-    outputs = _output_names(args.outputs)
+    outputs = output_names(args.outputs)
     intersample = _intersample(args.intersample)
     noise = assignments(args.noise, "--noise", json_values=False)
+    steps = {} if args.max_steps is None else {"max_steps": args.max_steps}
+    solver = LevenbergMarquardt(**steps) if args.solver == "lm" else Adam(**steps)
+    settings = FitSettings(
+        solver=solver, starts=args.starts, seed=args.seed, init=inits,
+        shooting=None if args.shooting is None else ShootingSettings(args.shooting, hold=args.hold_motor),
+        options=dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol), noise=noise, outputs=outputs,
+        steps=args.steps,
+    )
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
         motor = motor_policy(args.policy, base.n_modes)
-        logs = [load_log(path, outputs) for path in args.logs]
-        sidecars = [_sidecar(path) for path in args.logs]
-        experiments = [
-            Experiment(log, model=_model(args, log, side), n_modes=base.n_modes, overrides={**side_params(side), **sets},
-                       y0=y0, options=options, intersample={**_all(args.interp), **side_field(side, "intersample"), **intersample},
-                       motor=motor, steps=args.steps,
-                       noise={k: v for k, v in {**side_field(side, "noise"), **noise}.items() if k in log.outputs})
-            for log, side in zip(logs, sidecars)
-        ]
-        unknown_noise = [k for k in noise if not any(k in log.outputs for log in logs)]
+        experiments = []
+        for path in args.logs:
+            log, side = load_log(path, outputs), _sidecar(path)
+            experiments.append(dataclasses.replace(settings, model=_model(args, log, side), n_modes=base.n_modes,
+                                                   fixed={**side_params(side), **sets}, y0=y0, motor=motor,
+                                                   intersample={**_all(args.interp), **side_field(side, "intersample"),
+                                                                **intersample},
+                                                   noise={**side_field(side, "noise"), **noise}).experiment(log))
+        unknown_noise = [k for k in noise if not any(k in e.log.outputs for e in experiments)]
         if unknown_noise:
             raise UsageError(f"--noise {unknown_noise[0]}: not a fitted output of any log")
         free = build_free(args.free, experiments, inits)
-    except (LogError, ParameterError, FreeParameterError, ExperimentError, SidecarError) as e:
+    except (LogError, ParameterError, ExperimentError, SidecarError) as e:
         raise UsageError(str(e)) from None
-    if args.shooting is not None:
-        return run_shooting(args, experiments, free, say)
-    for log in logs:
-        say(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs {', '.join(log.output_names)}")
-        if log.ignored:
-            shown = ", ".join(log.ignored[:8]) + (f" and {len(log.ignored) - 8} more" if len(log.ignored) > 8 else "")
-            print(f"twfbip fit: note: {log.path}: columns not fitted, ignored: {shown}", file=sys.stderr)
-    for exp in experiments:
-        for line in exp.intersample_warnings():
-            print(f"twfbip fit: warning: {line}", file=sys.stderr)
-    for k, exp in enumerate(experiments):
-        mismatches = start_mismatches(exp, np.any(free.state_matrix(exp, k) != 0, axis=0))
-        if mismatches:
-            raise UsageError("; ".join(m.message() for m in mismatches) + _unstable_hint(experiments))
-    # Before the fit's grid check, which would integrate a diverging replay several times.
-    if diverges_open_loop(experiments, free, start_points(len(free), 1)[0], say):
-        return EXIT_FAILED
+    except FreeParameterError as e:
+        raise UsageError(_free_error(e)) from None
+    return experiments, free, settings
+
+
+def run(args: argparse.Namespace) -> int:
+    check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
+    experiments, free, settings = settings_from_args(args)
+    if settings.shooting is None:
+        for exp in experiments:
+            if exp.log.ignored:
+                ignored = exp.log.ignored
+                shown = ", ".join(ignored[:8]) + (f" and {len(ignored) - 8} more" if len(ignored) > 8 else "")
+                print(f"twfbip fit: note: {exp.log.path}: columns not fitted, ignored: {shown}", file=sys.stderr)
+            for line in exp.intersample_warnings():
+                print(f"twfbip fit: warning: {line}", file=sys.stderr)
+    progress = Progress() if args.quiet else ProgressBar()
     try:
-        problem = Problem.build(experiments, free)
-    except ExperimentError as e:
+        result = fit(experiments, free, settings, progress)
+    except StartStateError as e:
+        raise UsageError("; ".join(f"{m.message()}: set --y0 {m.name}={m.logged:.6g}, or estimate it with --free "
+                                   f"...,y0.{m.name}" for m in e.mismatches) + _unstable_hint(experiments)) from None
+    except ShootingError as e:
+        raise UsageError(f"{e}{SHOOTING_HINTS.get(e.reason, '')}") from None
+    except (ExperimentError, LogError) as e:
         raise UsageError(str(e)) from None
-    for exp in experiments:
-        grid = check_grid(exp)[1]
-        say(f"{exp.log.path}: " + (f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; "
-                                   f"off a 1e4 times tighter solve by {grid.error_ratio:.2g} tolerances, the "
-                                   f"adaptive solve by {grid.adaptive_error_ratio:.2g})"
-                                   if grid.substeps else "adaptive steps"))
-    z0 = start_points(len(free), args.starts, seed=args.seed)
-    solver_name = {"lm": "Levenberg-Marquardt", "adam": "Adam"}[args.solver]
-    say(f"fitting {len(free)} free values ({', '.join(free.labels)}) with {solver_name}"
-        f"{f', {args.starts} starts' if args.starts > 1 else ''}; the first call compiles (about a minute)")
-    kwargs = {"progress": not args.quiet}
-    if args.max_steps is not None:
-        kwargs["max_steps"] = args.max_steps
-    started = time.perf_counter()
-    problem, out, noise_model = fit_noise(problem, experiments, z0, lambda p, z: run_solver(p, z, args.solver, **kwargs))
-    say(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
-    if not np.isfinite(out.cost) or problem.failed(out.simulated):
-        print("twfbip fit: error: the simulation fails at the solver's final point (solver diverged or the "
-              f"simulated robot fell); no result written{_unstable_hint(experiments)}", file=sys.stderr)
+    except FitError as e:
+        hint = _unstable_hint(experiments) if settings.shooting is None else ""
+        print(f"twfbip fit: error: {e}{_fit_hint(e, args)}{hint}", file=sys.stderr)
         return EXIT_FAILED
-    if not out.converged:
-        # A stall means no nearby point has a lower cost at the solver's accuracy: on a
-        # model that misses dynamics the residuals are large and the adaptive solve's
-        # jitter (relative 1e-3 of the cost at rtol 1e-6) hides the step's decrease.
-        hint = (f"the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try --rtol 1e-9 "
-                "--atol 1e-13" if out.message.startswith("stalled") else
-                "try --max-steps, --init closer to the solution, or --starts")
-        print(f"twfbip fit: error: the fit did not converge: {out.message}; no result written "
-              f"({hint}){_unstable_hint(experiments)}",
-              file=sys.stderr)
-        return EXIT_FAILED
-    result = summarize(problem, experiments, out, noise_model=True)
-    analysis = analyse_logs(logs, result.simulated)
-    result = with_reports(result, problem, experiments, noise_model, analysis)
-    return _report_and_write(result, analysis, args, say)
+    return _report_and_write(result, args, progress.note)
 
 
-def _report_and_write(result, analysis, args, say) -> int:
+# What to change on the command line when the logs or options do not allow multiple shooting.
+SHOOTING_HINTS = {
+    "segment": " (a longer --shooting)",
+    "free_state": " (drop the y0.* entries of --free)",
+    "controller": " (drop --policy GAINS.json, or drop --shooting; --hold-motor holds the logged Va1, Va2)",
+    "encoders": " (--outputs without them)",
+    "hold": " (drop --hold-motor)",
+}
+
+
+def _fit_hint(e: FitError, args: argparse.Namespace) -> str:
+    """What to try, in the options' words, after a fit that gives no estimate."""
+    if e.kind == "diverges":
+        return ""
+    if e.kind == "failed":
+        return "; no result written"
+    if args.shooting is not None:
+        return "; no result written (try --max-steps or shorter --shooting segments)"
+    # A stall means no nearby point has a lower cost at the solver's accuracy: on a
+    # model that misses dynamics the residuals are large and the adaptive solve's
+    # jitter (relative 1e-3 of the cost at rtol 1e-6) hides the step's decrease.
+    if e.status is Status.STALLED:
+        return (f"; no result written (the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try "
+                "--rtol 1e-9 --atol 1e-13)")
+    return "; no result written (try --max-steps, --init closer to the solution, or --starts)"
+
+
+def _free_error(e: FreeParameterError) -> str:
+    """A free-list or initial-guess error in the options' words."""
+    if e.init is not None:
+        detail = e.detail.replace("(fix the others' values)", "(fix values with --set)")
+        return f"--init {e.init}: {detail}"
+    return str(e).replace("(give an initial guess)", "(use --init)")
+
+
+def _report_and_write(result, args, say) -> int:
     """The summary, the residual analysis and the adequacy warnings; then the result files."""
     _print_summary(result)
-    print(analysis.summary)
+    print(result.analysis.summary)
     for reason in result.extra["adequacy"]["reasons"]:
         print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
     writers = (
         (args.out, result.write_json),
         (args.plot, lambda p: plot_fit(result, p)),
-        (args.resid, lambda p: plot_residuals(analysis, p)),
+        (args.resid, lambda p: plot_residuals(result.analysis, p)),
     )
     return write_results(writers, "twfbip fit", say)
 
 
-def with_reports(result, problem, experiments, noise_model, analysis):
-    """The result with the noise model, the steps, the residual analysis and the adequacy in its JSON."""
-    residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
-    extra = {"noise": noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments]), "iterations_per_round": noise_model.iterations,
-             "steps": [check_grid(e)[1].to_json() for e in experiments],
-             "residual_analysis": analysis.to_json()["residual_analysis"]}
-    result = dataclasses.replace(result, extra=extra)
-    verdict = adequacy(result)
-    return dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
-
-
-def _output_names(text: str | None) -> tuple[str, ...] | None:
+def output_names(text: str | None) -> tuple[str, ...] | None:
     if text is None:
         return None
     names = split_names(text)
@@ -331,60 +330,6 @@ def _unstable_hint(experiments) -> str:
         return ""
     return ("; the robot is unstable open loop, so replaying logged voltages diverges: use --shooting SECONDS "
             "(multiple shooting, e.g. --shooting 0.5) or --policy GAINS.json (closed loop with the known controller)")
-
-
-def diverges_open_loop(experiments, free, z0, say) -> bool:
-    """Single shooting of a rig that can fall: refuse at once when the replay at the initial guess falls."""
-    hint = _unstable_hint(experiments)
-    if not hint:
-        return False
-    values = np.asarray(free.values(z0))
-    for k, exp in enumerate(experiments):
-        D = free.state_matrix(exp, k)
-        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
-        sim = exp.simulate(free.params(exp.params, values), y0)
-        if bool(sim.fell):
-            print(f"twfbip fit: error: {exp.log.path}: replaying the logged inputs open loop from the initial guess, "
-                  f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of {exp.times[-1]:.3g} s{hint}",
-                  file=sys.stderr)
-            return True
-        # Still standing but already far off: a fit % of the tilt below DIVERGED_FIT means the
-        # replay's error is several times the logged tilt's own variation (not a poor guess).
-        for name in ("theta1", "theta2"):
-            if name in exp.log.outputs:
-                fit = fit_percent(exp.log.outputs[name], np.asarray(sim.output(name)))
-                if fit < DIVERGED_FIT:
-                    print(f"twfbip fit: error: {exp.log.path}: replaying the logged inputs open loop from the initial "
-                          f"guess, the simulated {name} departs from the log (fit {fit:.0f} %){hint}", file=sys.stderr)
-                    return True
-    return False
-
-
-def run_shooting(args, experiments, free, say) -> int:
-    """`--shooting`: the multiple-shooting fit, its summary and its result file."""
-    from sysid.shooting import multiple as shooting
-
-    say(f"multiple shooting: segments of {args.shooting:g} s, {len(free)} free values ({', '.join(free.labels)}) "
-        "and every segment's state; the first call compiles (minutes)")
-    started = time.perf_counter()
-    try:
-        fit = shooting.fit(experiments, free, args.shooting, hold=args.hold_motor, progress=not args.quiet,
-                           **({} if args.max_steps is None else {"max_steps": args.max_steps}))
-    except (shooting.ShootingError, ExperimentError) as e:
-        raise UsageError(str(e)) from None
-    say(f"solver finished in {time.perf_counter() - started:.1f} s")
-    result = shooting.summarize(fit, experiments)
-    if not fit.converged:
-        print(f"twfbip fit: error: the multiple-shooting fit did not converge: {result.message}; no result written "
-              "(try --max-steps or shorter --shooting segments)", file=sys.stderr)
-        return EXIT_FAILED
-    analysis = analyse_logs([e.log for e in experiments], result.simulated)
-    extra = {"steps": [{"kind": "adaptive", "substeps": 0, "n_steps": 0, "error_ratio": None}] * len(experiments),
-             "residual_analysis": analysis.to_json()["residual_analysis"], "shooting": shooting.report(fit)}
-    result = dataclasses.replace(result, extra=extra)
-    verdict = adequacy(result)
-    result = dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
-    return _report_and_write(result, analysis, args, say)
 
 
 def main(argv: list[str]) -> int:

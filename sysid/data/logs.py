@@ -13,9 +13,11 @@ ignored, so its CSV is a log as it stands; `outputs=` picks the fitted columns.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from jaxtyping import Float
@@ -66,8 +68,29 @@ class Log:
     def output_names(self) -> tuple[str, ...]:
         return tuple(self.outputs)
 
+    def __post_init__(self):
+        # Built from arrays as much as from a file: the same checks on the values.
+        col = {TIME_COLUMN: np.asarray(self.t), **{c: np.asarray(self.piezo)[:, j] for j, c in enumerate(PIEZO_COLUMNS)}}
+        if self.motor is not None:
+            col.update({c: np.asarray(self.motor)[:, j] for j, c in enumerate(MOTOR_COLUMNS)})
+        for name, v in self.outputs.items():
+            if np.shape(v) != np.shape(self.t):
+                raise LogError(f"{self.path}: column {name!r} has shape {np.shape(v)}, expected {np.shape(self.t)} like 't'")
+            col[name] = np.asarray(v)
+        _check_columns(self.path, col, lambda i: f"sample {i}")
+
     def __len__(self) -> int:
         return int(self.t.shape[0])
+
+    @classmethod
+    def from_arrays(cls, t, inputs=None, outputs=None, *, name: str = "<arrays>", fitted=None) -> "Log":
+        """`log_from_arrays`: a log from arrays, validated as a file is."""
+        return log_from_arrays(t, inputs, outputs, name=name, fitted=fitted)
+
+    @classmethod
+    def from_dataframe(cls, df, *, name: str = "<DataFrame>", fitted=None) -> "Log":
+        """`log_from_dataframe`: a log from a pandas DataFrame with a log file's columns."""
+        return log_from_dataframe(df, name=name, fitted=fitted)
 
 
 def _parse_cell(text: str, path: str, row: int, column: str, required: bool) -> float:
@@ -181,28 +204,40 @@ def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) ->
     names = [names[k] for k in used]
     values = values[:, used]
     col = {name: values[:, k] for k, name in enumerate(names)}
+    return _validated(path, col, lambda i: f"row {data[i][0]}", fitted, ignored)
+
+
+def _check_columns(path: str, col: dict[str, np.ndarray], row) -> None:
+    """Strictly increasing `t`, outputs with values, every value within the rig's physical range."""
     t = col[TIME_COLUMN]
     steps = np.diff(t)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         i = int(bad[0]) + 1
         raise LogError(
-            f"{path}: row {data[i][0]}, column {TIME_COLUMN!r}: {t[i]:g} does not exceed the previous time "
+            f"{path}: {row(i)}, column {TIME_COLUMN!r}: {t[i]:g} does not exceed the previous time "
             f"{t[i - 1]:g}; t must be strictly increasing"
         )
     for name in OUTPUT_COLUMNS:
         if name in col and not np.any(np.isfinite(col[name])):
             raise LogError(f"{path}: column {name!r}: no values (every cell empty or NaN); drop the column or fill it")
-    for name in names:
+    for name in col:
         limit = LIMITS.get(name, np.inf)
         beyond = np.flatnonzero(np.abs(np.nan_to_num(col[name])) > limit)
         if beyond.size:
             i = int(beyond[0])
             unit = output_table(1)[name].unit
             raise LogError(
-                f"{path}: row {data[i][0]}, column {name!r}: {col[name][i]:g} {unit} is outside the physical range of "
+                f"{path}: {row(i)}, column {name!r}: {col[name][i]:g} {unit} is outside the physical range of "
                 f"the rig (|{name}| <= {limit:g} {unit}); check the column's unit (SI, docs/log_format.md)"
             )
+
+
+def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ...], ignored: tuple[str, ...]) -> Log:
+    """The checks on the values that every log passes, read from a file or given as arrays:
+    `col` maps column names to `(K,)` values; `row(i)` names sample `i` in a message."""
+    _check_columns(path, col, row)
+    t = col[TIME_COLUMN]
     piezo = np.stack([col.get(c, np.zeros_like(t)) for c in PIEZO_COLUMNS], axis=1)
     if any(c in col for c in MOTOR_COLUMNS):
         missing = [c for c in MOTOR_COLUMNS if c not in col]
@@ -216,6 +251,70 @@ def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) ->
     outputs = {name: col[name] for name in OUTPUT_COLUMNS if name in fitted}
     inputs = tuple(c for c in INPUT_COLUMNS if c in col)
     return Log(path=path, t=t, piezo=piezo, motor=motor, outputs=outputs, inputs=inputs, ignored=ignored)
+
+
+def log_from_arrays(
+    t, inputs: Mapping[str, Any] | None = None, outputs: Mapping[str, Any] | None = None, *, name: str = "<arrays>",
+    fitted: Sequence[str] | None = None,
+) -> Log:
+    """A log from arrays, validated as `load_log` validates a file (`LogError` naming the column
+    and the sample): `t` `(K,)` [s]; `inputs` `{V1, V2, Va1, Va2: (K,)}` [V]; `outputs` `{column: (K,)}`
+    in SI units, NaN where missing; `name` stands for the file in messages; `fitted`: the outputs
+    to fit (default all)."""
+    inputs, outputs = dict(inputs or {}), dict(outputs or {})
+    col: dict[str, np.ndarray] = {}
+    for kind, group, known, required in (("time", {TIME_COLUMN: t}, (TIME_COLUMN,), True),
+                                         ("input", inputs, INPUT_COLUMNS, True),
+                                         ("output", outputs, OUTPUT_COLUMNS, False)):
+        for key, values in group.items():
+            if key not in known:
+                raise LogError(f"{name}: unknown {kind} column {key!r}; expected one of {', '.join(known)}")
+            try:
+                v = np.asarray(values, dtype=float)
+            except (TypeError, ValueError):
+                raise LogError(f"{name}: column {key!r}: not an array of numbers") from None
+            if v.ndim != 1:
+                raise LogError(f"{name}: column {key!r}: expected a 1-d array, got shape {v.shape}")
+            if required and not np.all(np.isfinite(v)):
+                i = int(np.flatnonzero(~np.isfinite(v))[0])
+                raise LogError(f"{name}: sample {i}, column {key!r}: {v[i]!r}; the {kind} column {key!r} needs a "
+                               "finite number at every sample (only outputs may be NaN)")
+            if not required and np.any(np.isinf(v)):
+                i = int(np.flatnonzero(np.isinf(v))[0])
+                raise LogError(f"{name}: sample {i}, column {key!r}: {v[i]!r} is not a finite number")
+            col[key] = v
+    K = col[TIME_COLUMN].shape[0]
+    for key, v in col.items():
+        if v.shape != (K,):
+            raise LogError(f"{name}: column {key!r} has {v.shape[0]} samples, expected {K} like 't'")
+    if K < 2:
+        raise LogError(f"{name}: {K} sample(s); expected at least 2")
+    if not outputs:
+        raise LogError(f"{name}: no output column; expected at least one of {', '.join(OUTPUT_COLUMNS)}")
+    if fitted is not None:
+        missing = [c for c in fitted if c not in outputs]
+        if missing:
+            raise LogError(f"{name}: no column {', '.join(map(repr, missing))} for the fitted outputs; "
+                           f"the log has outputs {', '.join(outputs)}")
+    chosen = tuple(c for c in OUTPUT_COLUMNS if c in outputs and (fitted is None or c in fitted))
+    ignored = tuple(c for c in outputs if c not in chosen)
+    return _validated(name, col, lambda i: f"sample {i}", chosen, ignored)
+
+
+def log_from_dataframe(df, *, name: str = "<DataFrame>", fitted: Sequence[str] | None = None) -> Log:
+    """A log from a pandas DataFrame with the columns of a log file (`t`, inputs, outputs),
+    validated as `load_log` validates a file; `df` needs only `.columns` and `df[c].to_numpy()`."""
+    columns = [str(c) for c in df.columns]
+    unknown = [c for c in columns if c not in KNOWN_COLUMNS + SIMULATED_COLUMNS]
+    if unknown:
+        raise LogError(f"{name}: unknown column {unknown[0]!r}; expected {TIME_COLUMN}, inputs "
+                       f"{', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}")
+    if TIME_COLUMN not in columns:
+        raise LogError(f"{name}: no column {TIME_COLUMN!r} (time in seconds)")
+    values = {c: df[c].to_numpy(dtype=float) for c in columns if c in KNOWN_COLUMNS}
+    log = log_from_arrays(values.pop(TIME_COLUMN), {c: v for c, v in values.items() if c in INPUT_COLUMNS},
+                          {c: v for c, v in values.items() if c in OUTPUT_COLUMNS}, name=name, fitted=fitted)
+    return dataclasses.replace(log, ignored=log.ignored + tuple(c for c in columns if c in SIMULATED_COLUMNS))
 
 
 def write_log(

@@ -3,7 +3,7 @@
 `settings_json` is what `FitResult.to_json` adds so that the file alone rebuilds the
 simulation a fit ran (rig, basis, modelling switches, solver settings, input
 intersample per input channel, motor policy); `FittedModel.load` reads a result file back into the
-`Model`, `Params` (the estimates with every fixed value), `SolverOptions` and input
+`Model`, `Params` (the file's `estimates` over its `params`, every fixed value), `SolverOptions` and input
 settings, so that `twfbip compare` can simulate logs the fit did not see.
 """
 
@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass
 from typing import Any, Mapping
+
+import jax
+import numpy as np
 
 from twfbip_jax.structure.model import BASES, RIGS, Model, ModelError
 from twfbip_jax.integration.options import SOLVERS, OptionsError, SolverOptions
@@ -48,6 +52,51 @@ def settings_json(experiment: Experiment) -> dict[str, Any]:
         "intersample": channel_kinds(experiment.intersample),
         "motor_policy": _policy_name(experiment.motor),
     }
+
+
+def _with_estimates(params: Params, data: Mapping[str, Any], path: str) -> Params:
+    """`params` with the file's `estimates` where `free_mask` marks them free (every entry of an
+    estimate without a mask): what is simulated is what the file reports. `FittedModelError`
+    names an estimate that is not finite or breaks its parameter's constraint."""
+    estimates = data.get("estimates")
+    if estimates is None:
+        return params
+    if not isinstance(estimates, Mapping):
+        raise FittedModelError(f"{path}: entry 'estimates' must be an object {{name: value}}")
+    masks = data.get("free_mask") if isinstance(data.get("free_mask"), Mapping) else {}
+    changes = {}
+    for name, value in estimates.items():
+        if name.startswith("y0."):
+            continue  # a log's fitted initial state, not a parameter of the model
+        if name not in Params.names():
+            raise FittedModelError(f"{path}: entry 'estimates': unknown parameter {name!r}")
+        current = np.asarray(getattr(params, name), dtype=float)
+        try:
+            # JSON null (a NaN written by `json_safe`) reads as NaN.
+            arr = np.asarray(jax.tree.map(lambda v: np.nan if v is None else v, value, is_leaf=lambda v: v is None),
+                             dtype=float)
+        except (TypeError, ValueError):
+            raise FittedModelError(f"{path}: entry 'estimates.{name}': expected numbers, got {value!r}") from None
+        if arr.shape != current.shape:
+            raise FittedModelError(f"{path}: entry 'estimates.{name}': shape {arr.shape}, but the model's {name} has "
+                                   f"shape {current.shape}")
+        mask = masks.get(name)
+        mask = np.ones(current.shape, bool) if mask is None else np.asarray(mask, dtype=bool)
+        if mask.shape != current.shape:
+            raise FittedModelError(f"{path}: entry 'free_mask.{name}': shape {mask.shape}, expected {current.shape}")
+        constraint = Params.constraint(name)
+        for index in zip(*np.nonzero(mask)) if mask.ndim else ([()] if mask else []):
+            v = arr[index]
+            label = name + (f"[{','.join(map(str, index))}]" if index else "")
+            if not np.isfinite(v):
+                raise FittedModelError(f"{path}: entry 'estimates': {label} = {v} is not a finite number")
+            if not constraint.check(np.asarray(v)):
+                raise FittedModelError(f"{path}: entry 'estimates': {label} = {v:g} must be {constraint.description}")
+        changes[name] = np.where(mask, arr, current)
+    try:
+        return params.replace(**changes)
+    except ParameterError as e:
+        raise FittedModelError(f"{path}: entry 'estimates': {e}") from None
 
 
 @dataclass(frozen=True)
@@ -101,6 +150,7 @@ class FittedModel:
             params = Params.from_overrides(dict(params_rec))
         except ParameterError as e:
             raise FittedModelError(f"{path}: entry 'params': {e}") from None
+        params = _with_estimates(params, data, path)
         n_modes = entry("n_modes", model_rec, "model.")
         if n_modes != params.n_modes:
             raise FittedModelError(f"{path}: 'model.n_modes' is {n_modes} but 'params.zeta' has {params.n_modes} modes")
@@ -134,7 +184,17 @@ class FittedModel:
         return cls.from_json(data, path)
 
     def experiment(self, log: Log, y0: Mapping[str, float] | None = None) -> Experiment:
-        """The log simulated with the fitted model (from `y0`, default rest)."""
+        """The log simulated with the fitted model (from `y0`, default rest); `FittedModelError`
+        when the log's columns say it was taken on another rig or with another number of modes."""
+        n = self.params.n_modes
+        modal = sorted({int(m.group(1)) for c in log.ignored if (m := re.fullmatch(r"q[12]_(\d+)", c))})
+        if modal and modal[-1] != n:
+            raise FittedModelError(f"{log.path}: the log has modal columns of {modal[-1]} modes (q1_{modal[-1]}) but "
+                                   f"{self.path} was fitted with {n}; compare a log of the same number of modes")
+        zero = [c for c in log.output_names if c in self.model.rig.zero_outputs]
+        if zero:
+            raise FittedModelError(f"{log.path}: column {zero[0]!r} is always zero on the {self.model.rig.name!r} rig "
+                                   f"that {self.path} was fitted on: a log of another rig")
         return Experiment(
             log, model=self.model, n_modes=self.params.n_modes, overrides=self.params.to_dict(), y0=dict(y0 or {}),
             options=self.options, intersample=dict(self.intersample), motor=self.motor,

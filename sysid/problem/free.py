@@ -43,7 +43,15 @@ STATE_SCALE_MODAL = 1e-5
 
 
 class FreeParameterError(ValueError):
-    """A free-parameter name, index or initial guess is not acceptable."""
+    """A free-parameter name, index or initial guess is not acceptable.
+
+    `init`: the initial-guess token the error is about (`"gamma"`), None when it is about
+    the free list; the message then starts with "initial guess TOKEN: ".
+    """
+
+    def __init__(self, message: str, *, init: str | None = None):
+        super().__init__(message if init is None else f"initial guess {init}: {message}")
+        self.init, self.detail = init, message
 
 
 @dataclass(frozen=True)
@@ -159,11 +167,11 @@ def _as_unconstrained(e: FreeElement, value: float) -> float:
         raise FreeParameterError(f"initial value of {e.label} must be {c.description}, got {value!r}")
     if isinstance(c, (Positive, NonNegative)) and value <= 0:
         raise FreeParameterError(
-            f"initial value of {e.label} is {value:g}: a fit in log space must start from a value > 0 (use --init)"
+            f"initial value of {e.label} is {value:g}: a fit in log space must start from a value > 0 (give an initial guess)"
         )
     if isinstance(c, Bounded) and value <= c.lower:
         raise FreeParameterError(
-            f"initial value of {e.label} is {value:g}: the logistic transform needs a start above {c.lower:g} (use --init)"
+            f"initial value of {e.label} is {value:g}: the logistic transform needs a start above {c.lower:g} (give an initial guess)"
         )
     return float(np.asarray(c.to_unconstrained(jnp.asarray(value))))
 
@@ -226,7 +234,7 @@ def build_free(
 ) -> FreeParameters:
     """Free elements from a `--free` list, starting from the first experiment's values
     (a free initial state that the log measures: from its first samples,
-    `start_state.logged_start`), overridden by `init` (`{token: value}`, the CLI's `--init`)."""
+    `start_state.logged_start`), overridden by `init` (initial guesses `{token: value}`)."""
     params = experiments[0].params
     elements = parse_free(spec, params, len(experiments))
     for e in elements:
@@ -260,13 +268,13 @@ def build_free(
         missing = [e.label for e in named if e not in elements]
         if missing:
             raise FreeParameterError(
-                f"--init {token}: {missing[0]} is not free; only free parameters take an initial guess "
-                "(fix values with --set)"
+                f"{missing[0]} is not free; only free parameters take an initial guess (fix the others' values)",
+                init=token,
             )
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise FreeParameterError(f"--init {token}: expected a number or an array of numbers, got {value!r}") from None
+            raise FreeParameterError(f"expected a number or an array of numbers, got {value!r}", init=token) from None
         if arr.ndim == 0:
             arr = np.full(len(named), float(arr))
         elif len(named) > 1 and arr.shape == np.shape(getattr(params, named[0].name)):
@@ -275,8 +283,8 @@ def build_free(
             arr = arr.reshape(-1)
         if arr.size != len(named):
             raise FreeParameterError(
-                f"--init {token}: expected a number or an array of shape {np.shape(getattr(params, named[0].name))}, "
-                f"got shape {np.shape(value)}"
+                f"expected a number or an array of shape {np.shape(getattr(params, named[0].name))}, "
+                f"got shape {np.shape(value)}", init=token,
             )
         for e, v in zip(named, arr):
             start[e] = float(v)

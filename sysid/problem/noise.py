@@ -18,7 +18,7 @@ weight of a sigma of 1e-18.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -64,17 +64,26 @@ def first_guess(experiment: Experiment) -> dict[str, float]:
 @dataclass(frozen=True)
 class NoiseModel:
     """Per log, per output: `sigma` [SI unit], whether it was `given`, its `floor`
-    (`resolution`), and the solver's `iterations` in each round of re-estimation."""
+    (`resolution`); per round of re-estimation the solver's `iterations`, its final `costs`
+    (each at that round's sigmas), every start's final cost and the `statuses`."""
 
     names: list[tuple[str, ...]]
     sigma: list[Float[np.ndarray, " m"]]
     given: list[Float[np.ndarray, " m"]]
     floor: list[Float[np.ndarray, " m"]]
     iterations: list[int]
+    costs: list[float] = field(default_factory=list)
+    start_costs: list[list[float]] = field(default_factory=list)
+    statuses: list[str | None] = field(default_factory=list)
 
     @property
     def rounds(self) -> int:
         return len(self.iterations)
+
+    def rounds_json(self) -> list[dict]:
+        """One entry per round: `{round, iterations, cost, start_costs, status}`."""
+        return [{"round": k, "iterations": it, "cost": c, "start_costs": sc, "status": st}
+                for k, (it, c, sc, st) in enumerate(zip(self.iterations, self.costs, self.start_costs, self.statuses))]
 
     def to_json(self, residuals: Sequence[Float[np.ndarray, "K m"]],
                 masks: Sequence[Float[np.ndarray, "K m"]] | None = None) -> list[dict]:
@@ -125,8 +134,8 @@ def fit_noise(
     floor = [np.array([resolution(e, n) for n in ns]) for e, ns in zip(experiments, names)]
     sigma = [np.asarray(d.scale) for d in problem.experiments]
     out = solve(problem, z0)
-    iterations = [out.iterations]
-    while len(iterations) < MAX_ROUNDS and not all(g.all() for g in given) and out.converged:
+    rounds = [out]
+    while len(rounds) < MAX_ROUNDS and not all(g.all() for g in given) and out.converged:
         new = [np.where(g, s, np.maximum(ml, f)) for g, s, ml, f in zip(given, sigma, _ml_sigmas(problem, out), floor)]
         change = max(float(np.max(np.abs(n / s - 1))) for n, s in zip(new, sigma))
         if change < SETTLED:
@@ -134,5 +143,9 @@ def fit_noise(
         sigma = new
         problem = problem.with_sigmas(sigma)
         out = solve(problem, out.z[None])
-        iterations.append(out.iterations)
-    return problem, out, NoiseModel(names, sigma, given, floor, iterations)
+        rounds.append(out)
+    return problem, out, NoiseModel(
+        names, sigma, given, floor, [o.iterations for o in rounds], costs=[float(o.cost) for o in rounds],
+        start_costs=[list(o.start_costs) for o in rounds],
+        statuses=[None if o.status is None else o.status.label for o in rounds],
+    )

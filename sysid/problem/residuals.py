@@ -104,7 +104,7 @@ class ExperimentData(eqx.Module):
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
         options = dataclasses.replace(self.options, adjoint=ADJOINTS[adjoint])
-        if isinstance(self.motor, DigitalController):  # closed loop (--policy gains.json)
+        if isinstance(self.motor, DigitalController):  # closed loop (a gains file's digital controller)
             y0_r = reduce_state(self.model.rig, params.n_modes, y0)
             sim = closed_loop(batched_model(self.model), options, params, self.piezo, self.motor, y0_r, self.ts)
         else:

@@ -1,6 +1,6 @@
 """Does the fit's initial state agree with the log's first samples?
 
-Single shooting starts every log from a fixed initial state: rest, unless `--y0` says
+Single shooting starts every log from a fixed initial state: rest, unless its `y0` says
 otherwise or the state is a free value (`y0.theta1`). A balancing log starts wherever the
 controller held the robot; fitted from rest, the simulation answers another experiment
 and the fit lands on a meaningless minimum (seen: a closed-loop balancing log fitted from
@@ -10,7 +10,7 @@ left at its default with a local quadratic fit of the log's first samples, and r
 ones that differ by more than `TOLERANCE_SIGMAS` noise sigmas (the differenced-MAD estimate
 of `sysid.problem.noise`, floored at what the solver resolves).
 
-A state the user gave (`--y0`) or freed is not checked: it was stated, or is estimated.
+A state the user gave (the experiment's `y0`) or freed is not checked: it was stated, or is estimated.
 """
 
 from __future__ import annotations
@@ -46,8 +46,7 @@ class StartMismatch:
 
     def message(self) -> str:
         return (f"{self.path}: the log starts at {self.name} = {self.logged:.6g} (quadratic fit of its first samples; "
-                f"noise sigma {self.sigma:.2g}) but the fit's initial state has {self.name} = {self.initial:.6g}: "
-                f"set --y0 {self.name}={self.logged:.6g}, or estimate it with --free ...,y0.{self.name}")
+                f"noise sigma {self.sigma:.2g}) but the fit's initial state has {self.name} = {self.initial:.6g}")
 
 
 def logged_start(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"]) -> float:

@@ -225,5 +225,5 @@ def analyse(
         note += f"; {', '.join(labels[i] for i in np.flatnonzero(dead))} do not affect the measured outputs"
     if combos:
         note += "; the data determine only " + ", ".join(c.expression for c in combos)
-    note += ". No standard errors or intervals are given for these parameters; fix some of them (--set) or add outputs/logs that separate them."
+    note += ". No standard errors or intervals are given for these parameters; fix some of them or add outputs/logs that separate them."
     return stderr, corr, Identifiability(status, condition, rank, names, combos, note), variance

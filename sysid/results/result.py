@@ -70,6 +70,10 @@ class FitResult:
     covariance_from: str = "residual variance"
     #: Further JSON keys from outside this module (noise model, steps, adequacy).
     extra: dict[str, Any] = field(default_factory=dict)
+    #: Why the solver stopped (`Status.label`: "converged", "stalled", ...); None if it does not say.
+    status: str | None = None
+    #: The residual analysis of the fitted logs (`sysid.results.residual_analysis`), once made.
+    analysis: Any = None
 
     @property
     def ci95(self) -> Float[np.ndarray, "p 2"]:
@@ -129,6 +133,7 @@ class FitResult:
             "n_samples": self.n_samples,
             "iterations": self.iterations,
             "converged": self.converged,
+            "status": self.status,
             "message": self.message,
             "solver": self.solver,
             "start_costs": self.start_costs,
@@ -203,4 +208,5 @@ def summarize(
         covariance_from="noise sigmas" if noise_model else "residual variance",
         fit_percent_per_log=per_log, params=params, initial_states=states, problem=problem,
         experiments=experiments, simulated=out.simulated, start_costs=out.start_costs,
+        status=None if out.status is None else out.status.label,
     )

@@ -69,7 +69,15 @@ STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 
 
 
 class ShootingError(ValueError):
-    """The logs or settings do not allow multiple shooting; the message says why."""
+    """The logs or settings do not allow multiple shooting; the message says why.
+
+    `reason`: a short key of what is wrong ("segment", "free_state", "controller",
+    "encoders", "hold", "logs"), for a caller that words its own advice.
+    """
+
+    def __init__(self, message: str, reason: str = "logs"):
+        super().__init__(message)
+        self.reason = reason
 
 
 class Segments(eqx.Module):
@@ -135,8 +143,8 @@ def layout(experiment: Experiment, segment_s: float) -> Layout:
         raise ShootingError(f"{experiment.log.path}: multiple shooting needs uniformly sampled logs")
     m = int(round(segment_s / dt.mean()))
     if m < 2:
-        raise ShootingError(f"--shooting {segment_s:g}: a segment needs at least 2 sample intervals "
-                            f"({2 * dt.mean():g} s at this log's rate)")
+        raise ShootingError(f"{experiment.log.path}: segments of {segment_s:g} s: a segment needs at least 2 sample "
+                            f"intervals ({2 * dt.mean():g} s at this log's rate)", "segment")
     n = -(-(t.size - 1) // m)
     return Layout(m, n, t.size)
 
@@ -211,7 +219,8 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
 def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False) -> ShootingProblem:
     """The multiple-shooting problem of `experiments` (same model, options, outputs, sample rate)."""
     if any(e.is_state for e in free.elements):
-        raise ShootingError("with --shooting every segment's state is estimated: drop the y0.* free elements")
+        raise ShootingError("multiple shooting estimates every segment's state: drop the free initial states (y0.*)",
+                            "free_state")
     first = experiments[0]
     for exp in experiments[1:]:
         if exp.model != first.model or exp.options != first.options or exp.log.output_names != first.log.output_names:
@@ -219,14 +228,16 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         if exp.params.n_modes != first.params.n_modes:
             raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
     if any(isinstance(e.motor, DigitalController) for e in experiments):
-        raise ShootingError("--shooting replays the logged Va1, Va2 (--hold-motor for a digital controller's): "
-                            "drop --policy GAINS.json, or drop --shooting to fit the closed loop")
+        raise ShootingError("multiple shooting replays the logged Va1, Va2 (held from sample to sample for a digital "
+                            "controller's output), it does not close the loop with a digital controller: fit the closed "
+                            "loop by single shooting", "controller")
     encoders = [n for n in first.log.output_names if n.startswith("enc")]
     if encoders:
-        raise ShootingError(f"--shooting cannot fit the encoder columns ({', '.join(encoders)}): they count from t = 0 "
-                            "and a segment starts from its own state; leave them out with --outputs")
+        raise ShootingError(f"multiple shooting cannot fit the encoder columns ({', '.join(encoders)}): they count "
+                            "from t = 0 and a segment starts from its own state; leave them out of the fitted outputs",
+                            "encoders")
     if hold and any(e.log.motor is None for e in experiments):
-        raise ShootingError("--hold-motor holds the logged Va1, Va2, but a log has no such columns")
+        raise ShootingError("holding the motor voltages needs the logged Va1, Va2, but a log has no such columns", "hold")
     if not isinstance(segment_s, (int, float)) or not segment_s > 0:
         raise ShootingError(f"segment length must be > 0 s, got {segment_s!r}")
     layouts = [layout(e, segment_s) for e in experiments]

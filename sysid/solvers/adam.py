@@ -22,6 +22,7 @@ from sysid.solvers.multistart import keep_best
 from sysid.solvers.progress import Progress, as_progress
 from sysid.problem.residuals import Problem, residual_jacobian
 from sysid.solvers.solution import SolverOutput
+from sysid.solvers.status import Status
 
 
 def _cost(z: Float[Array, " p"], problem: Problem) -> Float[Array, ""]:
@@ -94,9 +95,19 @@ def adam(
     m = problem.n_samples
     evaluated = [jax.tree.map(np.asarray, residual_jacobian(jnp.asarray(previous[k]), problem)) for k in range(S)]
     cost = np.array([0.5 * float(np.sum(e[0] ** 2)) for e in evaluated])
-    messages = [_message(moved[k] < atol, gauss_newton_distance(evaluated[k][0], evaluated[k][1], m), tol, steps)
-                for k in range(S)]
-    return keep_best("adam", previous, cost, np.full(S, steps), messages, lambda k: evaluated[k])
+    distances = [gauss_newton_distance(evaluated[k][0], evaluated[k][1], m) for k in range(S)]
+    messages = [_message(moved[k] < atol, distances[k], tol, steps) for k in range(S)]
+    statuses = [_status(moved[k] < atol, distances[k], tol, cost[k]) for k in range(S)]
+    return keep_best("adam", previous, cost, np.full(S, steps), messages, lambda k: evaluated[k], statuses)
+
+
+def _status(settled: bool, distance: float, tol: float, cost: float) -> Status:
+    """Adam's outcome in `Status` terms: settled away from the optimum is a stall."""
+    if not np.isfinite(cost):
+        return Status.FAILED
+    if settled:
+        return Status.CONVERGED if distance < tol else Status.STALLED
+    return Status.MAX_STEPS
 
 
 def _message(settled: bool, distance: float, tol: float, steps: int) -> tuple[bool, str]:

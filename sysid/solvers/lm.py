@@ -32,7 +32,6 @@ progress on or off reuse it.
 
 from __future__ import annotations
 
-import enum
 from typing import Any, Callable
 
 import equinox as eqx
@@ -45,39 +44,11 @@ from sysid.solvers.multistart import keep_best
 from sysid.solvers.progress import Progress, as_progress, lookup
 from sysid.problem.residuals import Problem, residuals_and_jacobian
 from sysid.solvers.solution import SolverOutput
+from sysid.solvers.status import Status
 
 LAMBDA_MIN, LAMBDA_MAX = 1e-10, 1e12
 MAX_STEP = 3.0  # largest change of one z per iteration (a factor e^3 for log-parametrised values)
 DEAD_COLUMN = 1e-8  # relative column norm of J below which a value is taken not to act at all
-
-
-class Status(enum.IntEnum):
-    """Why the loop stopped (`RUNNING` while it goes on), with the message to say so.
-
-    `message` fills in the tolerance, the step limit and the final Gauss-Newton step.
-    """
-
-    def __new__(cls, value: int, template: str):
-        member = int.__new__(cls, value)
-        member._value_ = value
-        member.template = template
-        return member
-
-    RUNNING = 0, "running"
-    CONVERGED = 1, "converged: the Gauss-Newton step from the estimate is below {tol:g} standard errors"
-    MAX_STEPS = 2, "max_steps = {max_steps} reached before converging"
-    STALLED = 3, ("stalled: no step lowers the cost (damping at its limit) while the Gauss-Newton step is still "
-                  "above {tol:g} standard errors")
-    FAILED = 4, ("the simulation fails at the initial guess (non-finite outputs): check the inputs, --set values "
-                 "and --init")
-
-    def message(self, *, tol: float, max_steps: int, distance: float) -> str:
-        text = self.template.format(tol=tol, max_steps=max_steps)
-        if self in (Status.MAX_STEPS, Status.STALLED):
-            return text + f" (Gauss-Newton step {distance:.3g} standard errors)"
-        if self is Status.CONVERGED:
-            return text + f" ({distance:.2g})"
-        return text
 
 
 def _distance(J, r, cost, n_samples):
@@ -267,4 +238,4 @@ def levenberg_marquardt(
         for st, d in zip(sol.statuses(), sol.distance)
     ]
     at = lambda k: (sol.r[k], sol.J[k], [x[k] for x in sol.aux])
-    return keep_best("lm", sol.z, sol.cost, sol.steps, messages, at)
+    return keep_best("lm", sol.z, sol.cost, sol.steps, messages, at, sol.statuses())

@@ -15,6 +15,7 @@ import numpy as np
 from jaxtyping import Bool, Float, Int
 
 from sysid.solvers.solution import SolverOutput
+from sysid.solvers.status import Status
 
 
 def start_points(p: int, n_starts: int = 1, *, spread: float = 0.5, seed: int = 0) -> Float[np.ndarray, "S p"]:
@@ -40,10 +41,10 @@ def best_index(cost: Float[np.ndarray, " S"], converged: Bool[np.ndarray, " S"])
 
 def keep_best(
     solver: str, z: Float[np.ndarray, "S p"], cost: Float[np.ndarray, " S"], steps: Int[np.ndarray, " S"],
-    messages: Sequence[tuple[bool, str]], at: Callable[[int], tuple],
+    messages: Sequence[tuple[bool, str]], at: Callable[[int], tuple], statuses: Sequence[Status] | None = None,
 ) -> SolverOutput:
     """The best start as a `SolverOutput`; `messages[k]`: (converged, why start k stopped);
-    `at(k)`: residuals, Jacobian and simulated outputs of start k."""
+    `at(k)`: residuals, Jacobian and simulated outputs of start k; `statuses[k]`: its `Status`."""
     ok = np.array([m[0] for m in messages])
     k = best_index(np.asarray(cost), ok)
     r, J, sims = jax.tree.map(np.asarray, at(k))
@@ -51,5 +52,5 @@ def keep_best(
         solver=solver, z=np.asarray(z[k]), cost=float(cost[k]), iterations=int(steps[k]),
         converged=bool(ok[k]) and bool(np.isfinite(cost[k])), message=messages[k][1],
         r=r, J=J, simulated=list(sims),
-        start_costs=[float(c) for c in cost], best_start=k,
+        start_costs=[float(c) for c in cost], best_start=k, status=None if statuses is None else statuses[k],
     )

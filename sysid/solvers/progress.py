@@ -20,6 +20,7 @@ lives from `start` to `close` (or until its object dies), so no state outlives a
 from __future__ import annotations
 
 import itertools
+import sys
 import weakref
 
 import jax.numpy as jnp
@@ -58,6 +59,9 @@ class Progress:
     def show(self, step: int, text: str) -> None:
         """Step `step` of the run reached; `text`: the solver's figures there."""
 
+    def note(self, text: str) -> None:
+        """A line about the fit between solver runs (what was read, the steps chosen, the time taken)."""
+
     def close(self) -> None:
         _OPEN.pop(self._key, None)
         self._key = NO_PROGRESS
@@ -85,6 +89,10 @@ class ProgressBar(Progress):
             self._bar.n = step
             self._bar.set_postfix_str(text, refresh=False)
             self._bar.refresh()
+
+    def note(self, text: str) -> None:
+        tqdm.write(text, file=sys.stderr)
+        sys.stderr.flush()
 
     def close(self) -> None:
         super().close()

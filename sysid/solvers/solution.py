@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from jaxtyping import Float
 
+from sysid.solvers.status import Status
+
 
 @dataclass(frozen=True, eq=False)
 class SolverOutput:
@@ -14,7 +16,7 @@ class SolverOutput:
     `iterations`, `converged` and why it stopped (`message`); the residuals `r`, their
     Jacobian `J` in `z` and the simulated outputs there (one `(K, m)` array per log);
     `start_costs`: the final cost of every start of a multi-start run, `best_start`
-    the one kept."""
+    the one kept; `status` why that start stopped."""
 
     solver: str
     z: Float[np.ndarray, " p"]
@@ -27,3 +29,4 @@ class SolverOutput:
     simulated: list
     start_costs: list[float] = field(default_factory=list)
     best_start: int = 0
+    status: Status | None = None  # why the kept start stopped

@@ -1,0 +1,305 @@
+"""The fit as one call: logs and free parameters in, a `FitResult` out.
+
+    result = sysid.fit([log], "zeta,gamma", FitSettings(model=Model(rig=Clamped())))
+
+`fit` runs what `twfbip fit` runs, in this order: the logs become experiments
+(`FitSettings.experiment`); single shooting checks that the log's first samples
+agree with the fixed initial state (`start_state`) and, on a rig that can fall,
+that the open-loop replay at the initial guess does not diverge (before the step
+grid is checked, which would integrate a diverging replay several times); the
+step grid is chosen (`grid.check_grid`); the solver runs inside the noise-model
+rounds (`noise.fit_noise`); the result is summarised, and the residual analysis
+and the adequacy verdict go into it. Multiple shooting (`FitSettings.shooting`)
+replaces the checks, the grid and the noise rounds by its own (`shooting.multiple`)
+and is finished the same way.
+
+Errors are exceptions that name the data (log, column, parameter), never an
+option of the command line: bad input raises the `ValueError`s of the modules
+that check it (`LogError`, `ExperimentError`, `FreeParameterError`,
+`StartStateError`, `ShootingError`); a fit that gives no estimate raises `FitError`,
+whose `kind` and `status` say why. The command line maps both to its options.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import equinox as eqx
+import numpy as np
+
+from twfbip_jax.control.digital import DigitalController
+from twfbip_jax.inputs.policies import AbstractPolicy, PaperLaw
+from twfbip_jax.integration.options import SolverOptions
+from twfbip_jax.structure.model import Model
+
+from sysid.data.logs import Log, LogError, load_log
+from sysid.problem.experiment import FIT_OPTIONS, Experiment, ExperimentError
+from sysid.problem.free import FreeParameters, build_free
+from sysid.problem.grid import GridCheck, check_grid
+from sysid.problem.noise import NoiseModel, fit_noise
+from sysid.problem.residuals import Problem
+from sysid.problem.start_state import StartMismatch, start_mismatches
+from sysid.results.adequacy import adequacy
+from sysid.results.residual_analysis import analyse_logs
+from sysid.results.result import FitResult, fit_percent, summarize
+from sysid.shooting import multiple as shooting
+from sysid.solvers.adam import adam
+from sysid.solvers.lm import levenberg_marquardt
+from sysid.solvers.multistart import start_points
+from sysid.solvers.progress import Progress, as_progress
+from sysid.solvers.solution import SolverOutput
+from sysid.solvers.status import Status
+
+# Percent: a replay whose tilt fit is below this has an error several times the logged
+# tilt's own spread (4x at -300 %): it departs from the log, it is not a poor guess.
+DIVERGED_FIT = -300.0
+
+
+class LevenbergMarquardt(eqx.Module):
+    """Levenberg-Marquardt with the statistical stop (`sysid.solvers.lm`): at most
+    `max_steps` iterations, converged when the Gauss-Newton step is below `tol` standard errors."""
+
+    max_steps: int = 100
+    tol: float = 0.1
+
+    name = "lm"
+    title = "Levenberg-Marquardt"
+
+    def __call__(self, problem: Problem, z0, progress: Progress) -> SolverOutput:
+        return levenberg_marquardt(problem, z0, max_steps=self.max_steps, tol=self.tol, progress=progress)
+
+
+class Adam(eqx.Module):
+    """Adam on reverse-mode gradients (`sysid.solvers.adam`), for many free elements."""
+
+    learning_rate: float = 0.02
+    max_steps: int = 1000
+    atol: float = 1e-4
+    chunk: int = 50
+    tol: float = 0.1
+
+    name = "adam"
+    title = "Adam"
+
+    def __call__(self, problem: Problem, z0, progress: Progress) -> SolverOutput:
+        return adam(problem, z0, learning_rate=self.learning_rate, max_steps=self.max_steps, atol=self.atol,
+                    chunk=self.chunk, tol=self.tol, progress=progress)
+
+
+@dataclass(frozen=True)
+class ShootingSettings:
+    """Multiple shooting (docs/shooting.md): segments of `segment_s` seconds, each from its own
+    estimated state; `hold`: the logged `Va1, Va2` are a digital controller's output, held from
+    each sample to the next; the continuity penalties tried in turn and the defect tolerance."""
+
+    segment_s: float
+    hold: bool = False
+    penalties: tuple[float, ...] = shooting.PENALTIES
+    defect_tol: float = shooting.DEFECT_TOL
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """How to fit: the solver, the starts, multiple shooting or not, and, for logs that are not
+    already `Experiment`s, what each log's experiment holds fixed.
+
+    `solver`: `LevenbergMarquardt(...)` or `Adam(...)`; `starts` initial guesses (the given one
+    and `starts - 1` random ones around it, `seed`) in one batch, the best kept; `init`: initial
+    guesses of free parameters `{token: value}`; `shooting`: `ShootingSettings` for multiple
+    shooting (Levenberg-Marquardt from one start). For each log: `model` (rig, basis,
+    switches), `n_modes`, `fixed` parameter values over the paper defaults, the fixed initial
+    state `y0`, the ODE `options` (tolerances), the `intersample` behaviour of each input, the
+    `motor` policy when a log has no `Va1, Va2`, known `noise` sigmas by output, the `outputs` to
+    fit (default every output column of the log) and the `steps` ("grid" or "adaptive").
+    """
+
+    solver: LevenbergMarquardt | Adam = field(default_factory=LevenbergMarquardt)
+    starts: int = 1
+    seed: int = 0
+    init: Mapping[str, Any] = field(default_factory=dict)
+    shooting: ShootingSettings | None = None
+    model: Model = field(default_factory=Model)
+    n_modes: int = 2
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    y0: Mapping[str, float] = field(default_factory=dict)
+    options: SolverOptions = FIT_OPTIONS
+    intersample: Mapping[str, str] = field(default_factory=dict)
+    motor: AbstractPolicy | DigitalController = field(default_factory=PaperLaw)
+    noise: Mapping[str, float] = field(default_factory=dict)
+    outputs: tuple[str, ...] | None = None
+    steps: str = "grid"
+
+    def experiment(self, log: Experiment | Log | str | os.PathLike) -> Experiment:
+        """`log` as an experiment with these settings (an `Experiment` is taken as it is)."""
+        if isinstance(log, Experiment):
+            return log
+        if not isinstance(log, Log):
+            log = load_log(log, self.outputs)
+        elif self.outputs is not None:
+            log = select_outputs(log, self.outputs)
+        return Experiment(
+            log, model=self.model, n_modes=self.n_modes, overrides=dict(self.fixed), y0=dict(self.y0),
+            options=self.options, intersample=dict(self.intersample), motor=self.motor, steps=self.steps,
+            noise={k: v for k, v in self.noise.items() if k in log.outputs},
+        )
+
+
+def select_outputs(log: Log, outputs: Sequence[str]) -> Log:
+    """`log` with only the output columns `outputs` fitted (`LogError` naming a missing one)."""
+    missing = [n for n in outputs if n not in log.outputs]
+    if missing:
+        raise LogError(f"{log.path}: no column {', '.join(map(repr, missing))} for the fitted outputs; "
+                       f"the log has outputs {', '.join(log.output_names) or 'none'}")
+    ignored = log.ignored + tuple(n for n in log.output_names if n not in outputs)
+    return dataclasses.replace(log, outputs={n: v for n, v in log.outputs.items() if n in outputs}, ignored=ignored)
+
+
+class StartStateError(ExperimentError):
+    """A log's first samples contradict the fixed initial state; `mismatches` say where."""
+
+    def __init__(self, mismatches: Sequence[StartMismatch]):
+        self.mismatches = list(mismatches)
+        super().__init__("; ".join(f"{m.message()}: give it as the initial state or free y0.{m.name}"
+                                   for m in self.mismatches))
+
+
+class FitError(RuntimeError):
+    """The fit gives no estimate; the message says why and names the log.
+
+    `kind`: "diverges" (the open-loop replay at the initial guess falls or departs from the
+    log; refused before the solver runs), "failed" (the simulation fails at the solver's
+    final point) or "not_converged" (`status` says how it stopped); `unstable`: the rig can
+    fall and is replayed open loop (multiple shooting or the known controller would help);
+    `output`: the solver's final point, when it ran.
+    """
+
+    def __init__(self, message: str, *, kind: str, status: Status | None = None, unstable: bool = False,
+                 output: SolverOutput | None = None):
+        super().__init__(message)
+        self.kind, self.status, self.unstable, self.output = kind, status, unstable, output
+
+
+def unstable_open_loop(experiments: Sequence[Experiment]) -> bool:
+    """Whether the fit replays logged voltages open loop on a rig that can fall."""
+    return experiments[0].model.rig.can_fall and not isinstance(experiments[0].motor, DigitalController)
+
+
+def check_replay(experiments: Sequence[Experiment], free: FreeParameters, z0) -> None:
+    """Single shooting of a rig that can fall: `FitError` at once when the replay at `z0` falls
+    or departs from the log (fit of the tilt below `DIVERGED_FIT`)."""
+    if not unstable_open_loop(experiments):
+        return
+    values = np.asarray(free.values(z0))
+    for k, exp in enumerate(experiments):
+        D = free.state_matrix(exp, k)
+        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
+        sim = exp.simulate(free.params(exp.params, values), y0)
+        where = f"{exp.log.path}: replaying the logged inputs open loop from the initial guess, "
+        if bool(sim.fell):
+            raise FitError(where + f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of "
+                           f"{exp.times[-1]:.3g} s", kind="diverges", unstable=True)
+        for name in ("theta1", "theta2"):
+            if name in exp.log.outputs:
+                pct = fit_percent(exp.log.outputs[name], np.asarray(sim.output(name)))
+                if pct < DIVERGED_FIT:
+                    raise FitError(where + f"the simulated {name} departs from the log (fit {pct:.0f} %)",
+                                   kind="diverges", unstable=True)
+
+
+def fit(
+    logs: Sequence[Experiment | Log | str | os.PathLike] | Experiment | Log | str | os.PathLike,
+    free: str | Sequence[str] | FreeParameters,
+    settings: FitSettings = FitSettings(),
+    progress: bool | Progress | None = None,
+) -> FitResult:
+    """Fit the free parameters `free` (`"zeta,gamma"`, `["K_t", "y0.theta1"]`, or `FreeParameters`)
+    to `logs` (paths, `Log`s or `Experiment`s, fitted jointly) with `settings`.
+
+    Returns the `FitResult` with the noise model, the steps, every round, the residual
+    analysis and the adequacy in its `extra` (the JSON file's keys). `progress`: `True` for a
+    bar and notes on stderr, or a `Progress`. Raises `FitError` when the fit gives no estimate.
+    """
+    if isinstance(logs, (Experiment, Log, str, os.PathLike)):
+        logs = [logs]
+    progress = as_progress(progress)
+    experiments = [settings.experiment(x) for x in logs]
+    unknown = [k for k in settings.noise if not any(k in e.log.outputs for e in experiments)]
+    if unknown:
+        raise ExperimentError(f"noise of {unknown[0]!r}: not a fitted output of any log")
+    if not isinstance(free, FreeParameters):
+        free = build_free(free, experiments, dict(settings.init))
+    if settings.shooting is not None:
+        return _fit_shooting(experiments, free, settings, progress)
+    for exp in experiments:
+        log = exp.log
+        progress.note(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs "
+                      f"{', '.join(log.output_names)}")
+    for k, exp in enumerate(experiments):
+        mismatches = start_mismatches(exp, np.any(free.state_matrix(exp, k) != 0, axis=0))
+        if mismatches:
+            raise StartStateError(mismatches)
+    z0 = start_points(len(free), settings.starts, seed=settings.seed)
+    check_replay(experiments, free, z0[0])
+    problem = Problem.build(experiments, free)
+    grids = [check_grid(exp)[1] for exp in experiments]
+    for exp, grid in zip(experiments, grids):
+        progress.note(f"{exp.log.path}: " + (
+            f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; off a 1e4 times tighter "
+            f"solve by {grid.error_ratio:.2g} tolerances, the adaptive solve by {grid.adaptive_error_ratio:.2g})"
+            if grid.substeps else "adaptive steps"))
+    solver = settings.solver
+    progress.note(f"fitting {len(free)} free values ({', '.join(free.labels)}) with {solver.title}"
+                  f"{f', {settings.starts} starts' if settings.starts > 1 else ''}; the first call compiles "
+                  "(about a minute)")
+    started = time.perf_counter()
+    problem, out, noise_model = fit_noise(problem, experiments, z0, lambda p, z: solver(p, z, progress))
+    progress.note(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
+    unstable = unstable_open_loop(experiments)
+    if not np.isfinite(out.cost) or problem.failed(out.simulated):
+        raise FitError("the simulation fails at the solver's final point (solver diverged or the simulated robot "
+                       "fell)", kind="failed", status=out.status, unstable=unstable, output=out)
+    if not out.converged:
+        raise FitError(f"the fit did not converge: {out.message}", kind="not_converged", status=out.status,
+                       unstable=unstable, output=out)
+    result = summarize(problem, experiments, out, noise_model=True)
+    residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
+    noise = noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments])
+    return _finish(result, grids, noise_model.rounds_json(), {"noise": noise, "iterations_per_round": noise_model.iterations})
+
+
+def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, settings: FitSettings,
+                  progress: Progress) -> FitResult:
+    solver, sh = settings.solver, settings.shooting
+    if not isinstance(solver, LevenbergMarquardt) or settings.starts > 1:
+        raise shooting.ShootingError("multiple shooting runs its own Levenberg-Marquardt from one start")
+    progress.note(f"multiple shooting: segments of {sh.segment_s:g} s, {len(free)} free values "
+                  f"({', '.join(free.labels)}) and every segment's state; the first call compiles (minutes)")
+    started = time.perf_counter()
+    fitted = shooting.fit(experiments, free, sh.segment_s, hold=sh.hold, max_steps=solver.max_steps, tol=solver.tol,
+                          penalties=sh.penalties, defect_tol=sh.defect_tol, progress=progress)
+    progress.note(f"solver finished in {time.perf_counter() - started:.1f} s")
+    result = shooting.summarize(fitted, experiments)
+    status = fitted.rounds[-1][4]
+    if not fitted.converged:
+        raise FitError(f"the multiple-shooting fit did not converge: {result.message}", kind="not_converged",
+                       status=status)
+    rounds = [{"round": k, "penalty": mu, "iterations": it, "cost": c, "max_defect": dmax, "status": st.label}
+              for k, (mu, it, dmax, c, st) in enumerate(fitted.rounds)]
+    # Every segment of every log runs on the one grid `segment_grid` chose (or adaptively).
+    return _finish(result, [fitted.steps] * len(experiments), rounds, {"shooting": shooting.report(fitted)})
+
+
+def _finish(result: FitResult, steps: Sequence[GridCheck], rounds: list[dict], extra: dict) -> FitResult:
+    """The result with its steps, rounds, residual analysis and adequacy (single and multiple shooting alike)."""
+    analysis = analyse_logs([e.log for e in result.experiments], result.simulated)
+    iterations = sum(r["iterations"] for r in rounds)
+    extra = {**extra, "steps": [g.to_json() for g in steps], "rounds": rounds, "iterations_total": iterations,
+             "residual_analysis": analysis.to_json()["residual_analysis"]}
+    result = dataclasses.replace(result, extra=extra, iterations=iterations, analysis=analysis,
+                                 status=rounds[-1]["status"] if rounds else result.status)
+    verdict = adequacy(result)
+    return dataclasses.replace(result, extra={**extra, "adequacy": verdict, "adequate": verdict["adequate"]})
