@@ -183,6 +183,40 @@ def test_a_round_started_from_reweighted_blocks_equals_a_fresh_one():
     assert float(reused.cost) == pytest.approx(float(fresh.cost), rel=1e-12)
 
 
+def test_block_and_dense_steps_run_the_same_loop():
+    """One segment, no continuity rows: the block-eliminated step is the dense one, so the one
+    Levenberg-Marquardt loop takes the same iterates through both (and stops alike)."""
+    import jax
+
+    from sysid.shooting.block_lm import block_levenberg_marquardt
+    from sysid.solvers.lm import ForwardJacobian, solve
+
+    rng = np.random.default_rng(5)
+    d, p, R = 2, 2, 40
+    t = jnp.linspace(0.0, 2.0, R)
+    y = jnp.asarray(1.5 * np.exp(-0.7 * np.asarray(t)) + 0.2 * np.asarray(t) + 0.01 * rng.normal(size=R))
+
+    def residual(x):
+        s, z = x[:d], x[d:]
+        return s[0] * jnp.exp(-jnp.exp(z[0]) * t) + s[1] * t + z[1] * t**2 - y
+
+    def linearise(s, z, _):
+        x = jnp.concatenate([s[0], z])
+        J = jax.jacfwd(residual)(x)
+        b = Blocks(r=residual(x)[None], A=J[None, :, :d], B=J[None, :, d:], e=jnp.zeros((1, d)),
+                   Phi=jnp.zeros((1, d, d)), G=jnp.zeros((1, d, p)), w=jnp.zeros(1))
+        return b, None
+
+    for max_steps in (1, 3, 40):
+        block = block_levenberg_marquardt(linearise, jnp.ones((1, d)), jnp.zeros(p), n_samples=R, max_steps=max_steps,
+                                          tol=0.1)
+        dense = solve(ForwardJacobian(lambda x, _: residual(x)), jnp.concatenate([jnp.ones(d), jnp.zeros(p)])[None],
+                      n_samples=R, max_steps=max_steps, tol=0.1)
+        assert int(block.steps) == int(dense.steps[0]) and int(block.status) == int(dense.status[0]), max_steps
+        np.testing.assert_allclose(np.concatenate([np.ravel(block.s), np.asarray(block.z)]), np.asarray(dense.z[0]),
+                                   rtol=1e-9, atol=1e-12)
+
+
 # --- the balancing log ----------------------------------------------------------------------------
 
 

@@ -208,7 +208,7 @@ def test_log_from_arrays_is_checked_as_a_file_is():
         Log.from_arrays(t=t, inputs={"V1": np.zeros(19)}, outputs={"w1_tip": np.zeros(20)})
     with pytest.raises(LogError, match=r"sample 3, column 'V2'.*finite"):
         Log.from_arrays(t=t, inputs={"V2": np.where(np.arange(20) == 3, np.nan, 0.0)}, outputs={"w1_tip": np.zeros(20)})
-    with pytest.raises(LogError, match=r"sample 0, column 't'.*strictly increasing"):
+    with pytest.raises(LogError, match=r"raw: sample 1, column 't'.*strictly increasing"):
         Log("raw", t[::-1], np.zeros((20, 2)), None, {"w1_tip": np.zeros(20)})  # the constructor checks too
 
 

@@ -18,7 +18,8 @@ as nuisance values: its inverse times the residual variance is their covariance.
 `dense_jacobian` assembles the full matrix, for tests only.
 
 The loop, the acceptance rule, the damping update and the statistical stop are
-those of `sysid.solvers.lm` (its docstring says why), on this structure.
+`sysid.solvers.loop`'s, shared with the dense fit; `BlockElimination` is the step
+it takes on this structure.
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PyTree
 
-from sysid.solvers.lm import LAMBDA_MAX, LAMBDA_MIN, MAX_STEP, Status
+from sysid.solvers import loop
+from sysid.solvers.loop import AbstractDescent
 from sysid.solvers.progress import Progress, as_progress
-from sysid.solvers.lm import _report
 
 
 class Blocks(eqx.Module):
@@ -155,17 +156,32 @@ def _distance(H: Normal, cost, n_free_dof):
     return jnp.sqrt(jnp.maximum(quad, 0.0) / jnp.maximum(variance, 1e-300))
 
 
-class _State(eqx.Module):
-    s: Float[Array, "N d"]
-    z: Float[Array, " p"]
-    blocks: Blocks
-    aux: PyTree
-    cost: Float[Array, ""]
-    distance: Float[Array, ""]
-    damping: Float[Array, ""]
-    growth: Float[Array, ""]
-    steps: Int[Array, ""]
-    status: Int[Array, ""]
+class BlockElimination(AbstractDescent):
+    """The step of `sysid.solvers.loop` on the unknowns `(s, z)` by block elimination of the
+    segment states (`step`); `fn(s, z, args) -> (Blocks, aux)`."""
+
+    fn: Callable[[Array, Array, Any], tuple[Blocks, PyTree]]
+
+    def linearise(self, x, args):
+        s, z = x
+        return self.fn(s, z, args)
+
+    def cost(self, b: Blocks):
+        return b.cost()
+
+    def normal(self, b: Blocks) -> Normal:
+        return normal_equations(b)
+
+    def step(self, H: Normal, damping):
+        return step(H, damping)
+
+    def predicted(self, b: Blocks, H: Normal, dx):
+        ds, dz = dx
+        Jd = b.apply(ds, dz)
+        return -(jnp.sum(H.gs * ds) + H.gz @ dz + 0.5 * Jd @ Jd)
+
+    def distance(self, b: Blocks, H: Normal, cost, n_samples):
+        return _distance(H, cost, n_samples - n_unknowns(b))
 
 
 class BlockSolution(eqx.Module):
@@ -181,63 +197,9 @@ class BlockSolution(eqx.Module):
 
 @eqx.filter_jit
 def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key, start) -> BlockSolution:
-    def evaluate(s, z):
-        b, aux = linearise(s, z, args)
-        cost = b.cost()
-        finite = jax.tree.leaves(jax.tree.map(lambda a: jnp.all(jnp.isfinite(a)), b))
-        ok = jnp.isfinite(cost) & jnp.all(jnp.stack(finite))
-        return b, aux, jnp.where(ok, cost, jnp.inf)
-
-    dof = n_samples - (s0.size + z0.size)
-    # `linearise` is traced once, in the loop: its first pass evaluates the start point
-    # (taken whatever its cost) and counts no step. An evaluation before the loop would
-    # compile the vmapped segment Jacobians a second time (about half the compile).
-    # A continuation round (`start`: the previous round's blocks at this round's weights,
-    # its outputs, and True) skips that pass: a runtime flag, so both share one compile.
-    b0, aux0, given = start
-    cost0 = jnp.where(given, b0.cost(), jnp.inf)
-    dist0 = jnp.where(given, _distance(normal_equations(b0), cost0, dof), jnp.inf)
-    status0 = jnp.where(given & (dist0 < tol), Status.CONVERGED, Status.RUNNING)
-    init = _State(s0, z0, b0, aux0, cost0, dist0, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), status0)
-    first_pass = ~given
-
-    def body(carry):
-        st, first = carry
-        H = normal_equations(st.blocks)
-        ds, dz = step(H, st.damping)
-        big = jnp.maximum(jnp.max(jnp.abs(ds)), jnp.max(jnp.abs(dz)))
-        cap = jnp.minimum(1.0, MAX_STEP / big)
-        ds, dz = jnp.where(first, 0.0, ds * cap), jnp.where(first, 0.0, dz * cap)
-        b_new, aux_new, cost_new = evaluate(st.s + ds, st.z + dz)
-        dist_new = _distance(normal_equations(b_new), cost_new, dof)
-        Jd = st.blocks.apply(ds, dz)
-        predicted = -(jnp.sum(H.gs * ds) + H.gz @ dz + 0.5 * Jd @ Jd)
-        rho = (st.cost - cost_new) / jnp.maximum(predicted, 1e-300)
-        variance = 2 * st.cost / jnp.maximum(dof, 1)
-        closer = (dist_new < st.distance) & (cost_new < st.cost + 0.5 * variance)
-        accept = first | (jnp.isfinite(cost_new) & ((rho > 1e-4) | closer))
-        damping = jnp.where(accept, st.damping * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), st.damping * st.growth)
-        damping = jnp.where(first, st.damping, jnp.clip(damping, LAMBDA_MIN, LAMBDA_MAX))
-        growth = jnp.where(first, st.growth, jnp.where(accept, 2.0, 2 * st.growth))
-        s, z, b, aux, cost, dist = jax.tree.map(
-            lambda new, old: jnp.where(accept, new, old),
-            (st.s + ds, st.z + dz, b_new, aux_new, cost_new, dist_new),
-            (st.s, st.z, st.blocks, st.aux, st.cost, st.distance),
-        )
-        steps = st.steps + jnp.where(first, 0, 1)
-        jax.debug.callback(_report, progress_key, steps, cost, dist)
-        start_status = jnp.where(jnp.isfinite(cost), jnp.where(dist < tol, Status.CONVERGED, Status.RUNNING),
-                                 Status.FAILED)
-        status = jnp.where(
-            dist < tol, Status.CONVERGED,
-            jnp.where(steps >= max_steps, Status.MAX_STEPS,
-                      jnp.where(~accept & (st.damping >= LAMBDA_MAX), Status.STALLED, Status.RUNNING)),
-        )
-        status = jnp.where(first, start_status, status)
-        return _State(s, z, b, aux, cost, dist, damping, growth, steps, status), jnp.asarray(False)
-
-    st, _ = jax.lax.while_loop(lambda c: c[0].status == Status.RUNNING, body, (init, first_pass))
-    return BlockSolution(st.s, st.z, st.blocks, st.aux, st.cost, st.distance, st.steps, st.status)
+    st = loop.run(BlockElimination(linearise), (s0, z0), args, n_samples, max_steps, tol, progress_key, start)
+    s, z = st.x
+    return BlockSolution(s, z, st.lin, st.aux, st.cost, st.distance, st.steps, st.status)
 
 
 def block_levenberg_marquardt(

@@ -49,7 +49,7 @@ from sysid.shooting.block_lm import BlockSolution, Blocks, block_levenberg_marqu
 from sysid.problem.experiment import Experiment
 from sysid.problem.free import FreeParameters
 from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
-from sysid.solvers.lm import Status
+from sysid.solvers.status import Status
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
 from sysid.problem.noise import first_guess
 from sysid.problem.residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads

@@ -18,10 +18,12 @@ reach the optimum.
 Why not an `optimistix.AbstractLeastSquaresSolver`: its `terminate` could host the
 statistical stop, but the acceptance rule could not stay. A step is also accepted
 when it shortens the Gauss-Newton step while raising the cost by less than the
-jitter (see `_solve`), which needs the trial point's Jacobian inside the search;
-optimistix's Levenberg-Marquardt has a trust-region search on the cost alone, no
-per-iteration step cap and no "stalled" outcome. Rewriting those as a custom
-search and descent would be more code than this loop, for the same iterations.
+jitter, which needs the trial point's Jacobian inside the search; optimistix's
+Levenberg-Marquardt has a trust-region search on the cost alone, no per-iteration
+step cap and no "stalled" outcome. The loop (`sysid.solvers.loop`) borrows its
+split instead: a descent that makes the step on the problem's structure (here
+`DenseNormal`, the dense normal equations; multiple shooting's block elimination
+in `sysid.shooting.block_lm`) and one search with these rules.
 
 `solve` is generic (any `linearise(z, args) -> (r, J, aux)`; `ForwardJacobian`
 builds one from a residual function); `levenberg_marquardt` is the fit of a
@@ -40,14 +42,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from sysid.solvers import loop
+from sysid.solvers.loop import LAMBDA_MAX, LAMBDA_MIN, MAX_STEP, AbstractDescent  # noqa: F401 (re-exported)
 from sysid.solvers.multistart import keep_best
-from sysid.solvers.progress import Progress, as_progress, lookup
+from sysid.solvers.progress import Progress, as_progress
 from sysid.problem.residuals import Problem, residuals_and_jacobian
 from sysid.solvers.solution import SolverOutput
 from sysid.solvers.status import Status
 
-LAMBDA_MIN, LAMBDA_MAX = 1e-10, 1e12
-MAX_STEP = 3.0  # largest change of one z per iteration (a factor e^3 for log-parametrised values)
 DEAD_COLUMN = 1e-8  # relative column norm of J below which a value is taken not to act at all
 
 
@@ -93,17 +95,36 @@ class ForwardJacobian(eqx.Module):
         return r, J, None
 
 
-class _State(eqx.Module):
-    z: Float[Array, " p"]
-    r: Float[Array, " M"]
-    J: Float[Array, "M p"]
-    aux: PyTree
-    cost: Float[Array, ""]
-    distance: Float[Array, ""]
-    damping: Float[Array, ""]  # lambda
-    growth: Float[Array, ""]  # Nielsen's nu: how fast lambda grows over rejected steps
-    steps: Int[Array, ""]
-    status: Int[Array, ""]
+class DenseNormal(AbstractDescent):
+    """The step on the dense normal equations `J^T J` of `linearise(z, args) -> (r, J, aux)`,
+    with Marquardt's diagonal scaling (floored, so that a dead column stays solvable)."""
+
+    fn: Callable[[Float[Array, " p"], Any], tuple[Float[Array, " M"], Float[Array, "M p"], PyTree]]
+
+    def linearise(self, z, args):
+        r, J, aux = self.fn(z, args)
+        return (r, J), aux
+
+    def cost(self, lin):
+        return 0.5 * jnp.sum(lin[0] ** 2)
+
+    def normal(self, lin):
+        r, J = lin
+        return J.T @ J, J.T @ r
+
+    def step(self, H, damping):
+        A, g = H
+        d = jnp.diag(A)
+        d = jnp.maximum(d, 1e-12 * jnp.max(d))
+        return -jnp.linalg.solve(A + damping * jnp.diag(d), g)
+
+    def predicted(self, lin, H, dz):
+        A, g = H
+        return -(g @ dz + 0.5 * dz @ A @ dz)
+
+    def distance(self, lin, H, cost, n_samples):
+        r, J = lin
+        return _distance(J, r, cost, n_samples)
 
 
 class Solution(eqx.Module):
@@ -125,71 +146,12 @@ class Solution(eqx.Module):
         return np.asarray(self.status) == Status.CONVERGED
 
 
-def _report(key, step, cost, distance):
-    # Host side of the progress callback; under vmap (multi-start) it may see one
-    # start's values or all of them, so take the furthest step and the best figures.
-    progress = lookup(key)
-    if progress is not None:
-        progress.show(int(np.max(step)), f"cost {float(np.min(cost)):.6g}, Gauss-Newton step "
-                                         f"{float(np.min(distance)):.3g} stderr")
-
-
 def _solve(linearise, z0, args, n_samples, max_steps, tol, progress_key) -> Solution:
-    """Levenberg-Marquardt with Marquardt's diagonal scaling and Nielsen's damping update.
-
-    Every trial point costs one call of `linearise`, which gives residuals and
-    Jacobian together.
-    """
-
-    def evaluate(z):
-        r, J, aux = linearise(z, args)
-        cost = 0.5 * jnp.sum(r**2)
-        ok = jnp.isfinite(cost) & jnp.all(jnp.isfinite(J))
-        return r, J, aux, jnp.where(ok, cost, jnp.inf)
-
-    r, J, aux, cost = evaluate(z0)
-    dist = _distance(J, r, cost, n_samples)
-    status = jnp.where(jnp.isfinite(cost), jnp.where(dist < tol, Status.CONVERGED, Status.RUNNING), Status.FAILED)
-    init = _State(z0, r, J, aux, cost, dist, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), status)
-
-    def body(s: _State) -> _State:
-        A = s.J.T @ s.J
-        g = s.J.T @ s.r
-        d = jnp.diag(A)
-        d = jnp.maximum(d, 1e-12 * jnp.max(d))
-        step = -jnp.linalg.solve(A + s.damping * jnp.diag(d), g)
-        # A value the outputs barely depend on (a damping ratio before anything
-        # moves) would get an unbounded step and saturate its transform for good.
-        step = step * jnp.minimum(1.0, MAX_STEP / jnp.max(jnp.abs(step)))
-        z_new = s.z + step
-        r_new, J_new, aux_new, cost_new = evaluate(z_new)
-        dist_new = _distance(J_new, r_new, cost_new, n_samples)
-        predicted = -(g @ step + 0.5 * step @ A @ step)
-        rho = (s.cost - cost_new) / jnp.maximum(predicted, 1e-300)
-        # Near the optimum the predicted decrease falls below the cost's jitter and
-        # rho is noise; a step that shortens the Gauss-Newton step while raising the
-        # cost by less than what one standard error would (s^2 / 2) is taken too.
-        variance = 2 * s.cost / jnp.maximum(n_samples - s.z.shape[0], 1)
-        closer = (dist_new < s.distance) & (cost_new < s.cost + 0.5 * variance)
-        accept = jnp.isfinite(cost_new) & ((rho > 1e-4) | closer)
-        damping = jnp.where(accept, s.damping * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), s.damping * s.growth)
-        damping = jnp.clip(damping, LAMBDA_MIN, LAMBDA_MAX)
-        growth = jnp.where(accept, 2.0, 2 * s.growth)
-        z, r, J, aux, cost, dist = jax.tree.map(
-            lambda new, old: jnp.where(accept, new, old),
-            (z_new, r_new, J_new, aux_new, cost_new, dist_new), (s.z, s.r, s.J, s.aux, s.cost, s.distance),
-        )
-        steps = s.steps + 1
-        jax.debug.callback(_report, progress_key, steps, cost, dist)
-        status = jnp.where(
-            dist < tol, Status.CONVERGED,
-            jnp.where(steps >= max_steps, Status.MAX_STEPS,
-                      jnp.where(~accept & (s.damping >= LAMBDA_MAX), Status.STALLED, Status.RUNNING)),
-        )
-        return _State(z, r, J, aux, cost, dist, damping, growth, steps, status)
-
-    s = jax.lax.while_loop(lambda s: s.status == Status.RUNNING, body, init)
-    return Solution(s.z, s.cost, s.steps, s.status, s.distance, s.r, s.J, s.aux)
+    """Levenberg-Marquardt (`sysid.solvers.loop`) on the dense normal equations; every trial
+    point costs one call of `linearise`, which gives residuals and Jacobian together."""
+    s = loop.run(DenseNormal(linearise), z0, args, n_samples, max_steps, tol, progress_key)
+    r, J = s.lin
+    return Solution(s.x, s.cost, s.steps, s.status, s.distance, r, J, s.aux)
 
 
 _solve_one = eqx.filter_jit(_solve)
