@@ -118,7 +118,8 @@ def test_smooth_reading_of_a_step_warns(step_log):
     log = load_log(step_log)
     lines = Experiment(log, model=CLAMPED, n_modes=1).intersample_warnings()
     assert len(lines) == 2 and "input V1" in lines[0] and "input V2" in lines[1]
-    assert all("pchip" in line and "--intersample" in line and "zoh" in line for line in lines)
+    # The library names the setting (`intersample`), the command line its option.
+    assert all("pchip" in line and "(intersample V" in line and "zoh" in line and "--" not in line for line in lines)
     assert "t = 0.495" in lines[0]
     assert Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "zoh", "V2": "zoh"}).intersample_warnings() == []
 

@@ -338,16 +338,24 @@ def clamped_fits():
     free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
     problem = Problem.build([exp], free_single)
     single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
-    fit = shooting.fit([exp], build_free("zeta,gamma", [exp]), 0.2, hold=False)
-    multi = shooting.summarize(fit, [exp])
+    # Multiple shooting through the library's fit, as `twfbip fit --shooting 0.2` runs it.
+    import sysid
+
+    multi = sysid.fit([exp], "zeta,gamma", sysid.FitSettings(shooting=sysid.ShootingSettings(0.2)))
     return dict(labels=multi.labels, multi=multi.values.tolist(), multi_se=multi.stderr.tolist(),
                 single=[single.estimate(k) for k in multi.labels], single_se=[single.standard_error(k) for k in multi.labels],
-                converged=fit.converged, segments=fit.problem.n_segments)
+                converged=multi.converged, segments=multi.extra["shooting"]["segments"], json=multi.to_json())
 
 
 def test_clamped_multiple_shooting_equals_single_shooting():
     run = clamped_fits()
     assert run["converged"] and run["segments"] == 3
+    # The result file says what ran: the segments' steps (adaptive here), every penalty round.
+    data = run["json"]
+    assert data["status"] == "converged" and data["steps"] == [data["shooting"]["steps"]]
+    assert data["steps"][0]["kind"] == "adaptive"
+    assert [r["iterations"] for r in data["rounds"]] == [r["iterations"] for r in data["shooting"]["rounds"]]
+    assert data["iterations"] == data["iterations_total"] == sum(r["iterations"] for r in data["rounds"])
     for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
         assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
         assert se_m == pytest.approx(se_s, rel=0.05), label

@@ -159,6 +159,11 @@ def test_output_that_the_rig_locks(tmp_path, capsys):
     path = write(tmp_path, "t,V1,theta1\n0.0,0,0\n0.01,1,1e-3\n0.02,1,2e-3\n")
     rc, err = run_fit(capsys, *fit_args(path))
     assert_one_line_error(rc, err, path, "column 'theta1'", "always zero on the 'clamped' rig")
+    # With columns the rig does move, the refusal says how to fit them alone.
+    path = write(tmp_path, "t,V1,theta1,w1_tip,X\n0.0,0,0,0,0\n0.01,1,1e-3,1e-6,0\n0.02,1,2e-3,2e-6,0\n", "mixed.csv")
+    rc, err = run_fit(capsys, *fit_args(path))
+    assert_one_line_error(rc, err, path, "column 'X'", "always zero", "--outputs w1_tip")
+    assert err.endswith("--outputs w1_tip")
 
 
 def test_second_log_is_checked_too(tmp_path, capsys):

@@ -34,7 +34,7 @@ from sysid.data.sidecar import SidecarError, load_sidecar
 from sysid.fitting import (
     Adam, FitError, FitSettings, LevenbergMarquardt, ShootingSettings, StartStateError, fit,
 )
-from sysid.problem.experiment import FIT_OPTIONS, STEPS, ExperimentError
+from sysid.problem.experiment import FIT_OPTIONS, STEPS, ExperimentError, ZeroOutputError
 from sysid.problem.fitted import MOTOR_POLICIES
 from sysid.problem.free import FreeParameterError, FreeParameters, build_free, split_names
 from sysid.results.plots import plot_fit
@@ -168,6 +168,9 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
         if unknown_noise:
             raise UsageError(f"--noise {unknown_noise[0]}: not a fitted output of any log")
         free = build_free(args.free, experiments, inits)
+    except ZeroOutputError as e:
+        kept = [n for n in log.output_names if n not in e.zero]
+        raise UsageError(f"{e}; fit the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
     except (LogError, ParameterError, ExperimentError, SidecarError) as e:
         raise UsageError(str(e)) from None
     except FreeParameterError as e:
@@ -185,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
                 shown = ", ".join(ignored[:8]) + (f" and {len(ignored) - 8} more" if len(ignored) > 8 else "")
                 print(f"twfbip fit: note: {exp.log.path}: columns not fitted, ignored: {shown}", file=sys.stderr)
             for line in exp.intersample_warnings():
-                print(f"twfbip fit: warning: {line}", file=sys.stderr)
+                print(f"twfbip fit: warning: {line.replace('(intersample ', '(--intersample ')}", file=sys.stderr)
     progress = Progress() if args.quiet else ProgressBar()
     try:
         result = fit(experiments, free, settings, progress)

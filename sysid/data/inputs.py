@@ -74,6 +74,6 @@ def step_warnings(
         lines.append(
             f"input {name} jumps by {jump:.4g} {unit} between t = {t[k]:.6g} and {t[k + 1]:.6g} s ({size}) "
             f"but is read as {kinds[name]}: if the rig held each sample (a step, a DAQ's output), read it as zoh "
-            f"(--intersample {name}=zoh)"
+            f"(intersample {name}=zoh)"
         )
     return lines

@@ -2,8 +2,8 @@
 
 The experiment turns a log into what `simulate` needs (inputs as signals, sample
 times from zero, the initial state) and a simulation back into the log's output
-columns (`twfbip_jax.structure.outputs`). Fixed parameter values (`overrides`, the CLI's
-`--set`), the number of modes, the `Model` (rig, basis, switches) and the
+columns (`twfbip_jax.structure.outputs`). Fixed parameter values (`overrides`, the command
+line's fixed values), the number of modes, the `Model` (rig, basis, switches) and the
 `SolverOptions` belong to the experiment, so that logs taken with, say, another
 payload can be fitted jointly with shared free parameters. So do what is known of
 the test itself: how each input was held between samples (`intersample`) and the
@@ -45,6 +45,15 @@ STEPS = ("grid", "adaptive")
 
 class ExperimentError(ValueError):
     """An experiment's settings do not fit its log or rig."""
+
+
+class ZeroOutputError(LogError):
+    """A log's output column is always zero on the experiment's rig: `column` names it,
+    `zero` lists every output the rig keeps at zero."""
+
+    def __init__(self, message: str, column: str, zero: tuple[str, ...]):
+        super().__init__(message)
+        self.column, self.zero = column, tuple(zero)
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,9 +103,9 @@ class Experiment:
         zero = self.model.rig.zero_outputs
         for name in self.log.output_names:
             if name in zero:
-                raise LogError(
+                raise ZeroOutputError(
                     f"{self.log.path}: column {name!r}: this output is always zero on the {self.rig!r} rig; "
-                    f"expected outputs among {', '.join(c for c in MEASURED_OUTPUTS if c not in zero)}"
+                    f"expected outputs among {', '.join(c for c in MEASURED_OUTPUTS if c not in zero)}", name, tuple(zero)
                 )
         self.params  # validates the overrides and the number of modes now
         self.initial_state()
@@ -134,7 +143,7 @@ class Experiment:
     def motor_policy(self) -> AbstractPolicy:
         """The logged motor voltages when the log has them, else the experiment's policy.
 
-        A digital controller (`--policy gains.json`) closes the loop in the simulation
+        A digital controller (a gains file's) closes the loop in the simulation
         instead, whatever the log's `Va` columns say (docs/shooting.md), bound to the log's samples.
         """
         if isinstance(self.motor, DigitalController):

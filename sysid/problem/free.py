@@ -107,7 +107,7 @@ _NAME = re.compile(r"^([A-Za-z_][A-Za-z0-9_.]*)\s*(?:\[([^\]]*)\])?$")
 
 
 def parse_name(token: str, params: Params, n_experiments: int) -> list[FreeElement]:
-    """The elements one `--free` token names, checked against `params`' shapes."""
+    """The elements one free-list token names, checked against `params`' shapes."""
     m = _NAME.match(token.strip())
     if not m:
         raise FreeParameterError(f"cannot read free parameter {token!r}; expected NAME or NAME[i] or NAME[i,j]")
@@ -148,7 +148,7 @@ def parse_name(token: str, params: Params, n_experiments: int) -> list[FreeEleme
 
 
 def parse_free(spec: str | Sequence[str], params: Params, n_experiments: int = 1) -> tuple[FreeElement, ...]:
-    """All elements named by a `--free` list, in order, without repeats."""
+    """All elements named by a free list, in order, without repeats."""
     tokens = split_names(spec)
     if not tokens:
         raise FreeParameterError("no free parameter given; expected a comma list such as zeta,gamma")
@@ -232,7 +232,7 @@ def build_free(
     experiments: Sequence[Experiment],
     init: Mapping[str, Any] | None = None,
 ) -> FreeParameters:
-    """Free elements from a `--free` list, starting from the first experiment's values
+    """Free elements from a free list (`"zeta,gamma"`), starting from the first experiment's values
     (a free initial state that the log measures: from its first samples,
     `start_state.logged_start`), overridden by `init` (initial guesses `{token: value}`)."""
     params = experiments[0].params

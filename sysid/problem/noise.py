@@ -1,7 +1,7 @@
 """The noise model of a fit: each output's noise standard deviation, given or estimated.
 
 Residuals are divided by the noise sigma of their output (`residuals.py`). A
-sigma is given (the sidecar `LOG.json`, `--noise NAME=SIGMA`) or estimated as
+sigma is given (the sidecar `LOG.json`, the experiment's `noise`) or estimated as
 MATLAB's `nlgreyest` does with `OutputWeight='noise'`: refitted with the sigmas
 re-estimated from the residuals at the current estimate (`sigma_j^2 = mean
 r_j^2`, the maximum-likelihood value for independent Gaussian noise of unknown
