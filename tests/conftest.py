@@ -37,6 +37,34 @@ import pytest
 
 import twfbip_jax as tj
 
+
+def _atomic_cache_writes() -> None:
+    """JAX writes a cache entry in place (`write_bytes`), so a process reading it while
+    another still writes would load a truncated entry (JAX then warns and compiles). The
+    tests' processes write each entry beside its name and rename it over, as
+    `twfbip_jax.files` does; without this private class (another JAX) they leave it as is."""
+    try:
+        from jax._src import lru_cache
+
+        suffix, original = lru_cache._CACHE_SUFFIX, lru_cache.LRUCache.put
+    except (ImportError, AttributeError):
+        return
+
+    def put(self, key: str, value: bytes) -> None:
+        if self.eviction_enabled or not key:
+            return original(self, key, value)
+        path = pathlib.Path(str(self.path)) / f"{key}{suffix}"
+        if path.exists():
+            return
+        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        partial.write_bytes(value)
+        os.replace(partial, path)
+
+    lru_cache.LRUCache.put = put
+
+
+_atomic_cache_writes()
+
 # Every compiled XLA executable holds about six memory mappings (its code and data), and
 # JAX keeps every executable it compiled. A pytest worker running many files in one
 # process reached 61,000 mappings, against Linux's default vm.max_map_count of 65,530:
