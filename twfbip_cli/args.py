@@ -233,12 +233,17 @@ def check_modes(modes: int | None, overrides: dict) -> None:
 
 def params_from_args(a: argparse.Namespace, extra: dict | None = None):
     """Paper defaults, then `--params FILE`, then `--set`, with `--modes` (`Params.from_overrides`)."""
+    from twfbip_jax.files import InputPathError, check_readable
     from twfbip_jax.physics.params import ParameterError, Params, read_overrides
 
     try:
+        if getattr(a, "params", None):
+            check_readable(a.params, "--params")
         overrides = read_overrides(a.params) if getattr(a, "params", None) else {}
     except ParameterError as e:
         raise UsageError(f"--params: {e}") from None
+    except InputPathError as e:
+        raise UsageError(str(e)) from None
     overrides.update(assignments(a.set, "--set"))
     overrides.update(extra or {})
     check_modes(a.modes, overrides)

@@ -153,6 +153,11 @@ def main(argv: list[str] | None = None) -> int:
         # The reader stopped early (`twfbip simulate ... | head`): not an error of ours.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
+    except OSError as e:  # the disk filled, a folder vanished, a file could not be read: not a bug of ours
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"twfbip {command}: could not finish: {where}{e.strerror or e}; the files written before it are "
+              "whole, the rest were not written", file=sys.stderr)
+        return EXIT_FAILED
     except MemoryError:
         print(f"twfbip {command}: out of memory; nothing written (use fewer samples, modes or draws)", file=sys.stderr)
         return EXIT_FAILED

@@ -133,7 +133,12 @@ def _check_memory(prog: str, study, base, n_draws: int, chunk: int, n_drawn: int
 
 def _from_fit(path: str, base, n: int, seed: int):
     from twfbip_jax.ensembles.distributions import draw_from_fit
+    from twfbip_jax.files import InputPathError, check_readable
 
+    try:
+        check_readable(path, "--from-fit")
+    except InputPathError as e:
+        raise UsageError(str(e)) from None
     try:
         with open(path) as fh:
             fit = json.load(fh)

@@ -33,6 +33,10 @@ class OutputPathError(ValueError):
     """A result cannot be written where asked; the message names the path and why."""
 
 
+class InputPathError(ValueError):
+    """An input cannot be read from where asked (a device, a socket); the message names it."""
+
+
 def _umask() -> int:
     # os.umask can only be read by setting it; set it straight back.
     mask = os.umask(0)
@@ -54,6 +58,16 @@ def special_kind(path: str | os.PathLike) -> str | None:
         if test(mode):
             return kind
     return "not a regular file"
+
+
+def check_readable(path: str | os.PathLike, option: str) -> None:
+    """`InputPathError` when an input `path` is a device or a socket: reading `/dev/zero`
+    or `/dev/urandom` as a log or a JSON file never ends (it fills the memory), a
+    terminal waits for typing. A FIFO is read as the stream it is (`<(gunzip -c log.gz)`);
+    a missing file is left to the reader's own message."""
+    kind = special_kind(path)
+    if kind is not None and "FIFO" not in kind:
+        raise InputPathError(f"{option} {path}: is {kind}, not a regular file; expected a file to read")
 
 
 def destination(path: str | os.PathLike) -> Path:

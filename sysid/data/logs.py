@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from jaxtyping import Float
 
-from twfbip_jax.files import atomic_path
+from twfbip_jax.files import atomic_path, special_kind
 from twfbip_jax.structure.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
 from twfbip_jax.physics.params import MAX_MODES
 
@@ -164,6 +164,8 @@ def load_log(
     milliseconds).
     """
     path = os.fspath(path)
+    if special_kind(path) not in (None, "a FIFO (named pipe)"):  # /dev/zero would be read forever
+        raise LogError(f"{path}: is {special_kind(path)}, not a regular file; expected a CSV log file")
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             rows = list(csv.reader(fh))
