@@ -202,6 +202,15 @@ def test_outputs_onto_special_files_are_refused_before_the_work(tmp_path, old_re
     assert _same_node(out / "summary.json", before) and sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
 
+def test_a_device_as_an_input_file_is_refused(tmp_path, old_result):
+    # /dev/zero read as a log or a JSON file would never end (it fills the memory).
+    proc = twfbip("fit", "/dev/zero", "--rig", "clamped", "--free", "gamma", "--out", str(old_result))
+    assert_one_line(proc, 2, "/dev/zero", "character device", "not a regular file")
+    proc = twfbip("simulate", "--scenario", "straight", "--params", "/dev/zero", "--out", str(old_result))
+    assert_one_line(proc, 2, "--params /dev/zero", "character device")
+    assert old_result.read_bytes() == OLD
+
+
 def test_a_symlink_is_written_through(tmp_path):
     from twfbip_jax.files import check_writable, write_json
 
