@@ -73,6 +73,12 @@ def _design(a, params, *, smooth: bool):
 
     weights = LQRWeights()
     if a.weights:
+        from twfbip_jax.files import InputPathError, check_readable
+
+        try:
+            check_readable(a.weights, "--weights")
+        except InputPathError as e:
+            raise UsageError(str(e)) from None
         try:
             with open(a.weights, encoding="utf-8") as fh:
                 weights = LQRWeights.from_dict(json.load(fh))

@@ -84,7 +84,7 @@ def _check_folder(out: str) -> Path:
 
 def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
-    from twfbip_jax.files import write_json, write_text
+    from twfbip_jax.files import InputPathError, check_readable, write_json, write_text
 
     if a.study == "convergence":
         from experiments.convergence import convergence_table, plot
@@ -92,7 +92,11 @@ def main(argv: list[str]) -> int:
 
         out = _check_folder(a.out)
         try:
+            if a.params:
+                check_readable(a.params, "--params")
             params = Params.from_overrides(a.params) if a.params else None
+        except InputPathError as e:
+            raise UsageError(str(e)) from None
         except ParameterError as e:
             raise UsageError(f"--params: {e}") from None
         text, data = convergence_table(params, a.n_max, a.elements, a.self_weight_n)

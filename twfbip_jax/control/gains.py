@@ -84,7 +84,12 @@ def policy_from_json(data: dict, n: int) -> LinearFeedback:
 
 
 def load_policy(path: str | os.PathLike, n: int) -> LinearFeedback:
-    """`policy_from_json` of a file (`ValueError` names the file)."""
+    """`policy_from_json` of a file (`ValueError` names the file; a device is refused)."""
+    from twfbip_jax.files import special_kind
+
+    kind = special_kind(path)
+    if kind is not None and "FIFO" not in kind:  # /dev/zero would be read until the memory is full
+        raise ValueError(f"{path}: is {kind}, not a regular file; expected a gains file (JSON)")
     try:
         with open(path, encoding="utf-8") as fh:
             return policy_from_json(json.load(fh), n)

@@ -17,6 +17,18 @@ import jax
 import numpy as np
 
 
+def _env_int(name: str, lowest: int) -> int:
+    """An integer environment variable, `ValueError` naming it."""
+    text = os.environ[name]
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"{name}={text!r}: expected an integer >= {lowest}") from None
+    if value < lowest:
+        raise ValueError(f"{name}={text!r}: expected an integer >= {lowest}")
+    return value
+
+
 def initialize(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None,
                *, auto: bool = False) -> bool:
     """Join the distributed runtime; returns True when running as several processes.
@@ -29,9 +41,11 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     env = os.environ
     coordinator = coordinator or env.get("TWFBIP_COORDINATOR")
     if num_processes is None and env.get("TWFBIP_NUM_PROCESSES"):
-        num_processes = int(env["TWFBIP_NUM_PROCESSES"])
+        num_processes = _env_int("TWFBIP_NUM_PROCESSES", 1)
     if process_id is None and env.get("TWFBIP_PROCESS_ID"):
-        process_id = int(env["TWFBIP_PROCESS_ID"])
+        process_id = _env_int("TWFBIP_PROCESS_ID", 0)
+    if num_processes is not None and process_id is not None and process_id >= num_processes:
+        raise ValueError(f"process id {process_id} is not below the number of processes {num_processes}")
     given = [v is not None for v in (coordinator, num_processes, process_id)]
     if not any(given) and not auto:
         return False
