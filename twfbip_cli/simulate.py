@@ -32,8 +32,14 @@ def build_parser() -> argparse.ArgumentParser:
     from twfbip_jax.inputs.scenarios import SCENARIOS
 
     p = Parser(prog="twfbip simulate", description="Simulate a scenario and write its CSV (SI units).")
-    p.add_argument("--scenario", required=True, choices=list(SCENARIOS),
-                   help="; ".join(f"{k}: {v.description}" for k, v in SCENARIOS.items()))
+    p.add_argument("--scenario", default=None, choices=list(SCENARIOS),
+                   help="; ".join(f"{k}: {v.description}" for k, v in SCENARIOS.items()) + " (required unless --input)")
+    p.add_argument("--input", default=None, metavar="FILE.csv",
+                   help="play the input columns (V1, V2, Va1, Va2) of a CSV file, a log or twfbip design's design.csv, "
+                        "in place of the scenario's (default scenario rest; output rows at the file's times)")
+    p.add_argument("--intersample", action="append", default=[], metavar="CHANNEL=KIND",
+                   help="with --input: how a channel is read between samples, as fit --intersample (zoh, foh, pchip; "
+                        "default pchip; a designed input is held: V1=zoh)")
     add_model_options(p)
     p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")
     p.add_argument("--samples", type=int_at_least(2), default=None, metavar="K",
@@ -132,9 +138,18 @@ def main(argv: list[str]) -> int:
             check_writable(a.out, "--out")
         except OutputPathError as e:
             raise UsageError(str(e)) from None
+    if a.scenario is None and a.input is None:
+        raise UsageError("the following arguments are required: --scenario (or --input FILE.csv)")
+    a.scenario = a.scenario or "rest"
     scenario = tj.SCENARIOS[a.scenario]
-    t1 = scenario.default_t1 if a.t1 is None else a.t1
-    if a.samples is None:
+    played = _played_inputs(a) if a.input is not None else None
+    if a.intersample and played is None:
+        raise UsageError("--intersample applies to --input only")
+    t1 = (scenario.default_t1 if played is None else float(played.times[-1])) if a.t1 is None else a.t1
+    ts = played.times if played is not None and a.t1 is None and a.samples is None else None
+    if ts is not None:
+        a.samples = ts.size
+    elif a.samples is None:
         a.samples = int(round(1000 * t1)) + 1 if scenario.digital else 201
     if a.save_policy is not None and not scenario.digital:
         raise UsageError(f"--save-policy: the {a.scenario!r} scenario has no controller (use --scenario balance)")
@@ -150,11 +165,19 @@ def main(argv: list[str]) -> int:
     command = drive_command(a)
     if a.with_piezo and (a.scenario != "drive" or a.policy is not None):
         raise UsageError("--with-piezo applies to --scenario drive without --policy (a gains file names its own inputs)")
+    if played is not None:
+        if t1 > played.times[-1] * (1 + 1e-12):
+            raise UsageError(f"--t1 {t1:g}: beyond the last sample of --input {a.input} ({played.times[-1]:g} s from its first)")
+        if played.motor is not None and (scenario.digital or a.policy is not None):
+            raise UsageError(f"--input {a.input}: has motor columns Va1, Va2, but "
+                             f"{'--policy' if a.policy else '--scenario ' + a.scenario} sets the motor voltages")
     if scenario.digital:
         if a.policy is not None:
             raise UsageError(f"--policy: --scenario {a.scenario} runs its own digital controller (write it with --save-policy)")
-        return _simulate_digital(a, scenario, params, model, options, t1, y0)
-    if a.policy is not None:
+        return _simulate_digital(a, scenario, params, model, options, t1, y0, played)
+    if played is not None and played.motor is not None:
+        motor = played.motor_policy
+    elif a.policy is not None:
         from twfbip_jax.control.gains import load_policy
 
         try:
@@ -168,15 +191,42 @@ def main(argv: list[str]) -> int:
     else:
         motor = scenario.motor()
     try:
-        sim = tj.simulate(params, scenario.piezo(t1), motor, model=model, options=options,
-                          t1=t1, n_samples=a.samples, y0=y0)
+        piezo = scenario.piezo(t1) if played is None else played.piezo
+        sim = tj.simulate(params, piezo, motor, model=model, options=options,
+                          t1=t1, ts=ts, n_samples=a.samples, y0=y0)
     except tj.SimulationError as e:
         print(f"twfbip simulate: {e}", file=sys.stderr)
         return EXIT_FAILED
     return _write(a, sim, n)
 
 
-def _simulate_digital(a, scenario, params, model, options, t1, y0) -> int:
+def _played_inputs(a):
+    """`--input`'s samples as signals (`Sampled`), read between samples as `--intersample` says."""
+    from types import SimpleNamespace
+
+    from twfbip_jax.inputs.policies import GivenVoltages
+    from twfbip_jax.inputs.signals import Sampled
+    from sysid.data.input_file import load_inputs
+    from sysid.data.inputs import channel_kinds
+    from sysid.data.logs import LogError
+
+    from .fit import _intersample
+
+    try:
+        inputs = load_inputs(a.input)
+    except LogError as e:
+        raise UsageError(f"--input {e}") from None
+    named = _intersample(a.intersample)
+    kinds = channel_kinds(named)
+    unused = [c for c in named if c not in inputs.columns]
+    if unused:
+        raise UsageError(f"--intersample {unused[0]}: --input {a.input} has no column {unused[0]}")
+    piezo = Sampled(inputs.times, inputs.piezo, (kinds["V1"], kinds["V2"]))
+    motor = None if inputs.motor is None else GivenVoltages(Sampled(inputs.times, inputs.motor, (kinds["Va1"], kinds["Va2"])))
+    return SimpleNamespace(times=inputs.times, piezo=piezo, motor=inputs.motor, motor_policy=motor)
+
+
+def _simulate_digital(a, scenario, params, model, options, t1, y0, played=None) -> int:
     """A scenario with a digital controller (balance): the closed loop, tick to tick."""
     from twfbip_jax.control.digital import samples_per_tick, save_controller, simulate_digital
     from twfbip_jax.files import OutputPathError, check_writable
@@ -195,7 +245,8 @@ def _simulate_digital(a, scenario, params, model, options, t1, y0) -> int:
             save_controller(a.save_policy, controller, params.n_modes)
         except (OutputPathError, OSError) as e:
             raise UsageError(str(e)) from None
-    sim = simulate_digital(params, scenario.piezo(t1), controller, model=model, options=options, ts=ts, y0=y0)
+    piezo = scenario.piezo(t1) if played is None else played.piezo
+    sim = simulate_digital(params, piezo, controller, model=model, options=options, ts=ts, y0=y0)
     if not bool(np.all(np.asarray(sim.valid))):
         print("twfbip simulate: the closed-loop simulation failed (non-finite state)", file=sys.stderr)
         return EXIT_FAILED
