@@ -31,6 +31,7 @@ COMMANDS = {
     "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
     "control": ("twfbip_cli.control", "design (LQR) or gradient-tune a feedback controller; write gains.json"),
+    "design": ("twfbip_cli.design", "design the input of a test: most precise parameters within the limits"),
 }
 USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
     f"  {name:<10} {text}\n" for name, (_, text) in COMMANDS.items()

@@ -1,0 +1,308 @@
+"""The Fisher information of the free parameters under an input, as the fit computes it.
+
+The fit's covariance is `(J^T J)^-1`, with `J` the Jacobian of the residuals
+weighted by the noise model's sigmas (`sysid.problem.residuals`, forward mode
+through the ODE solver on the sample grid's fixed steps). `DesignSetup` builds that
+fit for a log that is not taken yet: the sample grid at the DAQ rate, every
+designed channel held (zoh), the outputs with their given noise, the free
+parameters at their nominal values (or at each prior draw). `exact_information`
+is that Jacobian for given samples, the number the fit will report.
+
+An optimiser needs it for thousands of candidate inputs. The rigs the design runs
+on respond linearly to their inputs about rest (the clamped rig: beam deflections
+of micrometres to millimetres), and the fit's fixed steps make the simulation a
+time-invariant linear map from one sample's state and input to the next, so the
+response to any held input is the sum of the responses to one-sample pulses, each
+a shift of the first: `J(u)[k] = sum_c sum_j u_c[j] h_c[k - j]`. `pulse_responses`
+computes `h` (outputs and their parameter derivatives, per volt, per channel) with
+the fit's own Jacobian, once per prior draw and all draws in one `vmap`; the
+convolution then costs an FFT. The final design is checked against
+`exact_information`: `DesignResult.surrogate_error` in `sysid.design.optimise`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from twfbip_jax.analysis.linearize import natural_frequencies_hz
+from twfbip_jax.ensembles.distributions import Vary, draw_params
+from twfbip_jax.inputs.signals import Sampled
+from twfbip_jax.physics.constraints import NonNegative, Positive
+from twfbip_jax.physics.params import Params
+from twfbip_jax.structure.model import Model
+from twfbip_jax.structure.outputs import output_columns
+
+from sysid.data.logs import INPUT_COLUMNS, PIEZO_COLUMNS, Log
+from sysid.design.family import Band, chirp, modal_band, tones
+from sysid.problem.experiment import Experiment, ExperimentError
+from sysid.problem.free import FreeParameters, build_free
+from sysid.problem.residuals import Problem, residual_jacobian, residuals_and_jacobian
+from sysid.results.identifiability import analyse
+
+
+class DesignError(ValueError):
+    """A design's settings cannot be used; the message names the option or parameter."""
+
+
+@dataclass(frozen=True, eq=False)
+class DesignSetup:
+    """The fit of the log to be designed: sample times `t`, designed `channels` and their
+    peak `limits`, the `band` and `frequencies` of the tones, the nominal `experiment`
+    (played with the baseline chirp) and its `problem`, and the prior `draws` (stacked
+    `Params`, or None)."""
+
+    t: Float[np.ndarray, " K"]
+    channels: tuple[str, ...]
+    limits: Float[np.ndarray, " C"]
+    band: Band
+    frequencies: Float[np.ndarray, " N"]
+    experiment: Experiment
+    problem: Problem
+    draws: Params | None
+    prior: tuple[Vary, ...] = ()
+
+    @property
+    def free(self) -> FreeParameters:
+        return self.problem.free
+
+    @property
+    def labels(self) -> list[str]:
+        return self.free.labels
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return self.experiment.log.output_names
+
+    def piezo_samples(self, u: Float[np.ndarray, "C K"]) -> Float[np.ndarray, "K 2"]:
+        """The designed channels' samples `(C, K)` as the log's piezo columns (others at 0 V)."""
+        return _piezo(self.t, self.channels, u)
+
+    def baseline(self) -> Float[np.ndarray, "C K"]:
+        """The linear chirp over the band at the channels' peak limits."""
+        return chirp(self.t, self.band, self.limits)
+
+
+def setup(
+    model: Model, n_modes: int, free: str | Sequence[str], outputs: Sequence[str], noise: Mapping[str, float],
+    duration: float, rate: float, limits: Mapping[str, float], *, overrides: Mapping | None = None,
+    prior: Sequence[Vary] = (), draws: int = 8, seed: int = 0,
+) -> DesignSetup:
+    """The design's fit: `limits` `{channel: peak volts}` of the designed channels, `noise`
+    `{output: sigma}` of every output, `prior` the distributions of uncertain parameters
+    (`montecarlo --vary`'s), `draws` of them."""
+    if model.rig.can_fall:
+        raise DesignError(f"--rig {model.rig.name}: the robot falls open loop, so its design needs the balancing "
+                          "loop; design on the clamped rig")
+    for name, limit in limits.items():
+        if name not in INPUT_COLUMNS:
+            raise DesignError(f"--limit {name}: unknown input channel; expected among {', '.join(PIEZO_COLUMNS)}")
+        if name not in PIEZO_COLUMNS:
+            raise DesignError(f"--limit {name}: a motor channel; the clamped rig is driven by {', '.join(PIEZO_COLUMNS)}")
+        if not (np.isfinite(limit) and limit >= 0):
+            raise DesignError(f"--limit {name}: expected a peak voltage >= 0, got {limit!r}")
+    if not limits or not any(v > 0 for v in limits.values()):
+        raise DesignError("--limit: no channel may move (give at least one CHANNEL=VOLTS above 0)")
+    missing = [o for o in outputs if o not in noise]
+    if missing:
+        raise DesignError(f"--noise {missing[0]}: not given; the design weighs every output by its noise sigma")
+    extra = [o for o in noise if o not in outputs]
+    if extra:
+        raise DesignError(f"--noise {extra[0]}: not one of the --outputs ({', '.join(outputs)})")
+    K = int(round(duration * rate)) + 1
+    if K < 3:
+        raise DesignError(f"--duration {duration:g} s at --rate {rate:g} Hz gives {K} samples; expected at least 3")
+    t = np.arange(K) / rate
+    channels = tuple(c for c in PIEZO_COLUMNS if c in limits)
+    limit = np.array([float(limits[c]) for c in channels])
+    params = Params.paper(n_modes).replace(**dict(overrides or {}))
+    try:
+        band = modal_band(np.asarray(natural_frequencies_hz(params, model)), rate)
+    except ValueError as e:
+        raise DesignError(f"--rate {rate:g}: {e}") from None
+    zeta = float(np.median(np.asarray(params.zeta)))
+    frequencies = tones(band, zeta, duration)
+    zoh = {c: "zoh" for c in INPUT_COLUMNS}
+    log = Log(path="design", t=t, piezo=np.zeros((K, 2)), motor=None, outputs={o: np.zeros(K) for o in outputs},
+              inputs=PIEZO_COLUMNS)
+    base = chirp(t, band, limit)
+    dry = Experiment(log, model=model, n_modes=n_modes, overrides=dict(overrides or {}), intersample=zoh,
+                     noise=dict(noise))
+    piezo = _piezo(t, channels, base)
+    # The outputs of the baseline at the nominal values: what a noise-free chirp log would hold
+    # (the fit's problem needs measured values; the information does not depend on them).
+    sim = _simulate(dry, piezo)
+    y = np.asarray(output_columns(sim, tuple(outputs)))
+    if not np.all(np.isfinite(y)):
+        raise DesignError("the nominal simulation of the baseline chirp failed; check the parameters and limits")
+    log = Log(path="design", t=t, piezo=piezo, motor=None, outputs={o: y[:, j] for j, o in enumerate(outputs)},
+              inputs=PIEZO_COLUMNS)
+    experiment = Experiment(log, model=model, n_modes=n_modes, overrides=dict(overrides or {}), intersample=zoh,
+                            noise=dict(noise))
+    try:
+        free_params = build_free(free, [experiment])
+    except ValueError as e:
+        raise DesignError(str(e)) from None
+    if any(e.is_state for e in free_params.elements):
+        raise DesignError("--free: initial states (y0.*) are not designed for; the log starts at rest")
+    try:
+        problem = Problem.build([experiment], free_params, sigmas=[dict(noise)])
+    except ExperimentError as e:
+        raise DesignError(str(e)) from None
+    stacked = None
+    if prior:
+        try:
+            stacked, _ = draw_params(experiment.params, prior, draws, seed)
+        except ValueError as e:
+            raise DesignError(f"--prior: {e}") from None
+    return DesignSetup(t=t, channels=channels, limits=limit, band=band, frequencies=frequencies,
+                       experiment=experiment, problem=problem, draws=stacked, prior=tuple(prior))
+
+
+def _piezo(t, channels, u) -> np.ndarray:
+    out = np.zeros((t.size, 2))
+    for c, name in enumerate(channels):
+        out[:, PIEZO_COLUMNS.index(name)] = u[c]
+    return out
+
+
+def _simulate(experiment: Experiment, piezo: np.ndarray):
+    import twfbip_jax as tj
+
+    return tj.simulate(experiment.params, Sampled(experiment.times, piezo, "zoh"), experiment.motor_policy(),
+                       model=experiment.model, options=experiment.options, ts=experiment.times,
+                       y0=experiment.initial_state(), check=False)
+
+
+def _at(problem: Problem, params: Params, u0, values) -> Problem:
+    """`problem` at other parameter values (the free ones' `u0` with them) and input samples."""
+    return eqx.tree_at(lambda p: (p.experiments[0].params, p.free.u0, p.experiments[0].piezo.values),
+                       problem, (params, u0, values))
+
+
+def _response(problem: Problem, params: Params, u0, values):
+    p = _at(problem, params, u0, values)
+    _, J, sims = residuals_and_jacobian(jnp.zeros(len(p.free)), p)
+    K, m = sims[0].shape
+    return J.reshape(K, m, -1), sims[0]
+
+
+@eqx.filter_jit
+def _pulse_batch(problem: Problem, params: Params, u0, pulses):
+    per_channel = jax.vmap(_response, in_axes=(None, None, None, 0))
+    return jax.vmap(per_channel, in_axes=(None, 0, 0, None))(problem, params, u0, pulses)
+
+
+def _unconstrained(free: FreeParameters, params: Params) -> Float[np.ndarray, " p"]:
+    """`u0` of the free elements at `params`' values (the fit's coordinates, `z = 0` there)."""
+    return np.array([float(e.constraint.to_unconstrained(jnp.asarray(np.asarray(getattr(params, e.name))[e.index])))
+                     for e in free.elements])
+
+
+def _relative(free: FreeParameters, u0) -> tuple[np.ndarray, np.ndarray]:
+    """Values and `value / (d value / d z)` at `z = 0` for `u0`: the scaling to relative coordinates."""
+    f = eqx.tree_at(lambda x: x.u0, free, jnp.asarray(u0))
+    z = jnp.zeros(len(free))
+    values = np.asarray(f.values(z))
+    dvalues = np.diag(np.asarray(jax.jacfwd(f.values)(z)))
+    rel = np.where(values != 0, values, 1.0)
+    return values, rel / dvalues
+
+
+@dataclass(frozen=True, eq=False)
+class PulseResponses:
+    """Per draw `d`, channel `c`: the output `y` `(D, C, K, m)` and its weighted derivatives
+    `J` `(D, C, K, m, p)` for a one-sample pulse of 1 V, with `T` `(D, p)` the scaling of `z`
+    to relative coordinates (`d theta / theta`). Draw 0 is the nominal; the prior's follow."""
+
+    y: Float[np.ndarray, "D C K m"]
+    J: Float[np.ndarray, "D C K m p"]
+    T: Float[np.ndarray, "D p"]
+
+    @property
+    def n_prior(self) -> int:
+        return self.T.shape[0] - 1
+
+
+def pulse_responses(s: DesignSetup) -> PulseResponses:
+    """The responses to a one-sample pulse on each designed channel, at the nominal values
+    and at every prior draw, in one compiled batch."""
+    free = s.free
+    nominal = s.experiment.params
+    if s.draws is None:
+        params = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
+    else:
+        params = jax.tree.map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], jnp.asarray(b)]), nominal, s.draws)
+    D = jax.tree.leaves(params)[0].shape[0]
+    draws = [jax.tree.map(lambda x: np.asarray(x)[d], params) for d in range(D)]
+    u0 = np.stack([_unconstrained(free, p) for p in draws])
+    T = np.stack([_relative(free, u)[1] for u in u0])
+    # A pulse of the channel's full limit (1 V for a channel held at 0), then per volt.
+    amplitude = np.where(s.limits > 0, s.limits, 1.0)
+    pulses = np.zeros((len(s.channels), s.t.size, 2))
+    for c, name in enumerate(s.channels):
+        pulses[c, 0, PIEZO_COLUMNS.index(name)] = amplitude[c]
+    J, y = _pulse_batch(s.problem, params, jnp.asarray(u0), jnp.asarray(pulses))
+    J, y = np.asarray(J), np.asarray(y)
+    a = amplitude[None, :, None, None]
+    return PulseResponses(y=y / a, J=J / a[..., None], T=T)
+
+
+def fft_size(K: int) -> int:
+    """The FFT length of a linear (not circular) convolution of two length-`K` sequences."""
+    return 1 << int(np.ceil(np.log2(2 * K - 1)))
+
+
+def spectra(h: Float[Array, "... C K X"], n: int) -> Array:
+    """`rfft` of pulse responses along time."""
+    return jnp.fft.rfft(h, n, axis=-2)
+
+
+def convolve(u: Float[Array, "C K"], H: Array, n: int, K: int) -> Float[Array, "... K X"]:
+    """The response to samples `u` from the pulse responses' spectra `H` `(..., C, n/2+1, X)`."""
+    U = jnp.fft.rfft(u, n, axis=-1)  # (C, F)
+    Y = jnp.sum(U[:, :, None] * H, axis=-3)
+    return jnp.fft.irfft(Y, n, axis=-2)[..., :K, :]
+
+
+def information_from_jacobian(J: Float[Array, "... K m p"], T: Float[Array, "... p"]) -> Float[Array, "... p p"]:
+    """`J^T J` in relative coordinates (`T J^T J T`, `T = theta / (d theta / d z)`)."""
+    Jr = J.reshape(J.shape[:-3] + (-1, J.shape[-1])) * T[..., None, :]
+    return jnp.einsum("...kp,...kq->...pq", Jr, Jr)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the fit of a log with these samples will report at the nominal values: the
+    standard errors `stderr` of the free values `values`, the relative information `F`."""
+
+    values: Float[np.ndarray, " p"]
+    stderr: Float[np.ndarray, " p"]
+    F: Float[np.ndarray, "p p"]
+
+    @property
+    def relative(self) -> Float[np.ndarray, " p"]:
+        return self.stderr / np.abs(self.values)
+
+
+def exact_information(s: DesignSetup, u: Float[np.ndarray, "C K"]) -> Prediction:
+    """The fit's own Jacobian for samples `u` at the nominal values, and the standard errors
+    it gives (`identifiability.analyse` with the noise model's sigmas, as `twfbip fit`)."""
+    free = s.free
+    problem = eqx.tree_at(lambda p: p.experiments[0].piezo.values, s.problem, jnp.asarray(s.piezo_samples(u)))
+    z = jnp.zeros(len(free))
+    _, J, _ = residual_jacobian(z, problem)
+    J = np.asarray(J)
+    values, T = _relative(free, free.u0)
+    dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
+    log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
+    stderr, *_ = analyse(J, np.zeros(J.shape[0]), J.shape[0], values, dvalues, free.labels, log_space,
+                         scale_by_residuals=False)
+    Jr = J * T[None, :]
+    return Prediction(values=values, stderr=np.asarray(stderr), F=Jr.T @ Jr)
