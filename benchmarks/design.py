@@ -1,7 +1,7 @@
 """`twfbip design` on the clamped rig against the baseline chirp and two sines, predicted and fitted.
 
     PYTHONPATH=. python benchmarks/design.py [--modes 2] [--duration 4] [--rate 1000]
-        [--replicates 20] [--starts 4] [--iterations 300] [--criterion D]
+        [--replicates 20] [--starts 4] [--iterations 300] [--criterion D] [--prior 'zeta~uniform(0.005,0.03)']
 
 The design of the issue's command (zeta, gamma free; V1 = V2 = 100 V peak; w1_tip,
 w2_tip with 2 um noise), its wall time (first call, compiles included), then for
@@ -19,6 +19,7 @@ import numpy as np
 
 import twfbip_jax as tj
 from experiments.design_check import replicate_fits
+from twfbip_jax.ensembles.distributions import Vary
 from sysid.design import design, exact_information, setup
 
 p = argparse.ArgumentParser()
@@ -29,11 +30,12 @@ p.add_argument("--replicates", type=int, default=20)
 p.add_argument("--starts", type=int, default=4)
 p.add_argument("--iterations", type=int, default=300)
 p.add_argument("--criterion", default="D")
+p.add_argument("--prior", action="append", default=[], help="as twfbip design --prior")
 a = p.parse_args()
 
 cpu, wall = time.process_time(), time.perf_counter()
 s = setup(tj.Model(rig=tj.Clamped()), a.modes, "zeta,gamma", ("w1_tip", "w2_tip"), {"w1_tip": 2e-6, "w2_tip": 2e-6},
-          a.duration, a.rate, {"V1": 100.0, "V2": 100.0})
+          a.duration, a.rate, {"V1": 100.0, "V2": 100.0}, prior=[Vary.parse(v) for v in a.prior])
 r = design(s, a.criterion, starts=a.starts, iterations=a.iterations)
 print(f"design: {a.modes} modes, {a.duration:g} s at {a.rate:g} Hz, {s.frequencies.size} tones, {a.starts} starts x "
       f"{a.iterations} steps: CPU {time.process_time() - cpu:.1f} s, wall {time.perf_counter() - wall:.1f} s "
@@ -45,6 +47,15 @@ two = s.limits[:, None] * two[None, :] / np.max(np.abs(two))
 inputs = {"design": r.u, "chirp": r.baseline, "two sines": two}
 predicted = {k: exact_information(s, v) for k, v in inputs.items()}
 print(f"band {s.band.lo:.3g}-{s.band.hi:.3g} Hz, modes {', '.join(f'{m:.4g}' for m in modes)} Hz", flush=True)
+print(f"\n{'predicted':<11}" + "".join(f" {k:>12}" for k in inputs) + "   (relative standard errors)")
+for i, label in enumerate(s.labels):
+    print(f"{label:<11}" + "".join(f" {predicted[k].relative[i]:12.3e}" for k in inputs))
+zeta = [i for i, label in enumerate(s.labels) if label.startswith("zeta")]
+for k in ("chirp", "two sines"):
+    pw = np.max(predicted[k].relative[zeta]) / np.max(predicted["design"].relative[zeta])
+    print(f"largest relative stderr of zeta, {k} / design: predicted {pw:.2f}x", flush=True)
+if a.replicates < 2:
+    raise SystemExit(0)
 achieved = {}
 for k, v in inputs.items():
     w = time.perf_counter()
@@ -60,9 +71,7 @@ for i, label in enumerate(s.labels):
     print(row)
 print(f"(relative standard errors; the fitted spreads have a Monte Carlo error of "
       f"{100 * achieved['design'].spread_error:.0f} %)")
-zeta = [i for i, label in enumerate(s.labels) if label.startswith("zeta")]
 for k in ("chirp", "two sines"):
-    pw = np.max(predicted[k].relative[zeta]) / np.max(predicted["design"].relative[zeta])
     aw = (np.max(achieved[k].spread[zeta] / np.abs(achieved[k].truth[zeta]))
           / np.max(achieved["design"].spread[zeta] / np.abs(achieved["design"].truth[zeta])))
-    print(f"largest relative stderr of zeta, {k} / design: predicted {pw:.2f}x, fitted {aw:.2f}x")
+    print(f"largest relative stderr of zeta, {k} / design: fitted {aw:.2f}x")
