@@ -103,19 +103,31 @@ def _bounded_mappings():
 # worker. Groups run longest first (`--no-loadscope-reorder` keeps this order), so that
 # the last group to start is a short one and both workers finish together. Each file's
 # time is taken from the last full run (pytest's cache, `twfbip/file_seconds`); a file
-# without one is assumed to take `NEW_FILE_SECONDS` and runs early.
+# without one takes its `WITHOUT_A_RECORD` figure, else `NEW_FILE_SECONDS`, and runs early.
 SHARED_SESSION_FIXTURES = ("quick_reproduce",)
 COSTS_KEY = "twfbip/file_seconds"
 NEW_FILE_SECONDS = 120.0
+# Rough seconds on the 2-core machine of the files that take longest (their compiles), for
+# a run with no record yet (a fresh checkout): they start first.
+WITHOUT_A_RECORD = {
+    "tests/test_shooting.py": 400.0,
+    "tests/test_fast_dynamics.py": 300.0,
+    "tests/test_reliability.py": 250.0,
+    "tests/test_cli.py": 200.0,
+}
 
 
 def _file(nodeid: str) -> str:
     return nodeid.split("::")[0]
 
 
-def _saved_costs(config) -> dict:
+def _recorded(config) -> dict:
     cache = getattr(config, "cache", None)
     return dict(cache.get(COSTS_KEY, {})) if cache is not None else {}
+
+
+def _saved_costs(config) -> dict:
+    return {**WITHOUT_A_RECORD, **_recorded(config)}
 
 
 @pytest.hookimpl(optionalhook=True)
@@ -156,7 +168,7 @@ _measured = collections.defaultdict(float)
 
 
 def pytest_runtest_logreport(report):
-    # Under xdist the controller sees every worker's reports; a worker keeps none.
+    # Under xdist the controller sees every worker's reports (and only it saves them).
     _measured[_file(report.nodeid)] += report.duration
 
 
@@ -167,7 +179,7 @@ def pytest_sessionfinish(session, exitstatus):
                 and not config.option.markexpr)
     if cache is None or hasattr(config, "workerinput") or not full_run or not _measured:
         return
-    costs = _saved_costs(config)
+    costs = _recorded(config)
     costs.update({name: round(seconds, 1) for name, seconds in _measured.items()})
     cache.set(COSTS_KEY, costs)
 
