@@ -200,6 +200,9 @@ def test_outputs_onto_special_files_are_refused_before_the_work(tmp_path, old_re
                   "--out", str(out))
     assert_one_line(proc, 2, "summary.json", "FIFO")
     assert _same_node(out / "summary.json", before) and sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    proc = twfbip("study", "convergence", "--out", str(out))  # its file names vary: any special file
+    assert_one_line(proc, 2, "summary.json", "FIFO")
+    assert _same_node(out / "summary.json", before) and sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
 
 def test_a_device_as_an_input_file_is_refused(tmp_path, old_result):

@@ -147,19 +147,23 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     return write_text(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
 
 
-def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False, names: Sequence[str] = ()) -> None:
+def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False,
+                   names: Sequence[str] | None = None) -> None:
     """Raise `OutputPathError` unless `path` can be written: tried now, before the work.
 
     `folder=False`: `path` is a file whose folder exists and takes a new file, and
     `path` is not a device, FIFO or socket (a symbolic link is followed: its target is
     checked); `folder=True`: `path` is a folder (created if missing) that takes new
-    files, and none of the `names` the command writes in it is a special file.
+    files, and none of the `names` the command writes in it is a special file (`names`
+    None: no entry of the folder is one, for commands whose file names vary).
     """
     shown = path
     path = Path(path)
     if folder:
         if path.exists() and not path.is_dir():
             raise OutputPathError(f"{option} {path}: exists and is not a folder")
+        if names is None:
+            names = _entries(path)
         for name in names:
             kind = special_kind(path / name)
             if kind is not None:
@@ -188,6 +192,15 @@ def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False
         raise OutputPathError(f"{option} {path}: cannot write in {target}: {e.strerror}") from None
     os.close(fd)
     os.unlink(probe)
+
+
+def _entries(folder: Path, limit: int = 10_000) -> list[str]:
+    """The names in `folder` (at most `limit`), none when it is missing or unreadable."""
+    try:
+        with os.scandir(folder) as it:
+            return [entry.name for _, entry in zip(range(limit), it)]
+    except OSError:
+        return []
 
 
 def write_with_fallback(write: Callable[[str], Any], path: str | os.PathLike, who: str) -> bool:
