@@ -114,7 +114,8 @@ class FitSettings:
     switches), `n_modes`, `fixed` parameter values over the paper defaults, the fixed initial
     state `y0`, the ODE `options` (tolerances), the `intersample` behaviour of each input, the
     `motor` policy when a log has no `Va1, Va2`, known `noise` sigmas by output, the `outputs` to
-    fit (default every output column of the log) and the `steps` ("grid" or "adaptive").
+    fit (default every output column of the log), the `steps` ("grid" or "adaptive") and
+    `allow_slow_sampling` (`load_log`'s, for logs given as paths).
     """
 
     solver: LevenbergMarquardt | Adam = field(default_factory=LevenbergMarquardt)
@@ -132,13 +133,14 @@ class FitSettings:
     noise: Mapping[str, float] = field(default_factory=dict)
     outputs: tuple[str, ...] | None = None
     steps: str = "grid"
+    allow_slow_sampling: bool = False
 
     def experiment(self, log: Experiment | Log | str | os.PathLike) -> Experiment:
         """`log` as an experiment with these settings (an `Experiment` is taken as it is)."""
         if isinstance(log, Experiment):
             return log
         if not isinstance(log, Log):
-            log = load_log(log, self.outputs)
+            log = load_log(log, self.outputs, allow_slow_sampling=self.allow_slow_sampling)
         elif self.outputs is not None:
             log = select_outputs(log, self.outputs)
         return Experiment(

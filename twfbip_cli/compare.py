@@ -30,8 +30,8 @@ from sysid.results.plots import response_figure, save_figure
 from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
 
+from .args import EXIT_FAILED, Parser, UsageError, add_log_options, assignments, check_output_paths, write_results
 from .fit import output_names
-from .args import EXIT_FAILED, Parser, UsageError, assignments, check_output_paths, write_results
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of the output columns to compare (default: every output column of the log), "
                         "as `twfbip fit --outputs`")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_log_options(p)
     return p
 
 
@@ -85,7 +86,7 @@ def main(argv: list[str]) -> int:
     outputs = output_names(args.outputs)
     try:
         fitted = FittedModel.load(args.result)
-        logs = [load_log(path, outputs) for path in args.logs]
+        logs = [load_log(path, outputs, allow_slow_sampling=args.allow_slow_sampling) for path in args.logs]
         # Built once here so that a log the rig cannot take is bad input, before any simulation.
         for log in logs:
             fitted.experiment(log, y0)

@@ -47,6 +47,7 @@ from .args import (
     EXIT_FAILED,
     Parser,
     UsageError,
+    add_log_options,
     add_model_options,
     add_parameter_options,
     add_tolerance_options,
@@ -105,6 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "a cost smooth in the parameters), or adaptive")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_log_options(p)
     return p
 
 
@@ -158,7 +160,7 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
         motor = motor_policy(args.policy, base.n_modes)
         experiments = []
         for path in args.logs:
-            log, side = load_log(path, outputs), _sidecar(path)
+            log, side = load_log(path, outputs, allow_slow_sampling=args.allow_slow_sampling), _sidecar(path)
             experiments.append(dataclasses.replace(settings, model=_model(args, log, side), n_modes=base.n_modes,
                                                    fixed={**side_params(side), **sets}, y0=y0, motor=motor,
                                                    intersample={**_all(args.interp), **side_field(side, "intersample"),

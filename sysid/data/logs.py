@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from jaxtyping import Float
 
-from twfbip_jax.files import atomic_path
+from twfbip_jax.files import atomic_path, special_kind
 from twfbip_jax.structure.outputs import INPUT_CHANNELS, LIMITS, MEASURED_OUTPUTS, output_table
 from twfbip_jax.physics.params import MAX_MODES
 
@@ -35,6 +35,14 @@ KNOWN_COLUMNS = (TIME_COLUMN,) + INPUT_COLUMNS + OUTPUT_COLUMNS
 # Columns `twfbip simulate` writes that a log may carry and the fit ignores.
 SIMULATED_COLUMNS = tuple(c for c in output_table(MAX_MODES) if c not in KNOWN_COLUMNS)
 MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
+# The slowest beam mode of every rig at the paper's parameters (the clamped beam's first
+# bending mode, `twfbip modes --rig clamped`) and the longest median sample interval a log
+# in seconds may have: sampled slower than 4 Hz, a log sees no beam dynamics at all, and
+# its `t` is far more likely in milliseconds (1 kHz in ms: an interval of exactly 1). A log
+# of a few rows (an example typed by hand) is not a recording: checked from 100 samples.
+SLOWEST_BEAM_HZ = 7.0
+MAX_SAMPLE_INTERVAL_S = 0.25
+SLOW_SAMPLING_MIN_SAMPLES = 100
 
 
 class LogError(ValueError):
@@ -77,20 +85,22 @@ class Log:
             if np.shape(v) != np.shape(self.t):
                 raise LogError(f"{self.path}: column {name!r} has shape {np.shape(v)}, expected {np.shape(self.t)} like 't'")
             col[name] = np.asarray(v)
-        _check_columns(self.path, col, lambda i: f"sample {i}")
+        # The time-unit check is the readers' (`load_log`, `log_from_arrays`), which can be told to skip it.
+        _check_columns(self.path, col, lambda i: f"sample {i}", allow_slow_sampling=True)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
     @classmethod
-    def from_arrays(cls, t, inputs=None, outputs=None, *, name: str = "<arrays>", fitted=None) -> "Log":
+    def from_arrays(cls, t, inputs=None, outputs=None, *, name: str = "<arrays>", fitted=None,
+                    allow_slow_sampling: bool = False) -> "Log":
         """`log_from_arrays`: a log from arrays, validated as a file is."""
-        return log_from_arrays(t, inputs, outputs, name=name, fitted=fitted)
+        return log_from_arrays(t, inputs, outputs, name=name, fitted=fitted, allow_slow_sampling=allow_slow_sampling)
 
     @classmethod
-    def from_dataframe(cls, df, *, name: str = "<DataFrame>", fitted=None) -> "Log":
+    def from_dataframe(cls, df, *, name: str = "<DataFrame>", fitted=None, allow_slow_sampling: bool = False) -> "Log":
         """`log_from_dataframe`: a log from a pandas DataFrame with a log file's columns."""
-        return log_from_dataframe(df, name=name, fitted=fitted)
+        return log_from_dataframe(df, name=name, fitted=fitted, allow_slow_sampling=allow_slow_sampling)
 
 
 def _parse_cell(text: str, path: str, row: int, column: str, required: bool) -> float:
@@ -154,13 +164,33 @@ def _check_header(header: list[str], path: str) -> list[str]:
     return names
 
 
-def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) -> Log:
+def _check_time_unit(t: np.ndarray, path: str) -> None:
+    """`LogError` for a log of `SLOW_SAMPLING_MIN_SAMPLES` or more whose median sample
+    interval exceeds `MAX_SAMPLE_INTERVAL_S`."""
+    dt = float(np.median(np.diff(t)))
+    if t.size >= SLOW_SAMPLING_MIN_SAMPLES and dt > MAX_SAMPLE_INTERVAL_S:
+        raise LogError(
+            f"{path}: column {TIME_COLUMN!r}: the median sample interval is {dt:g} s over {t.size} samples (a "
+            f"{t[-1] - t[0]:g} s log), longer than the period of every beam mode of the rigs (the slowest, "
+            f"{SLOWEST_BEAM_HZ:g} Hz, lasts {1 / SLOWEST_BEAM_HZ:.2f} s): is t in milliseconds? t is in seconds "
+            "(docs/log_format.md); a log really sampled this slowly: --allow-slow-sampling"
+        )
+
+
+def load_log(
+    path: str | os.PathLike, outputs: tuple[str, ...] | None = None, *, allow_slow_sampling: bool = False
+) -> Log:
     """Read and validate one log file; raises `LogError` naming file, row and column.
 
     `outputs`: the output columns to fit (default every one the file has); the
     file's other output columns are then ignored like its derived ones.
+    `allow_slow_sampling`: accept a log of 100 samples or more whose median sample
+    interval is longer than `MAX_SAMPLE_INTERVAL_S` (refused by default as a `t` in
+    milliseconds).
     """
     path = os.fspath(path)
+    if special_kind(path) not in (None, "a FIFO (named pipe)"):  # /dev/zero would be read forever
+        raise LogError(f"{path}: is {special_kind(path)}, not a regular file; expected a CSV log file")
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             rows = list(csv.reader(fh))
@@ -204,11 +234,11 @@ def load_log(path: str | os.PathLike, outputs: tuple[str, ...] | None = None) ->
     names = [names[k] for k in used]
     values = values[:, used]
     col = {name: values[:, k] for k, name in enumerate(names)}
-    return _validated(path, col, lambda i: f"row {data[i][0]}", fitted, ignored)
+    return _validated(path, col, lambda i: f"row {data[i][0]}", fitted, ignored, allow_slow_sampling)
 
 
-def _check_columns(path: str, col: dict[str, np.ndarray], row) -> None:
-    """Strictly increasing `t`, outputs with values, every value within the rig's physical range."""
+def _check_columns(path: str, col: dict[str, np.ndarray], row, allow_slow_sampling: bool = False) -> None:
+    """Strictly increasing `t` in seconds, outputs with values, every value within the rig's physical range."""
     t = col[TIME_COLUMN]
     steps = np.diff(t)
     bad = np.flatnonzero(steps <= 0)
@@ -218,6 +248,8 @@ def _check_columns(path: str, col: dict[str, np.ndarray], row) -> None:
             f"{path}: {row(i)}, column {TIME_COLUMN!r}: {t[i]:g} does not exceed the previous time "
             f"{t[i - 1]:g}; t must be strictly increasing"
         )
+    if not allow_slow_sampling:
+        _check_time_unit(t, path)
     for name in OUTPUT_COLUMNS:
         if name in col and not np.any(np.isfinite(col[name])):
             raise LogError(f"{path}: column {name!r}: no values (every cell empty or NaN); drop the column or fill it")
@@ -233,10 +265,11 @@ def _check_columns(path: str, col: dict[str, np.ndarray], row) -> None:
             )
 
 
-def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ...], ignored: tuple[str, ...]) -> Log:
+def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ...], ignored: tuple[str, ...],
+               allow_slow_sampling: bool = False) -> Log:
     """The checks on the values that every log passes, read from a file or given as arrays:
     `col` maps column names to `(K,)` values; `row(i)` names sample `i` in a message."""
-    _check_columns(path, col, row)
+    _check_columns(path, col, row, allow_slow_sampling)
     t = col[TIME_COLUMN]
     piezo = np.stack([col.get(c, np.zeros_like(t)) for c in PIEZO_COLUMNS], axis=1)
     if any(c in col for c in MOTOR_COLUMNS):
@@ -255,12 +288,12 @@ def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ..
 
 def log_from_arrays(
     t, inputs: Mapping[str, Any] | None = None, outputs: Mapping[str, Any] | None = None, *, name: str = "<arrays>",
-    fitted: Sequence[str] | None = None,
+    fitted: Sequence[str] | None = None, allow_slow_sampling: bool = False,
 ) -> Log:
     """A log from arrays, validated as `load_log` validates a file (`LogError` naming the column
     and the sample): `t` `(K,)` [s]; `inputs` `{V1, V2, Va1, Va2: (K,)}` [V]; `outputs` `{column: (K,)}`
     in SI units, NaN where missing; `name` stands for the file in messages; `fitted`: the outputs
-    to fit (default all)."""
+    to fit (default all); `allow_slow_sampling` as `load_log`'s."""
     inputs, outputs = dict(inputs or {}), dict(outputs or {})
     col: dict[str, np.ndarray] = {}
     for kind, group, known, required in (("time", {TIME_COLUMN: t}, (TIME_COLUMN,), True),
@@ -298,10 +331,11 @@ def log_from_arrays(
                            f"the log has outputs {', '.join(outputs)}")
     chosen = tuple(c for c in OUTPUT_COLUMNS if c in outputs and (fitted is None or c in fitted))
     ignored = tuple(c for c in outputs if c not in chosen)
-    return _validated(name, col, lambda i: f"sample {i}", chosen, ignored)
+    return _validated(name, col, lambda i: f"sample {i}", chosen, ignored, allow_slow_sampling)
 
 
-def log_from_dataframe(df, *, name: str = "<DataFrame>", fitted: Sequence[str] | None = None) -> Log:
+def log_from_dataframe(df, *, name: str = "<DataFrame>", fitted: Sequence[str] | None = None,
+                       allow_slow_sampling: bool = False) -> Log:
     """A log from a pandas DataFrame with the columns of a log file (`t`, inputs, outputs),
     validated as `load_log` validates a file; `df` needs only `.columns` and `df[c].to_numpy()`."""
     columns = [str(c) for c in df.columns]
@@ -313,7 +347,8 @@ def log_from_dataframe(df, *, name: str = "<DataFrame>", fitted: Sequence[str] |
         raise LogError(f"{name}: no column {TIME_COLUMN!r} (time in seconds)")
     values = {c: df[c].to_numpy(dtype=float) for c in columns if c in KNOWN_COLUMNS}
     log = log_from_arrays(values.pop(TIME_COLUMN), {c: v for c, v in values.items() if c in INPUT_COLUMNS},
-                          {c: v for c, v in values.items() if c in OUTPUT_COLUMNS}, name=name, fitted=fitted)
+                          {c: v for c, v in values.items() if c in OUTPUT_COLUMNS}, name=name, fitted=fitted,
+                          allow_slow_sampling=allow_slow_sampling)
     return dataclasses.replace(log, ignored=log.ignored + tuple(c for c in columns if c in SIMULATED_COLUMNS))
 
 
