@@ -33,6 +33,10 @@ class OutputPathError(ValueError):
     """A result cannot be written where asked; the message names the path and why."""
 
 
+class InputPathError(ValueError):
+    """An input cannot be read from where asked (a device, a socket); the message names it."""
+
+
 def _umask() -> int:
     # os.umask can only be read by setting it; set it straight back.
     mask = os.umask(0)
@@ -54,6 +58,16 @@ def special_kind(path: str | os.PathLike) -> str | None:
         if test(mode):
             return kind
     return "not a regular file"
+
+
+def check_readable(path: str | os.PathLike, option: str) -> None:
+    """`InputPathError` when an input `path` is a device or a socket: reading `/dev/zero`
+    or `/dev/urandom` as a log or a JSON file never ends (it fills the memory), a
+    terminal waits for typing. A FIFO is read as the stream it is (`<(gunzip -c log.gz)`);
+    a missing file is left to the reader's own message."""
+    kind = special_kind(path)
+    if kind is not None and "FIFO" not in kind:
+        raise InputPathError(f"{option} {path}: is {kind}, not a regular file; expected a file to read")
 
 
 def destination(path: str | os.PathLike) -> Path:
@@ -133,19 +147,23 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     return write_text(path, json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
 
 
-def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False, names: Sequence[str] = ()) -> None:
+def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False,
+                   names: Sequence[str] | None = None) -> None:
     """Raise `OutputPathError` unless `path` can be written: tried now, before the work.
 
     `folder=False`: `path` is a file whose folder exists and takes a new file, and
     `path` is not a device, FIFO or socket (a symbolic link is followed: its target is
     checked); `folder=True`: `path` is a folder (created if missing) that takes new
-    files, and none of the `names` the command writes in it is a special file.
+    files, and none of the `names` the command writes in it is a special file (`names`
+    None: no entry of the folder is one, for commands whose file names vary).
     """
     shown = path
     path = Path(path)
     if folder:
         if path.exists() and not path.is_dir():
             raise OutputPathError(f"{option} {path}: exists and is not a folder")
+        if names is None:
+            names = _entries(path)
         for name in names:
             kind = special_kind(path / name)
             if kind is not None:
@@ -174,6 +192,15 @@ def check_writable(path: str | os.PathLike, option: str, *, folder: bool = False
         raise OutputPathError(f"{option} {path}: cannot write in {target}: {e.strerror}") from None
     os.close(fd)
     os.unlink(probe)
+
+
+def _entries(folder: Path, limit: int = 10_000) -> list[str]:
+    """The names in `folder` (at most `limit`), none when it is missing or unreadable."""
+    try:
+        with os.scandir(folder) as it:
+            return [entry.name for _, entry in zip(range(limit), it)]
+    except OSError:
+        return []
 
 
 def write_with_fallback(write: Callable[[str], Any], path: str | os.PathLike, who: str) -> bool:
