@@ -217,3 +217,4 @@ def test_coverage_of_the_wald_interval_of_a_linear_model(clamped_fit):
     data = cov.to_json()
     assert set(data["coverage"]) == {"wald"} and data["replicates"] == REPLICATES
     assert "gamma[0]" in cov.table()
+

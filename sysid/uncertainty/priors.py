@@ -158,7 +158,7 @@ def map_levenberg_marquardt(problem, z0: Float[np.ndarray, "S p"], priors: Prior
     messages = [(st is Status.CONVERGED, st.message(tol=tol, max_steps=max_steps, distance=float(d)))
                 for st, d in zip(sol.statuses(), sol.distance)]
     at = lambda k: (sol.r[k], sol.J[k], [x[k] for x in sol.aux])
-    return keep_best("lm", sol.z, sol.cost, sol.steps, messages, at)
+    return keep_best("lm", sol.z, sol.cost, sol.steps, messages, at, sol.statuses())
 
 
 class MAP(eqx.Module):
