@@ -26,11 +26,14 @@ COMMANDS = {
     "modes": ("twfbip_cli.modes", "natural frequencies of the linearised system about upright rest"),
     "fit": ("twfbip_cli.fit", "identify parameters from CSV logs (sysid)"),
     "compare": ("twfbip_cli.compare", "validate a fitted model on other logs: fit % and residual analysis"),
+    "profile": ("twfbip_cli.profile", "profile likelihood intervals of a fit, beside its Wald intervals"),
+    "posterior": ("twfbip_cli.posterior", "sample the posterior of a fit (NUTS): draws, R-hat, ESS, corner plot"),
     "reproduce": ("twfbip_cli.reproduce", "the paper's section IV: figures and report"),
     "montecarlo": ("twfbip_cli.montecarlo", "Monte Carlo of a scenario over parameter draws (or a fit's covariance)"),
     "sweep": ("twfbip_cli.sweep", "a grid of one or two parameters through a scenario"),
     "study": ("twfbip_cli.study", "the project's studies: convergence, basis bias, fit benchmark"),
     "control": ("twfbip_cli.control", "design (LQR) or gradient-tune a feedback controller; write gains.json"),
+    "design": ("twfbip_cli.design", "design the input of a test: most precise parameters within the limits"),
 }
 USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
     f"  {name:<10} {text}\n" for name, (_, text) in COMMANDS.items()
@@ -153,6 +156,11 @@ def main(argv: list[str] | None = None) -> int:
         # The reader stopped early (`twfbip simulate ... | head`): not an error of ours.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
+    except OSError as e:  # the disk filled, a folder vanished, a file could not be read: not a bug of ours
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"twfbip {command}: could not finish: {where}{e.strerror or e}; the files written before it are "
+              "whole, the rest were not written", file=sys.stderr)
+        return EXIT_FAILED
     except MemoryError:
         print(f"twfbip {command}: out of memory; nothing written (use fewer samples, modes or draws)", file=sys.stderr)
         return EXIT_FAILED

@@ -1,7 +1,7 @@
 """The noise model of a fit: each output's noise standard deviation, given or estimated.
 
 Residuals are divided by the noise sigma of their output (`residuals.py`). A
-sigma is given (the sidecar `LOG.json`, `--noise NAME=SIGMA`) or estimated as
+sigma is given (the sidecar `LOG.json`, the experiment's `noise`) or estimated as
 MATLAB's `nlgreyest` does with `OutputWeight='noise'`: refitted with the sigmas
 re-estimated from the residuals at the current estimate (`sigma_j^2 = mean
 r_j^2`, the maximum-likelihood value for independent Gaussian noise of unknown
@@ -25,7 +25,7 @@ weights from the residuals, and an estimated sigma is the residuals' robust scal
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -99,7 +99,8 @@ def first_guess(experiment: Experiment) -> dict[str, float]:
 @dataclass(frozen=True)
 class NoiseModel:
     """Per log, per output: `sigma` [SI unit], whether it was `given`, its `floor`
-    (`resolution`), and the solver's `iterations` in each round of re-estimation;
+    (`resolution`); per round of re-estimation the solver's `iterations`, its final `costs`
+    (each at that round's sigmas), every start's final cost and the `statuses`;
     `outliers`: what a robust loss down-weighted (None for least squares)."""
 
     names: list[tuple[str, ...]]
@@ -107,11 +108,19 @@ class NoiseModel:
     given: list[Float[np.ndarray, " m"]]
     floor: list[Float[np.ndarray, " m"]]
     iterations: list[int]
+    costs: list[float] = field(default_factory=list)
+    start_costs: list[list[float]] = field(default_factory=list)
+    statuses: list[str | None] = field(default_factory=list)
     outliers: Outliers | None = None
 
     @property
     def rounds(self) -> int:
         return len(self.iterations)
+
+    def rounds_json(self) -> list[dict]:
+        """One entry per round: `{round, iterations, cost, start_costs, status}`."""
+        return [{"round": k, "iterations": it, "cost": c, "start_costs": sc, "status": st}
+                for k, (it, c, sc, st) in enumerate(zip(self.iterations, self.costs, self.start_costs, self.statuses))]
 
     def to_json(self, residuals: Sequence[Float[np.ndarray, "K m"]],
                 masks: Sequence[Float[np.ndarray, "K m"]] | None = None) -> list[dict]:
@@ -185,9 +194,9 @@ def fit_noise(
     sigma = [np.asarray(d.scale) for d in problem.experiments]
     weights = [np.ones(d.mask.shape) for d in problem.experiments]
     out = solve(problem, z0)
-    iterations = [out.iterations]
+    rounds = [out]
     max_rounds = ROBUST_ROUNDS if loss.robust else MAX_ROUNDS
-    while len(iterations) < max_rounds and (loss.robust or not all(g.all() for g in given)) and out.converged:
+    while len(rounds) < max_rounds and (loss.robust or not all(g.all() for g in given)) and out.converged:
         new = [np.where(g, s, np.maximum(ml, f)) for g, s, ml, f in zip(given, sigma, _sigmas(problem, out, loss), floor)]
         change = max(float(np.max(np.abs(n / s - 1))) for n, s in zip(new, sigma))
         new_weights = robust_weights(problem, out.r, new, loss) if loss.robust else weights
@@ -199,9 +208,13 @@ def fit_noise(
         if loss.robust:
             problem = problem.with_weights(weights)
         out = solve(problem, out.z[None])
-        iterations.append(out.iterations)
+        rounds.append(out)
     outliers = None
     if loss.robust:
         outliers = Outliers.find(loss, names, [e.log.t for e in experiments], weights,
                                  [np.asarray(d.mask) for d in problem.experiments])
-    return problem, out, NoiseModel(names, sigma, given, floor, iterations, outliers)
+    return problem, out, NoiseModel(
+        names, sigma, given, floor, [o.iterations for o in rounds], costs=[float(o.cost) for o in rounds],
+        start_costs=[list(o.start_costs) for o in rounds],
+        statuses=[None if o.status is None else o.status.label for o in rounds], outliers=outliers,
+    )
