@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import twfbip_jax as tj
-from twfbip_jax.ensembles.metrics import METRICS, run_metrics
+from twfbip_jax.ensembles.metrics import METRICS, applies, run_metrics
 from twfbip_jax.structure.outputs import output_columns, output_table
 
 from .output import save_figure, write_csv, write_json
@@ -39,9 +39,9 @@ class Study:
     band_outputs: tuple[str, ...] = ("theta1", "w1_tip", "X")
 
 
-def _reducer(band_outputs: tuple[str, ...]):
+def _reducer(model: tj.Model, band_outputs: tuple[str, ...]):
     def reduce(sim, params):
-        out = run_metrics(sim, params)
+        out = run_metrics(sim, params, model)
         out["bands"] = output_columns(sim, band_outputs)
         return out
 
@@ -53,7 +53,7 @@ def run_ensemble(study: Study, draws: tj.Params, *, chunk_size: int = 64, progre
     sc = tj.get_scenario(study.scenario)
     result = tj.simulate_ensemble(
         draws, sc.piezo(study.t1), sc.motor(), model=study.model, options=study.options, t1=study.t1,
-        n_samples=study.n_samples, chunk_size=chunk_size, progress=progress, reduce=_reducer(study.band_outputs),
+        n_samples=study.n_samples, chunk_size=chunk_size, progress=progress, reduce=_reducer(study.model, study.band_outputs),
     )
     return {k: np.asarray(v) for k, v in result.items()}
 
@@ -106,40 +106,70 @@ def bands(t: np.ndarray, values: np.ndarray, names: Sequence[str]) -> dict[str, 
     return cols
 
 
-def plot_bands(path, cols: dict[str, np.ndarray], names: Sequence[str], n: int, title: str):
+def applicable_metrics(rig, names: Sequence[str] = tuple(METRICS)) -> tuple[str, ...]:
+    """The metrics among `names` that mean something on `rig` (the clamped rig: no travel, tilt,
+    heading or fall)."""
+    return tuple(k for k in names if applies(k, rig))
+
+
+def figure_title(study: Study, n: int, runs: str, varied: Sequence[str]) -> str:
+    """What an ensemble figure shows: scenario, rig, number of runs and what varied."""
+    shown = ", ".join(varied[:6]) + (f" and {len(varied) - 6} more" if len(varied) > 6 else "")
+    return (f"{study.scenario} on the {study.model.rig.name} rig, {study.model.basis_name} basis: "
+            f"{n} {runs}, varied {shown or 'nothing'}")
+
+
+def plot_bands(path, cols: dict[str, np.ndarray], names: Sequence[str], title: str):
+    """Per output, the median with its 5-95 % band (left) and the band about the median
+    (right: `p5 - p50` and `p95 - p50`), where a spread small beside the signal shows."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     units = output_table(8)
-    fig, axes = plt.subplots(len(names), 1, figsize=(7.5, 2.4 * len(names)), sharex=False, constrained_layout=True)
-    axes = np.atleast_1d(axes)
+    fig, axes = plt.subplots(len(names), 2, figsize=(11.0, 2.5 * len(names) + 0.6), squeeze=False,
+                             constrained_layout=True)
     t = cols["t_s"]
-    for ax, name in zip(axes, names):
+    for (ax, spread), name in zip(axes, names):
         lo, mid, hi = (cols[f"{name}_p{p:g}"] for p in BAND_PERCENTILES)
-        ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.25, label="5-95 %")
+        unit = units[name].unit
+        ax.fill_between(t, lo, hi, color="tab:blue", alpha=0.25, label="5-95 % of the runs")
         ax.plot(t, mid, color="tab:blue", label="median")
-        ax.set_ylabel(f"{name} [{units[name].unit}]")
-        ax.set_xlabel("time t [s]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_title(f"{title}: {n} draws")
+        ax.set_ylabel(f"{name} [{unit}]")
+        spread.fill_between(t, lo - mid, hi - mid, color="tab:blue", alpha=0.25, label="5-95 % band")
+        spread.plot(t, lo - mid, color="tab:blue", linewidth=0.8, linestyle="--", label="5 % - median")
+        spread.plot(t, hi - mid, color="tab:blue", linewidth=0.8, label="95 % - median")
+        spread.axhline(0.0, color="0.4", linewidth=0.6)
+        spread.set_ylabel(f"{name} - median [{unit}]")
+        for a in (ax, spread):
+            a.set_xlabel("time t [s]")
+            a.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    axes[0, 1].legend(loc="best", fontsize=8)
+    axes[0, 0].set_title("median and 5-95 % band", fontsize=9)
+    axes[0, 1].set_title("the band about the median", fontsize=9)
+    fig.suptitle(title, fontsize=10)
     save_figure(fig, path, cols)
 
 
-def write_results(out: Path, study: Study, drawn: dict[str, np.ndarray], result: dict, summary_extra: dict) -> dict:
-    """`metrics.csv`, `bands.csv`/`bands.png`, `summary.json` into `out`; returns the summary."""
+def write_results(out: Path, study: Study, drawn: dict[str, np.ndarray], result: dict, summary_extra: dict,
+                  *, runs: str = "draws") -> dict:
+    """`metrics.csv`, `bands.csv`/`bands.png`, `summary.json` into `out`; returns the summary.
+
+    Only the metrics that apply to the study's rig are kept (`applicable_metrics`); `runs`
+    names the runs in the figure and the summary (`draws`, or `grid points` of a sweep).
+    """
     out = Path(out)
-    metrics = {k: result[k] for k in METRICS}
+    metrics = {k: result[k] for k in applicable_metrics(study.model.rig)}
     n = next(iter(metrics.values())).shape[0]
-    cols = {"draw": np.arange(n)}
+    cols = {"draw" if runs == "draws" else "point": np.arange(n)}
     cols.update({f"param_{k}": v for k, v in drawn.items()})
     cols.update(metrics)
     write_csv(out / "metrics.csv", cols)
     t = np.linspace(0.0, study.t1, study.n_samples)
     band_cols = bands(t, result["bands"], study.band_outputs)
-    plot_bands(out / "bands.png", band_cols, study.band_outputs, n, f"{study.scenario} on the {study.model.rig.name} rig")
+    plot_bands(out / "bands.png", band_cols, study.band_outputs, figure_title(study, n, runs, list(drawn)))
     stats = {}
     for k, v in metrics.items():
         finite = v[np.isfinite(v)]
@@ -149,7 +179,8 @@ def write_results(out: Path, study: Study, drawn: dict[str, np.ndarray], result:
     summary = {
         "scenario": study.scenario, "rig": study.model.rig.name, "basis": study.model.basis_name,
         "solver": study.options.describe(), "t1_s": study.t1, "n_samples": study.n_samples, "n_draws": n,
-        "varied": list(drawn), "metrics": stats, "fraction_fell": float(np.mean(metrics["fell"])),
+        "runs": runs, "varied": list(drawn), "metrics": stats,
+        **({"fraction_fell": float(np.mean(metrics["fell"]))} if "fell" in metrics else {}),
         "sensitivity": sensitivity(drawn, metrics), "band_outputs": list(study.band_outputs),
         "files": ["summary.json", "metrics.csv", "bands.png", "bands.csv"], **summary_extra,
     }
@@ -191,8 +222,9 @@ def grid_draws(base: tj.Params, axes: Sequence[GridAxis]) -> tuple[tj.Params, di
     return tj.Params(**{k: jnp.asarray(v) for k, v in fields.items()}), drawn
 
 
-def plot_grid(path, axes: Sequence[GridAxis], metrics: dict[str, np.ndarray], shown: Sequence[str]):
-    """One line plot per metric (one axis) or one heat map per metric (two axes)."""
+def plot_grid(path, axes: Sequence[GridAxis], metrics: dict[str, np.ndarray], shown: Sequence[str], *,
+              title: str | None = None):
+    """One line plot per metric (one axis) or one heat map per metric (two axes), under `title`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -222,4 +254,6 @@ def plot_grid(path, axes: Sequence[GridAxis], metrics: dict[str, np.ndarray], sh
             fig.colorbar(im, ax=ax, label=f"{m} [{units[m]}]")
         combos = np.asarray(list(itertools.product(a.values, b.values)))
         cols = {a.label: combos[:, 0], b.label: combos[:, 1], **{m: metrics[m] for m in shown}}
+    if title:
+        fig.suptitle(title, fontsize=10)
     save_figure(fig, path, cols)

@@ -43,7 +43,7 @@ def test_simulate_csv_contract(tmp_path, capsys, straight_run):
 
 def test_simulate_set_and_init(capsys):
     assert main(["simulate", "--scenario", "rest", "--rig", "clamped", "--t1", "0.2", "--samples", "5",
-                 "--set", "zeta=[[0.01,0.02,0.03],[0.01,0.02,0.03]]", "--init", "q1_1=0.001"]) == 0
+                 "--set", "zeta=[[0.01,0.02,0.03],[0.01,0.02,0.03]]", "--y0", "q1_1=0.001"]) == 0
     header, data = _rows(capsys.readouterr().out)
     assert "q1_3" in header and "q2_3_dot" in header  # n = 3 from zeta's shape
     assert data[0, header.index("q1_1")] == 0.001
@@ -53,7 +53,7 @@ def test_simulate_set_and_init(capsys):
 
 
 def test_simulate_reports_fall(capsys):
-    assert main(["simulate", "--scenario", "rest", "--init", "theta1=0.3", "--init", "theta2=0.3",
+    assert main(["simulate", "--scenario", "rest", "--y0", "theta1=0.3", "--y0", "theta2=0.3",
                  "--t1", "3", "--samples", "31", "--tilt-limit", "1.0"]) == 0
     cap = capsys.readouterr()
     assert "fell" in cap.err and "t = " in cap.err
@@ -75,10 +75,10 @@ def test_simulate_reports_fall(capsys):
         (["simulate", "--scenario", "rest", "--modes", "two"], ["--modes", "two"]),
         (["simulate", "--scenario", "rest", "--samples", "1"], ["--samples"]),
         (["simulate", "--scenario", "rest", "--t1", "-1"], ["--t1"]),
-        (["simulate", "--scenario", "rest", "--init", "theta3=0.1"], ["theta3", "valid"]),
-        (["simulate", "--scenario", "rest", "--init", "theta1=abc"], ["theta1", "number"]),
-        (["simulate", "--scenario", "rest", "--init", "Y_dot=1"], ["no-slip"]),
-        (["simulate", "--scenario", "rest", "--rig", "clamped", "--init", "theta1=0.1"], ["clamped", "theta1"]),
+        (["simulate", "--scenario", "rest", "--y0", "theta3=0.1"], ["theta3", "valid"]),
+        (["simulate", "--scenario", "rest", "--y0", "theta1=abc"], ["theta1", "number"]),
+        (["simulate", "--scenario", "rest", "--y0", "Y_dot=1"], ["no-slip"]),
+        (["simulate", "--scenario", "rest", "--rig", "clamped", "--y0", "theta1=0.1"], ["clamped", "theta1"]),
         (["simulate", "--scenario", "rest", "--rig", "shaker"], ["--rig", "shaker"]),
         (["simulate", "--scenario", "rest", "--out", "/no/such/folder/x.csv"], ["--out", "folder"]),
         (["simulate", "--scenario", "rest", "--modes", "3", "--set", "zeta=[[0.1,0.1],[0.1,0.1]]"], ["zeta", "--modes"]),

@@ -82,7 +82,10 @@ def test_ensemble_metrics_equal_single_runs():
         sim = tj.simulate(p, sc.piezo(0.2), sc.motor(), t1=0.2, n_samples=5)
         np.testing.assert_allclose(result["final_X_m"][i], sim.coordinate("X")[-1], rtol=1e-6)
         np.testing.assert_allclose(result["bands"][i, :, 0], sim.coordinate("theta1"), rtol=1e-6, atol=1e-14)
-        np.testing.assert_allclose(result["first_beam_hz"][i], tj.natural_frequencies(p)["freq_hz"][0], rtol=1e-9)
+        # The robot's own first beam mode: the in-phase one, the planar rig's (not the clamped beam's).
+        in_phase = tj.natural_frequencies(p, tj.Model(rig=tj.Planar()))["freq_hz"][0]
+        np.testing.assert_allclose(result["first_beam_hz"][i], in_phase, rtol=1e-9)
+        assert abs(in_phase - tj.natural_frequencies(p)["freq_hz"][0]) > 0.5
 
 
 def _free_port() -> int:
@@ -133,7 +136,7 @@ def test_montecarlo_cli_bad_input_one_line(capsys, tmp_path):
         (["--vary", "K_t~gauss(1,2)"], ["--vary", "unknown distribution"]),
         (["--vary", "mass~normal(1,0.1)"], ["unknown parameter 'mass'"]),
         (["--from-fit", str(tmp_path / "none.json")], ["--from-fit", "no such file"]),
-        (["--vary", "K_t~normal(0.02,0.001)", "--outputs", "theta3"], ["--outputs", "theta3"]),
+        (["--vary", "K_t~normal(0.02,0.001)", "--band-outputs", "theta3"], ["--band-outputs", "theta3"]),
     ]:
         assert main(["montecarlo", "--scenario", "straight", "--out", str(tmp_path / "o"), *argv]) == 2
         lines = capsys.readouterr().err.strip().splitlines()

@@ -129,9 +129,11 @@ def add_model_options(p: argparse.ArgumentParser, *, rig_default: str | None = "
 def add_parameter_options(p: argparse.ArgumentParser, *, params_file: bool = True) -> None:
     """`--set NAME=VALUE` (repeatable) and `--params FILE.json`."""
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="fix a parameter, JSON value (--set K_t=0.03, --set 'zeta=[[0.01,0.02],[0.01,0.02]]')")
+                   help="fix a parameter, JSON value (--set K_t=0.03, --set 'zeta=[[0.01,0.02],[0.01,0.02]]'; "
+                        "default: the paper's values, docs/model.md)")
     if params_file:
-        p.add_argument("--params", default=None, metavar="FILE.json", help="parameter overrides from a JSON object {name: value}")
+        p.add_argument("--params", default=None, metavar="FILE.json",
+                       help="parameter overrides from a JSON object {name: value} (default: none; --set wins)")
 
 
 def add_tolerance_options(p: argparse.ArgumentParser, *, rtol: float, atol: float) -> None:

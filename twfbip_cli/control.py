@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from .aliases import deprecated_alias
 from .args import (
     EXIT_OK,
     Parser,
@@ -23,36 +24,53 @@ from .args import (
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--modes", type=modes_type, default=None, metavar="N", help="bending modes per beam (default 2)")
+    p.add_argument("--modes", type=modes_type, default=None, metavar="N",
+                   help="bending modes per beam, 1..8 (default 2, or the width of --set zeta); the robot rig")
     add_parameter_options(p)
-    p.add_argument("--with-piezo", action="store_true", help="the piezo patches are inputs too (active beam damping)")
+    p.add_argument("--with-piezo", action="store_true",
+                   help="the piezo patches are inputs too (active beam damping; default: motors only)")
     p.add_argument("--weights", default=None, metavar="FILE.json",
-                   help="LQR weights {tilt, travel, rate, modal, modal_rate, motor_voltage, piezo_voltage} (docs/control.md)")
+                   help="LQR weights {tilt, travel, rate, modal, modal_rate, motor_voltage, piezo_voltage} "
+                        "(default: control.lqr.LQRWeights(); docs/control.md)")
     p.add_argument("--limit", action="append", default=[], metavar="INPUT=VOLTS",
-                   help="saturation of an input (Va1, Va2, V1, V2; defaults 12 V motors, 100 V patches)")
+                   help="saturation of an input (Va1, Va2, V1, V2; default 12 V motors, 100 V patches)")
     p.add_argument("--out", required=True, metavar="GAINS.json", help="the gains file to write")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="twfbip control", description="Design or tune a linear feedback; write gains.json (docs/control.md).")
     sub = p.add_subparsers(dest="action", required=True, parser_class=Parser)
-    lqr = sub.add_parser("lqr", help="LQR on the linearisation about upright rest")
+    lqr = sub.add_parser("lqr", help="LQR on the linearisation about upright rest",
+                         description="Design an LQR on the robot's linearisation about upright rest (motors, and the "
+                         "patches with --with-piezo) and write it as a gains file for simulate --policy and fit "
+                         "--policy (docs/control.md).")
     _common(lqr)
-    tune = sub.add_parser("tune", help="start from the LQR or a naive gain, tune it by gradient descent through the simulation")
+    tune = sub.add_parser("tune", help="start from the LQR or a naive gain, tune it by gradient descent through the simulation",
+                          description="Start from the LQR (or a naive PD gain) and tune the gain by Adam on the "
+                          "gradient of a tilt-and-effort cost through closed-loop simulations from several initial "
+                          "tilts (and parameter draws); report the cost on held-out tilts and write the gains file "
+                          "(docs/control.md).")
     _common(tune)
     tune.add_argument("--start", default="lqr", choices=("lqr", "naive"),
-                      help="the start gain: lqr (the LQR of --weights) or naive (a PD on each motor's own tilt, "
-                           "tuning.naive_gain; motors only, no --weights or --with-piezo)")
-    tune.add_argument("--steps", type=int_at_least(1), default=20, help="Adam iterations (default 20)")
-    tune.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam step on relative gain changes")
+                      help="the start gain: lqr (the LQR of --weights; default) or naive (a PD on each motor's own "
+                           "tilt, tuning.naive_gain; motors only, no --weights or --with-piezo)")
+    tune.add_argument("--iterations", type=int_at_least(1), default=20, metavar="N", help="Adam iterations (default 20)")
+    deprecated_alias(tune, "--steps", "--iterations")
+    tune.add_argument("--learning-rate", type=positive_float, default=0.05,
+                      help="Adam step on relative gain changes (default 0.05)")
     tune.add_argument("--t1", type=positive_float, default=2.0, metavar="SECONDS", help="horizon of each run (default 2 s)")
     tune.add_argument("--samples", type=int_at_least(2), default=41, metavar="K", help="cost samples per run (default 41)")
-    tune.add_argument("--tilts", default="0.05,0.1", metavar="RAD,...", help="initial tilts of the training runs")
-    tune.add_argument("--held-out", default="0.07,0.12", metavar="RAD,...", help="initial tilts of the held-out runs")
+    tune.add_argument("--tilts", default="0.05,0.1", metavar="RAD,...",
+                      help="initial tilts of the training runs [rad] (default 0.05,0.1)")
+    tune.add_argument("--held-out", default="0.07,0.12", metavar="RAD,...",
+                      help="initial tilts of the held-out runs [rad] (default 0.07,0.12)")
     tune.add_argument("--vary", action="append", default=[], metavar="SPEC",
-                      help="parameter draws per run, NAME~DIST(a,b) (as twfbip montecarlo)")
-    tune.add_argument("--seed", type=int, default=0)
-    tune.add_argument("--plot", default=None, metavar="FILE.png", help="the cost curve figure")
+                      help="parameter draws per run, NAME~DIST(a,b) (as twfbip montecarlo; default: none, the "
+                           "nominal parameters)")
+    tune.add_argument("--seed", type=int_at_least(0), default=0,
+                      help="seed of the command's random numbers: the --vary draws (default 0; the held-out runs "
+                           "use seed + 1)")
+    tune.add_argument("--plot", default=None, metavar="FILE.png", help="the cost curve figure (default: none)")
     tune.add_argument("--quiet", action="store_true", help="no progress bar")
     add_tolerance_options(tune, rtol=1e-7, atol=1e-9)
     return p
@@ -146,10 +164,10 @@ def _tune(a, params, n) -> int:
     if not a.quiet:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=a.steps, desc="tune", unit="step", file=sys.stderr)
+        bar = tqdm(total=a.iterations, desc="tune", unit="step", file=sys.stderr)
     progress = None if bar is None else (lambda i, c: (bar.update(1), bar.set_postfix(cost=f"{c:.4g}")))
     cost = BatchCost(start, t1=a.t1, n_samples=a.samples, options=options, scale_floor=SCALE_FLOOR[a.start])
-    result = tune(cost, train, steps=a.steps, learning_rate=a.learning_rate, held_out=held, progress=progress)
+    result = tune(cost, train, steps=a.iterations, learning_rate=a.learning_rate, held_out=held, progress=progress)
     if bar is not None:
         bar.close()
     save_policy(a.out, result.policy, n, design={"method": "gradient_tuned", "start": a.start, "costs": result.costs,

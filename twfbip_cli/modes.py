@@ -11,10 +11,10 @@ from .args import EXIT_OK, Parser, add_model_options, add_parameter_options, mod
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="twfbip modes", description="Natural frequencies about upright rest, lowest first [Hz].")
-    add_model_options(p, rig_default="clamped")
-    p.add_argument("--no-gravity", action="store_true", help="g = 0 (the beams' bare bending frequencies)")
+    add_model_options(p)
+    p.add_argument("--no-gravity", action="store_true", help="g = 0 (the beams' bare bending frequencies; default: gravity on)")
     add_parameter_options(p, params_file=False)
-    p.add_argument("--json", action="store_true", help="one JSON object on standard output")
+    p.add_argument("--json", action="store_true", help="one JSON object on standard output (default: a text table)")
     return p
 
 

@@ -1,7 +1,7 @@
 """`twfbip montecarlo` and `twfbip sweep`: ensembles of a scenario over parameter draws or a grid.
 
     twfbip montecarlo --scenario S [--rig R] --draws N --vary 'NAME~DIST(a,b)' ... [--from-fit RESULT.json]
-                      [--seed K] [--chunk C] [--out DIR] [--outputs theta1,w1_tip,X]
+                      [--seed K] [--chunk C] [--out DIR] [--band-outputs theta1,w1_tip,X]
     twfbip sweep --scenario S --grid 'NAME=lo:hi:count' [--grid ...] [--out DIR]
 
 Both run on every local device, and across processes or hosts with `--coordinator
@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 
+from .aliases import deprecated_alias
 from .args import (
     EXIT_OK,
     Parser,
@@ -33,11 +34,12 @@ from .args import (
 )
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _common(p: argparse.ArgumentParser, prog: str) -> None:
     from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
     from twfbip_jax.inputs.scenarios import SCENARIOS
 
-    p.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario every draw runs")
+    runs = "draw" if prog == "montecarlo" else "grid point"
+    p.add_argument("--scenario", required=True, choices=list(SCENARIOS), help=f"the scenario every {runs} runs")
     add_model_options(p)
     add_parameter_options(p)
     p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")
@@ -45,45 +47,56 @@ def _common(p: argparse.ArgumentParser) -> None:
     add_solver_options(p, solver="dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
     p.add_argument("--chunk", type=int_at_least(1), default=64, metavar="C",
                    help="runs per device per compiled call: bounds memory (default 64)")
-    p.add_argument("--outputs", default="theta1,w1_tip,X", metavar="NAMES",
-                   help=f"outputs whose 5/50/95 %% bands are drawn (comma list of {', '.join(MEASURED_OUTPUTS)})")
-    p.add_argument("--out", default="montecarlo", metavar="DIR", help="output folder (default montecarlo/)")
+    p.add_argument("--band-outputs", default=None, metavar="NAMES",
+                   help="outputs whose 5/50/95 %% bands over the runs are drawn (comma list of "
+                        f"{', '.join(MEASURED_OUTPUTS)}; default theta1,w1_tip,X, or w1_tip,w2_tip on the clamped rig)")
+    deprecated_alias(p, "--outputs", "--band-outputs")
+    p.add_argument("--out", default=prog, metavar="DIR", help=f"output folder (default {prog}/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="distributed run: process 0's address")
-    p.add_argument("--num-processes", type=int_at_least(1), default=None, metavar="P", help="distributed run: processes")
-    p.add_argument("--process-id", type=int_at_least(0), default=None, metavar="K", help="distributed run: this process")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="distributed run: process 0's address (default: one process; TWFBIP_COORDINATOR)")
+    p.add_argument("--num-processes", type=int_at_least(1), default=None, metavar="P",
+                   help="distributed run: number of processes (default 1; TWFBIP_NUM_PROCESSES)")
+    p.add_argument("--process-id", type=int_at_least(0), default=None, metavar="K",
+                   help="distributed run: this process, 0..P-1 (default 0; TWFBIP_PROCESS_ID)")
     p.add_argument("--distributed", choices=("auto",), default=None,
-                   help="'auto': join the cluster JAX detects (SLURM, Open MPI)")
+                   help="'auto': join the cluster JAX detects (SLURM, Open MPI) (default: off)")
 
 
-def build_parser(prog: str) -> argparse.ArgumentParser:
+def build_parser(prog: str = "montecarlo") -> argparse.ArgumentParser:
     if prog == "montecarlo":
         p = Parser(prog="twfbip montecarlo", description="Monte Carlo of a scenario over parameter draws: "
                    "metrics per draw, bands over time, sensitivities.")
         p.add_argument("--draws", type=int_at_least(1), default=256, metavar="N", help="number of draws (default 256)")
         p.add_argument("--vary", action="append", default=[], metavar="'NAME~DIST(a,b)'",
                        help="a varied parameter (whole array or one element, zeta[0,1]); DIST normal(mean,sd), "
-                            "lognormal(median,factor) or uniform(lo,hi); repeatable")
+                            "lognormal(median,factor) or uniform(lo,hi); repeatable (default: none; give --vary "
+                            "or --from-fit)")
         p.add_argument("--from-fit", default=None, metavar="RESULT.json",
                        help="draw the fitted parameters from a `twfbip fit` result (estimates and covariance, on the "
-                            "fit's log/logit scale)")
-        p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the draws (same draws on any number of devices)")
+                            "fit's log/logit scale; default: none)")
+        p.add_argument("--seed", type=int_at_least(0), default=0,
+                       help="seed of the command's random numbers: the draws (default 0; same draws on any number of devices)")
     else:
         p = Parser(prog="twfbip sweep", description="A grid of one or two parameters through a scenario: "
                    "metrics per grid point, as a line plot or heat maps.")
         p.add_argument("--grid", action="append", default=[], metavar="'NAME=lo:hi:count'",
-                       help="a swept parameter (or element, zeta[0,0]); one or two --grid")
-    _common(p)
+                       help="a swept parameter (or element, zeta[0,0]): count evenly spaced grid points from lo to "
+                            "hi; one or two --grid (required)")
+    _common(p, prog)
     return p
 
 
-def _band_outputs(text: str) -> tuple[str, ...]:
+def _band_outputs(text: str | None, rig) -> tuple[str, ...]:
     from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
 
+    if text is None:  # outputs the rig moves: the clamped rig's base and wheels stay at zero
+        return ("w1_tip", "w2_tip") if not rig.can_fall else ("theta1", "w1_tip", "X")
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in MEASURED_OUTPUTS]
     if bad or not names:
-        raise UsageError(f"--outputs: unknown output(s) {', '.join(bad) or '(none)'}; expected among {', '.join(MEASURED_OUTPUTS)}")
+        raise UsageError(f"--band-outputs: unknown output(s) {', '.join(bad) or '(none)'}; "
+                         f"expected among {', '.join(MEASURED_OUTPUTS)}")
     return names
 
 
@@ -157,7 +170,7 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
     base = params_from_args(a)
     model, options = model_from_args(a), options_from_args(a)
     t1 = tj.SCENARIOS[a.scenario].default_t1 if a.t1 is None else a.t1
-    study = mc.Study(a.scenario, model, options, t1, a.samples, _band_outputs(a.outputs))
+    study = mc.Study(a.scenario, model, options, t1, a.samples, _band_outputs(a.band_outputs, model.rig))
     extra: dict = {}
     try:
         if prog == "montecarlo":
@@ -192,14 +205,19 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
     if not writer:
         return EXIT_OK
     extra["devices"] = len(jax.local_devices())  # per process (one host device per core: twfbip_cli.main)
-    summary = mc.write_results(a.out, study, drawn, result, extra)
+    runs = "draws" if prog == "montecarlo" else "grid points"
+    summary = mc.write_results(a.out, study, drawn, result, extra, runs=runs)
+    files = list(summary["files"])
     if prog == "sweep":
-        mc.plot_grid(f"{a.out}/sweep.png", axes, {k: result[k] for k in ("final_X_m", "max_tilt_rad", "tip_rms_m")},
-                     ("final_X_m", "max_tilt_rad", "tip_rms_m"))
+        shown = mc.applicable_metrics(model.rig, ("final_X_m", "max_tilt_rad", "tip_rms_m"))
+        mc.plot_grid(f"{a.out}/sweep.png", axes, {k: result[k] for k in shown}, shown,
+                     title=mc.figure_title(study, summary["n_draws"], runs, list(drawn)))
+        files.append("sweep.png")
     n = summary["n_draws"]
-    print(f"{n} runs of {a.scenario} on the {model.rig.name} rig; fell: {100 * summary['fraction_fell']:.1f} %")
+    fell = f"; fell: {100 * summary['fraction_fell']:.1f} %" if "fraction_fell" in summary else ""
+    print(f"{n} {runs}: {a.scenario} on the {model.rig.name} rig{fell}")
     for k, s in summary["metrics"].items():
         if "mean" in s:
             print(f"  {k:<18} median {s['p50']:.6g}  5-95 % [{s['p5']:.6g}, {s['p95']:.6g}] {s['unit']}")
-    print(f"wrote {a.out}/summary.json, metrics.csv, bands.png" + (", sweep.png" if prog == "sweep" else ""))
+    print(f"wrote {', '.join(f'{a.out}/{f}' for f in files)}")
     return EXIT_OK

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "about two minutes")
     p.add_argument("--gains", default=None, metavar="FILE.json",
                    help="a gains.json of one mode per beam (twfbip control tune) to compare beside the paper's law "
-                   "and the LQRs")
+                   "and the LQRs (default: none)")
     return p
 
 

@@ -11,6 +11,7 @@ from typing import TextIO
 
 import numpy as np
 
+from .aliases import deprecated_alias
 from .args import (
     EXIT_FAILED,
     EXIT_OK,
@@ -39,13 +40,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int_at_least(2), default=None, metavar="K",
                    help="output rows, evenly spaced on [0, t1] (default 201; balance: 1 kHz, 1 + 1000 t1)")
     add_parameter_options(p)
-    p.add_argument("--init", action="append", default=[], metavar="COORD=VALUE",
-                   help="initial coordinate or rate (theta1=0.05, phi_dot=0.2); modal coordinates are scaled so that "
-                        "beam j's tip deflection is sum_i W_i(L) qj_i with W_i(L) = +-2 (docs/model.md)")
+    p.add_argument("--y0", action="append", default=[], metavar="COORD=VALUE",
+                   help="initial coordinate or rate (theta1=0.05, phi_dot=0.2; default the scenario's, else rest); "
+                        "modal coordinates are scaled so that beam j's tip deflection is sum_i W_i(L) qj_i with "
+                        "W_i(L) = +-2 (docs/model.md)")
+    deprecated_alias(p, "--init", "--y0")
     add_solver_options(p, solver="dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
-    p.add_argument("--out", default=None, metavar="FILE.csv", help="output CSV (default: standard output)")
+    p.add_argument("--out", default=None, metavar="FILE.csv",
+                   help="output CSV, a valid log of twfbip fit and compare (default: standard output)")
     p.add_argument("--save-policy", default=None, metavar="GAINS.json",
-                   help="balance: write the digital controller as a gains file (docs/shooting.md) for fit --policy")
+                   help="balance: write the digital controller as a gains file (docs/shooting.md) for fit --policy "
+                        "(default: not written)")
     drive = p.add_argument_group("drive scenario (docs/control.md)")
     drive.add_argument("--speed", type=float, default=None, metavar="M_PER_S", help="forward speed (default 0.3 m/s)")
     drive.add_argument("--yaw-rate", type=float, default=None, metavar="RAD_PER_S", help="yaw rate of the turn (default 0.5 rad/s)")
@@ -54,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="add the patch loop to the tracking LQR (control.patch_loop; docs/control.md)")
     p.add_argument("--policy", default=None, metavar="GAINS.json",
                    help="motor (and piezo) voltages from a linear feedback file (twfbip control; docs/control.md) "
-                        "in place of the scenario's motor law")
+                        "in place of the scenario's motor law (default: the scenario's law)")
     return p
 
 
@@ -144,9 +149,9 @@ def main(argv: list[str]) -> int:
     n = params.n_modes
     _check_memory(n, a.samples)
     try:
-        y0 = tj.full_state(model.rig, n, {**dict(scenario.initial), **assignments(a.init, "--init", json_values=False)})
+        y0 = tj.full_state(model.rig, n, {**dict(scenario.initial), **assignments(a.y0, "--y0", json_values=False)})
     except tj.StateError as e:
-        raise UsageError(f"--init: {e}") from None
+        raise UsageError(f"--y0: {e}") from None
     command = drive_command(a)
     if a.with_piezo and (a.scenario != "drive" or a.policy is not None):
         raise UsageError("--with-piezo applies to --scenario drive without --policy (a gains file names its own inputs)")
@@ -225,4 +230,7 @@ def _write(a, sim, n) -> int:
     except OSError as e:
         print(f"twfbip simulate: could not write {a.out}: {e.strerror or e}; nothing written", file=sys.stderr)
         return EXIT_FAILED
+    t = np.asarray(sim.t)[valid]
+    print(f"twfbip simulate: wrote {a.out} ({t.size} rows, t = {t[0]:g}..{t[-1]:g} s, "
+          f"{a.scenario} on the {a.rig} rig, {n} mode{'s' if n > 1 else ''})", file=sys.stderr)
     return EXIT_OK

@@ -1,9 +1,9 @@
 """`twfbip study NAME`: the project's studies, each writing its markdown, JSON and figures.
 
     twfbip study convergence --out DIR [--n-max 8] [--elements 300] [--self-weight-n 4] [--params FILE]
-    twfbip study basis-bias --out DIR [--n-true 6] [--max-steps 200] [--fits uniform,uniform+E_b,stepped]
-    twfbip study fit-benchmark [--duration 4] [--rate 1000] [--seed 1] [--scipy] [--json FILE]
-    twfbip study control-tuning --out DIR [--modes 1] [--steps 10] [--t1 1] [--samples 11] [--tilts 0.05,0.1]
+    twfbip study basis-bias --out DIR [--n-true 6] [--max-iterations 200] [--fits uniform,uniform+E_b,stepped]
+    twfbip study fit-benchmark [--duration 4] [--rate 1000] [--seed 1] [--scipy] [--out FILE.json]
+    twfbip study control-tuning --out DIR [--modes 1] [--iterations 10] [--t1 1] [--samples 11] [--tilts 0.05,0.1]
         [--held-out 0.07,0.12] [--vary 'K_t~lognormal(0.02,1.1)'] [--learning-rate 0.05]
 """
 
@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from .aliases import deprecated_alias
 from .args import EXIT_OK, Parser, UsageError, int_at_least, positive_float
 
 
@@ -31,34 +32,56 @@ def _int_in(lo: int, hi: int):
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="twfbip study", description="Run one of the project's studies.")
     sub = p.add_subparsers(dest="study", required=True, metavar="NAME", parser_class=Parser)
-    c = sub.add_parser("convergence", help="frequencies and tip gain vs number of modes, both bases, against FE")
+    c = sub.add_parser("convergence", help="frequencies and tip gain vs number of modes, both bases, against FE",
+                       description="Natural frequencies and the static tip gain against the number of modes, in the "
+                       "uniform and the stepped basis, against a finite-element reference; writes convergence.md, "
+                       ".json and .png.")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    c.add_argument("--n-max", type=_int_in(1, 8), default=8, help="largest number of modes (1..8)")
-    c.add_argument("--elements", type=_int_in(20, 2000), default=300, help="FE elements (20..2000)")
-    c.add_argument("--self-weight-n", type=_int_in(3, 8), default=4, help="modes for the self-weight shift (3..8)")
-    c.add_argument("--params", default=None, metavar="FILE.json", help="JSON file of parameter overrides {name: value}")
-    b = sub.add_parser("basis-bias", help="identification bias of the uniform basis on a stepped-beam log")
+    c.add_argument("--n-max", type=_int_in(1, 8), default=8, metavar="N", help="largest number of modes, 1..8 (default 8)")
+    c.add_argument("--elements", type=_int_in(20, 2000), default=300, metavar="E",
+                   help="elements of the FE reference, 20..2000 (default 300)")
+    c.add_argument("--self-weight-n", type=_int_in(3, 8), default=4, metavar="N",
+                   help="modes for the self-weight frequency shift, 3..8 (default 4)")
+    c.add_argument("--params", default=None, metavar="FILE.json",
+                   help="JSON file of parameter overrides {name: value} (default: the paper's values)")
+    b = sub.add_parser("basis-bias", help="identification bias of the uniform basis on a stepped-beam log",
+                       description="Fit a log made with the stepped basis by the uniform one (and others) and report "
+                       "the bias of the estimates; writes basis_bias.md and .json.")
     b.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    b.add_argument("--n-true", type=_int_in(3, 8), default=6, help="modes of the log's model (3..8)")
-    b.add_argument("--max-steps", type=_int_in(1, 10000), default=200, help="Levenberg-Marquardt steps per fit (1..10000)")
-    b.add_argument("--fits", default="uniform,uniform+E_b,stepped", help="comma-separated subset of uniform, uniform+E_b, stepped")
-    f = sub.add_parser("fit-benchmark", help="time the clamped-rig six-parameter fit (optionally against scipy)")
-    f.add_argument("--duration", type=positive_float, default=4.0, help="log length [s]")
-    f.add_argument("--rate", type=positive_float, default=1000.0, help="sample rate [Hz]")
-    f.add_argument("--seed", type=int, default=1, help="noise seed")
+    b.add_argument("--n-true", type=_int_in(3, 8), default=6, metavar="N", help="modes of the log's model, 3..8 (default 6)")
+    b.add_argument("--max-iterations", type=_int_in(1, 10000), default=200, metavar="N",
+                   help="Levenberg-Marquardt iterations per fit, 1..10000 (default 200)")
+    deprecated_alias(b, "--max-steps", "--max-iterations")
+    b.add_argument("--fits", default="uniform,uniform+E_b,stepped",
+                   help="comma-separated subset of uniform, uniform+E_b, stepped (default all three)")
+    f = sub.add_parser("fit-benchmark", help="time the clamped-rig six-parameter fit (optionally against scipy)",
+                       description="Time the clamped-rig six-parameter fit on a synthetic noisy log.")
+    f.add_argument("--duration", type=positive_float, default=4.0, metavar="SECONDS", help="log length [s] (default 4)")
+    f.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ", help="sample rate [Hz] (default 1000)")
+    f.add_argument("--seed", type=int_at_least(0), default=1,
+                   help="seed of the command's random numbers: the log's noise (default 1)")
     f.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares on the same residuals")
-    f.add_argument("--json", default=None, metavar="FILE", help="write the numbers here (atomically)")
-    t = sub.add_parser("control-tuning", help="gradient tuning from the LQR and from a naive gain (cost curves, 10 s check)")
+    f.add_argument("--out", default=None, metavar="FILE.json",
+                   help="write the numbers here, JSON, atomically (default: printed only)")
+    deprecated_alias(f, "--json", "--out")
+    t = sub.add_parser("control-tuning", help="gradient tuning from the LQR and from a naive gain (cost curves, 10 s check)",
+                       description="Tune the robot's balancing gain by gradient from the LQR and from a naive gain; "
+                       "writes the cost curves, the tuned gains and a 10 s check.")
     t.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    t.add_argument("--modes", type=_int_in(1, 8), default=1, help="modes per beam (1..8)")
-    t.add_argument("--steps", type=_int_in(1, 10000), default=10, help="Adam steps per start")
-    t.add_argument("--t1", type=positive_float, default=1.0, help="horizon of each run [s]")
-    t.add_argument("--samples", type=_int_in(2, 100000), default=11, help="cost samples per run")
-    t.add_argument("--tilts", default="0.05,0.1", metavar="LIST", help="training initial tilts [rad]")
-    t.add_argument("--held-out", default="0.07,0.12", metavar="LIST", help="held-out initial tilts [rad]")
+    t.add_argument("--modes", type=_int_in(1, 8), default=1, metavar="N", help="bending modes per beam, 1..8 (default 1)")
+    t.add_argument("--iterations", type=_int_in(1, 10000), default=10, metavar="N",
+                   help="Adam iterations per start, 1..10000 (default 10)")
+    deprecated_alias(t, "--steps", "--iterations")
+    t.add_argument("--t1", type=positive_float, default=1.0, metavar="SECONDS", help="horizon of each run [s] (default 1)")
+    t.add_argument("--samples", type=_int_in(2, 100000), default=11, metavar="K", help="cost samples per run (default 11)")
+    t.add_argument("--tilts", default="0.05,0.1", metavar="RAD,...",
+                   help="initial tilts of the training runs [rad] (default 0.05,0.1)")
+    t.add_argument("--held-out", default="0.07,0.12", metavar="RAD,...",
+                   help="initial tilts of the held-out runs [rad] (default 0.07,0.12)")
     t.add_argument("--vary", action="append", default=[], metavar="NAME~DIST",
                    help="parameter draws per run (default: K_t~lognormal(0.02,1.1))")
-    t.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam's learning rate")
+    t.add_argument("--learning-rate", type=positive_float, default=0.05,
+                   help="Adam step on relative gain changes (default 0.05)")
     return p
 
 
@@ -109,10 +132,11 @@ def main(argv: list[str]) -> int:
         bad = [f for f in fits if f not in FITS]
         if bad or not fits:
             raise UsageError(f"--fits: unknown fit(s) {', '.join(bad) or '(none)'}; expected some of {', '.join(FITS)}")
-        text, data = run(n_true=a.n_true, fits=tuple(fits), max_steps=a.max_steps)
+        text, data = run(n_true=a.n_true, fits=tuple(fits), max_steps=a.max_iterations)
         write_text(out / "basis_bias.md", text)
         write_json(out / "basis_bias.json", data)
         print(text)
+        print(f"wrote {out / 'basis_bias.md'}, {out / 'basis_bias.json'}", file=sys.stderr)
     elif a.study == "control-tuning":
         from experiments.control_tuning import run
         from twfbip_jax.ensembles.distributions import Vary
@@ -125,19 +149,22 @@ def main(argv: list[str]) -> int:
                 Vary.parse(v)
             except ValueError as e:
                 raise UsageError(f"--vary {v!r}: {e}") from None
-        print(run(str(out), modes=a.modes, steps=a.steps, t1=a.t1, samples=a.samples, tilts=tilts, held_out=held_out,
+        print(run(str(out), modes=a.modes, steps=a.iterations, t1=a.t1, samples=a.samples, tilts=tilts, held_out=held_out,
                   vary=vary, learning_rate=a.learning_rate))
+        print(f"wrote {out / 'tuning.md'}, tuning.json, compare.md, cost_curves.png and gains_*.json in {out}/",
+              file=sys.stderr)
     else:
         from experiments.fit_benchmark import format_report, run
         from twfbip_jax.files import OutputPathError, check_writable
 
-        if a.json:
+        if a.out:
             try:
-                check_writable(a.json, "--json")
+                check_writable(a.out, "--out")
             except OutputPathError as e:
                 raise UsageError(str(e)) from None
         report = run(a.duration, a.rate, a.seed, a.scipy)
         print(format_report(report))
-        if a.json:
-            write_json(a.json, report)
+        if a.out:
+            write_json(a.out, report)
+            print(f"wrote {a.out}", file=sys.stderr)
     return EXIT_OK

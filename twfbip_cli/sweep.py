@@ -5,5 +5,9 @@ from __future__ import annotations
 from . import montecarlo
 
 
+def build_parser():
+    return montecarlo.build_parser("sweep")
+
+
 def main(argv: list[str]) -> int:
     return montecarlo.main(argv, prog="sweep")

@@ -1,0 +1,162 @@
+"""Every `twfbip` option: help with its default, and one meaning per name across the subcommands.
+
+The table `SHARED` is the contract: a name that more than one subcommand takes must be
+listed, and each of its help texts must say the one meaning the table gives (a pattern
+the help matches). A new option with a name another subcommand already uses for
+something else fails here. Old spellings kept after a rename (`twfbip_cli.aliases`)
+still parse and say their new name in one line on standard error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import importlib
+import re
+
+import pytest
+
+from twfbip_cli.aliases import is_deprecated
+from twfbip_cli.main import COMMANDS
+
+#: name: (the one meaning, a pattern every help of that name matches)
+SHARED = {
+    "--atol": ("absolute tolerance of the ODE solver", r"absolute tolerance of the ODE solver"),
+    "--rtol": ("relative tolerance of the ODE solver", r"relative tolerance of the ODE solver"),
+    "--solver": ("the diffrax ODE solver", r"ODE solver"),
+    "--max-steps": ("the step limit of one ODE solve", r"step limit of one ODE solve"),
+    "--tilt-limit": ("the tilt that ends a run", r"\|theta_j\|"),
+    "--rig": ("the rig", r"^the rig"),
+    "--basis": ("the modal basis", r"^modal basis"),
+    "--modes": ("bending modes per beam", r"modes per beam"),
+    "--motor-reaction": ("the stator's reaction torque", r"reaction torque"),
+    "--self-weight": ("the beam's self-weight stiffness", r"self-weight|own weight"),
+    "--set": ("fix a parameter", r"^fix a parameter"),
+    "--params": ("parameter overrides from a JSON file", r"parameter overrides"),
+    "--scenario": ("the scenario", r"scenario|rest: "),
+    "--t1": ("the end time of each run", r"end time|horizon"),
+    "--samples": ("samples per run on [0, t1]", r"samples per run|output rows"),
+    "--y0": ("the fixed initial state", r"initial (state|coordinate)"),
+    "--outputs": ("the log's output columns used", r"output columns"),
+    "--band-outputs": ("outputs whose bands are drawn", r"bands"),
+    "--vary": ("a varied parameter NAME~DIST", r"varied parameter|parameter draws"),
+    "--seed": ("the seed of the command's random numbers", r"^seed of the command's random numbers"),
+    "--chunk": ("runs per device per compiled call", r"runs per device"),
+    "--coordinator": ("distributed run", r"^distributed run"),
+    "--num-processes": ("distributed run", r"^distributed run"),
+    "--process-id": ("distributed run", r"^distributed run"),
+    "--distributed": ("join a cluster", r"cluster"),
+    "--iterations": ("optimiser iterations", r"iterations"),
+    "--max-iterations": ("the optimiser's iteration limit", r"iterations"),
+    "--learning-rate": ("Adam's step", r"^Adam step"),
+    "--tilts": ("initial tilts of the training runs", r"^initial tilts of the training runs"),
+    "--held-out": ("initial tilts of the held-out runs", r"^initial tilts of the held-out runs"),
+    "--weights": ("LQR weights", r"^LQR weights"),
+    "--limit": ("saturation of an input", r"^saturation of an input"),
+    "--with-piezo": ("the patches are feedback inputs too", r"patch"),
+    "--policy": ("the motor voltages' feedback", r"motor"),
+    "--out": ("where the command writes its result", r"output|write|gains file"),
+    "--plot": ("a figure of the result", r"plot|figure"),
+    "--resid": ("the residual analysis figure", r"residual analysis"),
+    "--json": ("one JSON object on standard output", r"standard output"),
+    "--quiet": ("no progress output", r"^no progress"),
+}
+
+
+def subcommand_parsers():
+    """`(name, parser)` of every subcommand, `control lqr` and `study convergence` style for the nested ones."""
+    for name, (module_name, _) in COMMANDS.items():
+        parser = importlib.import_module(module_name).build_parser()
+        nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if nested:
+            for sub, sub_parser in nested[0].choices.items():
+                yield f"{name} {sub}", sub_parser
+        else:
+            yield name, parser
+
+
+def options(parser):
+    for action in parser._actions:
+        if action.option_strings and not isinstance(action, argparse._HelpAction) and not is_deprecated(action):
+            yield action
+
+
+def takes_a_value(action) -> bool:
+    return action.nargs != 0
+
+
+PARSERS = list(subcommand_parsers())
+
+
+def test_every_subcommand_is_walked():
+    names = {name.split()[0] for name, _ in PARSERS}
+    assert names == set(COMMANDS)
+    assert {"control lqr", "control tune", "study convergence", "study control-tuning"} <= {n for n, _ in PARSERS}
+
+
+@pytest.mark.parametrize("name,parser", PARSERS, ids=[n for n, _ in PARSERS])
+def test_every_option_has_help_with_its_default(name, parser):
+    assert parser.description, f"twfbip {name} has no description"
+    missing = []
+    for action in options(parser):
+        option = action.option_strings[0]
+        if not action.help or action.help == argparse.SUPPRESS:
+            missing.append(f"{option}: no help")
+        elif takes_a_value(action) and not action.required and not re.search(r"default|required", action.help):
+            missing.append(f"{option}: the help does not state the default ({action.default!r})")
+    assert not missing, f"twfbip {name}: " + "; ".join(missing)
+
+
+def test_a_shared_name_means_one_thing():
+    uses = collections.defaultdict(list)
+    for name, parser in PARSERS:
+        for action in options(parser):
+            for option in action.option_strings:
+                uses[option].append((name, action.help))
+    problems = []
+    for option, where in sorted(uses.items()):
+        if len(where) < 2:
+            continue
+        if option not in SHARED:
+            problems.append(f"{option} is taken by {', '.join(n for n, _ in where)} but has no meaning in SHARED")
+            continue
+        meaning, pattern = SHARED[option]
+        for name, text in where:
+            if not re.search(pattern, text, flags=re.IGNORECASE):
+                problems.append(f"{option} in twfbip {name} ({text!r}) does not mean {meaning!r}")
+    assert not problems, "\n".join(problems)
+
+
+# --- the old spellings ----------------------------------------------------------------------
+
+def _parse(command: str, argv: list[str]):
+    module = importlib.import_module(COMMANDS[command.split()[0]][0])
+    return module.build_parser().parse_args(command.split()[1:] + argv)
+
+
+@pytest.mark.parametrize("command,old,new,dest,value", [
+    ("simulate", ["--init", "theta1=0.1"], ["--y0", "theta1=0.1"], "y0", ["theta1=0.1"]),
+    ("montecarlo", ["--outputs", "w1_tip"], ["--band-outputs", "w1_tip"], "band_outputs", "w1_tip"),
+    ("sweep", ["--outputs", "X"], ["--band-outputs", "X"], "band_outputs", "X"),
+    ("control tune", ["--steps", "3"], ["--iterations", "3"], "iterations", 3),
+    ("study control-tuning", ["--steps", "4"], ["--iterations", "4"], "iterations", 4),
+    ("study basis-bias", ["--max-steps", "5"], ["--max-iterations", "5"], "max_iterations", 5),
+    ("study fit-benchmark", ["--json", "b.json"], ["--out", "b.json"], "out", "b.json"),
+])
+def test_old_spellings_still_parse_and_say_the_new_name(command, old, new, dest, value, capsys):
+    required = {"simulate": ["--scenario", "rest"], "montecarlo": ["--scenario", "rest"],
+                "sweep": ["--scenario", "rest"], "control tune": ["--out", "g.json"],
+                "study control-tuning": ["--out", "d"], "study basis-bias": ["--out", "d"]}.get(command, [])
+    with_new = _parse(command, required + new)
+    assert capsys.readouterr().err == ""
+    with_old = _parse(command, required + old)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert getattr(with_old, dest) == getattr(with_new, dest) == value
+    assert len(err) == 1 and old[0] in err[0] and "deprecated" in err[0] and new[0] in err[0], err
+
+
+def test_an_old_spelling_is_checked_as_the_new_one():
+    from twfbip_cli.args import UsageError
+
+    with pytest.raises(UsageError, match="--steps: expected an integer"):
+        _parse("control tune", ["--out", "g.json", "--steps", "many"])
