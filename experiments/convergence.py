@@ -180,10 +180,13 @@ def plot(data: dict, path: str | os.PathLike) -> None:
             err = np.abs(np.asarray(data[basis]["freq_rel_error"])[:, k])
             ax_f.semilogy(n, err, style, marker=marker, color=colors[k], ms=4,
                           label=f"mode {k + 1}, {basis}")
-    floor = 2 * max(max(data["fe"]["freq_rel_error_estimate"]), 1e-13)
+    # The band is the FE reference's own error estimate (the largest over the tabulated
+    # modes), the number the table's caption gives: a modal error inside it cannot be told
+    # from the reference's.
+    floor = max(max(data["fe"]["freq_rel_error_estimate"]), 1e-13)
     ax_f.axhspan(1e-16, floor, color="0.88", zorder=0)
-    ax_f.text(n[0], 2e-14, "below the FE reference's own error:\nthe stepped basis is exact to this level",
-              ha="left", va="bottom", fontsize=8, color="0.3")
+    ax_f.text(n[0], 2e-14, f"grey: below the FE reference's own error (estimated {floor:.0e}):\n"
+              "the stepped basis is exact to this level", ha="left", va="bottom", fontsize=8, color="0.3")
     ax_f.set_ylim(1e-14, 1.0)
     ax_f.set_xlabel("number of modes n [-]")
     ax_f.set_ylabel("|relative error| of frequency vs FE [-]")

@@ -479,7 +479,9 @@ def render(summary: dict, convergence_md: str | None = None) -> str:
         "every mode above these values.",
         "- *linearised*: undamped modes of the model about upright rest (`natural_frequencies`), on each rig. "
         "On the robot, the *in-phase* modes (both sides alike: the planar rig's) are the ones equal voltages on both "
-        "patches excite; the *anti-phase* ones stay silent in this symmetric sweep.",
+        "patches excite; the *anti-phase* ones stay silent in this symmetric sweep. In Fig 5 (d)-(f) the anti-phase "
+        "lines (red, dotted) lie on the in-phase ones (green, dashed): the two differ by at most "
+        f"{summary['derived']['in_anti_phase_split_hz']:.3f} Hz, less than a line's width at this scale.",
         "- *FFT peak*: the most prominent local maxima of the amplitude spectrum of the tip deflection (Hann window, "
         "sub-bin placement by a parabola through the log-magnitudes), one per linearised mode in the band.",
         "- *FRF peak*: the same on `|W_tip(f) / V(f)|`, the response over the input spectrum of the whole record, "

@@ -236,6 +236,12 @@ MARKERS = {
 }
 
 
+def _in_phase_split(in_phase, anti_phase) -> float:
+    """The largest distance [Hz] from an in-band anti-phase frequency to the nearest in-phase one."""
+    near = [min(abs(a - f) for f in in_phase) for a in _in_band(anti_phase)] if len(in_phase) else []
+    return max(near, default=math.nan)
+
+
 def _spectrum_panel(ax, freq, values, peaks, scale, unit, title, names=BEAM_LABELS):
     for j in range(2):
         style = dict(plotting.BEAM_STYLE[j], label=SIDE_LABELS[j])
@@ -317,9 +323,14 @@ def plot_spectrum(clamped: RigSweep, robot: RigSweep, lin: dict, path: Path) -> 
         data.update(_spectrum_data(prefix, freq, values, peaks, um, unit, csv_names))
     marks = (("clamped", lin["clamped_modes_hz"], (a, b)), ("uniform", lin["uniform_cantilever_hz"], (a, b)),
              ("in_phase", lin["robot_in_phase_hz"], (d, e, f)), ("anti_phase", lin["robot_anti_phase_hz"], (d, e, f)))
+    # The robot's in-phase and anti-phase modes are a few hundredths of a hertz apart: the
+    # legend says so, with the split, since the two lines lie on top of each other.
+    split = _in_phase_split(lin["robot_in_phase_hz"], lin["robot_anti_phase_hz"])
+    styles = {**MARKERS, "anti_phase": {**MARKERS["anti_phase"], "label": "linearised, robot, anti-phase (red dotted: "
+                                        f"within {split:.3f} Hz of each in-phase line, so drawn on top of it)"}}
     for kind, freqs, on in marks:
         for ax in on:
-            _mark_frequencies(ax, freqs, **MARKERS[kind])
+            _mark_frequencies(ax, freqs, **styles[kind])
         data[f"linearised_{kind}_Hz" if kind != "uniform" else "uniform_cantilever_Hz"] = _in_band(freqs)
     _table_panel(c, clamped, robot, lin)
     handles = {}

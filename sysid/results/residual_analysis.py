@@ -118,11 +118,20 @@ class ResidualAnalysis:
 
     @property
     def summary(self) -> str:
-        """One line: white and independent of the inputs, or what is not."""
+        """One short line: white and independent of the inputs, or which outputs are not (the
+        statistics of each test are in `to_json`, and all of them in `reason`)."""
         level = f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags"
         if self.adequate:
             return f"residual analysis: white and independent of the inputs ({level}): no sign of missed dynamics"
-        return f"residual analysis: FAILED ({level}): {self.reason}: the model misses dynamics (or the noise is coloured)"
+        several = len({o.log for o in self.outputs}) > 1
+        label = lambda o: f"{o.output} ({o.log})" if several else o.output  # noqa: E731
+        coloured = [label(o) for o in self.outputs if not o.white]
+        correlated = [label(o) for o in self.outputs if not o.independent]
+        parts = [f"{_few(coloured)} not white" if coloured else "",
+                 f"{_few(correlated)} correlated with an input" if correlated else ""]
+        return (f"residual analysis: FAILED ({level}): {'; '.join(p for p in parts if p)} of {len(self.outputs)} "
+                "outputs: the model misses dynamics (or the noise is coloured); the statistics are in the JSON's "
+                "residual_analysis")
 
     def to_json(self) -> dict:
         return {
@@ -141,6 +150,12 @@ class ResidualAnalysis:
             "adequate": self.adequate,
             "adequate_reason": None if self.adequate else self.reason,
         }
+
+
+def _few(names: list[str], shown: int = 4) -> str:
+    """`a, b, c, d and 3 more`: a list short enough for one line."""
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
 
 
 def _centred(x: Float[np.ndarray, " K"]) -> tuple[Float[np.ndarray, " K"], int]:
