@@ -141,6 +141,7 @@ def markdown(data: dict) -> str:
                 cells += [_hz(b["freq_hz"][i][k]), _pct(b["freq_rel_error"][i][k])]
             lines.append(f"| {basis} | {n} | " + " | ".join(cells)
                          + f" | {1e6 * b['tip_gain_m_per_V'][i]:.4f} | {_pct(b['tip_rel_error'][i])} |")
+    lines += ["", *convergence_notes(data)]
     w = data["self_weight"]
     lines += [
         "",
@@ -156,6 +157,49 @@ def markdown(data: dict) -> str:
             f"{_pct(w['stepped']['shift_rel'][k])} | {_hz(w['stepped']['freq_hz_on'][k])} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def convergence_notes(data: dict) -> list[str]:
+    """What the table's uneven rows are, from its own numbers (both are how the series
+    converge, not errors: the stepped basis's stiffness is diagonal to round-off).
+
+    - A uniform-basis frequency that a mode leaves nearly unchanged while the next one
+      moves it: smooth uniform modes cannot form the stepped beam's curvature jump at
+      `L_p`, and how much mode `k` helps depends on how its curvature meets that step,
+      so the convergence is slow and uneven.
+    - A tip-gain error that changes sign: the static tip gain is the truncated modal
+      series `sum_i W_i(L) gamma W_i'(L_p) / k_i`, whose terms' signs follow where the
+      patch end lies on each mode; the partial sums cross the FE value instead of
+      approaching it from one side, so a tiny error at one `n` is a crossing.
+    """
+    notes = []
+    n = data["n"]
+    f1 = np.asarray(data["uniform"]["freq_hz"])[:, 0]
+    steps = np.abs(np.diff(f1) / f1[:-1])
+    for i in range(len(steps) - 1):
+        if steps[i] < 0.05 * steps[i + 1]:
+            notes.append(
+                f"- *uniform f1 at n = {n[i]} and {n[i + 1]}*: mode {n[i + 1]} lowers f1 by only {steps[i]:.1e} "
+                f"(relative), mode {n[i + 2]} by {steps[i + 1]:.1e}. The uniform modes are smooth and cannot form the "
+                "curvature jump of the stepped beam at `L_p`; what each adds depends on how its curvature meets "
+                "that step, so the convergence is slow and uneven, not an error.")
+            break
+    gain = np.asarray(data["stepped"]["tip_rel_error"])
+    crossings = [i for i in range(len(gain) - 1) if np.sign(gain[i]) != np.sign(gain[i + 1])]
+    if crossings:
+        k = int(np.argmin(np.abs(gain)))
+        f = np.asarray(data["stepped"]["freq_hz"], dtype=float)
+        full = f[N_FREQ - 1:]  # the rows with all tabulated frequencies
+        drift = float(np.nanmax(np.abs(full / full[-1] - 1))) if full.size else math.nan
+        notes.append(
+            f"- *stepped tip gain*: the error changes sign between n = "
+            f"{', '.join(f'{n[i]} and {n[i + 1]}' for i in crossings)}. The stepped modes are the beam's own "
+            f"(its f1-f{N_FREQ} change by at most {drift:.0e} from n = {n[N_FREQ - 1]} on), so the only error is the "
+            "truncation of the static response's modal series `sum_i W_i(L) gamma W_i'(L_p) / k_i`. Its terms' "
+            "signs follow where the patch end lies on each mode, so the partial sums cross the FE value: the "
+            f"{_pct(gain[k])} at n = {n[k]} is such a crossing, which the next term "
+            f"({_pct(gain[k + 1] - gain[k]) if k + 1 < len(gain) else '-'} of the gain) takes away again.")
+    return notes
 
 
 def convergence_table(params: Params | None = None, n_max: int = 8, n_elements: int = 300,
