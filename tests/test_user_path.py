@@ -71,6 +71,10 @@ def test_fit_recovers_the_log_from_away_from_the_truth(chain):
     np.testing.assert_allclose(zeta, TRUE_ZETA, rtol=1e-4)
     np.testing.assert_allclose(gamma, TRUE_GAMMA, rtol=1e-4)
     assert "wrote fit.json" in r.stderr
+    # Long diagnostics are one short line; the detail is in the JSON (the residual analysis
+    # of a noise-free log fails: its residuals are the solver's error).
+    assert all(len(line) < 400 for line in (r.stdout + r.stderr).splitlines()), (r.stdout + r.stderr)
+    assert result["residual_analysis"]["outputs"]
 
 
 def test_compare_takes_the_same_log_and_outputs(chain):
