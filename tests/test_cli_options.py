@@ -60,6 +60,7 @@ SHARED = {
     "--resid": ("the residual analysis figure", r"residual analysis"),
     "--json": ("one JSON object on standard output", r"standard output"),
     "--quiet": ("no progress output", r"^no progress"),
+    "--allow-slow-sampling": ("accept a slowly sampled log", r"^accept a log sampled slower"),
 }
 
 

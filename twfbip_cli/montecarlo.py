@@ -241,7 +241,7 @@ def main(argv: list[str], prog: str = "montecarlo") -> int:
         shown = mc.applicable_metrics(model.rig, ("final_X_m", "max_tilt_rad", "tip_rms_m"))
         mc.plot_grid(f"{a.out}/sweep.png", axes, {k: result[k] for k in shown}, shown,
                      title=mc.figure_title(study, summary["n_draws"], runs, list(drawn)))
-        files.append("sweep.png")
+        files += ["sweep.png", "sweep.csv"]
     n = summary["n_draws"]
     fell = f"; fell: {100 * summary['fraction_fell']:.1f} %" if "fraction_fell" in summary else ""
     print(f"{n} {runs}: {a.scenario} on the {model.rig.name} rig{fell}")
