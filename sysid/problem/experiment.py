@@ -94,14 +94,10 @@ class Experiment:
         zero = self.model.rig.zero_outputs
         for name in self.log.output_names:
             if name in zero:
-                # A log written by `twfbip simulate` carries every column, these too: say
-                # how to fit the others.
-                moving = [c for c in self.log.output_names if c not in zero]
-                fix = (f"fit only the others: --outputs {','.join(moving)} (load_log(path, outputs) in Python)"
-                       if moving else
-                       f"expected outputs among {', '.join(c for c in MEASURED_OUTPUTS if c not in zero)}")
-                raise LogError(f"{self.log.path}: column {name!r}: this output is always zero on the {self.rig!r} rig; "
-                               f"{fix}")
+                raise LogError(
+                    f"{self.log.path}: column {name!r}: this output is always zero on the {self.rig!r} rig; "
+                    f"expected outputs among {', '.join(c for c in MEASURED_OUTPUTS if c not in zero)}"
+                )
         self.params  # validates the overrides and the number of modes now
         self.initial_state()
         self.motor_policy()
