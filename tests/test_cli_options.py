@@ -161,3 +161,35 @@ def test_an_old_spelling_is_checked_as_the_new_one():
 
     with pytest.raises(UsageError, match="--steps: expected an integer"):
         _parse("control tune", ["--out", "g.json", "--steps", "many"])
+
+
+def test_fit_old_input_spellings_are_the_intersample_kinds(tmp_path, capsys):
+    """`--hold-motor` is the zoh of Va1 and Va2 (with --shooting: held exactly), `--interp KIND`
+    the KIND of every input, `--init` on a coordinate the fixed initial state `--y0`."""
+    import numpy as np
+
+    from twfbip_cli import fit
+
+    t = np.arange(201) * 0.005
+    log = tmp_path / "balance.csv"
+    rows = ["t,V1,V2,Va1,Va2,theta1,theta2"] + [f"{x:.3f},0,0,{np.sin(5 * x):.6f},{np.sin(5 * x):.6f},0,0" for x in t]
+    log.write_text("\n".join(rows) + "\n")
+    common = [str(log), "--rig", "robot", "--modes", "1", "--free", "K_t", "--shooting", "0.25"]
+
+    def settings(*extra):
+        experiments, _, s = fit.settings_from_args(fit.build_parser().parse_args(common + list(extra)))
+        return experiments[0], s
+
+    exp, s = settings("--intersample", "Va1=zoh", "--intersample", "Va2=zoh")
+    assert s.shooting.hold and exp.kinds["Va1"] == exp.kinds["Va2"] == "zoh" and exp.kinds["V1"] == "pchip"
+    assert capsys.readouterr().err == ""
+    old, s_old = settings("--hold-motor")
+    assert s_old.shooting.hold and old.kinds == exp.kinds
+    assert "--hold-motor is deprecated" in capsys.readouterr().err
+    exp, s = settings("--intersample", "foh", "--intersample", "V2=zoh")
+    assert not s.shooting.hold and exp.kinds == {"V1": "foh", "V2": "zoh", "Va1": "foh", "Va2": "foh"}
+    old, _ = settings("--interp", "linear", "--intersample", "V2=zoh")
+    assert old.kinds == exp.kinds and "--interp is deprecated" in capsys.readouterr().err
+    exp, _ = settings("--init", "theta1=0.01")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert dict(exp.y0) == {"theta1": 0.01} and len(err) == 1 and "use --y0 theta1=0.01" in err[0], err
