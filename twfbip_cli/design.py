@@ -50,20 +50,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=positive_float, required=True, metavar="SECONDS", help="length of the test [s]")
     p.add_argument("--rate", type=positive_float, required=True, metavar="HZ", help="DAQ rate: the input is held per sample")
     p.add_argument("--limit", action="append", default=[], metavar="CHANNEL=VOLTS",
-                   help="peak voltage of a designed channel (V1, V2); no sample exceeds it; 0 leaves it at 0 V")
+                   help="peak voltage of a designed channel (V1, V2); no sample exceeds it; 0 leaves it at 0 V "
+                        "(default: none, give one per designed channel)")
     p.add_argument("--outputs", required=True, metavar="NAMES", help="comma list of the measured outputs (w1_tip,w2_tip)")
     p.add_argument("--noise", action="append", default=[], metavar="NAME=SIGMA",
-                   help="noise standard deviation of each output [its SI unit] (every output needs one)")
+                   help="noise standard deviation of each output [its SI unit] (every output needs one; no default)")
     p.add_argument("--prior", action="append", default=[], metavar="'NAME~DIST(a,b)'",
-                   help="a robust design over uncertain parameters, as montecarlo --vary (normal, lognormal, uniform)")
+                   help="a robust design over uncertain parameters, as montecarlo --vary (normal, lognormal, uniform; "
+                        "default: none, the nominal parameters)")
     p.add_argument("--draws", type=int_at_least(1), default=8, metavar="N", help="prior draws, one batch (default 8)")
     p.add_argument("--criterion", choices=list(CRITERIA), default="D",
                    help="; ".join(f"{k}: {v}" for k, v in CRITERIA.items()) + " (default D)")
     p.add_argument("--starts", type=int_at_least(1), default=4, metavar="K", help="random starts, one batch (default 4)")
     p.add_argument("--iterations", type=int_at_least(1), default=300, metavar="N", help="Adam steps (default 300)")
     p.add_argument("--max-output", action="append", default=[], metavar="NAME=PEAK",
-                   help="peak of an output the design must not exceed (beam tip, strain) [its SI unit]")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the starts and prior draws")
+                   help="peak of an output the design must not exceed (beam tip, strain) [its SI unit] (default: none)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the command's random numbers: the starts and prior draws (default 0)")
     p.add_argument("--out", required=True, metavar="design.csv",
                    help="the designed input (CSV); design.json and design.png are written beside it")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
