@@ -34,6 +34,9 @@ def chain(tmp_path_factory):
     runs["simulate"] = twfbip("simulate", "--scenario", "sweep", "--rig", "clamped", "--modes", "1", "--t1", "0.4",
                               "--samples", "201", "--set", f"zeta=[[{TRUE_ZETA}],[{TRUE_ZETA}]]",
                               "--set", f"gamma=[{TRUE_GAMMA},{TRUE_GAMMA}]", "--out", "log.csv", cwd=d)
+    runs["replay"] = twfbip("simulate", "--input", "log.csv", "--rig", "clamped", "--modes", "1",
+                            "--set", f"zeta=[[{TRUE_ZETA}],[{TRUE_ZETA}]]", "--set", f"gamma=[{TRUE_GAMMA},{TRUE_GAMMA}]",
+                            "--out", "replay.csv", cwd=d)
     # Without --outputs: the simulate CSV carries columns the clamped rig holds at zero.
     runs["refused"] = twfbip("fit", "log.csv", "--rig", "clamped", "--modes", "1", "--free", "zeta", "--quiet", cwd=d)
     runs["fit"] = twfbip("fit", "log.csv", "--rig", "clamped", "--modes", "1", "--free", "zeta,gamma",
@@ -53,6 +56,17 @@ def test_simulate_writes_a_log_and_says_so(chain):
     assert r.stdout == "" and "wrote log.csv" in r.stderr and "201 rows" in r.stderr
     rows = list(csv.DictReader((d / "log.csv").read_text().splitlines()))
     assert len(rows) == 201 and float(rows[-1]["t"]) == 0.4
+
+
+def test_simulate_plays_its_own_csv_as_input(chain):
+    d, runs = chain
+    r = runs["replay"]
+    assert r.returncode == 0, r.stderr
+    log, replay = ([row for row in csv.DictReader((d / name).read_text().splitlines())] for name in ("log.csv", "replay.csv"))
+    assert [row["t"] for row in replay] == [row["t"] for row in log]
+    w_log, w_replay = (np.array([float(row["w1_tip"]) for row in rows]) for rows in (log, replay))
+    # The same chirp, now read between its 500 Hz samples (pchip) instead of evaluated exactly.
+    assert np.max(np.abs(w_replay - w_log)) < 0.05 * np.max(np.abs(w_log))
 
 
 def test_fit_refuses_the_locked_columns_and_names_the_option(chain):
