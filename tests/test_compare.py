@@ -89,7 +89,7 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     assert resid_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     out_json, out_png = folder / "compare.json", folder / "compare.png"
-    rc = twfbip(["compare", str(folder / "n2.json"), steps, "--json", str(out_json), "--plot", str(out_png),
+    rc = twfbip(["compare", str(folder / "n2.json"), steps, "--out", str(out_json), "--plot", str(out_png),
                  "--resid", str(folder / "compare_resid.png"), "--quiet"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
@@ -106,7 +106,7 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     assert not list(folder.glob("*.tmp*"))
     # `--outputs` picks columns as `fit --outputs` does: the same simulation, one column scored.
     one = folder / "compare_one.json"
-    assert twfbip(["compare", str(folder / "n2.json"), steps, "--outputs", "w1_tip", "--json", str(one), "--quiet"]) == 0
+    assert twfbip(["compare", str(folder / "n2.json"), steps, "--outputs", "w1_tip", "--out", str(one), "--quiet"]) == 0
     capsys.readouterr()
     picked = json.loads(one.read_text())
     assert list(picked["fit_percent"]) == ["w1_tip"]
@@ -248,7 +248,7 @@ def test_compare_usage_errors(tmp_path, capsys):
     good = _result_file(tmp_path / "result.json")
     assert twfbip(["compare", good]) == 2  # no log
     assert twfbip(["compare", good, "x.csv", "--plot", str(tmp_path / "fig.bmp")]) == 2
-    assert twfbip(["compare", good, "x.csv", "--json", "/no/such/folder/c.json"]) == 2
+    assert twfbip(["compare", good, "x.csv", "--out", "/no/such/folder/c.json"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("twfbip compare") for line in err)
     assert "fig.bmp" in err[1] and "folder" in err[2]

@@ -247,7 +247,7 @@ def test_cli_failed_fit_writes_nothing(clamped, tmp_path, capsys):
     path = str(tmp_path / "clamped.csv")
     write_log(path, log.t, log.outputs, piezo=log.piezo)
     out_json = tmp_path / "result.json"
-    rc = main([path, "--rig", "clamped", "--free", "zeta,gamma", "--max-steps", "1", "--out", str(out_json), "--quiet"])
+    rc = main([path, "--rig", "clamped", "--free", "zeta,gamma", "--max-iterations", "1", "--out", str(out_json), "--quiet"])
     err = capsys.readouterr().err
     assert rc == 1
     assert "did not converge" in err and "max_steps = 1" in err

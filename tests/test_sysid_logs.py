@@ -205,7 +205,7 @@ def test_bad_free_lists(tmp_path, capsys, free, fragments):
         (("--init", "zeta=0"), ("zeta[0,0]", "above 0")),
         (("--modes", "9"), ("--modes", "got 9", "1..8")),
         (("--starts", "0"), ("--starts", "got 0")),
-        (("--solver", "bfgs"), ("--solver", "bfgs")),
+        (("--optimizer", "bfgs"), ("--optimizer", "bfgs")),
         (("--plot", "fit.txt"), ("--plot fit.txt", "unsupported format")),
         (("--out", "/no/such/folder/result.json"), ("--out", "does not exist")),
         (("--y0", "X=0.1"), ("'X'", "locked")),

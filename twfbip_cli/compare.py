@@ -1,6 +1,6 @@
 """`twfbip compare`: a fitted model against logs the fit did not use (MATLAB's `compare` and `resid`).
 
-    twfbip compare RESULT.json LOG.csv [LOG2.csv ...] [--json FILE.json] [--plot FILE.png]
+    twfbip compare RESULT.json LOG.csv [LOG2.csv ...] [--out FILE.json] [--plot FILE.png]
         [--resid FILE.png] [--y0 NAME=VALUE]... [--outputs NAMES]
 
 Simulates each log with the model the result file records (rig, basis, modes,
@@ -23,13 +23,14 @@ import numpy as np
 from twfbip_jax.files import write_json
 from twfbip_jax.integration.simulate import SimulationError
 
-from sysid.problem.experiment import ExperimentError
+from sysid.problem.experiment import ExperimentError, ZeroOutputError
 from sysid.problem.fitted import FittedModel, FittedModelError
 from sysid.data.logs import LogError, load_log
 from sysid.results.plots import response_figure, save_figure
 from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
 
+from .aliases import deprecated_alias
 from .args import EXIT_FAILED, Parser, UsageError, add_log_options, assignments, check_output_paths, write_results
 from .fit import output_names
 
@@ -42,9 +43,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("result", metavar="RESULT.json", help="result file of `twfbip fit --out`")
     p.add_argument("logs", nargs="+", metavar="LOG.csv", help="logs to compare with (docs/log_format.md)")
-    p.add_argument("--json", metavar="FILE.json", help="write fit percent and residual analysis (JSON, atomically)")
-    p.add_argument("--plot", metavar="FILE.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
-    p.add_argument("--resid", metavar="FILE.png", help="plot the residual analysis (.png, .pdf, .svg)")
+    p.add_argument("--out", metavar="FILE.json",
+                   help="write fit percent and residual analysis (JSON, atomically; default: not written)")
+    deprecated_alias(p, "--json", "--out")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="plot measured vs simulated and residuals (.png, .pdf, .svg; default: none)")
+    p.add_argument("--resid", metavar="FILE.png", help="plot the residual analysis (.png, .pdf, .svg; default: none)")
     p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE",
                    help="initial state of every log, e.g. theta1=0.05 (default rest)")
     p.add_argument("--outputs", metavar="NAMES", default=None,
@@ -81,7 +85,7 @@ def main(argv: list[str]) -> int:
     """Entry point of `twfbip compare`; `argv` excludes the subcommand name."""
     args = build_parser().parse_args(argv)
     say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    check_output_paths({"--json": args.json, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
+    check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     y0 = assignments(args.y0, "--y0", json_values=False)
     outputs = output_names(args.outputs)
     try:
@@ -90,6 +94,9 @@ def main(argv: list[str]) -> int:
         # Built once here so that a log the rig cannot take is bad input, before any simulation.
         for log in logs:
             fitted.experiment(log, y0)
+    except ZeroOutputError as e:  # a `twfbip simulate` CSV carries them: as `twfbip fit`, name the option
+        kept = [n for n in log.output_names if n not in e.zero]
+        raise UsageError(f"{e}; compare the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
     except (FittedModelError, LogError, ExperimentError) as e:
         raise UsageError(str(e)) from None
     say(f"simulating {len(logs)} log(s) with the model of {args.result} ({fitted.model.rig.name} rig, "
@@ -101,11 +108,13 @@ def main(argv: list[str]) -> int:
         return EXIT_FAILED
     _print_table(result)
     if not result.residuals.adequate:
-        print(f"twfbip compare: warning: the residuals say the model misses something: {result.residuals.reason}",
+        # One short line; each test's statistics are in the --out JSON.
+        print(f"twfbip compare: warning: the residuals say the model misses something: {result.residuals.summary}",
               file=sys.stderr)
     writers = (
-        (args.json, lambda p: write_json(p, result.to_json())),
+        (args.out, lambda p: write_json(p, result.to_json())),
         (args.plot, lambda p: save_figure(comparison_figure(result), p)),
         (args.resid, lambda p: plot_residuals(result.residuals, p)),
     )
-    return write_results(writers, "twfbip compare", say)
+    # What was written is a result, not progress: said under --quiet too.
+    return write_results(writers, "twfbip compare", lambda msg: print(msg, file=sys.stderr, flush=True))

@@ -3,8 +3,8 @@
     twfbip fit LOG.csv [LOG2.csv ...] --rig {clamped,robot,planar} --free NAMES
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
         [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
-        [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
-        [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}]
+        [--out result.json] [--plot fit.png] [--resid resid.png] [--optimizer {lm,adam}] [--starts K]
+        [--max-iterations N] [--ode-steps {grid,adaptive}] [--shooting SECONDS] [--policy {paper,none,GAINS.json}]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
@@ -43,6 +43,7 @@ from sysid.shooting.multiple import ShootingError
 from sysid.solvers.progress import Progress, ProgressBar
 from sysid.solvers.status import Status
 
+from .aliases import deprecated_alias
 from .args import (
     EXIT_FAILED,
     Parser,
@@ -73,37 +74,51 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of free parameters: fields (zeta,gamma), elements (zeta[0,1]) or initial states (y0.theta1)")
     add_parameter_options(p, params_file=False)
     p.add_argument("--init", action="append", default=[], metavar="NAME=VALUE",
-                   help="initial guess of a free parameter (JSON value); on a coordinate or rate (theta1, phi_dot) "
-                        "the fixed initial state, as --y0")
-    p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE", help="fixed initial state, e.g. theta1=0.05 (default rest)")
-    p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically)")
-    p.add_argument("--plot", metavar="fit.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
+                   help="initial guess of a free parameter, JSON value (y0.theta1 for a free initial state; default: "
+                        "its --set, sidecar or paper value)")
+    p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE",
+                   help="fixed initial state, e.g. theta1=0.05 (default rest)")
+    p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically; default: not written)")
+    p.add_argument("--plot", metavar="fit.png",
+                   help="plot measured vs simulated and residuals (.png, .pdf, .svg; default: none)")
     p.add_argument("--resid", metavar="resid.png",
-                   help="plot the residual analysis: autocorrelation and cross-correlation with each input (.png, .pdf, .svg)")
-    p.add_argument("--solver", choices=("lm", "adam"), default="lm", help="optimiser: Levenberg-Marquardt (default) or Adam")
-    p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
-    p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
+                   help="plot the residual analysis: autocorrelation and cross-correlation with each input "
+                        "(.png, .pdf, .svg; default: none)")
+    p.add_argument("--optimizer", choices=("lm", "adam"), default="lm",
+                   help="optimiser: Levenberg-Marquardt (default) or Adam")
+    deprecated_alias(p, "--solver", "--optimizer")
+    p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
+                   help="multi-start: K initial guesses in one batch, best kept (default 1)")
+    p.add_argument("--seed", type=int_at_least(0), default=0,
+                   help="seed of the command's random numbers: the extra starting points of --starts (default 0)")
+    p.add_argument("--max-iterations", type=int_at_least(1), default=None, metavar="N",
+                   help="optimiser iterations at most (default lm 100, adam 2000)")
+    deprecated_alias(p, "--max-steps", "--max-iterations")
     p.add_argument("--policy", default="paper", metavar="{paper,none,GAINS.json}",
                    help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered; a gains "
                         "file (docs/shooting.md) closes the loop with that digital controller instead of replaying Va1/Va2")
     p.add_argument("--shooting", type=positive_float, default=None, metavar="SECONDS",
                    help="multiple shooting: cut each log into segments of this length, each from its own estimated "
-                        "state (for logs whose open-loop replay diverges, e.g. the balancing robot; docs/shooting.md)")
-    p.add_argument("--hold-motor", action="store_true",
-                   help="with --shooting: Va1/Va2 are a digital controller's output, held from each sample to the next")
+                        "state (for logs whose open-loop replay diverges, e.g. the balancing robot; docs/shooting.md; "
+                        "default: single shooting)")
     p.add_argument("--outputs", metavar="NAMES", default=None,
                    help="comma list of the output columns to fit (default: every output column of the log)")
-    p.add_argument("--interp", choices=INTERSAMPLE + ("linear",), default="pchip",
-                   help="intersample behaviour of every logged input (default pchip; linear is foh)")
-    p.add_argument("--intersample", action="append", default=[], metavar="CHANNEL=KIND",
-                   help=f"intersample behaviour of one input (V1, V2, Va1, Va2): {', '.join(INTERSAMPLE)}, as MATLAB's "
-                        "iddata InterSample; zoh holds each sample until the next, exactly")
+    p.add_argument("--intersample", action="append", default=[], metavar="[CHANNEL=]KIND",
+                   help=f"intersample behaviour of the logged inputs, KIND for all of them or CHANNEL=KIND for one "
+                        f"(V1, V2, Va1, Va2): {', '.join(INTERSAMPLE)}, as MATLAB's iddata InterSample; zoh holds each "
+                        "sample until the next, exactly (Va1=zoh and Va2=zoh: a digital controller's held output, "
+                        "also under --shooting); default pchip, or the sidecar's")
+    deprecated_alias(p, "--interp", "--intersample", says="--intersample KIND", choices=INTERSAMPLE + ("linear",),
+                     convert=lambda kind: ["foh" if kind == "linear" else kind])
+    deprecated_alias(p, "--hold-motor", "--intersample", says="--intersample Va1=zoh --intersample Va2=zoh",
+                     nargs=0, convert=lambda _: ["Va1=zoh", "Va2=zoh"])
     p.add_argument("--noise", action="append", default=[], metavar="NAME=SIGMA",
-                   help="known noise standard deviation of an output [its SI unit]; the others are estimated")
-    p.add_argument("--steps", choices=STEPS, default="grid",
+                   help="known noise standard deviation of an output [its SI unit] (default: every output's is "
+                        "estimated)")
+    p.add_argument("--ode-steps", choices=STEPS, default="grid",
                    help="ODE steps of the fit: fixed on the sample grid, checked against the adaptive solve (default; "
                         "a cost smooth in the parameters), or adaptive")
+    deprecated_alias(p, "--steps", "--ode-steps")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     add_log_options(p)
@@ -132,28 +147,28 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
     sets = assignments(args.set, "--set")
     inits = assignments(args.init, "--init")
     y0 = assignments(args.y0, "--y0")
-    # As in `twfbip simulate`, `--init` on a coordinate or rate sets the initial state;
-    # on a parameter it sets the initial guess. The two sets of names do not overlap.
+    # `--init` is an initial guess; on a coordinate or rate it was once the fixed initial
+    # state (as `--y0`), and still is for one release, with a note of the new spelling.
     for name in [k for k in inits if STATE_NAME_PATTERN.fullmatch(k)]:
         y0[name] = inits.pop(name)
+        print(f"twfbip fit: --init {name}=... as an initial state is deprecated and goes in the next release; "
+              f"use --y0 {name}={y0[name]}", file=sys.stderr)
     for name, value in y0.items():
         if not isinstance(value, (int, float)):
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
-    if args.hold_motor and args.shooting is None:
-        raise UsageError("--hold-motor needs --shooting (single shooting reads the logged inputs as --intersample says)")
-    if args.shooting is not None and (args.solver != "lm" or args.starts > 1):
-        raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --solver adam / --starts")
+    if args.shooting is not None and (args.optimizer != "lm" or args.starts > 1):
+        raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --optimizer adam / --starts")
     check_modes(args.modes, sets)
     outputs = output_names(args.outputs)
-    intersample = _intersample(args.intersample)
+    every_input, intersample = _intersample(args.intersample)
     noise = assignments(args.noise, "--noise", json_values=False)
-    steps = {} if args.max_steps is None else {"max_steps": args.max_steps}
-    solver = LevenbergMarquardt(**steps) if args.solver == "lm" else Adam(**steps)
+    steps = {} if args.max_iterations is None else {"max_steps": args.max_iterations}
+    solver = LevenbergMarquardt(**steps) if args.optimizer == "lm" else Adam(**steps)
     settings = FitSettings(
         solver=solver, starts=args.starts, seed=args.seed, init=inits,
-        shooting=None if args.shooting is None else ShootingSettings(args.shooting, hold=args.hold_motor),
+        shooting=None if args.shooting is None else ShootingSettings(args.shooting, hold=False),
         options=dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol), noise=noise, outputs=outputs,
-        steps=args.steps,
+        steps=args.ode_steps,
     )
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
@@ -163,13 +178,18 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
             log, side = load_log(path, outputs, allow_slow_sampling=args.allow_slow_sampling), _sidecar(path)
             experiments.append(dataclasses.replace(settings, model=_model(args, log, side), n_modes=base.n_modes,
                                                    fixed={**side_params(side), **sets}, y0=y0, motor=motor,
-                                                   intersample={**_all(args.interp), **side_field(side, "intersample"),
-                                                                **intersample},
+                                                   intersample={**_all("pchip"), **side_field(side, "intersample"),
+                                                                **_all(every_input), **intersample},
                                                    noise={**side_field(side, "noise"), **noise}).experiment(log))
         unknown_noise = [k for k in noise if not any(k in e.log.outputs for e in experiments)]
         if unknown_noise:
             raise UsageError(f"--noise {unknown_noise[0]}: not a fitted output of any log")
         free = build_free(args.free, experiments, inits)
+        if settings.shooting is not None:
+            # Held motor voltages (a digital controller's output) are the zoh of Va1 and Va2:
+            # multiple shooting then steps exactly at each change.
+            hold = all(e.kinds["Va1"] == e.kinds["Va2"] == "zoh" for e in experiments if e.log.motor is not None)
+            settings = dataclasses.replace(settings, shooting=ShootingSettings(args.shooting, hold=hold))
     except ZeroOutputError as e:
         kept = [n for n in log.output_names if n not in e.zero]
         raise UsageError(f"{e}; fit the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
@@ -212,9 +232,10 @@ def run(args: argparse.Namespace) -> int:
 SHOOTING_HINTS = {
     "segment": " (a longer --shooting)",
     "free_state": " (drop the y0.* entries of --free)",
-    "controller": " (drop --policy GAINS.json, or drop --shooting; --hold-motor holds the logged Va1, Va2)",
+    "controller": " (drop --policy GAINS.json, or drop --shooting; --intersample Va1=zoh --intersample Va2=zoh holds "
+                  "the logged Va1, Va2)",
     "encoders": " (--outputs without them)",
-    "hold": " (drop --hold-motor)",
+    "hold": " (drop --intersample Va1=zoh / Va2=zoh)",
 }
 
 
@@ -225,14 +246,14 @@ def _fit_hint(e: FitError, args: argparse.Namespace) -> str:
     if e.kind == "failed":
         return "; no result written"
     if args.shooting is not None:
-        return "; no result written (try --max-steps or shorter --shooting segments)"
+        return "; no result written (try --max-iterations or shorter --shooting segments)"
     # A stall means no nearby point has a lower cost at the solver's accuracy: on a
     # model that misses dynamics the residuals are large and the adaptive solve's
     # jitter (relative 1e-3 of the cost at rtol 1e-6) hides the step's decrease.
     if e.status is Status.STALLED:
         return (f"; no result written (the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try "
                 "--rtol 1e-9 --atol 1e-13)")
-    return "; no result written (try --max-steps, --init closer to the solution, or --starts)"
+    return "; no result written (try --max-iterations, --init closer to the solution, or --starts)"
 
 
 def _free_error(e: FreeParameterError) -> str:
@@ -254,7 +275,8 @@ def _report_and_write(result, args, say) -> int:
         (args.plot, lambda p: plot_fit(result, p)),
         (args.resid, lambda p: plot_residuals(result.analysis, p)),
     )
-    return write_results(writers, "twfbip fit", say)
+    # What was written is a result, not progress: said under --quiet too.
+    return write_results(writers, "twfbip fit", lambda msg: print(msg, file=sys.stderr, flush=True))
 
 
 def output_names(text: str | None) -> tuple[str, ...] | None:
@@ -268,14 +290,22 @@ def output_names(text: str | None) -> tuple[str, ...] | None:
     return tuple(names)
 
 
-def _intersample(items: list[str]) -> dict[str, str]:
+def _intersample(items: list[str]) -> tuple[str | None, dict[str, str]]:
+    """`--intersample`: the KIND given for every input (or None), and the per-channel ones."""
     from sysid.data.inputs import channel_kinds
 
+    every: str | None = None
     out: dict[str, str] = {}
     for item in items:
         name, sep, kind = (x.strip() for x in item.partition("="))
-        if not sep or not name:
-            raise UsageError(f"--intersample {item!r}: expected CHANNEL=KIND")
+        if not sep:
+            if name not in INTERSAMPLE:
+                raise UsageError(f"--intersample {item!r}: expected KIND or CHANNEL=KIND, KIND one of "
+                                 f"{', '.join(INTERSAMPLE)}")
+            every = name
+            continue
+        if not name:
+            raise UsageError(f"--intersample {item!r}: expected KIND or CHANNEL=KIND")
         if name in out:
             raise UsageError(f"--intersample {name}: given twice")
         out[name] = kind
@@ -283,13 +313,13 @@ def _intersample(items: list[str]) -> dict[str, str]:
         channel_kinds(out)
     except ValueError as e:
         raise UsageError(f"--intersample: {e}") from None
-    return out
+    return every, out
 
 
-def _all(kind: str) -> dict[str, str]:
+def _all(kind: str | None) -> dict[str, str]:
     from twfbip_jax.structure.outputs import INPUT_CHANNELS
 
-    return {c: kind for c in INPUT_CHANNELS}
+    return {} if kind is None else {c: kind for c in INPUT_CHANNELS}
 
 
 def _sidecar(path: str):

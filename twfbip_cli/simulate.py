@@ -38,8 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input", default=None, metavar="FILE.csv",
                    help="play the input columns (V1, V2, Va1, Va2) of a CSV file, a log or twfbip design's design.csv, "
                         "in place of the scenario's (default scenario rest; output rows at the file's times)")
-    p.add_argument("--intersample", action="append", default=[], metavar="CHANNEL=KIND",
-                   help="with --input: how a channel is read between samples, as fit --intersample (zoh, foh, pchip; "
+    p.add_argument("--intersample", action="append", default=[], metavar="[CHANNEL=]KIND",
+                   help="with --input: how the inputs (KIND) or one channel (CHANNEL=KIND) are read between samples, "
+                        "as fit --intersample (zoh, foh, pchip; "
                         "default pchip; a designed input is held: V1=zoh)")
     add_model_options(p)
     p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")
@@ -221,7 +222,9 @@ def _played_inputs(a):
         inputs = load_inputs(a.input)
     except LogError as e:
         raise UsageError(f"--input {e}") from None
-    named = _intersample(a.intersample)
+    every, named = _intersample(a.intersample)
+    # `--intersample KIND` reads every input column of the file so; CHANNEL=KIND one of them.
+    named = {**({c: every for c in inputs.columns} if every else {}), **named}
     kinds = channel_kinds(named)
     unused = [c for c in named if c not in inputs.columns]
     if unused:
