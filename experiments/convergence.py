@@ -191,14 +191,17 @@ def convergence_notes(data: dict) -> list[str]:
         f = np.asarray(data["stepped"]["freq_hz"], dtype=float)
         full = f[N_FREQ - 1:]  # the rows with all tabulated frequencies
         drift = float(np.nanmax(np.abs(full / full[-1] - 1))) if full.size else math.nan
+        steady = (f"(its f1-f{N_FREQ} change by at most {drift:.0e} from n = {n[N_FREQ - 1]} on)"
+                  if len(n) > N_FREQ else "")
         notes.append(
             f"- *stepped tip gain*: the error changes sign between n = "
-            f"{', '.join(f'{n[i]} and {n[i + 1]}' for i in crossings)}. The stepped modes are the beam's own "
-            f"(its f1-f{N_FREQ} change by at most {drift:.0e} from n = {n[N_FREQ - 1]} on), so the only error is the "
+            f"{', '.join(f'{n[i]} and {n[i + 1]}' for i in crossings)}. The stepped modes are the beam's own"
+            f"{' ' + steady if steady else ''}, so the only error is the "
             "truncation of the static response's modal series `sum_i W_i(L) gamma W_i'(L_p) / k_i`. Its terms' "
             "signs follow where the patch end lies on each mode, so the partial sums cross the FE value: the "
-            f"{_pct(gain[k])} at n = {n[k]} is such a crossing, which the next term "
-            f"({_pct(gain[k + 1] - gain[k]) if k + 1 < len(gain) else '-'} of the gain) takes away again.")
+            f"{_pct(gain[k])} at n = {n[k]} is such a crossing"
+            + (f", which the next term ({_pct(gain[k + 1] - gain[k])} of the gain) takes away again."
+               if k + 1 < len(gain) else "."))
     return notes
 
 
