@@ -161,6 +161,14 @@ def test_files_others_can_write_are_not_used_and_shared_folders_get_private_file
     got, want, _ = _toy_call(np.linspace(0, 1, 5))  # not trusted: exported anew
     _assert_same(got, want)
     assert not path.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+    # A link planted under the key (to a file of the user's) is not followed, nor written through.
+    victim = cache.parent / "victim.txt"
+    victim.write_bytes(b"the user's file")
+    path.unlink()
+    path.symlink_to(victim)
+    got, want, _ = _toy_call(np.linspace(0, 1, 5))
+    _assert_same(got, want)
+    assert victim.read_bytes() == b"the user's file" and not path.is_symlink()
     os.chmod(cache, 0o777)  # a shared folder: the owner alone reads what is written there
     path.unlink()
     _toy_call(np.linspace(0, 1, 5))

@@ -4,7 +4,8 @@ One parser class that turns argparse's errors into `UsageError` (one line, exit
 status 2), `NAME=VALUE` parsing, the option groups every simulating command
 shares (model, solver, parameters) resolved into the core's objects (`Model`,
 `SolverOptions`, `Params.from_overrides`), and the choice lists taken from the
-core's registries, so a new rig, basis or solver appears everywhere at once.
+core's registries, so a new rig, basis or solver appears everywhere at once; and the
+checks every command makes before the work (output paths, memory).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from typing import Sequence
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -177,8 +179,6 @@ def check_output_paths(files: dict[str, str | None], figures: Sequence[str] = ()
 
 def available_bytes() -> int | None:
     """Physical memory available now [bytes], or None where the platform does not say."""
-    import os
-
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):

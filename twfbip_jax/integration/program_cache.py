@@ -10,12 +10,13 @@ compilation cache.
 A stored file is data, never code: it is `jax.export`'s own serialization
 (`Exported.serialize`, a flatbuffer holding StableHLO and the pytree structure of the
 inputs and outputs, read back by `jax.export.deserialize`), not a pickle. A file is used
-only when it is owned by this user and no one else can write it, it deserializes, it was
-exported under the same key (the key is its function name), for this backend on one
-device, its inputs are the flat arrays of the call with the same shapes and dtypes, and
-it has no effects and no host callbacks; anything else is exported anew and replaced.
-Files are written never group- or world-writable, and readable by the owner only in a
-folder others can write (docs/errors.md).
+only when it is a regular file (not a link) of this user that no one else can write, it
+deserializes, it was exported under the same key (the key is its function name), for
+this backend on one device, its inputs are the flat arrays of the call with the same
+shapes and dtypes, and it has no effects and no host callbacks; anything else is
+exported anew and replaced (a link is removed, never written through). Files are
+written never group- or world-writable, and readable by the owner only in a folder
+others can write (docs/errors.md).
 
 It is on only where the environment names a folder (`TWFBIP_PROGRAM_CACHE`; the command
 line sets it inside its cache folder). The key is the name, the static part of `args`
@@ -129,20 +130,18 @@ def _trusted(st: os.stat_result) -> bool:
     return stat.S_ISREG(st.st_mode) and own and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
 
 
-def _fits(exported: export.Exported, fun_name: str, leaves) -> bool:
+def _fits(exported: export.Exported, fun_name: str, signature: tuple) -> bool:
     """The program was exported for this call: same key, flat array inputs of the call's
-    shapes and dtypes, this backend, one device, no effects, no host callbacks."""
+    shapes and dtypes (`signature`), this backend, one device, no effects, no host callbacks."""
     if exported.fun_name != fun_name or exported.nr_devices != 1:
         return False
     if jax.default_backend() not in exported.platforms:
         return False
     if exported.ordered_effects or exported.unordered_effects:
         return False
-    if exported.in_tree != jax.tree_util.tree_structure((tuple(leaves), {})):
+    if exported.in_tree != jax.tree_util.tree_structure((tuple(range(len(signature))), {})):
         return False
-    if len(exported.in_avals) != len(leaves) or any(
-        a.shape != tuple(x.shape) or a.dtype != x.dtype for a, x in zip(exported.in_avals, leaves)
-    ):
+    if tuple((tuple(a.shape), str(a.dtype)) for a in exported.in_avals) != signature:
         return False
     if not exported.out_avals:
         return False
@@ -150,20 +149,22 @@ def _fits(exported: export.Exported, fun_name: str, leaves) -> bool:
 
 
 @functools.lru_cache(maxsize=64)
-def _load(path: str, mtime_ns: int, size: int) -> export.Exported:
-    return export.deserialize(bytearray(pathlib.Path(path).read_bytes()))
+def _load(path: str, version: tuple, fun_name: str, signature: tuple) -> Callable | None:
+    """The stored program, jitted, if it fits the call (kept per file version and call)."""
+    exported = export.deserialize(bytearray(pathlib.Path(path).read_bytes()))
+    return jax.jit(exported.call) if _fits(exported, fun_name, signature) else None
 
 
 def _stored(path: pathlib.Path, fun_name: str, leaves) -> Callable | None:
     """The program at `path` if it can be trusted and fits the call, else None."""
+    signature = tuple((tuple(x.shape), str(x.dtype)) for x in leaves)
     try:
-        st = path.stat()
+        st = path.lstat()  # a symbolic link is not followed: not a regular file, not used
         if not _trusted(st):
             return None
-        exported = _load(str(path), st.st_mtime_ns, st.st_size)
+        return _load(str(path), (st.st_ino, st.st_mtime_ns, st.st_size), fun_name, signature)
     except Exception:  # noqa: BLE001 - missing, unreadable, truncated, another jax's format: export anew
         return None
-    return jax.jit(exported.call) if _fits(exported, fun_name, leaves) else None
 
 
 def _write(path: pathlib.Path, data: bytes) -> None:
@@ -171,6 +172,8 @@ def _write(path: pathlib.Path, data: bytes) -> None:
     mode = 0o600 if _shared(folder) else 0o644
     mask = os.umask(0)
     os.umask(mask)
+    if path.is_symlink():  # the cache never writes through a link (one planted to a file of the user's)
+        path.unlink()
     with atomic_path(path) as tmp:
         pathlib.Path(tmp).write_bytes(data)
         os.chmod(tmp, mode & ~mask)
