@@ -183,6 +183,40 @@ def test_a_round_started_from_reweighted_blocks_equals_a_fresh_one():
     assert float(reused.cost) == pytest.approx(float(fresh.cost), rel=1e-12)
 
 
+def test_block_and_dense_steps_run_the_same_loop():
+    """One segment, no continuity rows: the block-eliminated step is the dense one, so the one
+    Levenberg-Marquardt loop takes the same iterates through both (and stops alike)."""
+    import jax
+
+    from sysid.shooting.block_lm import block_levenberg_marquardt
+    from sysid.solvers.lm import ForwardJacobian, solve
+
+    rng = np.random.default_rng(5)
+    d, p, R = 2, 2, 40
+    t = jnp.linspace(0.0, 2.0, R)
+    y = jnp.asarray(1.5 * np.exp(-0.7 * np.asarray(t)) + 0.2 * np.asarray(t) + 0.01 * rng.normal(size=R))
+
+    def residual(x):
+        s, z = x[:d], x[d:]
+        return s[0] * jnp.exp(-jnp.exp(z[0]) * t) + s[1] * t + z[1] * t**2 - y
+
+    def linearise(s, z, _):
+        x = jnp.concatenate([s[0], z])
+        J = jax.jacfwd(residual)(x)
+        b = Blocks(r=residual(x)[None], A=J[None, :, :d], B=J[None, :, d:], e=jnp.zeros((1, d)),
+                   Phi=jnp.zeros((1, d, d)), G=jnp.zeros((1, d, p)), w=jnp.zeros(1))
+        return b, None
+
+    for max_steps in (1, 3, 40):
+        block = block_levenberg_marquardt(linearise, jnp.ones((1, d)), jnp.zeros(p), n_samples=R, max_steps=max_steps,
+                                          tol=0.1)
+        dense = solve(ForwardJacobian(lambda x, _: residual(x)), jnp.concatenate([jnp.ones(d), jnp.zeros(p)])[None],
+                      n_samples=R, max_steps=max_steps, tol=0.1)
+        assert int(block.steps) == int(dense.steps[0]) and int(block.status) == int(dense.status[0]), max_steps
+        np.testing.assert_allclose(np.concatenate([np.ravel(block.s), np.asarray(block.z)]), np.asarray(dense.z[0]),
+                                   rtol=1e-9, atol=1e-12)
+
+
 # --- the balancing log ----------------------------------------------------------------------------
 
 
@@ -304,16 +338,24 @@ def clamped_fits():
     free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
     problem = Problem.build([exp], free_single)
     single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
-    fit = shooting.fit([exp], build_free("zeta,gamma", [exp]), 0.2, hold=False)
-    multi = shooting.summarize(fit, [exp])
+    # Multiple shooting through the library's fit, as `twfbip fit --shooting 0.2` runs it.
+    import sysid
+
+    multi = sysid.fit([exp], "zeta,gamma", sysid.FitSettings(shooting=sysid.ShootingSettings(0.2)))
     return dict(labels=multi.labels, multi=multi.values.tolist(), multi_se=multi.stderr.tolist(),
                 single=[single.estimate(k) for k in multi.labels], single_se=[single.standard_error(k) for k in multi.labels],
-                converged=fit.converged, segments=fit.problem.n_segments)
+                converged=multi.converged, segments=multi.extra["shooting"]["segments"], json=multi.to_json())
 
 
 def test_clamped_multiple_shooting_equals_single_shooting():
     run = clamped_fits()
     assert run["converged"] and run["segments"] == 3
+    # The result file says what ran: the segments' steps (adaptive here), every penalty round.
+    data = run["json"]
+    assert data["status"] == "converged" and data["steps"] == [data["shooting"]["steps"]]
+    assert data["steps"][0]["kind"] == "adaptive"
+    assert [r["iterations"] for r in data["rounds"]] == [r["iterations"] for r in data["shooting"]["rounds"]]
+    assert data["iterations"] == data["iterations_total"] == sum(r["iterations"] for r in data["rounds"])
     for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
         assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
         assert se_m == pytest.approx(se_s, rel=0.05), label
