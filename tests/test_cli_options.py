@@ -65,7 +65,9 @@ SHARED = {
     "--out": ("where the command writes its result (a file or a folder)", r"\w"),
     "--plot": ("a figure of the result", r"plot|figure"),
     "--resid": ("the residual analysis figure", r"residual analysis"),
-    "--json": ("one JSON object on standard output", r"standard output"),
+    # modes prints its JSON, posterior writes its summary JSON into the file given: a JSON form of the result.
+    "--json": ("the result as JSON (on standard output, or into the file given)", r"JSON"),
+    "--prior": ("a prior of a parameter, NAME~DIST", r"prior|uncertain parameters"),
     "--quiet": ("no progress output", r"^no progress"),
     "--allow-slow-sampling": ("accept a slowly sampled log", r"^accept a log sampled slower"),
 }

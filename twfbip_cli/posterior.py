@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="post.npz", help="write the draws (.npz, atomically)")
     p.add_argument("--json", default=None, metavar="post.json",
                    help="write the summary and diagnostics (JSON; default beside --out, with .json)")
-    p.add_argument("--plot", metavar="corner.png", help="corner plot of the draws (.png, .pdf, .svg)")
+    p.add_argument("--plot", metavar="corner.png", help="corner plot of the draws (.png, .pdf, .svg; default: none)")
     p.add_argument("--quiet", action="store_true", help="no progress output (default: progress on stderr)")
     return p
 

@@ -55,8 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "or a bound (default 8)")
     p.add_argument("--level", type=_level, default=0.95, metavar="P",
                    help="confidence level of the intervals (default 0.95: threshold 3.84)")
-    p.add_argument("--out", metavar="profile.json", help="write the intervals and profiles (JSON, atomically)")
-    p.add_argument("--plot", metavar="profile.png", help="plot the profiles with both intervals (.png, .pdf, .svg)")
+    p.add_argument("--out", metavar="profile.json", help="write the intervals and profiles (JSON, atomically; default: not written)")
+    p.add_argument("--plot", metavar="profile.png", help="plot the profiles with both intervals (.png, .pdf, .svg; default: none)")
     p.add_argument("--quiet", action="store_true", help="no progress output (default: progress on stderr)")
     return p
 

@@ -84,7 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameter draws per run (default: K_t~lognormal(0.02,1.1))")
     t.add_argument("--learning-rate", type=positive_float, default=0.05,
                    help="Adam step on relative gain changes (default 0.05)")
-    v = sub.add_parser("coverage", help="how often the 95 % Wald and bootstrap intervals of a clamped fit hold the truth")
+    v = sub.add_parser("coverage", help="how often the 95 % Wald and bootstrap intervals of a clamped fit hold the truth",
+                       description="Fit many replicate noisy clamped-rig logs and count how often the 95 % Wald "
+                       "(and bootstrap) intervals hold the true values; writes coverage.md and coverage.json.")
     v.add_argument("--out", required=True, metavar="DIR", help="output folder (coverage.md, coverage.json)")
     v.add_argument("--case", choices=("well-excited", "weak"), default="well-excited",
                    help="chirp to 60 Hz (both modes) or to 25 Hz (second modes barely excited) (default well-excited)")
