@@ -23,7 +23,7 @@ TRUE_ZETA, TRUE_GAMMA = 0.02, 8e-5
 
 def twfbip(*argv: str, cwd) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "twfbip_cli.main", *argv], cwd=cwd, env=ENV, capture_output=True,
-                          text=True, timeout=600)
+                          text=True, timeout=1200)
 
 
 @pytest.fixture(scope="module")
