@@ -11,6 +11,7 @@ writes its JSON and plot. Compiled functions are shared through module fixtures
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 
@@ -481,3 +482,27 @@ def test_adam_multistart_keeps_the_converged_start(clamped):
     assert len(out.start_costs) == 2 and out.start_costs[1] < out.start_costs[0]
     assert out.cost == pytest.approx(best.cost, rel=1e-3)
     assert out.iterations == 10
+
+
+def test_library_errors_name_the_data_not_the_options():
+    """`sysid.fit` refuses bad input before anything compiles, in the data's words (no CLI flags)."""
+    import sysid
+    from sysid.problem.free import FreeParameterError
+    from sysid.shooting.multiple import ShootingError
+
+    t = np.arange(200) / 200.0
+    log = Log.from_arrays(t=t, inputs={"Va1": 0 * t, "Va2": 0 * t}, outputs={"theta1": 0.05 + 0 * t, "X": 0 * t})
+    robot = sysid.FitSettings(model=RIGS["robot"], n_modes=1)
+    with pytest.raises(sysid.StartStateError) as err:
+        sysid.fit([log], "K_t", robot)
+    assert [m.name for m in err.value.mismatches] == ["theta1"] and err.value.mismatches[0].logged == pytest.approx(0.05)
+    assert "y0.theta1" in str(err.value) and "--" not in str(err.value)
+    with pytest.raises(FreeParameterError) as err:
+        sysid.fit([log], "K_t", dataclasses.replace(robot, init={"K_B": 0.1}))
+    assert err.value.init == "K_B" and str(err.value).startswith("initial guess K_B: K_B is not free")
+    assert "--" not in str(err.value)
+    with pytest.raises(ShootingError) as err:
+        sysid.fit([log], "K_t", dataclasses.replace(robot, shooting=sysid.ShootingSettings(0.004)))
+    assert err.value.reason == "segment" and "--" not in str(err.value)
+    with pytest.raises(sysid.ExperimentError, match="noise of 'w1_tip'"):
+        sysid.fit([log], "K_t", dataclasses.replace(robot, noise={"w1_tip": 1e-6}))
