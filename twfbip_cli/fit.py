@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("lm", "adam"), default="lm", help="optimiser: Levenberg-Marquardt (default) or Adam")
     p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
-    p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
+    p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 1000)")
     p.add_argument("--policy", default="paper", metavar="{paper,none,GAINS.json}",
                    help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered; a gains "
                         "file (docs/shooting.md) closes the loop with that digital controller instead of replaying Va1/Va2")
