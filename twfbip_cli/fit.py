@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int_at_least(0), default=0,
                    help="seed of the command's random numbers: the extra starting points of --starts (default 0)")
     p.add_argument("--max-iterations", type=int_at_least(1), default=None, metavar="N",
-                   help="optimiser iterations at most (default lm 100, adam 2000)")
+                   help="optimiser iterations at most (default lm 100, adam 1000)")
     deprecated_alias(p, "--max-steps", "--max-iterations")
     p.add_argument("--policy", default="paper", metavar="{paper,none,GAINS.json}",
                    help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered; a gains "
