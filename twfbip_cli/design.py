@@ -139,7 +139,7 @@ def run(a: argparse.Namespace) -> int:
     say(f"designed in {result.wall_s:.1f} s; the optimiser's information is within {result.surrogate_error:.2g} "
         "(relative, standard errors) of the fit's own")
     _print_summary(result)
-    channels = ", ".join(f"--intersample {c}=zoh" for c in s.channels)
+    channels = " ".join(f"--intersample {c}=zoh" for c in s.channels)
     say(f"play it held: twfbip simulate --input {a.out} {channels} --rig {a.rig}")
     writers = (
         (a.out, lambda p: write_csv(p, s.t, s.channels, result.u)),
