@@ -218,3 +218,28 @@ def test_coverage_of_the_wald_interval_of_a_linear_model(clamped_fit):
     assert set(data["coverage"]) == {"wald"} and data["replicates"] == REPLICATES
     assert "gamma[0]" in cov.table()
 
+
+def test_cli_fit_with_bootstrap_and_priors(clamped_fit, capsys):
+    from twfbip_cli.main import main as twfbip
+
+    folder, log = clamped_fit["folder"], clamped_fit["log"]
+    fit = json.loads(open(clamped_fit["result"]).read())
+    out = folder / "boot.json"
+    # The bootstrap's shapes of the tests above: the same compiled batch.
+    rc = twfbip(["fit", log, "--rig", "clamped", "--modes", "1", "--free", "gamma", "--bootstrap", str(REPLICATES),
+                 "--bootstrap-chunk", str(CHUNK), "--out", str(out), "--quiet"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "bootstrap 95 % interval" in captured.out
+    boot = json.loads(out.read_text())["bootstrap"]
+    assert boot["replicates"] == REPLICATES and boot["kind"] == "parametric" and boot["converged"] == REPLICATES
+    ratio = np.asarray(boot["stderr"]["gamma"]) / np.asarray(fit["stderr"]["gamma"])
+    assert np.all((ratio > 0.65) & (ratio < 1.45)), ratio
+    # A prior that names no free value is bad input, said before the fit.
+    rc = twfbip(["fit", log, "--rig", "clamped", "--modes", "1", "--free", "gamma", "--prior", "K_t~normal(0.02,0.01)",
+                 "--quiet"])
+    assert rc == 2 and "K_t is not a free value" in capsys.readouterr().err
+    rc = twfbip(["fit", log, "--rig", "clamped", "--modes", "1", "--free", "gamma", "--prior", "gamma[0]~normal(1,0)",
+                 "--quiet"])
+    assert rc == 2 and "sd > 0" in capsys.readouterr().err
+

@@ -5,6 +5,7 @@
         [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
         [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
         [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}]
+        [--prior 'NAME~DIST(a,b)']... [--bootstrap B [--bootstrap-kind {parametric,residual}]]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
@@ -52,6 +53,7 @@ from .args import (
     add_parameter_options,
     add_tolerance_options,
     assignments,
+    check_memory,
     check_modes,
     check_output_paths,
     int_at_least,
@@ -105,6 +107,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ODE steps of the fit: fixed on the sample grid, checked against the adaptive solve (default; "
                         "a cost smooth in the parameters), or adaptive")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
+    p.add_argument("--prior", action="append", default=[], metavar="'NAME~DIST(a,b)'",
+                   help="prior of a free value, making the fit a MAP estimate: normal(mean, sd), lognormal(median, "
+                        "factor) or uniform(lo, hi) (bounds); repeatable (default: none, maximum likelihood; "
+                        "docs/uncertainty.md)")
+    p.add_argument("--bootstrap", type=int_at_least(2), default=None, metavar="B",
+                   help="refit B bootstrap replicates of the logs as one batch and add percentile intervals to the "
+                        "result (default: no bootstrap)")
+    p.add_argument("--bootstrap-kind", choices=("parametric", "residual"), default="parametric",
+                   help="replicates: the fit plus fresh noise of the noise model, or plus its residuals resampled in "
+                        "blocks (default parametric)")
+    p.add_argument("--bootstrap-chunk", type=int_at_least(1), default=32, metavar="N",
+                   help="replicates refitted at a time; fewer need less memory (default 32)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     add_log_options(p)
     return p
@@ -149,6 +163,8 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
     noise = assignments(args.noise, "--noise", json_values=False)
     steps = {} if args.max_steps is None else {"max_steps": args.max_steps}
     solver = LevenbergMarquardt(**steps) if args.solver == "lm" else Adam(**steps)
+    if args.prior:
+        solver = _map_solver(args, steps)
     settings = FitSettings(
         solver=solver, starts=args.starts, seed=args.seed, init=inits,
         shooting=None if args.shooting is None else ShootingSettings(args.shooting, hold=args.hold_motor),
@@ -183,6 +199,15 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
 def run(args: argparse.Namespace) -> int:
     check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     experiments, free, settings = settings_from_args(args)
+    if args.bootstrap and args.shooting is not None:
+        raise UsageError("--bootstrap refits single-shooting fits: drop --shooting")
+    if args.prior:
+        from sysid.uncertainty.priors import PriorError, Priors
+
+        try:  # every prior on a free value, said now rather than after the checks and the grid
+            Priors.build(args.prior, free.labels)
+        except PriorError as e:
+            raise UsageError(f"--{e}") from None
     if settings.shooting is None:
         for exp in experiments:
             if exp.log.ignored:
@@ -205,7 +230,48 @@ def run(args: argparse.Namespace) -> int:
         hint = _unstable_hint(experiments) if settings.shooting is None else ""
         print(f"twfbip fit: error: {e}{_fit_hint(e, args)}{hint}", file=sys.stderr)
         return EXIT_FAILED
+    if args.bootstrap:
+        result = _with_bootstrap(result, args, progress.note)
+    if args.prior:
+        result = dataclasses.replace(result, extra={**result.extra, "priors": list(args.prior)})
     return _report_and_write(result, args, progress.note)
+
+
+def _map_solver(args: argparse.Namespace, steps: dict):
+    """`--prior`: the MAP fit (`sysid.uncertainty.priors.MAP`), its priors checked now."""
+    from sysid.uncertainty.priors import MAP, PriorError, PriorSpec
+
+    if args.solver != "lm" or args.shooting is not None:
+        raise UsageError("--prior needs the single-shooting Levenberg-Marquardt fit: drop --solver adam / --shooting")
+    for text in args.prior:
+        try:
+            PriorSpec.parse(text)
+        except PriorError as e:
+            raise UsageError(f"--{e}") from None
+    return MAP(tuple(args.prior), **steps)
+
+
+def _with_bootstrap(result, args: argparse.Namespace, say):
+    """`--bootstrap B`: the replicates refitted as one batch; percentile intervals into the result."""
+    from sysid.uncertainty.bootstrap import bootstrap, z_of_values
+
+    problem = result.problem
+    chunk = min(args.bootstrap_chunk, args.bootstrap)
+    # The batch holds every replicate's outputs and, per row of a chunk, residuals and a Jacobian
+    # with a tangent per free value: what the vmapped solve keeps alive at once (a few copies).
+    samples = sum(int(np.prod(np.shape(d.measured))) for d in problem.experiments)
+    need = 8 * samples * (args.bootstrap + 6 * chunk * (len(result.labels) + 2))
+    check_memory(need, f"--bootstrap {args.bootstrap} (--bootstrap-chunk {chunk}) of {samples} samples",
+                 "use a smaller --bootstrap-chunk or fewer replicates")
+    say(f"bootstrap: {args.bootstrap} {args.bootstrap_kind} replicates, {chunk} at a time; the first batch compiles")
+    boot = bootstrap(problem, z_of_values(problem.free, result.values), result.simulated, args.bootstrap,
+                     kind=args.bootstrap_kind, seed=args.seed, chunk=chunk, say=say)
+    say(f"bootstrap finished in {boot.seconds:.1f} s ({int(boot.converged.sum())} of {boot.replicates} converged)")
+    print(f"{'parameter':<16} {'bootstrap stderr':>16} {'bootstrap 95 % interval':>29}")
+    for label, se, (lo, hi) in zip(result.labels, boot.stderr, boot.ci95):
+        print(f"{label:<16} {se:16.3g}   [{lo:12.6g}, {hi:12.6g}]")
+    estimates = result.to_json()["estimates"]
+    return dataclasses.replace(result, extra={**result.extra, "bootstrap": boot.to_json(estimates)})
 
 
 # What to change on the command line when the logs or options do not allow multiple shooting.
