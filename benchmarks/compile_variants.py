@@ -1,14 +1,14 @@
-"""Compile and steady time of the straight run for each way of building and solving with M.
+"""Compile and steady time of the straight run on each path of the fast vector field.
 
-Variants are `Model(mass_matrix=..., linear_solve=...)`: "autodiff" (`jacfwd(grad L)`)
-or "blocks" (`sum J^T W J`) times "lapack", "unrolled" or "loop" (`small_linalg`).
-Straight scenario (1 V steps, paper's motor law), 2 s, 201 samples, default options
-(Dopri8, rtol 1e-8, atol 1e-10); batch 1 is `jit(simulate)`, batch B a `jit(vmap)`
-over B parameter draws. Each is timed as trace + lower (`jit(...).lower`), XLA compile
-(`.compile()`) and steady run; the steady runs of all variants are interleaved, round
-by round, so that they see the same load (best of `--repeats`). HLO size is the length
-of the lowered StableHLO text. Run:
-`python benchmarks/compile_variants.py [--n 2] [--batches 1 64] [--variants autodiff/lapack ...]`.
+The robot's KKT system is solved by block elimination in the heading frame; the planar
+and clamped rigs factor `M` by the pure-XLA Cholesky (`eom.dynamics`). Straight scenario
+(1 V steps, paper's motor law), 2 s, 201 samples, default options (Dopri8, rtol 1e-8,
+atol 1e-10); batch 1 is `jit(simulate)`, batch B a `jit(vmap)` over B parameter draws.
+Each is timed as trace + lower (`jit(...).lower`), XLA compile (`.compile()`) and steady
+run; the steady runs of all rigs are interleaved, round by round, so that they see the
+same load (best of `--repeats`). HLO size is the length of the lowered StableHLO text.
+The autodiff-of-L reference is timed per evaluation in `benchmarks/vector_field.py`. Run:
+`python benchmarks/compile_variants.py [--n 2] [--batches 1 64] [--rigs robot planar clamped]`.
 """
 
 from __future__ import annotations
@@ -23,14 +23,14 @@ import numpy as np
 import twfbip_jax as tj
 from common import header
 
-VARIANTS = ["autodiff/lapack", "blocks/lapack", "blocks/unrolled", "autodiff/unrolled", "blocks/loop"]
+RIGS = ["robot", "planar", "clamped"]
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=2)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64])
-    ap.add_argument("--variants", nargs="+", default=VARIANTS)
+    ap.add_argument("--rigs", nargs="+", default=RIGS, choices=RIGS)
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     print(header(f", n = {a.n}"), flush=True)
@@ -39,9 +39,8 @@ def main():
     runs = []
     for B in a.batches:
         args = p if B == 1 else tj.sample_params(p, B, {"zeta": 0.2, "gamma": 0.2, "K_t": 0.2}, seed=0)
-        for name in a.variants:
-            mass, solve = name.split("/")
-            model = tj.Model(mass_matrix=mass, linear_solve=solve)
+        for name in a.rigs:
+            model = tj.Model.from_names(name)
             one = lambda q, model=model: tj.simulate(q, piezo, motor, model=model, check=False).q
             fn = jax.jit(one if B == 1 else jax.vmap(one))
             t0 = time.perf_counter()
@@ -60,10 +59,11 @@ def main():
             jax.block_until_ready(r["fn"](r["args"]))
             r["best"] = min(r["best"], time.perf_counter() - t)
     print(f"# steady runs done, load {os.getloadavg()[0]:.1f}")
-    print("| batch | M / solve | trace+lower [s] | XLA compile [s] | HLO [kchar] | steady per trajectory [ms] |")
+    print("| batch | rig (solve) | trace+lower [s] | XLA compile [s] | HLO [kchar] | steady per trajectory [ms] |")
     print("|---|---|---|---|---|---|")
     for r in runs:
-        print(f"| {r['B']} | {r['name']} | {r['lower']:.1f} | {r['compile']:.1f} | {r['hlo'] / 1e3:.0f} | "
+        solve = "elimination" if r["name"] == "robot" else "Cholesky"
+        print(f"| {r['B']} | {r['name']} ({solve}) | {r['lower']:.1f} | {r['compile']:.1f} | {r['hlo'] / 1e3:.0f} | "
               f"{r['best'] / r['B'] * 1e3:.1f} |")
 
 

@@ -6,12 +6,12 @@ lognormal). For each chunk size:
 
 - two devices: `simulate_ensemble(..., chunk_size=chunk, n_devices=2)` in a process
   started with `XLA_FLAGS=--xla_force_host_platform_device_count=2` (shard_map over
-  both; the pure-XLA Cholesky, `ensemble.SHARDED_LINEAR_SOLVE`);
+  both; the vector field makes no LAPACK call, `eom.dynamics`);
 - one device in the same process (`n_devices=1`), for reference: it is *not* the plain
   baseline, since a process split into two host devices gives each less of the machine;
 - the plain baseline: a separate process without the flag (one CPU device, as a user
   gets by default) running `simulate_batch(..., chunk_size=chunk)`, the same `vmap`
-  per chunk with the default model (LAPACK).
+  per chunk with the default model.
 
 Steady wall time, the best of `--repeats` calls after the first (which compiles), per
 draw, and the ratio plain / two devices. Run: `python benchmarks/ensemble_devices.py [--chunks 8 16 64]`.

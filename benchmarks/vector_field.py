@@ -1,9 +1,10 @@
-"""Cost of one vector-field evaluation: the heading-frame field vs the blocks and the autodiff reference.
+"""Cost of one vector-field evaluation: the fast path (heading frame, elimination) vs the autodiff reference.
 
 Robot rig, straight-scenario inputs, motor reaction and self-weight off. `B` random
 states through one `jit(vmap(...))`; the time per evaluation is the steady wall time
 (best of `--repeats`) / `B`. Also the parts: mass matrix and conservative terms alone,
-the Cholesky/KKT solve alone, and XLA's FLOP count of one unbatched evaluation.
+the factor and solves alone (the pure-XLA Cholesky of the other rigs' fast path vs LAPACK's),
+and XLA's FLOP count of one unbatched evaluation.
 Run: `python benchmarks/vector_field.py [--modes 2 8] [--batch 1024]`.
 """
 
@@ -13,6 +14,7 @@ import argparse
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 import numpy as np
 
 import twfbip_jax as tj
@@ -46,24 +48,23 @@ def main():
         qd = jnp.asarray(rng.normal(size=(a.batch, N)))
         print(f"n = {n} (N = {N}), us per evaluation:")
         variants = (
-            ("body_frame + elimination (default)", Model(), False),
-            ("body_frame + LAPACK", Model(linear_solve="lapack"), False),
-            ("blocks + LAPACK (sessions 3-5)", Model(mass_matrix="blocks", linear_solve="lapack"), False),
-            ("autodiff + LAPACK (reference)", Model(), True),
+            ("fast path: body_frame + elimination", False, dynamics._terms_body_frame),
+            ("reference: autodiff + LAPACK", True, dynamics._terms_autodiff),
         )
-        for name, model, ref in variants:
-            sys_v = System.build(model, p, tj.Step(1.0), tj.PaperLaw())
-            acc = lambda q, qd, s=sys_v, r=ref: accelerations(0.5, q, qd, s, reference=r)[0]
-            terms = dynamics._TERMS["autodiff" if ref else model.mass_matrix]
+        for name, ref, terms in variants:
+            acc = lambda q, qd, r=ref: accelerations(0.5, q, qd, system, reference=r)[0]
             total = per_eval(jax.jit(jax.vmap(acc)), (q, qd), a.batch, a.repeats)
-            part = per_eval(jax.jit(jax.vmap(lambda q, qd, s=sys_v: terms(q, qd, s))), (q, qd), a.batch, a.repeats)
+            part = per_eval(jax.jit(jax.vmap(lambda q, qd, t=terms: t(q, qd, system))), (q, qd), a.batch, a.repeats)
             f = flops(acc, q[0], qd[0])
             print(f"  {name:36s} total {total:6.3f}   M + terms as arrays {part:6.3f}   FLOPs {f:8.0f}", flush=True)
-        M = jax.vmap(lambda q, qd: dynamics._terms_blocks(q, qd, system)[0])(q, qd)
+        M = jax.vmap(lambda q, qd: dynamics._terms_body_frame(q, qd, system)[0])(q, qd)
         rhs = jnp.asarray(rng.normal(size=(a.batch, N, 2)))
-        solves = {name: jax.jit(jax.vmap(lambda M, b, f=f, s=s: s(f(M), b))) for name, (f, s) in small_linalg.METHODS.items()}
+        methods = {"pure-XLA loop": (small_linalg.cholesky, small_linalg.cho_solve),
+                   "LAPACK": (jax.scipy.linalg.cho_factor, jax.scipy.linalg.cho_solve)}
+        solves = {name: jax.jit(jax.vmap(lambda M, b, f=f, s=s: s(f(M), b))) for name, (f, s) in methods.items()}
         print("  factor + 2 solves: " + "   ".join(
             f"{name} {per_eval(fn, (M, rhs), a.batch, a.repeats):6.3f}" for name, fn in solves.items()))
+
 
 if __name__ == "__main__":
     main()

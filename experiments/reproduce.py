@@ -11,7 +11,6 @@ written atomically. The command line is `twfbip_cli/reproduce.py`.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -139,7 +138,7 @@ def reproduce(out_dir, settings: Settings, command: str = "twfbip reproduce", tu
     summary = {
         "command": command,
         "version": _version(),
-        "settings": dataclasses.asdict(settings),
+        "settings": settings.to_json(),
         "params": params.to_dict(),
         "sweep": sweep,
         "straight": straight,

@@ -71,8 +71,8 @@ def shared_robot_input(signal) -> tj.SumSignal:
 def run_scenario(params: tj.Params, name: str, settings: Settings) -> RobotRun:
     sc = tj.get_scenario(name)
     sim = tj.simulate(
-        params, shared_robot_input(sc.piezo(settings.run_t1)), sc.motor(), model=settings.model("robot"),
-        options=settings.options(), t1=settings.run_t1, n_samples=settings.run_samples,
+        params, shared_robot_input(sc.piezo(settings.run_t1)), sc.motor(), model=settings.model,
+        options=settings.options, t1=settings.run_t1, n_samples=settings.run_samples,
     )
     host = jax.tree_util.tree_map(np.asarray, sim)
     return RobotRun(scenario=name, description=sc.description, t1=settings.run_t1, sim=host)
@@ -91,8 +91,8 @@ def run_tracking(params: tj.Params, name: str, settings: Settings) -> tuple[Robo
     command = settings.drive_command(turn=name == "turn")
     motor = tj.get_scenario("drive").motor(params, t1, command)
     sim = tj.simulate(
-        params, shared_robot_input(sc.piezo(t1)), motor, model=settings.model("robot"),
-        options=settings.options(), t1=t1, n_samples=settings.drive_samples,
+        params, shared_robot_input(sc.piezo(t1)), motor, model=settings.model,
+        options=settings.options, t1=t1, n_samples=settings.drive_samples,
     )
     host = jax.tree_util.tree_map(np.asarray, sim)
     what = (f"{sc.description.split(', paper')[0]}; the tracking controller on the motors: "

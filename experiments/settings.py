@@ -3,23 +3,27 @@
 The paper gives no sweep duration, horizon or tolerances; the choices are here,
 in one place, and `report.md` prints them. `--quick` shortens the clamped-rig
 sweep (the longest record) and keeps everything else, so that the quick run
-still shows the fall and still resolves both beam modes.
+still shows the fall and still resolves both beam modes. The model and the solver
+settings are held as the objects every run takes (`Model`, `SolverOptions`); the
+command line resolves their names once.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+from twfbip_jax.integration.options import SolverOptions
 from twfbip_jax.structure.model import Model
-from twfbip_jax.integration.options import DEFAULT_SOLVER, SolverOptions
+from twfbip_jax.structure.rigs import AbstractRig
 
 
 @dataclasses.dataclass(frozen=True)
 class Settings:
     """Run settings shared by the scenario scripts.
 
-    n_modes: assumed modes per beam. solver, rtol, atol: diffrax solver and PID
-    tolerances. sample_hz: output rate of the clamped-rig sweep (10 samples per period
+    n_modes: assumed modes per beam. model: the robot with the modal basis of every
+    run (`on` puts it on another rig). options: the solver and PID tolerances of every
+    run (the core's measured default solver, Dopri8, BENCHMARKS.md). sample_hz: output rate of the clamped-rig sweep (10 samples per period
     at the 50 Hz top of the band). clamped_chirp_s, clamped_tail_s: chirp length on the
     clamped rig and the free decay recorded after it (the spectrum resolution is
     1 / (chirp + tail)). robot_chirp_s, robot_t1: the robot's chirp, shorter because
@@ -38,10 +42,9 @@ class Settings:
 
     n_modes: int = 2
     quick: bool = False
-    basis: str = "uniform"  # the paper's; "stepped" for the exact two-segment modes
-    solver: str = DEFAULT_SOLVER  # the core's measured default (BENCHMARKS.md)
-    rtol: float = 1e-8
-    atol: float = 1e-10
+    # The paper's uniform basis by default; SteppedBasis() for the exact two-segment modes.
+    model: Model = dataclasses.field(default_factory=Model)
+    options: SolverOptions = dataclasses.field(default_factory=lambda: SolverOptions(rtol=1e-8, atol=1e-10))
     sample_hz: float = 500.0
     clamped_chirp_s: float = 20.0
     clamped_tail_s: float = 10.0
@@ -64,18 +67,16 @@ class Settings:
     compare_tilt: float = 0.1
 
     @classmethod
-    def make(cls, n_modes: int = 2, quick: bool = False, basis: str = "uniform") -> "Settings":
+    def make(cls, n_modes: int = 2, quick: bool = False, model: Model | None = None) -> "Settings":
+        model = Model() if model is None else model
         if quick:
-            return cls(n_modes=n_modes, quick=True, basis=basis, clamped_chirp_s=8.0, clamped_tail_s=2.0,
+            return cls(n_modes=n_modes, quick=True, model=model, clamped_chirp_s=8.0, clamped_tail_s=2.0,
                        compare_draws=8, compare_t1=4.0, compare_samples=401)
-        return cls(n_modes=n_modes, quick=False, basis=basis)
+        return cls(n_modes=n_modes, quick=False, model=model)
 
-    def options(self) -> SolverOptions:
-        """The solver settings of every run (names resolved here, once)."""
-        return SolverOptions.from_names(self.solver, rtol=self.rtol, atol=self.atol)
-
-    def model(self, rig: str) -> Model:
-        return Model.from_names(rig, self.basis)
+    def on(self, rig: AbstractRig) -> Model:
+        """The runs' model on `rig` (same basis and switches)."""
+        return dataclasses.replace(self.model, rig=rig)
 
     def drive_command(self, turn: bool):
         """The tracking controller's command: the set speed, and for the turn the yaw rate from `drive_turn_at`."""
@@ -83,5 +84,11 @@ class Settings:
 
         return DriveCommand(self.drive_speed, self.drive_yaw_rate if turn else 0.0, self.drive_turn_at, self.drive_ramp_s)
 
-    def describe_solver(self) -> str:
-        return f"{self.solver}, rtol = {self.rtol:g}, atol = {self.atol:g}, {self.basis} modal basis"
+    def to_json(self) -> dict:
+        """The settings as `summary.json` writes them: the model as its basis name, the options as
+        the solver's name and tolerances."""
+        out = {"n_modes": self.n_modes, "quick": self.quick, "basis": self.model.basis_name,
+               "solver": self.options.solver_name, "rtol": self.options.rtol, "atol": self.options.atol}
+        out.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in out
+                    and f.name not in ("model", "options")})
+        return out

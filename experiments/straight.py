@@ -112,8 +112,9 @@ def fall_column(run: RobotRun) -> dict:
     return {"t_fall_s": [run.t_fall]} if run.fell else {}
 
 
-def growth_rate(params: tj.Params, basis: str = "uniform") -> float:
-    rates = tj.natural_frequencies(params, tj.Model.from_names("robot", basis))["growth_rate_per_s"]
+def growth_rate(params: tj.Params, model: tj.Model = tj.Model()) -> float:
+    """The robot's fastest unstable rate [1/s] by linearisation (NaN if none)."""
+    rates = tj.natural_frequencies(params, model)["growth_rate_per_s"]
     return float(rates[0]) if len(rates) else float("nan")
 
 
@@ -123,7 +124,7 @@ def run_straight(params: tj.Params, out_dir, settings: Settings, progress=None) 
     if progress:
         progress(f"straight run: {settings.run_t1:g} s horizon, {settings.run_samples} samples")
     run = run_scenario(params, "straight", settings)
-    sigma = growth_rate(params, settings.basis)
+    sigma = growth_rate(params, settings.model)
     files = [
         plot_tip_deflection(run, out / "fig06_tip_deflection.png", settings.early_t),
         plot_tilt(run, out / "fig07_tilt.png", sigma, settings.early_t,

@@ -40,7 +40,7 @@ AMPLITUDE_V = float(tj.inputs.scenarios.SWEEP_AMPLITUDE_V)
 class RigSweep:
     """One rig's sweep: the record, the analysed part, its spectra and peaks (per beam)."""
 
-    rig: str
+    rig: tj.AbstractRig
     chirp_s: float
     t1: float
     t: np.ndarray
@@ -69,15 +69,17 @@ def _distinct(freqs: np.ndarray, rel: float = 1e-6) -> np.ndarray:
     return np.asarray(out)
 
 
-def linearised_frequencies(params: tj.Params, basis: str = "uniform") -> dict:
+def linearised_frequencies(params: tj.Params, model: tj.Model = tj.Model()) -> dict:
     """Natural frequencies three ways' reference: linearisation on each rig, analytic cantilever.
 
-    `robot_in_phase` are the robot's modes in which both sides move alike (those of
-    the planar rig, which ties them); equal voltages on both patches excite only these.
+    `model`: the basis and switches, put on each rig. `robot_in_phase` are the robot's
+    modes in which both sides move alike (those of the planar rig, which ties them);
+    equal voltages on both patches excite only these.
     """
     n = params.n_modes
     clamped, robot, planar = (
-        tj.natural_frequencies(params, tj.Model.from_names(rig, basis)) for rig in ("clamped", "robot", "planar")
+        tj.natural_frequencies(params, dataclasses.replace(model, rig=rig))
+        for rig in (tj.Clamped(), tj.Robot(), tj.Planar())
     )
     in_phase = np.asarray(planar["freq_hz"])
     robot_hz = np.asarray(robot["freq_hz"])
@@ -108,12 +110,15 @@ def _peaks_per_beam(freq_hz, values, n_peaks: int) -> tuple[list[sp.Peak], list[
     )
 
 
-def run_rig(params: tj.Params, rig: str, settings: Settings, n_peaks: int, growth_rates=()) -> RigSweep:
-    """Simulate the sweep on `rig` ("clamped" or "robot") and analyse it.
+def run_rig(params: tj.Params, rig: tj.AbstractRig, settings: Settings, n_peaks: int, growth_rates=()) -> RigSweep:
+    """Simulate the sweep on `rig` (the clamped rig, or the robot) and analyse it.
 
-    `growth_rates`: the robot's unstable rates [1/s], removed from its record before analysis.
+    A rig whose bases can tilt (`rig.can_fall`: the robot) is unstable upright: its chirp is
+    short and its record is analysed until the tilt reaches `robot_tilt_analysed`, with
+    `growth_rates` (its unstable rates [1/s]) removed first. A rig with locked bases
+    takes the whole chirp and free decay.
     """
-    if rig == "clamped":
+    if not rig.can_fall:
         chirp_s, t1 = settings.clamped_chirp_s, settings.clamped_chirp_s + settings.clamped_tail_s
         K = int(round(t1 * settings.sample_hz)) + 1
         piezo = SCENARIO.piezo(chirp_s)
@@ -122,7 +127,7 @@ def run_rig(params: tj.Params, rig: str, settings: Settings, n_peaks: int, growt
         chirp_s, t1 = settings.robot_chirp_s, settings.robot_t1
         K = settings.run_samples
         piezo = shared_robot_input(SCENARIO.piezo(chirp_s))
-    sim = tj.simulate(params, piezo, SCENARIO.motor(), model=settings.model(rig), options=settings.options(),
+    sim = tj.simulate(params, piezo, SCENARIO.motor(), model=settings.on(rig), options=settings.options,
                       t1=t1, n_samples=K)
     t = np.asarray(sim.t)
     dt = float(t[1] - t[0])
@@ -130,7 +135,7 @@ def run_rig(params: tj.Params, rig: str, settings: Settings, n_peaks: int, growt
     V = np.asarray(sim.piezo_voltage)
     w = np.asarray(sim.tip_deflection)
     tilt = np.asarray(sim.q[:, 3:5])
-    if rig == "clamped":
+    if not rig.can_fall:
         end = K
         w_an, tilt_an = w, None
         detrend = "mean"
@@ -144,7 +149,7 @@ def run_rig(params: tj.Params, rig: str, settings: Settings, n_peaks: int, growt
         tilt_an = sp.remove_growth(tilt[:end], dt, growth_rates)
         detrend = "none"
     if end < 64:
-        raise RuntimeError(f"sweep on the {rig} rig: only {end} samples before the tilt reached the analysis limit")
+        raise RuntimeError(f"sweep on the {rig.name} rig: only {end} samples before the tilt reached the analysis limit")
     spectrum = sp.amplitude_spectrum(w_an[:end], dt, window="hann", detrend=detrend)
     # Output over input of the whole record, untapered: the input is a transient that
     # ends inside the record, and a taper would weigh its frequencies unevenly.
@@ -194,10 +199,10 @@ def plot_input(clamped: RigSweep, robot: RigSweep, path: Path) -> Path:
         twin.set_ylabel("frequency [Hz]")
         twin.set_ylim(0, 1.1 * F1_HZ)
         twin.grid(False)
-        title = f"({'ab'[run.rig == 'robot']}) {name}: {run.chirp_s:g} s chirp, then {run.t1 - run.chirp_s:g} s at 0 V"
-        prefix = run.rig + "_"
+        title = f"({'ab'[run.rig.can_fall]}) {name}: {run.chirp_s:g} s chirp, then {run.t1 - run.chirp_s:g} s at 0 V"
+        prefix = run.rig.name + "_"
         data.update({prefix + "t_s": t, prefix + "V1_V": V[:, 0], prefix + "frequency_Hz": f_inst})
-        if run.rig == "robot":
+        if run.rig.can_fall:
             tilt = float(np.max(np.abs(run.tilt[run.t <= run.analysed_until])))
             ax.axvline(run.analysed_until, color="tab:green", linewidth=1.2,
                        label=f"robot analysed up to {run.analysed_until:.2f} s ($|\\theta| \\leq$ {tilt:.2g} rad)")
@@ -339,10 +344,10 @@ def write_csvs(clamped: RigSweep, robot: RigSweep, out: Path) -> list[Path]:
             "t_s": run.t, "V1_V": run.piezo_voltage[:, 0], "V2_V": run.piezo_voltage[:, 1],
             "w1_tip_m": run.tip_deflection[:, 0], "w2_tip_m": run.tip_deflection[:, 1],
         }
-        if run.rig == "robot":
+        if run.rig.can_fall:
             cols.update({"theta1_rad": run.tilt[:, 0], "theta2_rad": run.tilt[:, 1], "valid": run.valid,
                          "analysed": run.t <= run.analysed_until})
-        paths.append(output.write_csv(out / f"sweep_{run.rig}.csv", cols))
+        paths.append(output.write_csv(out / f"sweep_{run.rig.name}.csv", cols))
         s, frf = run.spectrum, run.frf
         cols = {"f_Hz": s.freq_hz, "W1_amplitude_m": s.amplitude[:, 0], "W2_amplitude_m": s.amplitude[:, 1],
                 "H1_abs_m_per_V": np.abs(frf.H[:, 0]), "H2_abs_m_per_V": np.abs(frf.H[:, 1]),
@@ -350,7 +355,7 @@ def write_csvs(clamped: RigSweep, robot: RigSweep, out: Path) -> list[Path]:
         if run.tilt_spectrum is not None:
             cols.update({"theta1_amplitude_rad": run.tilt_spectrum.amplitude[:, 0],
                          "theta2_amplitude_rad": run.tilt_spectrum.amplitude[:, 1]})
-        paths.append(output.write_csv(out / f"spectrum_{run.rig}.csv", cols))
+        paths.append(output.write_csv(out / f"spectrum_{run.rig.name}.csv", cols))
     return paths
 
 
@@ -390,11 +395,11 @@ def run_sweep(params: tj.Params, out_dir, settings: Settings, progress=None) -> 
     out = Path(out_dir)
     say = progress or (lambda msg: None)
     say("linearisation: natural frequencies on the clamped rig, the robot and the planar rig")
-    lin = linearised_frequencies(params, settings.basis)
+    lin = linearised_frequencies(params, settings.model)
     say(f"sweep, clamped rig: {settings.clamped_chirp_s:g} s chirp + {settings.clamped_tail_s:g} s decay")
-    clamped = run_rig(params, "clamped", settings, n_peaks=len(_in_band(lin["clamped_modes_hz"])))
+    clamped = run_rig(params, tj.Clamped(), settings, n_peaks=len(_in_band(lin["clamped_modes_hz"])))
     say(f"sweep, robot: {settings.robot_chirp_s:g} s chirp, horizon {settings.robot_t1:g} s")
-    robot = run_rig(params, "robot", settings, n_peaks=len(_in_band(lin["robot_in_phase_hz"])),
+    robot = run_rig(params, tj.Robot(), settings, n_peaks=len(_in_band(lin["robot_in_phase_hz"])),
                     growth_rates=lin["robot_in_phase_growth_per_s"])
     files = [plot_input(clamped, robot, out / "fig04_sweep_input.png"),
              plot_spectrum(clamped, robot, lin, out / "fig05_spectrum.png")]

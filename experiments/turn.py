@@ -130,7 +130,7 @@ def run_turn(params: tj.Params, out_dir, settings: Settings, progress=None) -> d
     if progress:
         progress(f"turn: {settings.run_t1:g} s horizon, {settings.run_samples} samples")
     run = run_scenario(params, "turn", settings)
-    sigma = growth_rate(params, settings.basis)
+    sigma = growth_rate(params, settings.model)
     files = [
         plot_tilt_turn(run, out / "fig09_tilt_turn.png", sigma, settings.early_t),
         plot_heading(run, out / "fig10_heading.png"),

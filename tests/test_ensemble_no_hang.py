@@ -1,13 +1,11 @@
 """`simulate_ensemble` at chunk 64 on two forced host devices finishes (no LAPACK deadlock).
 
-Batched LAPACK custom calls in the vector field deadlock there at chunk sizes >= 8
-(reproduced with `ensemble.SHARDED_LINEAR_SOLVE = "lapack"`: killed at the timeout,
-BENCHMARKS.md), so the default solve makes no LAPACK call (`linear_solve="elimination"`) and the ensemble
-swaps a model's LAPACK Cholesky for `small_linalg` on several devices; the script also
-checks that no sharded program has a LAPACK call and that a one-device program keeps the
-LAPACK a model asks for. Run in a fresh interpreter (the
-device count is fixed when JAX starts) with a timeout, so that a hang fails the test
-instead of stalling the suite.
+Batched LAPACK custom calls in the vector field deadlock there at chunk sizes >= 8 (a
+model that factored `M` with LAPACK was killed at the timeout), so the vector field makes
+no LAPACK call: block elimination on the robot, the pure-XLA Cholesky of `small_linalg`
+on the other rigs; the script also checks that no sharded program of either has a LAPACK
+call. Run in a fresh interpreter (the device count is fixed when JAX starts) with a
+timeout, so that a hang fails the test instead of stalling the suite.
 """
 
 import os
@@ -18,10 +16,9 @@ from pathlib import Path
 
 SCRIPT = textwrap.dedent(
     """
-    import os, jax, numpy as np
+    import jax, numpy as np
     import twfbip_jax as tj
     from twfbip_jax.ensembles import ensemble
-    ensemble.SHARDED_LINEAR_SOLVE = os.environ.get("SHARDED_LINEAR_SOLVE", ensemble.SHARDED_LINEAR_SOLVE)
     assert len(jax.devices()) == 2, jax.devices()
     p, inputs = tj.Params.paper(1), (tj.Step(1.0), tj.PaperLaw())
     draws = tj.sample_params(p, 6, {"zeta": 0.2, "K_t": 0.2}, seed=0)
@@ -35,11 +32,8 @@ SCRIPT = textwrap.dedent(
         chunk = put(jax.tree_util.tree_map(lambda x: x[np.arange(64 * k) % 6], draws), jax.P("draws"))
         y0 = tj.full_state(tj.Robot(), 1, {})
         return runner.lower(chunk, *put((*inputs, y0), jax.P())).as_text()
-    # The default solve (block elimination) makes no LAPACK call anywhere; a model that asks
-    # for LAPACK keeps it on one device and has it swapped on two.
-    assert "lapack" not in hlo(2, tj.Model()) and "lapack" not in hlo(1, tj.Model())
-    lapack = tj.Model(linear_solve="lapack")
-    assert "lapack" not in hlo(2, lapack) and "lapack" in hlo(1, lapack)
+    # Neither the block elimination (robot) nor the factor of M (other rigs) calls LAPACK.
+    assert "lapack" not in hlo(2, tj.Model()) and "lapack" not in hlo(2, tj.Model(rig=tj.Planar()))
     print("ok")
     """
 )

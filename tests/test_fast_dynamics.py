@@ -1,8 +1,8 @@
-"""The fast vector fields against the autodiff-of-L reference, on random states: the heading-frame
-mass matrix (`body_frame`, the default) and the kinetic energy's blocks, with each
-factorisation of `Model.linear_solve` (the default block elimination among them)."""
+"""The fast path of the equations of motion against the autodiff-of-L reference, on random
+states of every rig: the heading-frame mass matrix and velocity terms (`body_frame`), and the
+solve (block elimination on the robot, the pure-XLA Cholesky elsewhere) against LAPACK's
+Cholesky of the reference's full system."""
 
-import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -30,16 +30,12 @@ def _random_states(k, n_states, seed):
     return jnp.asarray(rng.normal(size=(n_states, k)) * 0.7), jnp.asarray(rng.normal(size=(n_states, k)) * 2.0)
 
 
-SOLVES = ("elimination", "lapack", "unrolled", "loop")  # all on the robot with the options off, else the first
-
-
 @eqx.filter_jit
-def _both(system, q, qd, solves):
+def _both(system, q, qd):
     def one(q, qd):
-        fast = [accelerations(0.37, q, qd, dataclasses.replace(system, model=dataclasses.replace(
-            system.model, linear_solve=s)))[:2] for s in solves]
+        fast = accelerations(0.37, q, qd, system)[:2]
         ref = accelerations(0.37, q, qd, system, reference=True)[:2]
-        terms = [dynamics._TERMS[m](q, qd, system) for m in ("body_frame", "blocks", "autodiff")]
+        terms = [f(q, qd, system) for f in (dynamics._terms_body_frame, dynamics._terms_autodiff)]
         T = [f(system.embedding @ q, system.embedding @ qd, system.params, system.integrals)
              for f in (body_frame.kinetic_energy, kinematics.kinetic_energy)]
         return fast, ref, terms, T
@@ -54,27 +50,23 @@ CASES += [("robot", 2, True, False), ("robot", 2, False, True)]
 
 
 @pytest.mark.parametrize("rig, n, motor_reaction, self_weight", CASES)
-def test_blocks_equal_autodiff_reference(rig, n, motor_reaction, self_weight):
+def test_fast_path_equals_autodiff_reference(rig, n, motor_reaction, self_weight):
     p = tj.Params.paper(n)
     model = Model(rig=tj.RIGS[rig](), motor_reaction=motor_reaction, self_weight_stiffness=self_weight)
     system = System.build(model, p, tj.Step([1.0, -0.6]), tj.PaperLaw())
     q, qd = _random_states(system.embedding.shape[1], 6, seed=n + 10 * motor_reaction + 100 * self_weight)
-    solves = SOLVES if (rig, motor_reaction, self_weight) == ("robot", False, False) else SOLVES[:1]
-    fast, (acc_ref, lam_ref), terms, (T, T_ref) = _both(system, q, qd, solves)
-    (M_ref, c_ref) = terms[-1]
+    (acc, lam), (acc_ref, lam_ref), ((M, c), (M_ref, c_ref)), (T, T_ref) = _both(system, q, qd)
     assert _rel(T, T_ref) < RTOL
-    for M, c in terms[:-1]:
-        assert _rel(M, M_ref) < RTOL
-        assert _rel(c, c_ref) < RTOL
+    assert _rel(M, M_ref) < RTOL
+    assert _rel(c, c_ref) < RTOL
     assert np.max(np.abs(np.asarray(c_ref))) > 1e-3  # velocity and gravity terms are exercised
-    for solve, (acc, lam) in zip(solves, fast):
-        for i in range(q.shape[0]):
-            assert _rel(acc[i], acc_ref[i]) < RTOL, (solve, i, _rel(acc[i], acc_ref[i]))
-        if rig == "robot":
-            assert np.all(np.abs(np.asarray(lam_ref)) > 1e-6)
-            np.testing.assert_allclose(np.asarray(lam), np.asarray(lam_ref), rtol=RTOL, atol=0, err_msg=solve)
-        else:
-            assert np.all(np.asarray(lam) == 0)
+    for i in range(q.shape[0]):
+        assert _rel(acc[i], acc_ref[i]) < RTOL, (i, _rel(acc[i], acc_ref[i]))
+    if rig == "robot":
+        assert np.all(np.abs(np.asarray(lam_ref)) > 1e-6)
+        np.testing.assert_allclose(np.asarray(lam), np.asarray(lam_ref), rtol=RTOL, atol=0)
+    else:
+        assert np.all(np.asarray(lam) == 0)
 
 
 def test_elimination_derivatives_equal_the_reference():

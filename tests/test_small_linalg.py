@@ -1,4 +1,6 @@
-"""The unrolled Cholesky and solves against numpy, plain, batched and differentiated."""
+"""The pure-XLA Cholesky and solves against numpy, plain, batched and differentiated: on arrays
+(`cholesky`, `cho_solve`) and on lists of scalars (`cholesky_entries`, `cho_solve_entries`, what the
+block elimination uses)."""
 
 import jax
 import jax.numpy as jnp
@@ -15,13 +17,27 @@ def _spd(N, seed, cond=1e6):
     return (Q * np.geomspace(1.0, 1.0 / cond, N)) @ Q.T
 
 
-PURE = ("unrolled", "loop")  # the `small_linalg.METHODS` written in jnp
+def _entries(A):
+    """`cholesky_entries` as an array (zeros above the diagonal)."""
+    N = A.shape[-1]
+    L = small_linalg.cholesky_entries(A)
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else jnp.zeros((), A.dtype) for j in range(N)]) for i in range(N)])
 
 
-@pytest.mark.parametrize("method", PURE)
-@pytest.mark.parametrize("N", [1, 2, 5, 9, 21])
+def _entries_solve(L, B):
+    """`cho_solve_entries` column by column, from the array form of the factor."""
+    N = L.shape[0]
+    rows = [[L[i, j] for j in range(i + 1)] for i in range(N)]
+    return jnp.stack([jnp.stack(small_linalg.cho_solve_entries(rows, [B[i, c] for i in range(N)]))
+                      for c in range(B.shape[1])], axis=1)
+
+
+PURE = {"arrays": (small_linalg.cholesky, small_linalg.cho_solve), "entries": (_entries, _entries_solve)}
+
+
+@pytest.mark.parametrize("method, N", [(m, N) for m in PURE for N in (1, 2, 5, 9, 21) if m == "arrays" or N <= 9])
 def test_factor_and_solve_match_numpy(N, method):
-    factor, cho_solve = small_linalg.METHODS[method]
+    factor, cho_solve = PURE[method]
     A = _spd(N, N)
     B = np.random.default_rng(0).normal(size=(N, 3))
     L = np.asarray(jax.jit(factor)(jnp.asarray(A)))
@@ -37,7 +53,7 @@ def test_factor_and_solve_match_numpy(N, method):
 
 @pytest.mark.parametrize("method", PURE)
 def test_batched_and_gradient(method):
-    factor, cho_solve = small_linalg.METHODS[method]
+    factor, cho_solve = PURE[method]
     As = jnp.asarray(np.stack([_spd(6, s, cond=1e3) for s in range(4)]))
     b = jnp.asarray(np.random.default_rng(1).normal(size=(6, 1)))
     solve = lambda A, b: cho_solve(factor(A), b)

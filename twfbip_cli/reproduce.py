@@ -47,7 +47,7 @@ def main(argv: list[str]) -> int:
         check_writable(a.out, "--out", folder=True)
     except OutputPathError as e:
         raise UsageError(str(e)) from None
-    settings = Settings.make(a.modes, a.quick, a.basis)
+    settings = Settings.make(a.modes, a.quick, tj.Model.from_names("robot", a.basis))
     tuned = None
     if a.gains is not None:
         from twfbip_jax.control.gains import load_policy

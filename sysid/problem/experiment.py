@@ -20,7 +20,7 @@ import diffrax
 import numpy as np
 from jaxtyping import Float
 
-from twfbip_jax.control.digital import DigitalController, simulate_digital
+from twfbip_jax.control.digital import DigitalController
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions
 from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
@@ -155,10 +155,7 @@ class Experiment:
 
     def simulate(self, params: Params, y0=None, *, options: SolverOptions | None = None, check: bool = False) -> Simulation:
         """Simulate this experiment at the log's sample times (with `options`, default the experiment's);
-        a digital controller closes the loop (`simulate_digital`)."""
-        if isinstance(self.motor, DigitalController):
-            return simulate_digital(params, self.piezo(), self.motor, model=self.model, options=options or self.options,
-                                    ts=self.times, y0=self.initial_state() if y0 is None else y0)
+        a digital controller closes the loop in the same solve."""
         return simulate(
             params, self.piezo(), self.motor_policy(), model=self.model, options=options or self.options,
             ts=self.times, y0=self.initial_state() if y0 is None else y0, check=check,

@@ -27,13 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from twfbip_jax.control.digital import DigitalController, batched_model, closed_loop
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions
 from twfbip_jax.structure.outputs import output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.integration.simulate import simulate
-from twfbip_jax.structure.state import reduce_state
 
 from twfbip_jax.inputs.signals import Sampled
 
@@ -104,12 +102,9 @@ class ExperimentData(eqx.Module):
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
         options = dataclasses.replace(self.options, adjoint=ADJOINTS[adjoint])
-        if isinstance(self.motor, DigitalController):  # closed loop (--policy gains.json)
-            y0_r = reduce_state(self.model.rig, params.n_modes, y0)
-            sim = closed_loop(batched_model(self.model), options, params, self.piezo, self.motor, y0_r, self.ts)
-        else:
-            sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
-                           check=False)
+        # A digital controller (--policy gains.json) closes the loop in the same solve.
+        sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
+                       check=False)
         return output_columns(sim, self.outputs)
 
     def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:

@@ -33,12 +33,13 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from twfbip_jax.structure.coordinates import coordinate_names, n_coordinates
-from twfbip_jax.control.digital import DigitalController, batched_model, integrate, simulation_at
+from twfbip_jax.control.digital import DigitalController
 from twfbip_jax.eom.dynamics import System
 from twfbip_jax.physics.integrals import modal_integrals
 from twfbip_jax.physics.kinematics import tip_deflection
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions, step_grid
+from twfbip_jax.integration.simulate import integrate, simulation
 from twfbip_jax.structure.outputs import output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.inputs.policies import GivenVoltages
@@ -255,7 +256,7 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     dt = float(np.mean(np.diff(first.times)))
     d = minimal_size(first.model.rig, first.params.n_modes)
     return ShootingProblem(
-        model=batched_model(first.model), options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
+        model=first.model, options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
         outputs=names, hold=hold, free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
         state_scale=jnp.ones(d), link=jnp.asarray(link),
         penalty=jnp.asarray(PENALTIES[0]),
@@ -270,9 +271,9 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     y0 = from_minimal(rig, n, s * problem.state_scale)
     # Held voltages jump where the log's change (zoh inputs at every sample): the solver
     # stops exactly there (`integrate` reads the inputs' jump times).
-    (ys, travel), (y_end, _), _ = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
-    q0 = jnp.asarray(system.embedding) @ y0[: y0.shape[0] // 2]
-    out = output_columns(simulation_at(system, q0, problem.ts, ys, travel), problem.outputs)
+    trajectory = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
+    y_end = trajectory.y_end
+    out = output_columns(simulation(system, trajectory), problem.outputs)
     r = (out - seg.measured) / seg.scale
     r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
     return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out

@@ -7,9 +7,9 @@ batched solves on 2 host devices), with a progress bar over the chunks. The last
 chunk is padded with copies of the final draw, which are dropped from the result.
 On a CPU machine, `XLA_FLAGS=--xla_force_host_platform_device_count=K` (set before
 JAX starts) gives K host devices; several processes or hosts join through
-`jax.distributed` (`distributed.py`). Over more than one device the model's LAPACK
-Cholesky is replaced by `SHARDED_LINEAR_SOLVE` (pure XLA, `small_linalg`): the batched
-LAPACK call deadlocks there (tests/test_ensemble_no_hang.py, BENCHMARKS.md).
+`jax.distributed` (`distributed.py`). The vector field makes no LAPACK call (block
+elimination, or a pure-XLA Cholesky, `eom.dynamics`): LAPACK's batched call deadlocks
+over several devices (tests/test_ensemble_no_hang.py).
 """
 
 from __future__ import annotations
@@ -60,10 +60,6 @@ def sample_params(
     return draws
 
 
-# `Model.linear_solve` used in place of "lapack" when the ensemble runs on several devices.
-SHARDED_LINEAR_SOLVE = "loop"
-
-
 def _keep_simulation(sim: Simulation, params: Params) -> Simulation:
     return sim
 
@@ -71,9 +67,6 @@ def _keep_simulation(sim: Simulation, params: Params) -> Simulation:
 @functools.lru_cache(maxsize=None)
 def _sharded_runner(devices: tuple, model: Model, options: SolverOptions, t1, n_samples: int, reduce):
     mesh = Mesh(np.asarray(devices), ("draws",))
-    if len(devices) > 1 and model.linear_solve == "lapack":
-        # LAPACK's batched Cholesky waits on intra-op threads that another device holds.
-        model = dataclasses.replace(model, linear_solve=SHARDED_LINEAR_SOLVE)
     # The event's root finder does not trace inside shard_map (equinox closure
     # conversion); the fall is then reported at the end of the crossing step.
     options = dataclasses.replace(options, locate_fall=False)

@@ -1,15 +1,17 @@
 """Equations of motion from the Lagrangian, and the ODE vector field.
 
 `d/dt(dL/dq_dot) - dL/dq = Q + A(q)^T lambda`, `A(q) q_dot = 0` (no side slip).
-The mass matrix comes from the energies in one of three ways (`Model.mass_matrix`,
-tested against each other to 1e-12 in tests/test_fast_dynamics.py): by default written
-entry by entry in the heading frame (`body_frame.py`), with the velocity terms by one
-`grad` of `L` and one `jvp` of the momentum; from the blocks of `T = 1/2 sum tr(V^T W V)`
-of `kinematics.py` (`"blocks"`); or from `L = T - U` as a whole by `jacfwd` of `grad`
-(`"autodiff"`, the reference). On the rolling robot the KKT system is solved by block
-elimination in the heading frame (`constrained_solve.py`, `Model.linear_solve =
-"elimination"`); elsewhere `M` is factored as `Model.linear_solve` says
-(`small_linalg.METHODS`) and the multiplier follows from its Schur complement. A
+One fast path and one reference, tested against each other to 1e-12 on every rig
+(tests/test_fast_dynamics.py). The fast path writes the mass matrix entry by entry in
+the heading frame (`body_frame.py`), with the velocity terms by one `grad` of `L` and
+one `jvp` of the momentum; on the rolling robot it solves the KKT system by block
+elimination in the heading frame (`constrained_solve.py`), elsewhere by a pure-XLA
+Cholesky factor of `M` (`small_linalg`) and the multiplier from its Schur complement.
+Neither makes a LAPACK call: LAPACK's batched Cholesky and triangular solves have
+deadlocked on CPU under `shard_map` over host devices and in vmapped Jacobians
+(tests/test_ensemble_no_hang.py). The reference (`accelerations(..., reference=True)`)
+takes `M` and the velocity terms from `L = T - U` as a whole by `jacfwd` of `grad`
+(`kinematics.py`'s `T`) and factors the full system with LAPACK's Cholesky. A
 Baumgarte term pulls any numerical drift of `A q_dot` back to zero (it vanishes on
 exact trajectories).
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 import numpy as np
 from jaxtyping import Array, Float
 
@@ -29,16 +32,13 @@ from twfbip_jax.physics.forces import generalized_forces
 from twfbip_jax.physics.integrals import ModalIntegrals, modal_integrals
 from twfbip_jax.physics import body_frame
 from twfbip_jax.eom import constrained_solve, small_linalg
-from twfbip_jax.physics.kinematics import inertia_blocks, kinetic_energy, potential_energy, velocity_blocks
+from twfbip_jax.physics.kinematics import kinetic_energy, potential_energy
 from twfbip_jax.structure.model import Model
 from twfbip_jax.physics.params import Params
 from twfbip_jax.inputs.policies import AbstractPolicy, NoMotor
 from twfbip_jax.inputs.signals import AbstractSignal, Zero
 
 BAUMGARTE_RATE = 20.0  # 1/s: decay rate imposed on constraint drift
-# The factorisation `linear_solve="elimination"` falls back on where it does not apply
-# (other rigs, other terms): pure XLA like the elimination, and its compile does not grow with N.
-ELIMINATION_FALLBACK = "loop"
 
 
 class System(eqx.Module):
@@ -106,34 +106,6 @@ def _terms_autodiff(q_r, q_r_dot, system: System):
     return M, dL_dq - mixed
 
 
-def _terms_blocks(q_r, q_r_dot, system: System):
-    """The same `(M, dL/dq - (d/dq dL/dq_dot) q_dot)` from the structure of T.
-
-    `T = 1/2 sum tr(V^T W V)` with body velocities `V = J(q) q_dot` (`velocity_blocks`)
-    and constant `W` (`inertia_blocks`), so `M = sum J^T W J`, `dT/dq_dot = sum J^T W V`
-    and its rate at fixed `q_dot` is `sum J_dot^T W V + J^T W V_dot`. `J` and `V` come
-    from one `jacfwd` of the small velocity map, `J_dot` and `V_dot` from one `jvp` of
-    that along `q_dot`; `dL/dq` needs one reverse pass.
-    """
-    E = jnp.asarray(system.embedding)
-    p, I = system.params, system.integrals
-    W = inertia_blocks(p, I)
-
-    def jacobian(qr):
-        # V is linear in q_dot: its Jacobian at q_r_dot is exact for every rate.
-        V_of = lambda qrd: (lambda V: (V, V))(velocity_blocks(E @ qr, E @ qrd, p))
-        return jax.jacfwd(V_of, has_aux=True)(q_r_dot)
-
-    (J, V), (J_dot, V_dot) = jax.jvp(jacobian, (q_r,), (q_r_dot,))
-    M, mixed = 0.0, 0.0
-    for J_b, V_b, Jd_b, Vd_b, W_b in zip(J, V, J_dot, V_dot, W):
-        WJ = jnp.einsum("ab,bcN->acN", W_b, J_b)
-        M = M + jnp.einsum("acN,acM->NM", J_b, WJ)
-        mixed = mixed + jnp.einsum("acN,ab,bc->N", Jd_b, W_b, V_b) + jnp.einsum("acN,ac->N", WJ, Vd_b)
-    L_r = lambda qr: lagrangian(E @ qr, E @ q_r_dot, system)
-    return M, jax.grad(L_r)(q_r) - mixed
-
-
 def _embedded(system: System):
     """`E` as a constant, or None when the rig frees every coordinate (no product needed)."""
     E = system.embedding
@@ -171,9 +143,9 @@ def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
     """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
 
     `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
-    `extras` holds the inputs, motor current and torque at that instant. The terms and
-    the factorisation are the model's `mass_matrix` and `linear_solve`; `reference`
-    forces the autodiff-of-`L` terms and LAPACK's Cholesky on the full system (tests).
+    `extras` holds the inputs, motor current and torque at that instant. `reference`:
+    the autodiff-of-`L` terms and LAPACK's Cholesky on the full system (for tests),
+    in place of the fast path.
     """
     model = system.model
     E = _embedded(system)
@@ -191,14 +163,8 @@ def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
 
 
 def _eliminates(system: System) -> bool:
-    """Whether `linear_solve="elimination"` applies: the rolling robot with `body_frame` terms."""
-    model = system.model
-    return (
-        model.linear_solve == "elimination"
-        and model.mass_matrix == "body_frame"
-        and model.rig.nonholonomic
-        and _embedded(system) is None
-    )
+    """Whether the block elimination applies: the rolling robot, every coordinate free."""
+    return system.model.rig.nonholonomic and _embedded(system) is None
 
 
 def _rolling(q, q_dot, Q, system: System):
@@ -219,11 +185,13 @@ def _kkt(q_r, q_r_dot, Q, system: System, reference: bool):
     a Cholesky factor of `M` and, with the constraint, the multiplier's Schur complement."""
     model = system.model
     E = jnp.asarray(system.embedding)
-    M, conservative = _TERMS["autodiff" if reference else model.mass_matrix](q_r, q_r_dot, system)
+    M, conservative = (_terms_autodiff if reference else _terms_body_frame)(q_r, q_r_dot, system)
     q, q_dot = E @ q_r, E @ q_r_dot
     rhs = E.T @ Q + conservative
-    solve_name = "lapack" if reference else model.linear_solve
-    factor, cho_solve = small_linalg.METHODS[ELIMINATION_FALLBACK if solve_name == "elimination" else solve_name]
+    if reference:
+        factor, cho_solve = jax.scipy.linalg.cho_factor, jax.scipy.linalg.cho_solve
+    else:  # pure XLA; one small graph for every N (`small_linalg`)
+        factor, cho_solve = small_linalg.cholesky, small_linalg.cho_solve
     chol = factor(M)
     solve = lambda B: cho_solve(chol, B)
     if model.rig.nonholonomic:
@@ -236,10 +204,6 @@ def _kkt(q_r, q_r_dot, Q, system: System, reference: bool):
         lam = -(A @ q_ddot_free + A_dot_qd + 2 * BAUMGARTE_RATE * drift) / (A @ Minv_A)
         return q_ddot_free + Minv_A * lam, lam
     return solve(rhs[:, None])[:, 0], jnp.zeros(())
-
-
-#: `Model.mass_matrix` names: how `accelerations` gets `M` and the velocity terms.
-_TERMS = {"body_frame": _terms_body_frame, "blocks": _terms_blocks, "autodiff": _terms_autodiff}
 
 
 def vector_field(t, y: Float[Array, " S"], system: System) -> Float[Array, " S"]:

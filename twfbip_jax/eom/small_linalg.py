@@ -4,28 +4,22 @@ The vector field solves one `(2n + 5)`-square SPD system per evaluation. LAPACK'
 batched Cholesky (`lapack_dpotrf_ffi`, what `jax.scipy.linalg.cho_factor` lowers to on
 CPU) deadlocks under `shard_map` over forced host devices at batch sizes >= 8 (its
 `ParallelBatchMap` waits on intra-op threads the other device holds). The versions
-here are plain XLA, which fuses, batches under `vmap` and differentiates in any mode.
-`METHODS` names them for `Model.linear_solve`; measured in whole solves
-(BENCHMARKS.md, `benchmarks/compile_variants.py`):
+here are plain XLA, which fuses, batches under `vmap` and differentiates in any mode:
 
-- "loop": one `lax.fori_loop` over columns (rows for the solves): the same small
-  graph for every N, so the compile does not grow with N; the one `simulate_ensemble`
-  uses on several devices (fastest pure-XLA variant to compile and to run);
-- "unrolled": Python loops unrolled at trace time, entry by entry up to `SCALAR_MAX`
-  rows (one fused elementwise kernel under `vmap`, fast in isolation, 0.55 us vs
-  LAPACK's 0.88 us at N = 9, but the graph grows as N^3: 38 s compile at N = 21),
-  column by column above. Inside Dopri8's 13 stages it compiles slower than "loop".
+- `cholesky_entries`, `cho_solve_entries`: on nested lists of scalars, unrolled at
+  trace time, for the block elimination of the robot's KKT system
+  (`constrained_solve`), whose blocks are small;
+- `cholesky`, `cho_solve`: on arrays, one `lax.fori_loop` over columns (rows for the
+  solves): the same small graph for every N, so the compile does not grow with N;
+  the fast path's factor of `M` on the rigs the elimination does not cover.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg
 from typing import Sequence
 from jaxtyping import Array, Float
-
-SCALAR_MAX = 11  # N = 2n + 5 for n <= 3; the compile grows fast above (12 s at N = 13)
 
 
 def cholesky_entries(A: Sequence[Sequence]) -> list[list]:
@@ -65,51 +59,7 @@ def cho_solve_entries(L: Sequence[Sequence], b: Sequence) -> list:
     return x
 
 
-def _cholesky_columns(A):
-    """Left-looking, one column per step: `L[k:, k] = (A[k:, k] - L[k:, :k] L[k, :k]) / L[k, k]`."""
-    N = A.shape[-1]
-    L = jnp.zeros_like(A)
-    for k in range(N):
-        # Products summed rather than `dot`s: they fuse with the slices.
-        below = A[k:, k] - jnp.sum(L[k:, :k] * L[k, :k], axis=1)
-        d = jnp.sqrt(below[0])
-        L = L.at[k:, k].set(jnp.concatenate([d[None], below[1:] / d]))
-    return L
-
-
 def cholesky(A: Float[Array, "N N"]) -> Float[Array, "N N"]:
-    """Lower `L` with `L L^T = A` (only the lower triangle of `A` is read)."""
-    N = A.shape[-1]
-    if N > SCALAR_MAX:
-        return _cholesky_columns(A)
-    L = cholesky_entries(A)
-    zero = jnp.zeros((), A.dtype)
-    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(N)]) for i in range(N)])
-
-
-def _substitute(L, B, lower: bool):
-    """`L^-1 B` (lower) or `L^-T B` (L lower, `L^T` upper), one row per step."""
-    N = L.shape[0]
-    order = range(N) if lower else reversed(range(N))
-    X = jnp.zeros_like(B)
-    for i in order:
-        if N > SCALAR_MAX:
-            done = L[i, :i, None] * X[:i] if lower else L[i + 1 :, i, None] * X[i + 1 :]
-            r = B[i] - jnp.sum(done, axis=0)
-        else:
-            r = B[i]
-            for k in range(i) if lower else range(i + 1, N):
-                r = r - (L[i, k] if lower else L[k, i]) * X[k]
-        X = X.at[i].set(r / L[i, i])
-    return X
-
-
-def cho_solve(L: Float[Array, "N N"], B: Float[Array, "N m"]) -> Float[Array, "N m"]:
-    """`A^-1 B` from the factor `L = cholesky(A)`."""
-    return _substitute(L, _substitute(L, B, lower=True), lower=False)
-
-
-def _cholesky_loop(A):
     """Left-looking Cholesky as one `fori_loop` over columns: the same small graph for every N.
 
     Column `k` is `A[:, k] - L L[k]^T` with the columns `>= k` of `L` still zero, so
@@ -126,7 +76,7 @@ def _cholesky_loop(A):
     return jax.lax.fori_loop(0, N, column, jnp.zeros_like(A))
 
 
-def _cho_solve_loop(L, B):
+def cho_solve(L: Float[Array, "N N"], B: Float[Array, "N m"]) -> Float[Array, "N m"]:
     """`A^-1 B` by two `fori_loop` substitutions; entries not yet solved are zero, so
     each row's product with `X` sums over the solved ones only."""
     N = L.shape[0]
@@ -140,13 +90,3 @@ def _cho_solve_loop(L, B):
 
     Y = jax.lax.fori_loop(0, N, forward, jnp.zeros_like(B))
     return jax.lax.fori_loop(0, N, backward, jnp.zeros_like(B))
-
-
-#: `Model.linear_solve` names: (factor, solve) pairs, `solve(factor(A), B) = A^-1 B`.
-#: "lapack": `jax.scipy.linalg.cho_factor` (a LAPACK custom call on CPU); "unrolled":
-#: `cholesky`/`cho_solve` above; "loop": the `fori_loop` versions.
-METHODS = {
-    "lapack": (jax.scipy.linalg.cho_factor, jax.scipy.linalg.cho_solve),
-    "unrolled": (cholesky, cho_solve),
-    "loop": (_cholesky_loop, _cho_solve_loop),
-}

@@ -6,6 +6,12 @@ patches (active beam damping): `voltages` returns `(V_piezo, V_a)`, the piezo
 part added to the scenario's piezo signal; by default it is zero. Policies are
 continuous-time functions of the state, so that a sampled (digital) wrapper can
 hold one and call it at its own rate.
+
+A sampled policy (`control.digital.DigitalController`) holds a value between its
+ticks: `sample` takes a new one at a tick, `holding` is the policy that applies it,
+`bind` places the ticks on a run's samples and `jump_times` tells the solver where
+they are. The integrator carries the held value as part of the state. The defaults
+here are those of a continuous policy, which holds nothing (`None`).
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ import abc
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, PyTree
 
 from twfbip_jax.physics.params import Params
 from twfbip_jax.inputs.signals import AbstractSignal, Sampled
@@ -33,6 +39,20 @@ class AbstractPolicy(eqx.Module):
     def jump_times(self) -> Float[Array, " J"] | None:
         """Times [s] where the voltages jump in time (a feedback law has none of its own)."""
         return None
+
+    def bind(self, ts, t1=None) -> "AbstractPolicy":
+        """This policy for a run from t = 0 to `t1` (default the last of `ts`) sampled at `ts`:
+        a sampled policy places its ticks there."""
+        return self
+
+    def sample(self, t, held: PyTree, q, q_dot, params: Params) -> PyTree:
+        """The value held from `t` on, given the one held before (None at the start of a run):
+        a sampled policy takes a new sample when `t` is past its next tick."""
+        return None
+
+    def holding(self, held: PyTree) -> "AbstractPolicy":
+        """The policy that applies the value `held` (from `sample`) between ticks."""
+        return self
 
 
 class NoMotor(AbstractPolicy):

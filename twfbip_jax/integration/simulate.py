@@ -7,10 +7,16 @@ solver and adjoint of `SolverOptions`, `max_steps`, the number of modes and of
 output samples) is static. It composes with `jax.vmap`, `jax.grad` and
 `jax.jacfwd`. `simulate_batch` runs a leading batch axis in chunks, compiled
 once per structure and shape.
+
+Every run goes through one `diffeqsolve` (`integrate`), whatever drives the motors:
+a continuous policy, logged voltages, or a digital controller whose held voltage
+rides in the state and is resampled at its ticks (`resampled.py`). `integrate`
+returns the states (`Trajectory`); `simulation` evaluates the outputs on them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from typing import Mapping
@@ -21,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float, Int, PyTree
 
 from twfbip_jax.structure.coordinates import coordinate_names
 from twfbip_jax.eom.dynamics import System, accelerations, constraint_row, total_energy, vector_field
@@ -30,11 +36,13 @@ from twfbip_jax.integration.fixed_steps import StepToJumps
 from twfbip_jax.physics.kinematics import forward_speed, tip_deflection
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import DEFAULT_TILT_LIMIT, SolverOptions
+from twfbip_jax.integration.resampled import Resampled
 from twfbip_jax.structure.outputs import output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.physics.sensors import encoder_angles, gauge_strain, tip_specific_force
 from twfbip_jax.inputs.signals import join_jump_times
 from twfbip_jax.structure.state import full_state, reduce_state
+
 
 class SimulationError(RuntimeError):
     """The ODE solver failed (too many steps, step size collapse, non-finite state)."""
@@ -116,25 +124,49 @@ def initial_state(n: int, values: Mapping[str, float] | None = None, model: Mode
     return jnp.asarray(full_state((model or DEFAULT_MODEL).rig, n, values))
 
 
-def _with_travel(t, y, system: System):
-    """The vector field on `(y_r, travel)`: the state and the distance rolled along the heading.
+def _applying(system: System, held) -> System:
+    """`system` with its motor policy applying the value `held` (a continuous policy holds nothing)."""
+    return system if held is None else dataclasses.replace(system, motor=system.motor.holding(held))
+
+
+def _field(t, y, system: System):
+    """The vector field on `(y_r, travel, held)`: the state, the distance rolled along the
+    heading, and the value a sampled motor policy holds between its ticks (None if none).
 
     `travel` is the one nonholonomic quantity the encoders need (`sensors.encoder_angles`);
     it feeds nothing back, so the step-size controller leaves it out of its error norm
     (`_state_norm`) and the state's steps are those of the plain vector field. Its
-    quadrature by the same Runge-Kutta stages is as accurate as the state itself.
+    quadrature by the same Runge-Kutta stages is as accurate as the state itself. The
+    held value does not move between ticks; at a tick `_resample` replaces it.
     """
-    y_r, _ = y
+    y_r, _, held = y
+    system = _applying(system, held)
     k = y_r.shape[0] // 2
     E = jnp.asarray(system.embedding)
-    return vector_field(t, y_r, system), forward_speed(E @ y_r[:k], E @ y_r[k:])
+    return vector_field(t, y_r, system), forward_speed(E @ y_r[:k], E @ y_r[k:]), jax.tree.map(jnp.zeros_like, held)
+
+
+def _sample(system: System, t, y_r, held):
+    """What the motor policy holds from `t` on in state `y_r` (`AbstractPolicy.sample`)."""
+    E = jnp.asarray(system.embedding)
+    k = y_r.shape[0] // 2
+    return system.motor.sample(t, held, E @ y_r[:k], E @ y_r[k:], system.params)
+
+
+def _resample(t, y, system: System):
+    """The state at the start of a step, with a new sample of the motor policy past a tick (`Resampled`)."""
+    y_r, travel, held = y
+    return y_r, travel, _sample(system, t, y_r, held)
 
 
 def _state_norm(error):
     return optx.rms_norm(error[0])
 
 
-def _outputs(system: System, q0, t, y_r, travel, valid):
+def _outputs(system: System, q0, t, y_r, travel, held, valid):
+    # A sample at a tick shows the value held from it on (the end of a run may be a tick
+    # that no step after it has sampled yet).
+    system = _applying(system, _sample(system, t, y_r, held))
     E = jnp.asarray(system.embedding)
     k = y_r.shape[0] // 2
     q_r, q_r_dot = y_r[:k], y_r[k:]
@@ -164,6 +196,109 @@ DEFAULT_MODEL = Model()
 DEFAULT_OPTIONS = SolverOptions()
 
 
+class Trajectory(eqx.Module):
+    """One solve (`integrate`): the states at the samples `ts` and at its end.
+
+    y0 `(R,)`: the reduced state at t = 0; ys `(K, R)` reduced states, travel `(K,)` [m], held: what a sampled motor policy
+    holds at each sample (None for a continuous one); samples the solve did not reach
+    (after a fall or a failure) hold the last state, so that neither values nor
+    gradients see diffrax's inf padding, and `valid` is False there. y_end: the state
+    at `t1`, or at the fall; NaN where the solve failed. t_end [s]: where it ended.
+    """
+
+    y0: Float[Array, " R"]
+    ts: Float[Array, " K"]
+    ys: Float[Array, "K R"]
+    travel: Float[Array, " K"]
+    held: PyTree
+    valid: Bool[Array, " K"]
+    y_end: Float[Array, " R"]
+    t_end: Float[Array, ""]
+    status: Int[Array, ""]
+    n_steps: Int[Array, ""]
+
+
+def integrate(
+    system: System, options: SolverOptions, y0_r: Float[Array, " R"], ts: Float[Array, " K"], t1, *,
+    tolerances=None, tilt_limit=None,
+) -> Trajectory:
+    """Integrate `system` from `y0_r` at t = 0 to `t1`, sampled at `ts`: the one `diffeqsolve`.
+
+    `tolerances`: `(rtol, atol, dt0)` as runtime values (default `options`' own).
+    `tilt_limit` [rad]: stop when a base tilt reaches it (a terminating event; None: no
+    event). Steps are `options.step_ts` (fixed), else adaptive, stepping exactly to the
+    inputs' jumps (`_controller`); a sampled motor policy (`DigitalController`) takes its
+    samples at its ticks, which are among those jumps (`resampled.Resampled`).
+    """
+    rtol, atol, dt0 = (options.rtol, options.atol, options.dt0) if tolerances is None else tolerances
+    if options.step_ts is not None:
+        dt0 = None  # fixed steps leave no first step to choose
+    E = jnp.asarray(system.embedding)
+    t0 = jnp.zeros_like(jnp.asarray(t1, dtype=float))
+    held0 = _sample(system, t0, y0_r, None)
+    solver = options.solver if held0 is None else Resampled(options.solver, _resample)
+    event = None
+    if tilt_limit is not None:
+        def fallen(t, y, args, **kwargs):
+            y_r = y[0]
+            q = E @ y_r[: y_r.shape[0] // 2]
+            return tilt_limit - jnp.max(jnp.abs(q[3:5]))
+
+        # Without a root finder the run stops at the end of the step that crossed the limit.
+        root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
+        event = diffrax.Event(fallen, root_finder=root_finder)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_field),
+        solver,
+        t0=t0,
+        t1=t1,
+        dt0=dt0,
+        y0=(y0_r, t0, held0),
+        args=system,
+        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        stepsize_controller=_controller(options, system, rtol, atol),
+        max_steps=options.max_steps,
+        event=event,
+        adjoint=options.adjoint,
+        throw=False,
+    )
+    # With SaveAt(ts=ts, t1=True) diffrax stores the requested samples reached, then
+    # the final state, then inf padding: after an event the final state sits right
+    # after the last sample before it.
+    K = ts.shape[0]
+    n_saved = jnp.sum(jnp.isfinite(sol.ts)) - 1
+    end = jax.tree.map(lambda a: a[n_saved], sol.ys)
+    valid = jnp.arange(K) < n_saved
+    # Unsaved samples take the last state before any output is evaluated.
+    ys, travel, held = jax.tree.map(
+        lambda a, e: jnp.where(valid.reshape((K,) + (1,) * (a.ndim - 1)), a[:K], e[None]), sol.ys, end)
+    status = _status(sol.result)
+    failed = (status != SolveStatus.SUCCESSFUL) & (status != SolveStatus.FELL)
+    return Trajectory(y0=y0_r, ts=ts, ys=ys, travel=travel, held=held, valid=valid, y_end=jnp.where(failed, jnp.nan, end[0]),
+                      t_end=sol.ts[n_saved], status=status, n_steps=sol.stats["num_steps"])
+
+
+def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation:
+    """The `Simulation` of `trajectory` (outputs evaluated with `system`'s inputs; `valid`:
+    the samples to keep, default those the solve reached). The encoders count from the
+    state at t = 0."""
+    valid = trajectory.valid if valid is None else valid
+    ts, ys, travel, held = trajectory.ts, trajectory.ys, trajectory.travel, trajectory.held
+    E = jnp.asarray(system.embedding)
+    q0 = E @ trajectory.y0[: ys.shape[1] // 2]
+    K = ts.shape[0]
+    # Evaluating the outputs needs the accelerations (autodiff temporaries of ~25 kB
+    # per sample at n = 2). Long records go in chunks of samples so that memory does
+    # not scale with K; short ones in one vmap, which compiles faster (measured: the
+    # chunked form adds ~35 % to the compile of a 201-sample run).
+    one = lambda a: _outputs(system, q0, *a)
+    args = (ts, ys, travel, held, valid)
+    out = jax.lax.map(one, args, batch_size=OUTPUT_CHUNK) if K > OUTPUT_CHUNK_ABOVE else jax.vmap(one)(args)
+    fell = trajectory.status == SolveStatus.FELL
+    return Simulation(t=ts, valid=valid, fell=fell, t_fall=jnp.where(fell, trajectory.t_end, jnp.inf),
+                      n_steps=trajectory.n_steps, **out)
+
+
 @eqx.filter_jit
 def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances):
     # Built inside the compiled function: the modal integrals are computed once per
@@ -177,63 +312,17 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
         lambda value, safe: jnp.where(admissible, value, safe), params, Params.paper(params.n_modes)
     )
     system = System.build(model, params, piezo, motor)
-    E = jnp.asarray(system.embedding)
-    event = None
-    if options.tilt_limit is not None and model.rig.can_fall:
-        def fallen(t, y, args, **kwargs):
-            y_r, _ = y
-            q = E @ y_r[: y_r.shape[0] // 2]
-            return tilt_limit - jnp.max(jnp.abs(q[3:5]))
-
-        # Without a root finder the run stops at the end of the step that crossed the limit.
-        root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
-        event = diffrax.Event(fallen, root_finder=root_finder)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_with_travel),
-        options.solver,
-        t0=jnp.zeros_like(t1),
-        t1=t1,
-        dt0=dt0,
-        y0=(y0, jnp.zeros_like(t1)),
-        args=system,
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
-        stepsize_controller=_controller(options, piezo, motor, rtol, atol),
-        max_steps=options.max_steps,
-        event=event,
-        adjoint=options.adjoint,
-        throw=False,
-    )
-    # With SaveAt(ts=ts, t1=True) diffrax stores the requested samples reached, then
-    # the final state, then inf padding: after an event the final state sits right
-    # after the last sample before it.
-    K = ts.shape[0]
-    n_saved = jnp.sum(jnp.isfinite(sol.ts)) - 1
-    t_end = sol.ts[n_saved]
-    ys_all, travel_all = sol.ys
-    y_end, travel_end = ys_all[n_saved], travel_all[n_saved]
-    ys, travel = ys_all[:K], travel_all[:K]
-    status = jnp.where(admissible, _status(sol.result), SolveStatus.INVALID_PARAMS)
-    fell = status == SolveStatus.FELL
-    valid = (jnp.arange(K) < n_saved) & admissible
-    # Replace unsaved samples by the last state before evaluating outputs, so that
-    # neither the forward values nor the gradients see diffrax's inf padding.
-    ys_safe = jnp.where(valid[:, None], ys, y_end[None, :])
-    travel_safe = jnp.where(valid, travel, travel_end)
-    q0 = E @ y0[: y0.shape[0] // 2]
-    # Evaluating the outputs needs the accelerations (autodiff temporaries of ~25 kB
-    # per sample at n = 2). Long records go in chunks of samples so that memory does
-    # not scale with K; short ones in one vmap, which compiles faster (measured: the
-    # chunked form adds ~35 % to the compile of a 201-sample run).
-    if K > OUTPUT_CHUNK_ABOVE:
-        out = jax.lax.map(
-            lambda a: _outputs(system, q0, *a), (ts, ys_safe, travel_safe, valid), batch_size=OUTPUT_CHUNK
-        )
-    else:
-        out = jax.vmap(lambda t, y, s, v: _outputs(system, q0, t, y, s, v))(ts, ys_safe, travel_safe, valid)
-    return out, valid, fell, jnp.where(fell, t_end, jnp.inf), sol.stats["num_steps"], status
+    falls = options.tilt_limit is not None and model.rig.can_fall
+    trajectory = integrate(system, options, y0, ts, t1, tolerances=(rtol, atol, dt0),
+                           tilt_limit=tilt_limit if falls else None)
+    sim = simulation(system, trajectory, trajectory.valid & admissible)
+    status = jnp.where(admissible, trajectory.status, SolveStatus.INVALID_PARAMS)
+    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim)
+           if f.name not in ("t", "valid", "fell", "t_fall", "n_steps")}
+    return out, sim.valid, sim.fell, sim.t_fall, sim.n_steps, status
 
 
-def _controller(options: SolverOptions, piezo, motor, rtol, atol):
+def _controller(options: SolverOptions, system: System, rtol, atol):
     """Fixed steps at `options.step_ts`, else the PID controller, stepping exactly to the
     inputs' jumps: an adaptive solver that meets a jump unannounced rejects steps until
     it has bracketed it, and its error estimate there is meaningless."""
@@ -241,7 +330,7 @@ def _controller(options: SolverOptions, piezo, motor, rtol, atol):
         return StepToJumps(ts=jnp.asarray(options.step_ts, dtype=float))
     # The travel integral rides along without a say in the step size (`_state_norm`).
     pid = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
-    jumps = join_jump_times(piezo, motor)
+    jumps = join_jump_times(system.piezo, system.motor)
     return pid if jumps is None else diffrax.ClipStepSizeController(pid, jump_ts=jumps)
 
 
@@ -312,7 +401,9 @@ def simulate(
     Args:
         params: the physical parameters (`Params.paper()` for docs/model.md's defaults).
         piezo: piezo voltage signal (`signals.py`); None for 0 V.
-        motor: motor voltage policy (`policies.py`); None for unpowered motors.
+        motor: motor voltage policy (`policies.py`), or a `DigitalController` that holds
+            its voltage between ticks (its ticks placed on `ts`, `AbstractPolicy.bind`);
+            None for unpowered motors.
         model: rig, basis and modelling switches (`Model`; default the robot, uniform basis).
         options: solver, tolerances, step limit, fall event, adjoint (`SolverOptions`).
         t1: end time [s] (default 2 s, or the last of `ts`); ts: output times in
@@ -324,6 +415,7 @@ def simulate(
             and `valid` is False, which the caller must check.
     """
     y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
+    motor = None if motor is None else motor.bind(ts, t1)
     args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
     # A stored program skips the Python tracing of the solve in a new process (program_cache.py).
     stored = program_cache.cached_call("simulate", _solve, args)
@@ -377,6 +469,7 @@ def simulate_batch(
     which bounds memory; the whole is compiled once per structure and shape.
     """
     y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
+    motor = None if motor is None else motor.bind(ts, t1)
     out, valid, fell, t_fall, n_steps, status = _batch(
         params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs)
     )

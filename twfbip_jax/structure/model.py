@@ -1,6 +1,8 @@
 """What is simulated: the rig, the modal basis and the modelling switches, as one object.
 
 `Model` is static structure (a change recompiles); it holds objects, not names.
+How the equations of motion are evaluated is not a switch: one fast path
+(`eom.dynamics`), tested against the autodiff-of-L reference.
 The names a command line offers are resolved once, by `Model.from_names` and the
 registries `RIGS` and `BASES`.
 """
@@ -15,9 +17,6 @@ from twfbip_jax.structure.rigs import AbstractRig, Clamped, Planar, Robot
 
 RIGS: dict[str, type[AbstractRig]] = {"robot": Robot, "clamped": Clamped, "planar": Planar}
 BASES: dict[str, type[AbstractBasis]] = {"uniform": UniformBasis, "stepped": SteppedBasis}
-# How `dynamics.accelerations` gets `M` (and the velocity terms) and solves with it.
-MASS_MATRICES = ("body_frame", "blocks", "autodiff")
-LINEAR_SOLVES = ("elimination", "lapack", "unrolled", "loop")
 
 
 class ModelError(ValueError):
@@ -37,28 +36,15 @@ class Model(eqx.Module):
     rig: which coordinates move (`rigs.py`). basis: the beams' mode shapes
     (`basis/`). motor_reaction: the motor stator's reaction torque acts on the base
     (docs/model.md). self_weight_stiffness: the geometric stiffness of each beam's
-    own weight along its axis (docs/basis.md). mass_matrix: "body_frame" (default)
-    writes `M` entry by entry in the heading frame, "blocks" builds it from the kinetic
-    energy's blocks, "autodiff" by `jacfwd(grad L)` (the reference). linear_solve:
-    "elimination" (default) solves the robot's KKT system by block elimination in the
-    heading frame (`constrained_solve`; on other rigs or terms it falls back on "loop");
-    "lapack" (`jax.scipy.linalg.cho_factor`), "unrolled" or "loop" factor `M` (`small_linalg`,
-    pure XLA: what `simulate_ensemble` uses on several devices in place of "lapack", whose
-    batched call deadlocks there).
+    own weight along its axis (docs/basis.md).
     """
 
     rig: AbstractRig = eqx.field(static=True, default_factory=Robot)
     basis: AbstractBasis = eqx.field(static=True, default_factory=UniformBasis)
     motor_reaction: bool = eqx.field(static=True, default=False)
     self_weight_stiffness: bool = eqx.field(static=True, default=False)
-    mass_matrix: str = eqx.field(static=True, default="body_frame")
-    linear_solve: str = eqx.field(static=True, default="elimination")
 
     def __check_init__(self):
-        if self.mass_matrix not in MASS_MATRICES:
-            raise ModelError(f"mass_matrix must be one of {', '.join(MASS_MATRICES)}, got {self.mass_matrix!r}")
-        if self.linear_solve not in LINEAR_SOLVES:
-            raise ModelError(f"linear_solve must be one of {', '.join(LINEAR_SOLVES)}, got {self.linear_solve!r}")
         if not isinstance(self.rig, AbstractRig):
             raise ModelError(f"rig must be a rig instance (Robot(), Clamped(), Planar()), got {self.rig!r}")
         if not isinstance(self.basis, AbstractBasis):
