@@ -199,11 +199,12 @@ DEFAULT_OPTIONS = SolverOptions()
 class Trajectory(eqx.Module):
     """One solve (`integrate`): the states at the samples `ts` and at its end.
 
-    y0 `(R,)`: the reduced state at t = 0; ys `(K, R)` reduced states, travel `(K,)` [m], held: what a sampled motor policy
-    holds at each sample (None for a continuous one); samples the solve did not reach
-    (after a fall or a failure) hold the last state, so that neither values nor
-    gradients see diffrax's inf padding, and `valid` is False there. y_end: the state
-    at `t1`, or at the fall; NaN where the solve failed. t_end [s]: where it ended.
+    y0 `(R,)`: the reduced state at t = 0. ys `(K, R)`: reduced states; travel `(K,)`
+    [m]; held: what a sampled motor policy holds at each sample (None for a continuous
+    one). Samples the solve did not reach (after a fall or a failure) hold the last
+    state, so that neither values nor gradients see diffrax's inf padding, and `valid`
+    is False there. y_end: the state at `t1`, or at the fall; NaN where the solve
+    failed. t_end [s]: where it ended. status: `SolveStatus`.
     """
 
     y0: Float[Array, " R"]
@@ -274,8 +275,9 @@ def integrate(
         lambda a, e: jnp.where(valid.reshape((K,) + (1,) * (a.ndim - 1)), a[:K], e[None]), sol.ys, end)
     status = _status(sol.result)
     failed = (status != SolveStatus.SUCCESSFUL) & (status != SolveStatus.FELL)
-    return Trajectory(y0=y0_r, ts=ts, ys=ys, travel=travel, held=held, valid=valid, y_end=jnp.where(failed, jnp.nan, end[0]),
-                      t_end=sol.ts[n_saved], status=status, n_steps=sol.stats["num_steps"])
+    return Trajectory(y0=y0_r, ts=ts, ys=ys, travel=travel, held=held, valid=valid,
+                      y_end=jnp.where(failed, jnp.nan, end[0]), t_end=sol.ts[n_saved], status=status,
+                      n_steps=sol.stats["num_steps"])
 
 
 def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation:
@@ -317,9 +319,10 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
                            tilt_limit=tilt_limit if falls else None)
     sim = simulation(system, trajectory, trajectory.valid & admissible)
     status = jnp.where(admissible, trajectory.status, SolveStatus.INVALID_PARAMS)
-    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim)
-           if f.name not in ("t", "valid", "fell", "t_fall", "n_steps")}
-    return out, sim.valid, sim.fell, sim.t_fall, sim.n_steps, status
+    fell = status == SolveStatus.FELL
+    run = ("t", "valid", "fell", "t_fall", "n_steps")
+    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim) if f.name not in run}
+    return out, sim.valid, fell, jnp.where(fell, trajectory.t_end, jnp.inf), sim.n_steps, status
 
 
 def _controller(options: SolverOptions, system: System, rtol, atol):
