@@ -42,6 +42,12 @@ class Resampled(diffrax.AbstractWrappedSolver):
     def term_compatible_contr_kwargs(self):
         return self.solver.term_compatible_contr_kwargs
 
+    @property
+    def scan_kind(self):
+        # diffrax's adjoints set a Runge-Kutta solver's scan kind for forward-mode autodiff
+        # (`eqx.tree_at` on this attribute): it reaches the wrapped solver's field.
+        return self.solver.scan_kind
+
     def order(self, terms):
         return self.solver.order(terms)
 
