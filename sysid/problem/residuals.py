@@ -102,7 +102,7 @@ class ExperimentData(eqx.Module):
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
         options = dataclasses.replace(self.options, adjoint=ADJOINTS[adjoint])
-        # A digital controller (--policy gains.json) closes the loop in the same solve.
+        # A digital controller (a gains file's) closes the loop in the same solve.
         sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
                        check=False)
         return output_columns(sim, self.outputs)
