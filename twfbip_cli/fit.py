@@ -3,12 +3,9 @@
     twfbip fit LOG.csv [LOG2.csv ...] --rig {clamped,robot,planar} --free NAMES
         [--modes N] [--set NAME=VALUE]... [--init NAME=VALUE]... [--y0 NAME=VALUE]...
         [--outputs NAMES] [--intersample CHANNEL=KIND]... [--noise NAME=SIGMA]...
-        [--out result.json] [--plot fit.png] [--resid resid.png] [--solver {lm,adam}] [--starts K]
-        [--shooting SECONDS [--hold-motor]] [--policy {paper,none,GAINS.json}] [--loss {squared,huber[:K],cauchy[:K]}]
-
-`--free` also takes the terms of each output's measurement model (`offset.COL`,
-`gain.COL`, `delay.COL`, `drift.COL`; `sysid.problem.measurement`), fitted with the
-parameters and reported under the same names; a sidecar fixes known ones.
+        [--out result.json] [--plot fit.png] [--resid resid.png] [--optimizer {lm,adam}] [--starts K]
+        [--max-iterations N] [--ode-steps {grid,adaptive}] [--shooting SECONDS] [--policy {paper,none,GAINS.json}]
+        [--prior 'NAME~DIST(a,b)']... [--bootstrap B [--bootstrap-kind {parametric,residual}]]
 
 Values of `--set`/`--init` are JSON (`--set 'zeta=[[0.01,0.02],[0.01,0.02]]'`). A
 sidecar `LOG.json` beside a log gives its rig, fixed parameters, intersample
@@ -48,6 +45,7 @@ from sysid.shooting.multiple import ShootingError
 from sysid.solvers.progress import Progress, ProgressBar
 from sysid.solvers.status import Status
 
+from .aliases import deprecated_alias
 from .args import (
     EXIT_FAILED,
     Parser,
@@ -57,6 +55,7 @@ from .args import (
     add_parameter_options,
     add_tolerance_options,
     assignments,
+    check_memory,
     check_modes,
     check_output_paths,
     int_at_least,
@@ -78,42 +77,68 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of free parameters: fields (zeta,gamma), elements (zeta[0,1]) or initial states (y0.theta1)")
     add_parameter_options(p, params_file=False)
     p.add_argument("--init", action="append", default=[], metavar="NAME=VALUE",
-                   help="initial guess of a free parameter (JSON value); on a coordinate or rate (theta1, phi_dot) "
-                        "the fixed initial state, as --y0")
-    p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE", help="fixed initial state, e.g. theta1=0.05 (default rest)")
-    p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically)")
-    p.add_argument("--plot", metavar="fit.png", help="plot measured vs simulated and residuals (.png, .pdf, .svg)")
+                   help="initial guess of a free parameter, JSON value (y0.theta1 for a free initial state; default: "
+                        "its --set, sidecar or paper value)")
+    p.add_argument("--y0", action="append", default=[], metavar="NAME=VALUE",
+                   help="fixed initial state, e.g. theta1=0.05 (default rest)")
+    p.add_argument("--out", metavar="result.json", help="write the result (JSON, atomically; default: not written)")
+    p.add_argument("--plot", metavar="fit.png",
+                   help="plot measured vs simulated and residuals (.png, .pdf, .svg; default: none)")
     p.add_argument("--resid", metavar="resid.png",
-                   help="plot the residual analysis: autocorrelation and cross-correlation with each input (.png, .pdf, .svg)")
-    p.add_argument("--solver", choices=("lm", "adam"), default="lm", help="optimiser: Levenberg-Marquardt (default) or Adam")
-    p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K", help="multi-start: K initial guesses in one batch, best kept")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the extra starting points (>= 0)")
-    p.add_argument("--max-steps", type=int_at_least(1), default=None, metavar="N", help="optimiser iterations (default lm 100, adam 2000)")
+                   help="plot the residual analysis: autocorrelation and cross-correlation with each input "
+                        "(.png, .pdf, .svg; default: none)")
+    p.add_argument("--optimizer", choices=("lm", "adam"), default="lm",
+                   help="optimiser: Levenberg-Marquardt (default) or Adam")
+    deprecated_alias(p, "--solver", "--optimizer")
+    p.add_argument("--starts", type=int_at_least(1), default=1, metavar="K",
+                   help="multi-start: K initial guesses in one batch, best kept (default 1)")
+    p.add_argument("--seed", type=int_at_least(0), default=0,
+                   help="seed of the command's random numbers: the extra starting points of --starts (default 0)")
+    p.add_argument("--max-iterations", type=int_at_least(1), default=None, metavar="N",
+                   help="optimiser iterations at most (default lm 100, adam 1000)")
+    deprecated_alias(p, "--max-steps", "--max-iterations")
     p.add_argument("--policy", default="paper", metavar="{paper,none,GAINS.json}",
                    help="motor voltages when a log has no Va1/Va2: the paper's law (default) or unpowered; a gains "
                         "file (docs/shooting.md) closes the loop with that digital controller instead of replaying Va1/Va2")
     p.add_argument("--shooting", type=positive_float, default=None, metavar="SECONDS",
                    help="multiple shooting: cut each log into segments of this length, each from its own estimated "
-                        "state (for logs whose open-loop replay diverges, e.g. the balancing robot; docs/shooting.md)")
-    p.add_argument("--hold-motor", action="store_true",
-                   help="with --shooting: Va1/Va2 are a digital controller's output, held from each sample to the next")
+                        "state (for logs whose open-loop replay diverges, e.g. the balancing robot; docs/shooting.md; "
+                        "default: single shooting)")
     p.add_argument("--outputs", metavar="NAMES", default=None,
                    help="comma list of the output columns to fit (default: every output column of the log)")
-    p.add_argument("--interp", choices=INTERSAMPLE + ("linear",), default="pchip",
-                   help="intersample behaviour of every logged input (default pchip; linear is foh)")
-    p.add_argument("--intersample", action="append", default=[], metavar="CHANNEL=KIND",
-                   help=f"intersample behaviour of one input (V1, V2, Va1, Va2): {', '.join(INTERSAMPLE)}, as MATLAB's "
-                        "iddata InterSample; zoh holds each sample until the next, exactly")
+    p.add_argument("--intersample", action="append", default=[], metavar="[CHANNEL=]KIND",
+                   help=f"intersample behaviour of the logged inputs, KIND for all of them or CHANNEL=KIND for one "
+                        f"(V1, V2, Va1, Va2): {', '.join(INTERSAMPLE)}, as MATLAB's iddata InterSample; zoh holds each "
+                        "sample until the next, exactly (Va1=zoh and Va2=zoh: a digital controller's held output, "
+                        "also under --shooting); default pchip, or the sidecar's")
+    deprecated_alias(p, "--interp", "--intersample", says="--intersample KIND", choices=INTERSAMPLE + ("linear",),
+                     convert=lambda kind: ["foh" if kind == "linear" else kind])
+    deprecated_alias(p, "--hold-motor", "--intersample", says="--intersample Va1=zoh --intersample Va2=zoh",
+                     nargs=0, convert=lambda _: ["Va1=zoh", "Va2=zoh"])
     p.add_argument("--noise", action="append", default=[], metavar="NAME=SIGMA",
-                   help="known noise standard deviation of an output [its SI unit]; the others are estimated")
+                   help="known noise standard deviation of an output [its SI unit] (default: every output's is "
+                        "estimated)")
     p.add_argument("--loss", default="squared", metavar="{squared,huber[:K],cauchy[:K]}",
                    help="loss on the residuals (default squared: least squares); huber or cauchy down-weight spikes "
                         "(K in noise sigmas, default 1.345 and 2.385), by iteratively reweighted least squares with "
                         "standard errors from the robust (sandwich) covariance; single shooting only")
-    p.add_argument("--steps", choices=STEPS, default="grid",
+    p.add_argument("--ode-steps", choices=STEPS, default="grid",
                    help="ODE steps of the fit: fixed on the sample grid, checked against the adaptive solve (default; "
                         "a cost smooth in the parameters), or adaptive")
+    deprecated_alias(p, "--steps", "--ode-steps")
     add_tolerance_options(p, rtol=FIT_OPTIONS.rtol, atol=FIT_OPTIONS.atol)
+    p.add_argument("--prior", action="append", default=[], metavar="'NAME~DIST(a,b)'",
+                   help="prior of a free value, making the fit a MAP estimate: normal(mean, sd), lognormal(median, "
+                        "factor) or uniform(lo, hi) (bounds); repeatable (default: none, maximum likelihood; "
+                        "docs/uncertainty.md)")
+    p.add_argument("--bootstrap", type=int_at_least(2), default=None, metavar="B",
+                   help="refit B bootstrap replicates of the logs as one batch and add percentile intervals to the "
+                        "result (default: no bootstrap)")
+    p.add_argument("--bootstrap-kind", choices=("parametric", "residual"), default="parametric",
+                   help="replicates: the fit plus fresh noise of the noise model, or plus its residuals resampled in "
+                        "blocks (default parametric)")
+    p.add_argument("--bootstrap-chunk", type=int_at_least(1), default=32, metavar="N",
+                   help="replicates refitted at a time; fewer need less memory (default 32)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     add_log_options(p)
     return p
@@ -141,28 +166,30 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
     sets = assignments(args.set, "--set")
     inits = assignments(args.init, "--init")
     y0 = assignments(args.y0, "--y0")
-    # As in `twfbip simulate`, `--init` on a coordinate or rate sets the initial state;
-    # on a parameter it sets the initial guess. The two sets of names do not overlap.
+    # `--init` is an initial guess; on a coordinate or rate it was once the fixed initial
+    # state (as `--y0`), and still is for one release, with a note of the new spelling.
     for name in [k for k in inits if STATE_NAME_PATTERN.fullmatch(k)]:
         y0[name] = inits.pop(name)
+        print(f"twfbip fit: --init {name}=... as an initial state is deprecated and goes in the next release; "
+              f"use --y0 {name}={y0[name]}", file=sys.stderr)
     for name, value in y0.items():
         if not isinstance(value, (int, float)):
             raise UsageError(f"--y0 {name}: expected a number, got {value!r}")
-    if args.hold_motor and args.shooting is None:
-        raise UsageError("--hold-motor needs --shooting (single shooting reads the logged inputs as --intersample says)")
-    if args.shooting is not None and (args.solver != "lm" or args.starts > 1):
-        raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --solver adam / --starts")
+    if args.shooting is not None and (args.optimizer != "lm" or args.starts > 1):
+        raise UsageError("--shooting runs its own Levenberg-Marquardt from one start: drop --optimizer adam / --starts")
     check_modes(args.modes, sets)
     outputs = output_names(args.outputs)
-    intersample = _intersample(args.intersample)
+    every_input, intersample = _intersample(args.intersample)
     noise = assignments(args.noise, "--noise", json_values=False)
-    steps = {} if args.max_steps is None else {"max_steps": args.max_steps}
-    solver = LevenbergMarquardt(**steps) if args.solver == "lm" else Adam(**steps)
+    steps = {} if args.max_iterations is None else {"max_steps": args.max_iterations}
+    solver = LevenbergMarquardt(**steps) if args.optimizer == "lm" else Adam(**steps)
+    if args.prior:
+        solver = _map_solver(args, steps)
     settings = FitSettings(
         solver=solver, starts=args.starts, seed=args.seed, init=inits,
-        shooting=None if args.shooting is None else ShootingSettings(args.shooting, hold=args.hold_motor),
+        shooting=None if args.shooting is None else ShootingSettings(args.shooting, hold=False),
         options=dataclasses.replace(FIT_OPTIONS, rtol=args.rtol, atol=args.atol), noise=noise, outputs=outputs,
-        steps=args.steps, loss=_loss(args.loss),
+        steps=args.ode_steps, loss=_loss(args.loss),
     )
     try:
         base = Params.from_overrides(sets, n_modes=args.modes)
@@ -172,8 +199,8 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
             log, side = load_log(path, outputs, allow_slow_sampling=args.allow_slow_sampling), _sidecar(path)
             experiments.append(dataclasses.replace(settings, model=_model(args, log, side), n_modes=base.n_modes,
                                                    fixed={**side_params(side), **sets}, y0=y0, motor=motor,
-                                                   intersample={**_all(args.interp), **side_field(side, "intersample"),
-                                                                **intersample},
+                                                   intersample={**_all("pchip"), **side_field(side, "intersample"),
+                                                                **_all(every_input), **intersample},
                                                    noise={**side_field(side, "noise"), **noise},
                                                    measurement=side_field(side, "measurement"),
                                                    quantum=side_field(side, "quantum")).experiment(log))
@@ -181,6 +208,11 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
         if unknown_noise:
             raise UsageError(f"--noise {unknown_noise[0]}: not a fitted output of any log")
         free = build_free(args.free, experiments, inits)
+        if settings.shooting is not None:
+            # Held motor voltages (a digital controller's output) are the zoh of Va1 and Va2:
+            # multiple shooting then steps exactly at each change.
+            hold = all(e.kinds["Va1"] == e.kinds["Va2"] == "zoh" for e in experiments if e.log.motor is not None)
+            settings = dataclasses.replace(settings, shooting=ShootingSettings(args.shooting, hold=hold))
     except ZeroOutputError as e:
         kept = [n for n in log.output_names if n not in e.zero]
         raise UsageError(f"{e}; fit the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
@@ -194,6 +226,15 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
 def run(args: argparse.Namespace) -> int:
     check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     experiments, free, settings = settings_from_args(args)
+    if args.bootstrap and args.shooting is not None:
+        raise UsageError("--bootstrap refits single-shooting fits: drop --shooting")
+    if args.prior:
+        from sysid.uncertainty.priors import PriorError, Priors
+
+        try:  # every prior on a free value, said now rather than after the checks and the grid
+            Priors.build(args.prior, free.labels)
+        except PriorError as e:
+            raise UsageError(f"--{e}") from None
     if settings.shooting is None:
         for exp in experiments:
             if exp.log.ignored:
@@ -216,16 +257,58 @@ def run(args: argparse.Namespace) -> int:
         hint = _unstable_hint(experiments) if settings.shooting is None else ""
         print(f"twfbip fit: error: {e}{_fit_hint(e, args)}{hint}", file=sys.stderr)
         return EXIT_FAILED
+    if args.bootstrap:
+        result = _with_bootstrap(result, args, progress.note)
+    if args.prior:
+        result = dataclasses.replace(result, extra={**result.extra, "priors": list(args.prior)})
     return _report_and_write(result, args, progress.note)
+
+
+def _map_solver(args: argparse.Namespace, steps: dict):
+    """`--prior`: the MAP fit (`sysid.uncertainty.priors.MAP`), its priors checked now."""
+    from sysid.uncertainty.priors import MAP, PriorError, PriorSpec
+
+    if args.optimizer != "lm" or args.shooting is not None:
+        raise UsageError("--prior needs the single-shooting Levenberg-Marquardt fit: drop --optimizer adam / --shooting")
+    for text in args.prior:
+        try:
+            PriorSpec.parse(text)
+        except PriorError as e:
+            raise UsageError(f"--{e}") from None
+    return MAP(tuple(args.prior), **steps)
+
+
+def _with_bootstrap(result, args: argparse.Namespace, say):
+    """`--bootstrap B`: the replicates refitted as one batch; percentile intervals into the result."""
+    from sysid.uncertainty.bootstrap import bootstrap, z_of_values
+
+    problem = result.problem
+    chunk = min(args.bootstrap_chunk, args.bootstrap)
+    # The batch holds every replicate's outputs and, per row of a chunk, residuals and a Jacobian
+    # with a tangent per free value: what the vmapped solve keeps alive at once (a few copies).
+    samples = sum(int(np.prod(np.shape(d.measured))) for d in problem.experiments)
+    need = 8 * samples * (args.bootstrap + 6 * chunk * (len(result.labels) + 2))
+    check_memory(need, f"--bootstrap {args.bootstrap} (--bootstrap-chunk {chunk}) of {samples} samples",
+                 "use a smaller --bootstrap-chunk or fewer replicates")
+    say(f"bootstrap: {args.bootstrap} {args.bootstrap_kind} replicates, {chunk} at a time; the first batch compiles")
+    boot = bootstrap(problem, z_of_values(problem.free, result.values), result.simulated, args.bootstrap,
+                     kind=args.bootstrap_kind, seed=args.seed, chunk=chunk, say=say)
+    say(f"bootstrap finished in {boot.seconds:.1f} s ({int(boot.converged.sum())} of {boot.replicates} converged)")
+    print(f"{'parameter':<16} {'bootstrap stderr':>16} {'bootstrap 95 % interval':>29}")
+    for label, se, (lo, hi) in zip(result.labels, boot.stderr, boot.ci95):
+        print(f"{label:<16} {se:16.3g}   [{lo:12.6g}, {hi:12.6g}]")
+    estimates = result.to_json()["estimates"]
+    return dataclasses.replace(result, extra={**result.extra, "bootstrap": boot.to_json(estimates)})
 
 
 # What to change on the command line when the logs or options do not allow multiple shooting.
 SHOOTING_HINTS = {
     "segment": " (a longer --shooting)",
     "free_state": " (drop the y0.* entries of --free)",
-    "controller": " (drop --policy GAINS.json, or drop --shooting; --hold-motor holds the logged Va1, Va2)",
+    "controller": " (drop --policy GAINS.json, or drop --shooting; --intersample Va1=zoh --intersample Va2=zoh holds "
+                  "the logged Va1, Va2)",
     "encoders": " (--outputs without them)",
-    "hold": " (drop --hold-motor)",
+    "hold": " (drop --intersample Va1=zoh / Va2=zoh)",
     "measurement": " (drop --shooting, or the measurement terms from --free and the sidecar)",
     "loss": " (drop --shooting or --loss)",
 }
@@ -245,14 +328,14 @@ def _fit_hint(e: FitError, args: argparse.Namespace) -> str:
     if e.kind == "failed":
         return "; no result written"
     if args.shooting is not None:
-        return "; no result written (try --max-steps or shorter --shooting segments)"
+        return "; no result written (try --max-iterations or shorter --shooting segments)"
     # A stall means no nearby point has a lower cost at the solver's accuracy: on a
     # model that misses dynamics the residuals are large and the adaptive solve's
     # jitter (relative 1e-3 of the cost at rtol 1e-6) hides the step's decrease.
     if e.status is Status.STALLED:
         return (f"; no result written (the ODE solver's jitter at rtol {args.rtol:g} hides the cost's decrease: try "
                 "--rtol 1e-9 --atol 1e-13)")
-    return "; no result written (try --max-steps, --init closer to the solution, or --starts)"
+    return "; no result written (try --max-iterations, --init closer to the solution, or --starts)"
 
 
 def _free_error(e: FreeParameterError) -> str:
@@ -280,7 +363,8 @@ def _report_and_write(result, args, say) -> int:
         (args.plot, lambda p: plot_fit(result, p)),
         (args.resid, lambda p: plot_residuals(result.analysis, p)),
     )
-    return write_results(writers, "twfbip fit", say)
+    # What was written is a result, not progress: said under --quiet too.
+    return write_results(writers, "twfbip fit", lambda msg: print(msg, file=sys.stderr, flush=True))
 
 
 def output_names(text: str | None) -> tuple[str, ...] | None:
@@ -294,14 +378,22 @@ def output_names(text: str | None) -> tuple[str, ...] | None:
     return tuple(names)
 
 
-def _intersample(items: list[str]) -> dict[str, str]:
+def _intersample(items: list[str]) -> tuple[str | None, dict[str, str]]:
+    """`--intersample`: the KIND given for every input (or None), and the per-channel ones."""
     from sysid.data.inputs import channel_kinds
 
+    every: str | None = None
     out: dict[str, str] = {}
     for item in items:
         name, sep, kind = (x.strip() for x in item.partition("="))
-        if not sep or not name:
-            raise UsageError(f"--intersample {item!r}: expected CHANNEL=KIND")
+        if not sep:
+            if name not in INTERSAMPLE:
+                raise UsageError(f"--intersample {item!r}: expected KIND or CHANNEL=KIND, KIND one of "
+                                 f"{', '.join(INTERSAMPLE)}")
+            every = name
+            continue
+        if not name:
+            raise UsageError(f"--intersample {item!r}: expected KIND or CHANNEL=KIND")
         if name in out:
             raise UsageError(f"--intersample {name}: given twice")
         out[name] = kind
@@ -309,13 +401,13 @@ def _intersample(items: list[str]) -> dict[str, str]:
         channel_kinds(out)
     except ValueError as e:
         raise UsageError(f"--intersample: {e}") from None
-    return out
+    return every, out
 
 
-def _all(kind: str) -> dict[str, str]:
+def _all(kind: str | None) -> dict[str, str]:
     from twfbip_jax.structure.outputs import INPUT_CHANNELS
 
-    return {c: kind for c in INPUT_CHANNELS}
+    return {} if kind is None else {c: kind for c in INPUT_CHANNELS}
 
 
 def _sidecar(path: str):

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "about two minutes")
     p.add_argument("--gains", default=None, metavar="FILE.json",
                    help="a gains.json of one mode per beam (twfbip control tune) to compare beside the paper's law "
-                   "and the LQRs")
+                   "and the LQRs (default: none)")
     return p
 
 
@@ -47,7 +47,7 @@ def main(argv: list[str]) -> int:
         check_writable(a.out, "--out", folder=True)
     except OutputPathError as e:
         raise UsageError(str(e)) from None
-    settings = Settings.make(a.modes, a.quick, a.basis)
+    settings = Settings.make(a.modes, a.quick, tj.Model.from_names("robot", a.basis))
     tuned = None
     if a.gains is not None:
         from twfbip_jax.control.gains import load_policy

@@ -136,16 +136,26 @@ class ResidualAnalysis:
 
     @property
     def summary(self) -> str:
-        """One line: white and independent of the inputs, or what is not and which sensor term would explain it."""
+        """One short line: white and independent of the inputs, or which outputs are not (the
+        statistics of each test are in `to_json`, and all of them in `reason`), and which sensor
+        term would explain it (`diagnosis`)."""
         level = f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags"
         if self.adequate:
             return f"residual analysis: white and independent of the inputs ({level}): no sign of missed dynamics"
-        tests = "; ".join(p for o in self.outputs for p in o.problems())
+        several = len({o.log for o in self.outputs}) > 1
+        label = lambda o: f"{o.output} ({o.log})" if several else o.output  # noqa: E731
+        coloured = [label(o) for o in self.outputs if not o.white]
+        correlated = [label(o) for o in self.outputs if not o.independent]
+        parts = [f"{_few(coloured)} not white" if coloured else "",
+                 f"{_few(correlated)} correlated with an input" if correlated else ""]
+        tests = "; ".join(p for p in parts if p)
         if self.diagnoses:
             causes = "; ".join(d.message for d in self.diagnoses)
-            head = f"FAILED ({level}): {tests}" if tests else f"a sensor defect ({level})"
+            head = f"FAILED ({level}): {tests} of {len(self.outputs)} outputs" if tests else f"a sensor defect ({level})"
             return f"residual analysis: {head}; the measurement model would explain it: {causes}"
-        return f"residual analysis: FAILED ({level}): {tests}: the model misses dynamics (or the noise is coloured)"
+        return (f"residual analysis: FAILED ({level}): {tests} of {len(self.outputs)} "
+                "outputs: the model misses dynamics (or the noise is coloured); the statistics are in the JSON's "
+                "residual_analysis")
 
     def to_json(self) -> dict:
         return {
@@ -166,6 +176,12 @@ class ResidualAnalysis:
             "adequate": self.adequate,
             "adequate_reason": None if self.adequate else self.reason,
         }
+
+
+def _few(names: list[str], shown: int = 4) -> str:
+    """`a, b, c, d and 3 more`: a list short enough for one line."""
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
 
 
 def _centred(x: Float[np.ndarray, " K"]) -> tuple[Float[np.ndarray, " K"], int]:
