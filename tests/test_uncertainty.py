@@ -243,3 +243,22 @@ def test_cli_fit_with_bootstrap_and_priors(clamped_fit, capsys):
                  "--quiet"])
     assert rc == 2 and "sd > 0" in capsys.readouterr().err
 
+
+def test_cli_map_fit_follows_a_narrow_prior(clamped_fit, capsys):
+    from twfbip_cli.main import main as twfbip
+
+    folder, log = clamped_fit["folder"], clamped_fit["log"]
+    fit = json.loads(open(clamped_fit["result"]).read())
+    est, se = np.asarray(fit["estimates"]["gamma"]), np.asarray(fit["stderr"]["gamma"])
+    target, sd = float(est[0] + 5 * se[0]), float(se[0] / 100)  # five standard errors away, 100 times narrower
+    out = folder / "map.json"
+    rc = twfbip(["fit", log, "--rig", "clamped", "--modes", "1", "--free", "gamma",
+                 "--prior", f"gamma[0]~normal({target!r},{sd!r})", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    assert data["priors"] == [f"gamma[0]~normal({target!r},{sd!r})"]
+    gamma = np.asarray(data["estimates"]["gamma"])
+    # Gaussian data and prior: the MAP is the precision-weighted mean, 5 / (1 + 1e4) se from the prior's mean.
+    assert abs(gamma[0] - target) < 0.01 * se[0]
+    # The posterior standard error is the prior's (the data add 1e-4 of its precision).
+    assert np.asarray(data["stderr"]["gamma"])[0] == pytest.approx(se[0] / 100, rel=0.01)
