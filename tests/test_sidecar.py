@@ -86,3 +86,12 @@ def test_unreadable_sidecar_is_a_sidecar_error(log):
     log.with_suffix(".json").write_bytes(b"\xff\xfe\x00 not utf-8")
     with pytest.raises(SidecarError, match="cannot read"):
         load_sidecar(log)
+
+
+def test_a_design_summary_beside_its_csv_is_no_sidecar(log):
+    """`twfbip design` writes `design.json` beside `design.csv`: a summary of the input, not of a test."""
+    _side(log, {"written_by": "twfbip design", "criterion": "D", "stderr": {"design": {}, "baseline": {}}})
+    assert load_sidecar(log) is None
+    _side(log, {"written_by": "someone else", "criterion": "D"})
+    with pytest.raises(SidecarError, match="key 'written_by': unknown"):
+        load_sidecar(log)

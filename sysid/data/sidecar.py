@@ -33,6 +33,9 @@ from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
 from sysid.problem.measurement import MeasurementError, check_fixed
 
 KEYS = ("rig", "params", "channels")
+# The summary `twfbip design` writes beside its `design.csv` carries this mark: it describes
+# the designed input, not a test, so it is no sidecar of that file.
+DESIGN_MARK = ("written_by", "twfbip design")
 MEASUREMENT_KEYS = ("offset", "gain", "delay", "drift")
 CHANNEL_KEYS = ("unit", "intersample", "noise", "quantum") + MEASUREMENT_KEYS
 
@@ -128,6 +131,8 @@ def load_sidecar(log_path: str | os.PathLike) -> Sidecar | None:
         raise SidecarError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
     if not isinstance(data, dict):
         raise SidecarError(f"{path}: expected a JSON object with keys among {', '.join(KEYS)}")
+    if data.get(DESIGN_MARK[0]) == DESIGN_MARK[1]:
+        return None
     for key in data:
         if key not in KEYS:
             raise SidecarError(f"{path}: key {key!r}: unknown; expected {', '.join(KEYS)}")

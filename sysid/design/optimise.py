@@ -102,6 +102,7 @@ class DesignResult:
         s = self.setup
         labels = s.labels
         out = {
+            "written_by": "twfbip design",  # not a sidecar of design.csv (sysid.data.sidecar.DESIGN_MARK)
             "criterion": self.criterion, "criterion_means": CRITERIA[self.criterion],
             "rig": s.experiment.rig, "modes": s.experiment.params.n_modes,
             "free": labels, "nominal": dict(zip(labels, self.design.values.tolist())),
