@@ -107,13 +107,25 @@ def _bounded_mappings():
 SHARED_SESSION_FIXTURES = ("quick_reproduce",)
 COSTS_KEY = "twfbip/file_seconds"
 NEW_FILE_SECONDS = 120.0
-# Rough seconds on the 2-core machine of the files that take longest (their compiles), for
-# a run with no record yet (a fresh checkout): they start first.
+# Seconds of the files that take longest (their compiles), from a full run on the quiet 2-core
+# machine, for a run with no record yet (a fresh checkout): they start first.
 WITHOUT_A_RECORD = {
-    "tests/test_shooting.py": 400.0,
-    "tests/test_fast_dynamics.py": 300.0,
-    "tests/test_reliability.py": 250.0,
-    "tests/test_cli.py": 200.0,
+    "tests/test_noise_weights.py": 556.0,
+    "tests/test_sysid_fit.py": 552.0,
+    "tests/test_shooting.py": 535.0,
+    "tests/test_fast_dynamics.py": 498.0,
+    "tests/test_compare.py": 408.0,
+    "tests/test_uncertainty.py": 376.0,
+    "tests/test_sensor_chain.py": 306.0,
+    "tests/test_design.py": 261.0,
+    "tests/test_intersample.py": 226.0,
+    "tests/test_batching_gradients.py": 219.0,
+    "tests/test_stepped.py": 189.0,
+    "tests/test_reliability.py": 182.0,
+    "tests/test_user_path.py": 180.0,
+    "tests/test_dynamics.py": 171.0,
+    "tests/test_figures.py": 141.0,
+    "tests/test_start_state.py": 136.0,
 }
 
 

@@ -48,6 +48,7 @@ SHARED = {
     "--band-outputs": ("outputs whose bands are drawn", r"bands"),
     "--vary": ("a varied parameter NAME~DIST", r"varied parameter|parameter draws"),
     "--seed": ("the seed of the command's random numbers", r"^seed of"),
+    "--bootstrap": ("the number of bootstrap replicates", r"bootstrap replicates"),
     "--chunk": ("runs per device per compiled call", r"runs per device"),
     "--coordinator": ("distributed run", r"^distributed run"),
     "--num-processes": ("distributed run", r"^distributed run"),

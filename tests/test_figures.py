@@ -166,7 +166,7 @@ def _fake_fit(n_logs=2, K=200):
         percent.append({n: 99.0 for n in outputs})
     return types.SimpleNamespace(problem=types.SimpleNamespace(experiments=problems), experiments=experiments,
                                  simulated=simulated, fit_percent_per_log=percent, converged=True,
-                                 labels=["zeta[1,1]", "gamma[1]"], cost=1.0e-3)
+                                 labels=["zeta[1,1]", "gamma[1]"], cost=1.0e-3, extra={})
 
 
 def test_fit_figure_is_labelled_and_lays_out_cleanly(tmp_path):
