@@ -7,6 +7,7 @@ the fit figure of `sysid` is drawn from a small hand-made result (no solve).
 
 import csv
 import math
+import pathlib
 import re
 import types
 import warnings
@@ -15,6 +16,8 @@ import numpy as np
 import pytest
 
 from experiments import output, plotting
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 FIGURES = [
     "fig04_sweep_input.png", "fig05_spectrum.png", "fig06_tip_deflection.png", "fig07_tilt.png",
@@ -124,7 +127,10 @@ def test_peaks_outside_the_resolution_are_said(quick_reproduce):
 
 def test_report_cites_the_project_model_page_and_explains_modal_coordinates(quick_reproduce):
     report = quick_reproduce["report"]
-    assert "MODEL.md" not in report and "docs/model.md" in report
+    # Every file the report cites is one the repository has (a reader has only the repository).
+    cited = set(re.findall(r"[\w./-]+\.md\b", report))
+    assert "docs/model.md" in cited
+    assert all((ROOT / c).exists() for c in cited if "/" in c), cited
     assert "W_i(L) = 2 (-1)^(i+1)" in report and "`q1_1 = 1e-3` alone gives `w1_tip = 2e-3` m" in report
 
 

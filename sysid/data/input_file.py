@@ -11,7 +11,6 @@ How the samples are read between sample times is the reader's choice
 
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass
 
@@ -28,6 +27,7 @@ from sysid.data.logs import (
     LogError,
     _parse_cell,
     _short,
+    read_rows,
 )
 from twfbip_jax.structure.outputs import LIMITS, output_table
 
@@ -53,19 +53,7 @@ class InputFile:
 def load_inputs(path: str | os.PathLike) -> InputFile:
     """Read the input columns of a CSV file; `LogError` names the file, row and column."""
     path = os.fspath(path)
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = [(k, r) for k, r in enumerate(csv.reader(fh), start=1) if any(c.strip() for c in r)]
-    except FileNotFoundError:
-        raise LogError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise LogError(f"{path}: is a directory, expected a CSV input file") from None
-    except UnicodeDecodeError:
-        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
-    except OSError as e:
-        raise LogError(f"{path}: cannot read: {e.strerror}") from None
-    except csv.Error as e:
-        raise LogError(f"{path}: not a valid CSV file: {_short(str(e), 80)}") from None
+    rows = [(k, r) for k, r in enumerate(read_rows(path, "a CSV input file"), start=1) if any(c.strip() for c in r)]
     if not rows:
         raise LogError(f"{path}: empty file; expected a header row (t and input columns) and samples")
     names = [h.strip() for h in rows[0][1]]

@@ -181,6 +181,28 @@ def _check_time_unit(t: np.ndarray, path: str) -> None:
         )
 
 
+def read_rows(path: str, expected: str) -> list[list[str]]:
+    """The rows of a log file (CSV, or `.mat`/`.parquet`/`.h5` read as the same rows); a file
+    that cannot be read is a `LogError` naming it (`expected`: what it should have been)."""
+    try:
+        if os.path.splitext(path)[1].lower() in formats.SUFFIXES:
+            return formats.read_rows(path)
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            return list(csv.reader(fh))
+    except formats.FormatError as e:
+        raise LogError(str(e)) from None
+    except FileNotFoundError:
+        raise LogError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise LogError(f"{path}: is a directory, expected {expected}") from None
+    except UnicodeDecodeError:
+        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
+    except OSError as e:
+        raise LogError(f"{path}: cannot read: {e.strerror}") from None
+    except csv.Error as e:
+        raise LogError(f"{path}: not a valid CSV file: {_short(str(e), 80)}") from None
+
+
 def load_log(
     path: str | os.PathLike, outputs: tuple[str, ...] | None = None, *, allow_slow_sampling: bool = False
 ) -> Log:
@@ -195,24 +217,7 @@ def load_log(
     path = os.fspath(path)
     if special_kind(path) not in (None, "a FIFO (named pipe)"):  # /dev/zero would be read forever
         raise LogError(f"{path}: is {special_kind(path)}, not a regular file; expected a CSV log file")
-    try:
-        if os.path.splitext(path)[1].lower() in formats.SUFFIXES:  # .mat, .parquet, .h5: the same rows
-            rows = formats.read_rows(path)
-        else:
-            with open(path, newline="", encoding="utf-8-sig") as fh:
-                rows = list(csv.reader(fh))
-    except formats.FormatError as e:
-        raise LogError(str(e)) from None
-    except FileNotFoundError:
-        raise LogError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise LogError(f"{path}: is a directory, expected a CSV log file") from None
-    except UnicodeDecodeError:
-        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
-    except OSError as e:
-        raise LogError(f"{path}: cannot read: {e.strerror}") from None
-    except csv.Error as e:
-        raise LogError(f"{path}: not a valid CSV file: {_short(str(e), 80)}") from None
+    rows = read_rows(path, "a CSV log file")
     # Blank lines carry no samples; keep the file's line numbers for messages.
     numbered = [(k, r) for k, r in enumerate(rows, start=1) if any(c.strip() for c in r)]
     if not numbered:
