@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import os
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -69,6 +70,8 @@ class DigitalController(AbstractPolicy):
     rate: float
     dither: AbstractSignal | None = None
     ticks: Float[Array, " T"] | None = None
+    feedback: ClassVar[bool] = True
+    sampled: ClassVar[bool] = True
 
     def __check_init__(self):
         if isinstance(self.rate, (int, float)) and not (math.isfinite(self.rate) and self.rate > 0):

@@ -17,6 +17,7 @@ here are those of a continuous policy, which holds nothing (`None`).
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -27,6 +28,17 @@ from twfbip_jax.inputs.signals import AbstractSignal, Sampled
 
 
 class AbstractPolicy(eqx.Module):
+    #: Whether the voltages depend on the state (a feedback law); open-loop policies
+    #: depend on time alone, so that a linear rig driven by them stays linear.
+    feedback: ClassVar[bool] = False
+    #: Whether the policy holds a value between ticks that the integrator carries (`sample`).
+    sampled: ClassVar[bool] = False
+
+    @property
+    def drives_patches(self) -> bool:
+        """Whether the policy adds piezo voltages (`voltages`' first part) besides the motors'."""
+        return False
+
     @abc.abstractmethod
     def __call__(self, t, q, q_dot, params: Params) -> Float[Array, "2"]:
         ...
@@ -115,6 +127,7 @@ class LinearFeedback(AbstractPolicy):
     limits: Float[Array, " m"]
     inputs: tuple[str, ...] = eqx.field(static=True)
     smooth: bool = eqx.field(static=True)
+    feedback: ClassVar[bool] = True
 
     def __init__(self, gain, reference=None, offset=None, *, inputs=MOTOR_INPUTS, limits=None, smooth=False):
         self.gain = jnp.asarray(gain, dtype=float)
@@ -129,6 +142,10 @@ class LinearFeedback(AbstractPolicy):
         self.offset = jnp.zeros(m) if offset is None else jnp.asarray(offset, dtype=float)
         self.limits = jnp.full(m, jnp.inf) if limits is None else jnp.broadcast_to(jnp.asarray(limits, dtype=float), (m,))
         self.smooth = bool(smooth)
+
+    @property
+    def drives_patches(self) -> bool:
+        return len(self.inputs) == 4
 
     def control(self, y, reference):
         """All `m` inputs for the state `y` and a reference state (saturated)."""
