@@ -31,7 +31,6 @@ from typing import Any, Mapping, Sequence
 import equinox as eqx
 import numpy as np
 
-from twfbip_jax.control.digital import DigitalController
 from twfbip_jax.inputs.policies import AbstractPolicy, PaperLaw
 from twfbip_jax.integration.options import SolverOptions
 from twfbip_jax.structure.model import Model
@@ -135,7 +134,7 @@ class FitSettings:
     y0: Mapping[str, float] = field(default_factory=dict)
     options: SolverOptions = FIT_OPTIONS
     intersample: Mapping[str, str] = field(default_factory=dict)
-    motor: AbstractPolicy | DigitalController = field(default_factory=PaperLaw)
+    motor: AbstractPolicy = field(default_factory=PaperLaw)
     noise: Mapping[str, float] = field(default_factory=dict)
     outputs: tuple[str, ...] | None = None
     steps: str = "grid"
@@ -198,7 +197,7 @@ class FitError(RuntimeError):
 
 def unstable_open_loop(experiments: Sequence[Experiment]) -> bool:
     """Whether the fit replays logged voltages open loop on a rig that can fall."""
-    return experiments[0].model.rig.can_fall and not isinstance(experiments[0].motor, DigitalController)
+    return experiments[0].model.rig.can_fall and not experiments[0].motor.sampled
 
 
 def check_replay(experiments: Sequence[Experiment], free: FreeParameters, z0) -> None:

@@ -14,7 +14,8 @@ import argparse
 import json
 import math
 import os
-from typing import Sequence
+import sys
+from typing import Callable, Sequence
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PLOT_FORMATS = (".png", ".pdf", ".svg")
@@ -194,6 +195,16 @@ def check_memory(need: int, what: str, fix: str, *, share: float = 0.8) -> None:
     if have is not None and need > share * have:
         raise UsageError(f"{what} needs about {need / 2**30:.3g} GiB, more than the {have / 2**30:.1f} GiB of "
                          f"memory available; {fix}")
+
+
+def say_on_stderr(msg: str) -> None:
+    """One line of progress or result on standard error, at once (not buffered)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def progress(quiet: bool) -> Callable[[str], None]:
+    """Where a command's progress lines go: standard error, or nowhere under `--quiet`."""
+    return (lambda msg: None) if quiet else say_on_stderr
 
 
 def write_results(writers, who: str, say) -> int:

@@ -23,15 +23,19 @@ import numpy as np
 from twfbip_jax.files import write_json
 from twfbip_jax.integration.simulate import SimulationError
 
-from sysid.problem.experiment import ExperimentError, ZeroOutputError
-from sysid.problem.fitted import FittedModel, FittedModelError
-from sysid.data.logs import LogError, load_log
+from sysid.problem.experiment import ZeroOutputError
+from sysid.problem.fitted import FittedModel
+from sysid.data.logs import load_log
 from sysid.results.plots import response_figure, save_figure
 from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
 
 from .aliases import deprecated_alias
-from .args import EXIT_FAILED, Parser, UsageError, add_log_options, assignments, check_output_paths, write_results
+from .args import (
+    EXIT_FAILED, Parser, UsageError, add_log_options, assignments, check_output_paths, progress, say_on_stderr,
+    write_results,
+)
+from .fit_result import RESULT_ERRORS, add_result_arguments
 from .fit import output_names
 
 
@@ -41,8 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate a fitted model (a result file of `twfbip fit`) on other logs and report the fit "
         "percent per output and the residual analysis (whiteness, independence of the inputs).",
     )
-    p.add_argument("result", metavar="RESULT.json", help="result file of `twfbip fit --out`")
-    p.add_argument("logs", nargs="+", metavar="LOG.csv", help="logs to compare with (docs/log_format.md)")
+    add_result_arguments(p, "logs to compare with (docs/log_format.md)")
     p.add_argument("--out", metavar="FILE.json",
                    help="write fit percent and residual analysis (JSON, atomically; default: not written)")
     deprecated_alias(p, "--json", "--out")
@@ -84,7 +87,7 @@ def _print_table(c: Comparison, file=None) -> None:
 def main(argv: list[str]) -> int:
     """Entry point of `twfbip compare`; `argv` excludes the subcommand name."""
     args = build_parser().parse_args(argv)
-    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say = progress(args.quiet)
     check_output_paths({"--out": args.out, "--plot": args.plot, "--resid": args.resid}, figures=("--plot", "--resid"))
     y0 = assignments(args.y0, "--y0", json_values=False)
     outputs = output_names(args.outputs)
@@ -97,7 +100,7 @@ def main(argv: list[str]) -> int:
     except ZeroOutputError as e:  # a `twfbip simulate` CSV carries them: as `twfbip fit`, name the option
         kept = [n for n in log.output_names if n not in e.zero]
         raise UsageError(f"{e}; compare the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
-    except (FittedModelError, LogError, ExperimentError) as e:
+    except RESULT_ERRORS as e:
         raise UsageError(str(e)) from None
     say(f"simulating {len(logs)} log(s) with the model of {args.result} ({fitted.model.rig.name} rig, "
         f"{fitted.model.basis_name} basis, {fitted.params.n_modes} modes); the first run compiles")
@@ -117,4 +120,4 @@ def main(argv: list[str]) -> int:
         (args.resid, lambda p: plot_residuals(result.residuals, p)),
     )
     # What was written is a result, not progress: said under --quiet too.
-    return write_results(writers, "twfbip compare", lambda msg: print(msg, file=sys.stderr, flush=True))
+    return write_results(writers, "twfbip compare", say_on_stderr)

@@ -29,6 +29,7 @@ from .args import (
     model_from_args,
     params_from_args,
     positive_float,
+    progress,
     write_results,
 )
 
@@ -97,7 +98,7 @@ def _print_summary(result) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    say = (lambda msg: None) if a.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say = progress(a.quiet)
     from twfbip_jax.ensembles.distributions import Vary
     from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
 

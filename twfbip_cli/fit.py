@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from twfbip_jax.control.digital import DigitalController, load_controller
+from twfbip_jax.control.digital import load_controller
 from twfbip_jax.physics.params import ParameterError, Params
 from twfbip_jax.inputs.signals import INTERSAMPLE
 from twfbip_jax.structure.state import STATE_NAME_PATTERN
@@ -61,6 +61,7 @@ from .args import (
     int_at_least,
     model_from_args,
     positive_float,
+    say_on_stderr,
     write_results,
 )
 
@@ -364,7 +365,7 @@ def _report_and_write(result, args, say) -> int:
         (args.resid, lambda p: plot_residuals(result.analysis, p)),
     )
     # What was written is a result, not progress: said under --quiet too.
-    return write_results(writers, "twfbip fit", lambda msg: print(msg, file=sys.stderr, flush=True))
+    return write_results(writers, "twfbip fit", say_on_stderr)
 
 
 def output_names(text: str | None) -> tuple[str, ...] | None:
@@ -449,7 +450,7 @@ def motor_policy(name: str, n: int):
 
 
 def _unstable_hint(experiments) -> str:
-    if not experiments[0].model.rig.can_fall or isinstance(experiments[0].motor, DigitalController):
+    if not experiments[0].model.rig.can_fall or experiments[0].motor.sampled:
         return ""
     return ("; the robot is unstable open loop, so replaying logged voltages diverges: use --shooting SECONDS "
             "(multiple shooting, e.g. --shooting 0.5) or --policy GAINS.json (closed loop with the known controller)")

@@ -25,12 +25,8 @@ import numpy as np
 
 from twfbip_jax.files import write_json
 
-from sysid.data.logs import LogError
-from sysid.problem.experiment import ExperimentError
-from sysid.problem.fitted import FittedModelError
-from sysid.problem.free import FreeParameterError
-
-from .args import EXIT_FAILED, Parser, UsageError, check_output_paths, int_at_least, write_results
+from .args import EXIT_FAILED, Parser, UsageError, check_output_paths, int_at_least, progress, write_results
+from .fit_result import add_result_arguments, rebuild_fit
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,8 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Sample the posterior of a fit's free values (a result file of `twfbip fit`) with NUTS, "
         "starting at the fit with its covariance as the metric; report R-hat, effective sample size and divergences.",
     )
-    p.add_argument("result", metavar="RESULT.json", help="result file of `twfbip fit --out`")
-    p.add_argument("logs", nargs="+", metavar="LOG.csv", help="the fit's logs, in the fit's order")
+    add_result_arguments(p)
     p.add_argument("--prior", action="append", default=[], metavar="'NAME~DIST(a,b)'",
                    help="prior of a free value: normal(mean, sd), lognormal(median, factor) or uniform(lo, hi) "
                         "(bounds); repeatable (default: flat on the physical scale)")
@@ -65,18 +60,18 @@ def main(argv: list[str]) -> int:
 
     from sysid.uncertainty.posterior import PosteriorError, RHAT_OK, sample_problem, write_npz
     from sysid.uncertainty.priors import PriorError, Priors
-    from sysid.uncertainty.rebuild import rebuild, wald
+    from sysid.uncertainty.rebuild import wald
 
     args = build_parser().parse_args(argv)
-    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say = progress(args.quiet)
     if not args.out.lower().endswith(".npz"):
         raise UsageError(f"--out {args.out}: expected a .npz file")
     json_path = args.json or os.path.splitext(args.out)[0] + ".json"
     check_output_paths({"--out": args.out, "--json": json_path, "--plot": args.plot}, figures=("--plot",))
+    fit = rebuild_fit(args.result, args.logs)
     try:
-        fit = rebuild(args.result, args.logs)
         priors = Priors.build(args.prior, fit.labels)
-    except (FittedModelError, LogError, ExperimentError, FreeParameterError, PriorError) as e:
+    except PriorError as e:
         raise UsageError(str(e)) from None
     free = fit.problem.free
     z_hat = np.zeros(len(fit.labels))

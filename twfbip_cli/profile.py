@@ -20,12 +20,8 @@ import sys
 
 from twfbip_jax.files import write_json
 
-from sysid.data.logs import LogError
-from sysid.problem.experiment import ExperimentError
-from sysid.problem.fitted import FittedModelError
-from sysid.problem.free import FreeParameterError
-
-from .args import EXIT_FAILED, Parser, UsageError, check_output_paths, int_at_least, write_results
+from .args import EXIT_FAILED, Parser, UsageError, check_output_paths, int_at_least, progress, write_results
+from .fit_result import add_result_arguments, rebuild_fit
 
 
 def _level(text: str) -> float:
@@ -45,8 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         "held on a grid, the others re-optimised; printed beside the Wald intervals, with the values the data "
         "do not bound named.",
     )
-    p.add_argument("result", metavar="RESULT.json", help="result file of `twfbip fit --out`")
-    p.add_argument("logs", nargs="+", metavar="LOG.csv", help="the fit's logs, in the fit's order")
+    add_result_arguments(p)
     p.add_argument("--param", action="append", default=[], metavar="NAME",
                    help="free value to profile: a label (zeta[1,1], gamma[0], y0.theta1[0]) or a whole field (zeta); "
                         "repeatable (default: every free value)")
@@ -64,16 +59,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     """Entry point of `twfbip profile`; `argv` excludes the subcommand name."""
     from sysid.uncertainty.profile import ProfileError, element_indices, profile_problem
-    from sysid.uncertainty.rebuild import rebuild
 
     args = build_parser().parse_args(argv)
-    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say = progress(args.quiet)
     check_output_paths({"--out": args.out, "--plot": args.plot}, figures=("--plot",))
+    fit = rebuild_fit(args.result, args.logs)
+    names = args.param or fit.labels
     try:
-        fit = rebuild(args.result, args.logs)
-        names = args.param or fit.labels
         element_indices(fit.labels, names)
-    except (FittedModelError, LogError, ExperimentError, FreeParameterError, ProfileError) as e:
+    except ProfileError as e:
         raise UsageError(str(e)) from None
     say(f"profiling {', '.join(names)} of {args.result} ({len(fit.labels)} free values, both sides of each in one "
         "batch); the first call compiles (about a minute)")

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from .aliases import deprecated_alias
-from .args import EXIT_OK, Parser, UsageError, int_at_least, positive_float
+from .args import EXIT_OK, Parser, UsageError, int_at_least, positive_float, say_on_stderr
 
 
 def _int_in(lo: int, hi: int):
@@ -175,7 +175,7 @@ def main(argv: list[str]) -> int:
 
         out = _check_folder(a.out)
         text, data, _ = run(a.case, a.replicates, a.bootstrap, a.duration, a.rate, a.seed,
-                            say=lambda msg: print(msg, file=sys.stderr, flush=True))
+                            say=say_on_stderr)
         write_text(out / "coverage.md", text)
         write_json(out / "coverage.json", data)
         print(text)

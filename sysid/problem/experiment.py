@@ -20,7 +20,6 @@ import diffrax
 import numpy as np
 from jaxtyping import Float
 
-from twfbip_jax.control.digital import DigitalController
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions
 from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
@@ -66,7 +65,7 @@ class Experiment:
     state by name (`theta1`, `q1_1_dot`, ...), zero elsewhere; `options`: the solver
     settings of the fit's simulations; `intersample`: how each logged input is read
     between samples (`{"V1": "zoh"}`; channels not named are `pchip`); `motor`: the
-    motor policy when the log has no `Va1, Va2`, or a `DigitalController` that closes the loop
+    motor policy when the log has no `Va1, Va2`, or a sampled policy (a `DigitalController`) that closes the loop
     whatever the log's `Va` columns say; `noise`: known noise standard
     deviations of outputs `{name: sigma}` in their SI units (the others are
     estimated); `measurement`: fixed terms of the outputs' measurement model
@@ -84,7 +83,7 @@ class Experiment:
     y0: Mapping[str, float] = field(default_factory=dict)
     options: SolverOptions = FIT_OPTIONS
     intersample: Mapping[str, str] = field(default_factory=dict)
-    motor: AbstractPolicy | DigitalController = field(default_factory=PaperLaw)
+    motor: AbstractPolicy = field(default_factory=PaperLaw)
     noise: Mapping[str, float] = field(default_factory=dict)
     steps: str = "grid"
     measurement: Mapping[str, float] = field(default_factory=dict)
@@ -157,7 +156,7 @@ class Experiment:
         A digital controller (a gains file's) closes the loop in the simulation
         instead, whatever the log's `Va` columns say (docs/shooting.md), bound to the log's samples.
         """
-        if isinstance(self.motor, DigitalController):
+        if self.motor.sampled:
             try:
                 return self.motor.bind(self.times)
             except ValueError as e:

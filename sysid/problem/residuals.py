@@ -48,8 +48,9 @@ from sysid.problem.measurement import Measurement, split_name
 from sysid.problem.noise import first_guess
 
 FAILED_RESIDUAL = 1e3  # in units of the output's spread
-# Forward mode for the Jacobian (few parameters, many residuals), reverse for gradients.
-ADJOINTS = {"forward": diffrax.ForwardMode(), "recursive": diffrax.RecursiveCheckpointAdjoint()}
+# Forward mode for the Jacobian (few parameters, many residuals); a gradient asks for
+# reverse mode (`diffrax.RecursiveCheckpointAdjoint()`) instead.
+FORWARD = diffrax.ForwardMode()
 
 
 def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
@@ -125,11 +126,13 @@ class ExperimentData(eqx.Module):
             m = m.set(term, j, values[i])
         return m
 
-    def simulate_outputs(self, free: FreeParameters, values, adjoint: str) -> Float[Array, "K m"]:
+    def simulate_outputs(
+        self, free: FreeParameters, values, adjoint: diffrax.AbstractAdjoint = FORWARD,
+    ) -> Float[Array, "K m"]:
         params = free.params(self.params, values)
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
-        options = dataclasses.replace(self.options, adjoint=ADJOINTS[adjoint])
+        options = dataclasses.replace(self.options, adjoint=adjoint)
         # A digital controller (a gains file's) closes the loop in the same solve.
         sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
                        check=False)
@@ -191,12 +194,16 @@ class Problem(eqx.Module):
         """Measured (unmasked) samples over all outputs and logs."""
         return int(sum(np.sum(np.asarray(d.mask)) for d in self.experiments))
 
-    def simulate_outputs(self, z: Float[Array, " p"], adjoint: str = "forward") -> list[Float[Array, "K m"]]:
+    def simulate_outputs(
+        self, z: Float[Array, " p"], adjoint: diffrax.AbstractAdjoint = FORWARD,
+    ) -> list[Float[Array, "K m"]]:
         values = self.free.values(z)
         return [d.simulate_outputs(self.free, values, adjoint) for d in self.experiments]
 
-    def residuals(self, z: Float[Array, " p"], adjoint: str = "forward") -> Float[Array, " M"]:
-        """The stacked residual vector; `adjoint` "forward" for Jacobians, "recursive" for gradients."""
+    def residuals(self, z: Float[Array, " p"], adjoint: diffrax.AbstractAdjoint = FORWARD) -> Float[Array, " M"]:
+        """The stacked residual vector; `adjoint`: the ODE solver's differentiation, forward mode
+        (`diffrax.ForwardMode()`) for Jacobians, reverse (`diffrax.RecursiveCheckpointAdjoint()`)
+        for gradients."""
         sims = self.simulate_outputs(z, adjoint)
         return jnp.concatenate([d.residuals(s).reshape(-1) for d, s in zip(self.experiments, sims)])
 
@@ -208,7 +215,7 @@ def residuals_and_jacobian(
     simulated outputs, from one forward-mode pass."""
 
     def f(zz):
-        sims = problem.simulate_outputs(zz, "forward")
+        sims = problem.simulate_outputs(zz, FORWARD)
         r = jnp.concatenate([d.residuals(s).reshape(-1) for d, s in zip(problem.experiments, sims)])
         return r, (r, sims)
 
@@ -221,4 +228,4 @@ residual_jacobian = eqx.filter_jit(residuals_and_jacobian)
 
 @eqx.filter_jit
 def residual_vector(z: Float[Array, " p"], problem: Problem) -> Float[Array, " M"]:
-    return problem.residuals(z, "forward")
+    return problem.residuals(z, FORWARD)

@@ -26,6 +26,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -33,7 +34,6 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from twfbip_jax.structure.coordinates import coordinate_names, n_coordinates
-from twfbip_jax.control.digital import DigitalController
 from twfbip_jax.eom.dynamics import System
 from twfbip_jax.physics.integrals import modal_integrals
 from twfbip_jax.physics.kinematics import tip_deflection
@@ -53,7 +53,7 @@ from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
 from sysid.problem.noise import first_guess
-from sysid.problem.residuals import ADJOINTS, FAILED_RESIDUAL, Problem, output_spreads
+from sysid.problem.residuals import FAILED_RESIDUAL, Problem, output_spreads
 from sysid.data.smoothing import value_and_rate
 from sysid.solvers.solution import SolverOutput
 
@@ -232,7 +232,7 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
             raise ShootingError(f"{exp.log.path}: multiple shooting fits logs of one model with the same output columns")
         if exp.params.n_modes != first.params.n_modes:
             raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
-    if any(isinstance(e.motor, DigitalController) for e in experiments):
+    if any(e.motor.sampled for e in experiments):
         raise ShootingError("multiple shooting replays the logged Va1, Va2 (held from sample to sample for a digital "
                             "controller's output), it does not close the loop with a digital controller: fit the closed "
                             "loop by single shooting", "controller")
@@ -271,7 +271,7 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     dt = float(np.mean(np.diff(first.times)))
     d = minimal_size(first.model.rig, first.params.n_modes)
     return ShootingProblem(
-        model=first.model, options=dataclasses.replace(first.options, adjoint=ADJOINTS["forward"]),
+        model=first.model, options=dataclasses.replace(first.options, adjoint=diffrax.ForwardMode()),
         outputs=names, hold=hold, free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
         state_scale=jnp.ones(d), link=jnp.asarray(link),
         penalty=jnp.asarray(PENALTIES[0]),

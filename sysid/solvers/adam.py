@@ -10,6 +10,7 @@ anyway). Several starts run as one `vmap`ped batch; `keep_best` picks one.
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -26,7 +27,8 @@ from sysid.solvers.status import Status
 
 
 def _cost(z: Float[Array, " p"], problem: Problem) -> Float[Array, ""]:
-    r = problem.residuals(z, "recursive")
+    # A gradient: reverse mode through the ODE solver.
+    r = problem.residuals(z, diffrax.RecursiveCheckpointAdjoint())
     return 0.5 * jnp.sum(r**2)
 
 

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,7 +83,7 @@ def log_posterior(problem, priors: Priors | None = None, sigma2: float = 1.0) ->
     values and the log-Jacobian of the transforms (flat on the physical scale where no prior)."""
 
     def value(z):
-        r = problem.residuals(z, "forward")
+        r = problem.residuals(z, diffrax.ForwardMode())
         values = problem.free.values(z)
         prior = 0.0 if priors is None or not len(priors) else priors.log_density(values)
         return -0.5 * jnp.sum(r**2) / sigma2 + prior + log_jacobian(problem.free.values, z)
