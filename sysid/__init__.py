@@ -17,7 +17,7 @@ docs/log_format.md.
 from sysid.fitting import (
     Adam, FitError, FitSettings, LevenbergMarquardt, ShootingSettings, StartStateError, fit, select_outputs,
 )
-from sysid.problem.experiment import FIT_OPTIONS, Experiment, ExperimentError
+from sysid.problem.experiment import FIT_OPTIONS, Conditions, Experiment, ExperimentError
 from sysid.problem.fitted import FittedModel, FittedModelError
 from sysid.problem.free import FreeElement, FreeParameterError, FreeParameters, build_free, parse_free
 from sysid.results.adequacy import adequacy
@@ -47,7 +47,7 @@ from sysid.problem.start_state import StartMismatch, start_mismatches
 __all__ = [
     "fit", "FitSettings", "FitError", "StartStateError", "LevenbergMarquardt", "Adam", "ShootingSettings",
     "select_outputs",
-    "FIT_OPTIONS", "Experiment", "ExperimentError",
+    "FIT_OPTIONS", "Conditions", "Experiment", "ExperimentError",
     "FreeElement", "FreeParameterError", "FreeParameters", "build_free", "parse_free",
     "adequacy", "GridCheck", "check_grid", "channel_kinds", "step_warnings",
     "NoiseModel", "first_guess", "fit_noise", "Measurement", "MeasurementError", "Loss", "LossError",

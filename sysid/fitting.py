@@ -31,15 +31,10 @@ from typing import Any, Mapping, Sequence
 import equinox as eqx
 import numpy as np
 
-from twfbip_jax.inputs.policies import AbstractPolicy, PaperLaw
-from twfbip_jax.integration.options import SolverOptions
-from twfbip_jax.structure.model import Model
-
 from sysid.data.logs import Log, LogError, load_log
-from sysid.problem.experiment import FIT_OPTIONS, Experiment, ExperimentError
+from sysid.problem.experiment import Conditions, Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
 from sysid.problem.grid import GridCheck, check_grid
-from sysid.problem.measurement import split_name
 from sysid.problem.noise import NoiseModel, fit_noise, resolution
 from sysid.problem.robust import Loss
 from sysid.problem.residuals import Problem
@@ -104,23 +99,20 @@ class ShootingSettings:
 
 
 @dataclass(frozen=True)
-class FitSettings:
+class FitSettings(Conditions):
     """How to fit: the solver, the starts, multiple shooting or not, and, for logs that are not
     already `Experiment`s, what each log's experiment holds fixed.
 
     `solver`: `LevenbergMarquardt(...)` or `Adam(...)`; `starts` initial guesses (the given one
     and `starts - 1` random ones around it, `seed`) in one batch, the best kept; `init`: initial
     guesses of free parameters `{token: value}`; `shooting`: `ShootingSettings` for multiple
-    shooting (Levenberg-Marquardt from one start). For each log: `model` (rig, basis,
-    switches), `n_modes`, `fixed` parameter values over the paper defaults, the fixed initial
-    state `y0`, the ODE `options` (tolerances), the `intersample` behaviour of each input, the
-    `motor` policy when a log has no `Va1, Va2`, known `noise` sigmas by output, the `outputs` to
-    fit (default every output column of the log), the `steps` ("grid" or "adaptive") and
-    `allow_slow_sampling` (`load_log`'s, for logs given as paths). `loss`: "squared" (least
-    squares), "huber[:K]" or "cauchy[:K]" or a `Loss` (`sysid.problem.robust`, single shooting);
-    `measurement`: fixed terms of the outputs' measurement model (`{"gain.strain1": 1.04}`,
-    `sysid.problem.measurement`; free ones are named in `free`); `quantum`: known quantisation
-    steps of outputs (the noise floor).
+    shooting (Levenberg-Marquardt from one start). For each log: `fixed` parameter values over
+    the paper defaults, the `outputs` to fit (default every output column of the log),
+    `allow_slow_sampling` (`load_log`'s, for logs given as paths) and the `Conditions` (`model`,
+    `n_modes`, `y0`, `options`, `intersample`, `motor`, known `noise` sigmas by output, `steps`,
+    fixed `measurement` terms, `quantum`), each log taking those of its own outputs; free
+    measurement terms are named in `free`. `loss`: "squared" (least squares), "huber[:K]" or
+    "cauchy[:K]" or a `Loss` (`sysid.problem.robust`, single shooting).
     """
 
     solver: LevenbergMarquardt | Adam = field(default_factory=LevenbergMarquardt)
@@ -128,19 +120,9 @@ class FitSettings:
     seed: int = 0
     init: Mapping[str, Any] = field(default_factory=dict)
     shooting: ShootingSettings | None = None
-    model: Model = field(default_factory=Model)
-    n_modes: int = 2
     fixed: Mapping[str, Any] = field(default_factory=dict)
-    y0: Mapping[str, float] = field(default_factory=dict)
-    options: SolverOptions = FIT_OPTIONS
-    intersample: Mapping[str, str] = field(default_factory=dict)
-    motor: AbstractPolicy = field(default_factory=PaperLaw)
-    noise: Mapping[str, float] = field(default_factory=dict)
     outputs: tuple[str, ...] | None = None
-    steps: str = "grid"
     loss: Loss | str = "squared"
-    measurement: Mapping[str, float] = field(default_factory=dict)
-    quantum: Mapping[str, float] = field(default_factory=dict)
     allow_slow_sampling: bool = False
 
     def experiment(self, log: Experiment | Log | str | os.PathLike) -> Experiment:
@@ -151,13 +133,7 @@ class FitSettings:
             log = load_log(log, self.outputs, allow_slow_sampling=self.allow_slow_sampling)
         elif self.outputs is not None:
             log = select_outputs(log, self.outputs)
-        return Experiment(
-            log, model=self.model, n_modes=self.n_modes, overrides=dict(self.fixed), y0=dict(self.y0),
-            options=self.options, intersample=dict(self.intersample), motor=self.motor, steps=self.steps,
-            noise={k: v for k, v in self.noise.items() if k in log.outputs},
-            measurement={k: v for k, v in self.measurement.items() if split_name(k)[1] in log.outputs},
-            quantum={k: v for k, v in self.quantum.items() if k in log.outputs},
-        )
+        return Experiment(log, overrides=dict(self.fixed), **self.conditions_for(log))
 
 
 def select_outputs(log: Log, outputs: Sequence[str]) -> Log:

@@ -32,7 +32,7 @@ from twfbip_jax.inputs.signals import Sampled
 
 from sysid.data.inputs import channel_kinds, step_warnings
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS, Log, LogError
-from sysid.problem.measurement import MeasurementError, check_fixed
+from sysid.problem.measurement import MeasurementError, check_fixed, split_name
 
 # A fit needs the response to well below the measurement noise, not to 1e-8, and
 # its Jacobian is the exact derivative of the discretised solution (forward mode),
@@ -56,30 +56,28 @@ class ZeroOutputError(LogError):
         self.column, self.zero = column, tuple(zero)
 
 
-@dataclass(frozen=True, eq=False)
-class Experiment:
-    """A log, the model it was taken on, and what is held fixed when fitting it.
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Conditions:
+    """What an experiment holds fixed besides its log and its parameter values: declared once
+    for `Experiment` and for a fit's settings of every log (`sysid.FitSettings`).
 
-    `model`: rig, basis and modelling switches. `overrides`: fixed parameter values
-    `{name: value}` over the paper defaults with `n_modes` modes; `y0`: fixed initial
-    state by name (`theta1`, `q1_1_dot`, ...), zero elsewhere; `options`: the solver
-    settings of the fit's simulations; `intersample`: how each logged input is read
-    between samples (`{"V1": "zoh"}`; channels not named are `pchip`); `motor`: the
-    motor policy when the log has no `Va1, Va2`, or a sampled policy (a `DigitalController`) that closes the loop
-    whatever the log's `Va` columns say; `noise`: known noise standard
-    deviations of outputs `{name: sigma}` in their SI units (the others are
-    estimated); `measurement`: fixed terms of the outputs' measurement model
-    `{"gain.strain1": 1.02, "delay.w1_tip": 0.003}` (`sysid.problem.measurement`;
-    the others are an ideal sensor's unless free); `quantum`: known quantisation
-    steps of outputs `{name: step}` (the noise model's floor, `sysid.problem.noise`);
-    `steps`: "grid" for the fit's fixed steps on the sample grid
-    (`sysid.problem.grid`), "adaptive" for the adaptive solver at `options`' tolerances.
+    `model`: rig, basis and modelling switches; `n_modes`: modes of the paper defaults;
+    `y0`: fixed initial state by name (`theta1`, `q1_1_dot`, ...), zero elsewhere;
+    `options`: the solver settings of the fit's simulations; `intersample`: how each
+    logged input is read between samples (`{"V1": "zoh"}`; channels not named are
+    `pchip`); `motor`: the motor policy when the log has no `Va1, Va2`, or a sampled
+    policy (a `DigitalController`) that closes the loop whatever the log's `Va` columns
+    say; `noise`: known noise standard deviations of outputs `{name: sigma}` in their SI
+    units (the others are estimated); `steps`: "grid" for the fit's fixed steps on the
+    sample grid (`sysid.problem.grid`), "adaptive" for the adaptive solver at `options`'
+    tolerances; `measurement`: fixed terms of the outputs' measurement model
+    `{"gain.strain1": 1.02, "delay.w1_tip": 0.003}` (`sysid.problem.measurement`; the
+    others are an ideal sensor's unless free); `quantum`: known quantisation steps of
+    outputs `{name: step}` (the noise model's floor, `sysid.problem.noise`).
     """
 
-    log: Log
     model: Model = field(default_factory=Model)
     n_modes: int = 2
-    overrides: Mapping[str, Any] = field(default_factory=dict)
     y0: Mapping[str, float] = field(default_factory=dict)
     options: SolverOptions = FIT_OPTIONS
     intersample: Mapping[str, str] = field(default_factory=dict)
@@ -88,6 +86,31 @@ class Experiment:
     steps: str = "grid"
     measurement: Mapping[str, float] = field(default_factory=dict)
     quantum: Mapping[str, float] = field(default_factory=dict)
+
+    def conditions_for(self, log: Log) -> dict[str, Any]:
+        """These conditions as `Experiment` keywords for `log`: of the noise, measurement terms
+        and quantisation steps, those of its outputs (one setting serves logs of other columns)."""
+        return dict(
+            model=self.model, n_modes=self.n_modes, y0=dict(self.y0), options=self.options,
+            intersample=dict(self.intersample), motor=self.motor, steps=self.steps,
+            noise={k: v for k, v in self.noise.items() if k in log.outputs},
+            measurement={k: v for k, v in self.measurement.items() if split_name(k)[1] in log.outputs},
+            quantum={k: v for k, v in self.quantum.items() if k in log.outputs},
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Experiment(Conditions):
+    """A log, the model it was taken on, and what is held fixed when fitting it.
+
+    `log`: the data; `overrides`: fixed parameter values `{name: value}` over the paper
+    defaults with `n_modes` modes; the rest are the `Conditions` (model, initial state,
+    solver options, intersample behaviour, motor policy, known noise, steps, measurement
+    terms, quantisation), checked against the log here.
+    """
+
+    log: Log
+    overrides: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.model, Model):

@@ -365,8 +365,9 @@ def _sample_times(t1, ts, n_samples: int):
     return t1, ts
 
 
-def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_samples, y0):
-    """Checked runtime arguments of `_solve`: reduced initial state, times, tolerances."""
+def _prepare(params: Params, motor, model: Model, options: SolverOptions, t1, ts, n_samples, y0):
+    """Checked runtime arguments of `_solve`: the motor policy bound to the samples
+    (`AbstractPolicy.bind`), reduced initial state, times, tolerances."""
     if not isinstance(model, Model):
         raise TypeError(f"model must be a twfbip_jax.Model, got {type(model).__name__}")
     if not isinstance(options, SolverOptions):
@@ -383,7 +384,8 @@ def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_sam
     # Fixed steps (`step_ts`) leave no first step to choose.
     dt0 = None if options.dt0 is None or options.step_ts is not None else f(options.dt0)
     tolerances = (f(options.rtol), f(options.atol), dt0, f(tilt))
-    return y0_r, t1, ts, tolerances
+    motor = None if motor is None else motor.bind(ts, t1)
+    return motor, y0_r, t1, ts, tolerances
 
 
 def simulate(
@@ -417,8 +419,7 @@ def simulate(
             tracing a Python exception is impossible; then failed samples are NaN
             and `valid` is False, which the caller must check.
     """
-    y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
-    motor = None if motor is None else motor.bind(ts, t1)
+    motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
     args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
     # A stored program skips the Python tracing of the solve in a new process (program_cache.py).
     stored = program_cache.cached_call("simulate", _solve, args)
@@ -471,8 +472,7 @@ def simulate_batch(
     `chunk_size` runs go through one vmapped solve (`jax.lax.map` with `batch_size`),
     which bounds memory; the whole is compiled once per structure and shape.
     """
-    y0_r, t1, ts, tolerances = _prepare(params, model, options, t1, ts, n_samples, y0)
-    motor = None if motor is None else motor.bind(ts, t1)
+    motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
     out, valid, fell, t_fall, n_steps, status = _batch(
         params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs)
     )
