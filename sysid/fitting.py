@@ -261,6 +261,7 @@ def fit(
     grids = [check_grid(exp)[1] for exp in experiments]
     for exp, grid in zip(experiments, grids):
         progress.note(f"{exp.log.path}: " + (
+            "the exact solution of the linear rig from sample to sample" if grid.exact else
             f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; off a 1e4 times tighter "
             f"solve by {grid.error_ratio:.2g} tolerances, the adaptive solve by {grid.adaptive_error_ratio:.2g})"
             if grid.substeps else "adaptive steps"))

@@ -143,6 +143,6 @@ def test_fit_with_zoh_recovers_the_truth(step_log, tmp_path, capsys):
         errors[name] = (est - true) / se
     print(f"zoh step fit: {sum(data['iterations_per_round'])} iterations, {wall:.1f} s, errors in stderr {errors}")
     assert all(np.all(np.abs(e) < 3) for e in errors.values()), errors
-    assert data["steps"][0]["kind"] == "grid"
+    assert data["steps"][0]["kind"] == "exact"
     assert data["adequacy"]["adequate"] is True
     assert {n["source"] for n in data["noise"][0].values()} == {"estimated"}

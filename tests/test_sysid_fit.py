@@ -194,7 +194,7 @@ def test_library_fit_on_arrays_equals_the_cli(clamped, clamped_cli):
     assert data["iterations"] == data["iterations_total"] == sum(r["iterations"] for r in rounds)
     assert rounds[-1]["cost"] == pytest.approx(data["cost"], rel=1e-12)
     assert all(r["status"] == "converged" for r in rounds)
-    assert data["steps"][0]["kind"] == "grid" and mine["steps"] == data["steps"]
+    assert data["steps"][0]["kind"] == "exact" and mine["steps"] == data["steps"]
 
 
 def test_log_from_arrays_is_checked_as_a_file_is():

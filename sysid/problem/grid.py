@@ -1,4 +1,9 @@
-"""The fit's time steps: fixed, on the sample grid, checked against the adaptive solve.
+"""The fit's time steps: exact on a linear rig; else fixed, on the sample grid, checked against the adaptive solve.
+
+On a linear rig (the clamped one) with evenly spaced samples and open-loop inputs,
+the fit needs no steps at all: the exact solution from sample to sample
+(`twfbip_jax.integration.exact`) has no discretisation error to check, and its
+residual and Jacobian cost milliseconds. Everywhere else:
 
 An adaptive ODE solver decides at every step whether to accept it; a parameter
 change of 1e-14 can flip one decision and move the whole solution by the
@@ -33,7 +38,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from twfbip_jax.control.digital import DigitalController
+from twfbip_jax.integration.exact import uniform_samples
 from twfbip_jax.integration.options import SolverOptions, step_grid
 from twfbip_jax.inputs.signals import join_jump_times
 
@@ -50,15 +55,17 @@ class GridCheck:
     """How the fixed steps were chosen: `substeps` per sample interval (0: adaptive),
     `n_steps` in all, the grid's largest error against the reference relative to the
     tolerance (`error_ratio`), and the adaptive solve's (`adaptive_error_ratio`): the
-    grid is accepted when its ratio is at most 1 or at most the adaptive one."""
+    grid is accepted when its ratio is at most 1 or at most the adaptive one. `exact`:
+    the exact solution of a linear rig, one interval per sample (no error to check)."""
 
     substeps: int
     n_steps: int
     error_ratio: float
     adaptive_error_ratio: float = math.nan
+    exact: bool = False
 
     def to_json(self) -> dict:
-        kind = "grid" if self.substeps else "adaptive"
+        kind = "exact" if self.exact else "grid" if self.substeps else "adaptive"
         return {"kind": kind, "substeps": self.substeps, "n_steps": self.n_steps, "error_ratio": self.error_ratio,
                 "adaptive_error_ratio": self.adaptive_error_ratio}
 
@@ -68,13 +75,25 @@ def _outputs(experiment: Experiment, options: SolverOptions) -> tuple[np.ndarray
     return np.asarray(output_columns(sim, experiment.log.output_names)), int(sim.n_steps)
 
 
+def exact_applies(experiment: Experiment) -> bool:
+    """Whether the fit solves `experiment` exactly (`integration.exact`): a linear rig, evenly
+    spaced samples, and a motor policy that neither feeds back to the patches nor holds samples."""
+    policy = experiment.motor_policy()
+    return (experiment.model.rig.linear and not policy.drives_patches and not policy.sampled
+            and uniform_samples(experiment.times))
+
+
 @functools.cache
 def check_grid(experiment: Experiment) -> tuple[SolverOptions, GridCheck]:
     """The fit's options for `experiment` (fixed steps, or adaptive if no grid is accurate)."""
     options = experiment.options
+    policy = experiment.motor_policy()
     # A digital controller's closed loop is integrated tick to tick, adaptively.
-    if experiment.steps == "adaptive" or isinstance(experiment.motor, DigitalController):
+    if experiment.steps == "adaptive" or policy.sampled:
         return options, GridCheck(0, 0, math.nan)
+    if exact_applies(experiment):
+        return dataclasses.replace(options, exact=True, step_ts=None), GridCheck(
+            0, len(experiment.log) - 1, math.nan, exact=True)
     tight = dataclasses.replace(options, rtol=options.rtol * REFERENCE_FACTOR, atol=options.atol * REFERENCE_FACTOR)
     reference, _ = _outputs(experiment, tight)
     adaptive, n_adaptive = _outputs(experiment, options)

@@ -11,7 +11,9 @@ Steps are adaptive (a PID controller, told where the inputs jump) unless
 `step_ts` fixes them: then the solver steps exactly from one of these times to
 the next (`step_grid` builds them from the sample times and the jumps), so the
 solution is a smooth function of the parameters, with no accept/reject decisions
-that make a fit's cost jitter.
+that make a fit's cost jitter. `exact` replaces the solver altogether on a linear
+rig (the clamped one) driven by logged inputs: the exact solution from one sample
+to the next (`integration.exact`).
 """
 
 from __future__ import annotations
@@ -63,6 +65,9 @@ class SolverOptions(eqx.Module):
     (cheaper; needed inside `shard_map`). adjoint: `diffrax.RecursiveCheckpointAdjoint()`
     for `jax.grad`, `diffrax.ForwardMode()` for `jax.jacfwd`/`jvp`. step_ts: fixed
     step times from 0 to t1 (`step_grid`), None for adaptive steps (rtol, atol).
+    exact: on a linear rig, the exact solution at the sample times (which must run
+    from 0 to t1, with the inputs cubic or lower between samples: logged samples)
+    instead of the solver (`integration.exact`); solver, tolerances and steps unused.
     """
 
     solver: diffrax.AbstractSolver = eqx.field(static=True, default_factory=diffrax.Dopri8)
@@ -74,6 +79,7 @@ class SolverOptions(eqx.Module):
     locate_fall: bool = eqx.field(static=True, default=True)
     adjoint: diffrax.AbstractAdjoint = eqx.field(static=True, default_factory=diffrax.RecursiveCheckpointAdjoint)
     step_ts: Float[Array, " G"] | None = None
+    exact: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if not isinstance(self.solver, diffrax.AbstractSolver):
@@ -107,6 +113,8 @@ class SolverOptions(eqx.Module):
         return type(self.solver).__name__
 
     def describe(self) -> str:
+        if self.exact:
+            return "exact solution of the linear rig at the samples"
         if self.step_ts is not None:
             return f"{self.solver_name}, {np.shape(self.step_ts)[0] - 1} fixed steps"
         return f"{self.solver_name}, rtol = {self.rtol:g}, atol = {self.atol:g}"

@@ -32,6 +32,7 @@ from jaxtyping import Array, Bool, Float, Int, PyTree
 from twfbip_jax.structure.coordinates import coordinate_names
 from twfbip_jax.eom.dynamics import System, accelerations, constraint_row, total_energy, vector_field
 from twfbip_jax.integration import program_cache
+from twfbip_jax.integration.exact import solve_linear, uniform_samples
 from twfbip_jax.integration.fixed_steps import StepToJumps
 from twfbip_jax.physics.kinematics import forward_speed, tip_deflection
 from twfbip_jax.structure.model import Model
@@ -229,8 +230,11 @@ def integrate(
     `tilt_limit` [rad]: stop when a base tilt reaches it (a terminating event; None: no
     event). Steps are `options.step_ts` (fixed), else adaptive, stepping exactly to the
     inputs' jumps (`_controller`); a sampled motor policy (`DigitalController`) takes its
-    samples at its ticks, which are among those jumps (`resampled.Resampled`).
+    samples at its ticks, which are among those jumps (`resampled.Resampled`). With
+    `options.exact` a linear rig is solved exactly at `ts` instead (`exact.py`).
     """
+    if options.exact:
+        return _integrate_exact(system, y0_r, ts)
     rtol, atol, dt0 = (options.rtol, options.atol, options.dt0) if tolerances is None else tolerances
     if options.step_ts is not None:
         dt0 = None  # fixed steps leave no first step to choose
@@ -278,6 +282,17 @@ def integrate(
     return Trajectory(y0=y0_r, ts=ts, ys=ys, travel=travel, held=held, valid=valid,
                       y_end=jnp.where(failed, jnp.nan, end[0]), t_end=sol.ts[n_saved], status=status,
                       n_steps=sol.stats["num_steps"])
+
+
+def _integrate_exact(system: System, y0_r, ts) -> Trajectory:
+    """`integrate` by the exact solution of a linear rig (`exact.solve_linear`), from t = 0 = `ts[0]` to `ts[-1]`."""
+    ys = solve_linear(system, y0_r, ts)
+    ok = jnp.all(jnp.isfinite(ys))
+    K = ts.shape[0]
+    # A linear rig's bases are locked: nothing rolls.
+    return Trajectory(y0=y0_r, ts=ts, ys=ys, travel=jnp.zeros(K, dtype=ys.dtype), held=None,
+                      valid=jnp.full(K, True), y_end=jnp.where(ok, ys[-1], jnp.nan), t_end=ts[-1],
+                      status=jnp.where(ok, SolveStatus.SUCCESSFUL, SolveStatus.FAILED), n_steps=jnp.asarray(K - 1))
 
 
 def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation:
@@ -365,6 +380,20 @@ def _sample_times(t1, ts, n_samples: int):
     return t1, ts
 
 
+def _check_exact(model: Model, ts, t1) -> None:
+    """`options.exact` needs a linear rig and samples from 0 to t1 (checked where concrete)."""
+    if not model.rig.linear:
+        raise ValueError(f"options.exact: the {model.rig.name!r} rig is not linear; only a linear rig (clamped) "
+                         "is solved exactly")
+    if isinstance(ts, jax.core.Tracer) or isinstance(t1, jax.core.Tracer):
+        return
+    ts_np = np.asarray(ts)
+    if ts_np.size < 2 or ts_np[0] != 0.0 or float(t1) != ts_np[-1] or not uniform_samples(ts_np):
+        raise ValueError(f"options.exact: the sample times must be evenly spaced from 0 to t1 (the exact solution "
+                         f"steps from sample to sample); got {ts_np.size} samples from {ts_np[0]:g} to "
+                         f"{ts_np[-1]:g} s, t1 = {float(t1):g} s")
+
+
 def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_samples, y0):
     """Checked runtime arguments of `_solve`: reduced initial state, times, tolerances."""
     if not isinstance(model, Model):
@@ -377,6 +406,8 @@ def _prepare(params: Params, model: Model, options: SolverOptions, t1, ts, n_sam
         y0 = full_state(model.rig, n, y0)
     y0_r = reduce_state(model.rig, n, y0)
     t1, ts = _sample_times(t1, ts, n_samples)
+    if options.exact:
+        _check_exact(model, ts, t1)
     f = lambda v: jnp.asarray(v, dtype=float)
     # The tilt limit is a runtime value; with no limit the event is not built at all.
     tilt = DEFAULT_TILT_LIMIT if options.tilt_limit is None else options.tilt_limit

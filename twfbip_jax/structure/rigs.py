@@ -30,6 +30,10 @@ class AbstractRig(eqx.Module):
     #: Outputs (`outputs.OUTPUTS` names) that are identically zero on this rig: a log
     #: column of them carries no information and is a mistake (wrong rig or column).
     zero_outputs: eqx.AbstractClassVar[tuple[str, ...]]
+    #: True when the equations of motion are linear in the state, with constant
+    #: coefficients, for every parameter set: the bases do not move, and only the
+    #: beams' modal equations remain (`integration.exact` solves them exactly).
+    linear: ClassVar[bool] = False
 
     @abc.abstractmethod
     def embedding(self, n: int) -> np.ndarray:
@@ -64,6 +68,7 @@ class Clamped(AbstractRig):
     name: ClassVar[str] = "clamped"
     nonholonomic: ClassVar[bool] = False
     can_fall: ClassVar[bool] = False
+    linear: ClassVar[bool] = True
     zero_outputs: ClassVar[tuple[str, ...]] = (
         "X", "Y", "phi", "theta1", "theta2", "Fs", "phi_dot", "theta1_dot", "theta2_dot", "enc1", "enc2",
     )
