@@ -439,7 +439,7 @@ def test_generic_solve_statuses_and_progress_without_recompiling():
     assert len(traces) == n_traced
     assert again.statuses() == [Status.MAX_STEPS] and int(again.steps[0]) == 1
     assert [s for s, _ in recorder.shown] == [1] and "Gauss-Newton step" in recorder.shown[0][1]
-    assert recorder.key == -1  # closed: unregistered again
+    assert not recorder.running  # closed again
     # Non-finite residuals at the start: FAILED, with no step taken.
     failed = solve(ForwardJacobian(lambda z, d: _decay(z, d) / 0.0 * 0.0), jnp.zeros((1, 2)), (t, y), **kw)
     assert failed.statuses() == [Status.FAILED] and int(failed.steps[0]) == 0

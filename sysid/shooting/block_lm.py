@@ -196,10 +196,8 @@ class BlockSolution(eqx.Module):
 
 
 @eqx.filter_jit
-def _solve(linearise, s0, z0, args, n_samples, max_steps, tol, progress_key, start) -> BlockSolution:
-    st = loop.run(BlockElimination(linearise), (s0, z0), args, n_samples, max_steps, tol, progress_key, start)
-    s, z = st.x
-    return BlockSolution(s, z, st.lin, st.aux, st.cost, st.distance, st.steps, st.status)
+def _advance(linearise, state: loop.LoopState, first, args, n_samples, max_steps, tol) -> loop.LoopState:
+    return loop.run(BlockElimination(linearise), state, first, args, n_samples, max_steps, tol)
 
 
 def block_levenberg_marquardt(
@@ -216,20 +214,24 @@ def block_levenberg_marquardt(
     round re-weights the last round's), which saves evaluating them again.
     """
     s0, z0 = jnp.asarray(s0, float), jnp.asarray(z0, float)
+    descent = BlockElimination(linearise)
+    n, tol_ = jnp.asarray(n_samples), jnp.asarray(tol, dtype=float)
     if start is None:
         shapes = jax.eval_shape(linearise, s0, z0, args)
         b0, aux0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         start = (b0, aux0, jnp.asarray(False))
     else:
         start = (*start, jnp.asarray(True))
+    state, first = loop.initial(descent, (s0, z0), args, n, tol_, start)
     progress = as_progress(progress)
     progress.start(max_steps, desc)
     try:
-        out = _solve(linearise, s0, z0, args, jnp.asarray(n_samples),
-                     jnp.asarray(max_steps), jnp.asarray(tol, dtype=float), progress.key, start)
-        return jax.block_until_ready(out)
+        st = loop.drive(lambda state, f, limit: _advance(linearise, state, f, args, n, limit, tol_), state, first,
+                        max_steps, progress)
     finally:
         progress.close()
+    s, z = st.x
+    return BlockSolution(s, z, st.lin, st.aux, st.cost, st.distance, st.steps, st.status)
 
 
 def parameter_information(b: Blocks) -> Float[np.ndarray, "p p"]:

@@ -146,22 +146,20 @@ class Solution(eqx.Module):
         return np.asarray(self.status) == Status.CONVERGED
 
 
-def _solve(linearise, z0, args, n_samples, max_steps, tol, progress_key) -> Solution:
+def _advance(linearise, state: loop.LoopState, first, args, n_samples, max_steps, tol) -> loop.LoopState:
     """Levenberg-Marquardt (`sysid.solvers.loop`) on the dense normal equations; every trial
     point costs one call of `linearise`, which gives residuals and Jacobian together."""
-    s = loop.run(DenseNormal(linearise), z0, args, n_samples, max_steps, tol, progress_key)
-    r, J = s.lin
-    return Solution(s.x, s.cost, s.steps, s.status, s.distance, r, J, s.aux)
+    return loop.run(DenseNormal(linearise), state, first, args, n_samples, max_steps, tol)
 
 
-_solve_one = eqx.filter_jit(_solve)
-_solve_many = eqx.filter_jit(eqx.filter_vmap(_solve, in_axes=(None, 0, None, None, None, None, None)))
+_advance_one = eqx.filter_jit(_advance)
+_advance_many = eqx.filter_jit(eqx.filter_vmap(_advance, in_axes=(None, 0, None, None, None, None, None)))
 
 
 def solve(
     linearise: Callable[[Float[Array, " p"], Any], tuple[Float[Array, " M"], Float[Array, "M p"], PyTree]],
     z0: Float[Array, "S p"], args: Any = None, *, n_samples: int, max_steps: int = 100, tol: float = 0.1,
-    progress: bool | Progress = False, desc: str = "fit (Levenberg-Marquardt)",
+    progress: bool | Progress = False, desc: str = "fit (Levenberg-Marquardt)", shapes: PyTree | None = None,
 ) -> Solution:
     """Levenberg-Marquardt from each row of `z0` (one row: a single start, several: one
     `vmap`ped batch), on `linearise(z, args) -> (residuals, Jacobian, aux)`.
@@ -169,23 +167,40 @@ def solve(
     `n_samples`: how many residuals are data (masked ones excluded), for the
     residual variance of the stop. Converged: the Gauss-Newton step from the final
     point is shorter than `tol` standard errors. `aux` comes back at the final point.
+    `shapes`: `jax.ShapeDtypeStruct`s of `((residuals, Jacobian), aux)` when known
+    (saves a trace of `linearise`).
     """
     z0 = jnp.atleast_2d(jnp.asarray(z0, dtype=float))
     progress = as_progress(progress)
     progress.start(max_steps, desc)
+    descent = DenseNormal(linearise)
+    # Runtime arrays, not Python numbers: another limit, tolerance or log does not recompile.
+    n, tol_ = jnp.asarray(n_samples), jnp.asarray(tol, dtype=float)
+    state, first = loop.initial(descent, z0[0], args, n, tol_, None, shapes)
+    if z0.shape[0] == 1:
+        advance = lambda st, f, limit: _advance_one(linearise, st, f, args, n, limit, tol_)
+    else:
+        state = jax.tree.map(lambda a: jnp.broadcast_to(a, (z0.shape[0],) + a.shape), state)
+        state = eqx.tree_at(lambda st: st.x, state, z0)
+        advance = lambda st, f, limit: _advance_many(linearise, st, f, args, n, limit, tol_)
     try:
-        # Runtime arrays, not Python numbers: another limit, tolerance or progress
-        # object does not recompile.
-        run = _solve_one if z0.shape[0] == 1 else _solve_many
-        z_in = z0[0] if z0.shape[0] == 1 else z0
-        out = run(linearise, z_in, args, jnp.asarray(n_samples), jnp.asarray(max_steps), jnp.asarray(tol, dtype=float),
-                  progress.key)
-        out = jax.block_until_ready(out)
+        s = loop.drive(advance, state, first, max_steps, progress)
     finally:
         progress.close()
+    r, J = s.lin
+    out = Solution(s.x, s.cost, s.steps, s.status, s.distance, r, J, s.aux)
     if z0.shape[0] == 1:
         out = jax.tree.map(lambda a: a[None], out)
     return out
+
+
+def linearisation_shapes(problem: Problem) -> PyTree:
+    """The shapes of `residuals_and_jacobian`'s `((r, J), simulated outputs)` for `problem`."""
+    dtype = problem.experiments[0].measured.dtype
+    f = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)
+    sims = [f(*d.measured.shape) for d in problem.experiments]
+    M = sum(int(np.prod(d.measured.shape)) for d in problem.experiments)
+    return (f(M), f(M, len(problem.free))), sims
 
 
 def levenberg_marquardt(
@@ -194,7 +209,8 @@ def levenberg_marquardt(
 ) -> SolverOutput:
     """The fit of `problem` from each row of `z0`; the best start is kept (`keep_best`)."""
     sol = jax.tree.map(np.asarray, solve(residuals_and_jacobian, z0, problem, n_samples=problem.n_samples,
-                                         max_steps=max_steps, tol=tol, progress=progress))
+                                         max_steps=max_steps, tol=tol, progress=progress,
+                                         shapes=linearisation_shapes(problem)))
     messages = [
         (st is Status.CONVERGED, st.message(tol=tol, max_steps=max_steps, distance=float(d)))
         for st, d in zip(sol.statuses(), sol.distance)

@@ -23,12 +23,20 @@ counts none: `linearise` is traced once (an evaluation before the loop would com
 the Jacobian through the ODE solver a second time). A caller that already holds the
 start point's linearisation (a continuation round) passes it as `start` and the
 first pass is skipped: a runtime flag, so both share one compile.
+
+The compiled loop holds no host callback, so that the persistent compilation cache
+can store it (JAX does not store a program that calls back to the host) and a second
+process fits without compiling. Progress is shown from the host instead: `drive`
+calls the compiled loop with a step limit one above the steps taken, shows the
+figures, and calls it again with the state it returned, until the loop stops for a
+reason of its own or the caller's `max_steps`. A call costs a dispatch (well under a
+millisecond); an iteration costs a Jacobian through the simulator.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import Any
+from typing import Any, Callable
 
 import equinox as eqx
 import jax
@@ -36,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PyTree
 
-from sysid.solvers.progress import lookup
+from sysid.solvers.progress import Progress
 from sysid.solvers.status import Status
 
 LAMBDA_MIN, LAMBDA_MAX = 1e-10, 1e12
@@ -88,35 +96,20 @@ class LoopState(eqx.Module):
     status: Int[Array, ""]
 
 
-def report(key, step, cost, distance):
-    """Host side of the progress callback. Under vmap (multi-start) it may see one start's
-    values or all of them: the furthest step and the best figures are shown; the first
-    pass (step 0, the start point) is not."""
-    progress = lookup(key)
-    if progress is not None and int(np.max(step)) > 0:
-        progress.show(int(np.max(step)), f"cost {float(np.min(cost)):.6g}, Gauss-Newton step "
-                                         f"{float(np.min(distance)):.3g} stderr")
-
-
 def _size(x: PyTree) -> int:
     return sum(int(np.size(leaf)) for leaf in jax.tree.leaves(x))
 
 
-def run(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, max_steps, tol, progress_key,
-        start: tuple[PyTree, PyTree, Any] | None = None) -> LoopState:
-    """Levenberg-Marquardt from `x0` (traceable; the callers compile it). `start`: `(lin, aux,
-    given)` at `x0` when known (`given` a runtime flag); None builds a placeholder and evaluates
-    the start point in the first pass."""
-    dof = n_samples - _size(x0)
+def _initial(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, tol,
+             start: tuple[PyTree, PyTree, Any] | None = None, shapes: PyTree | None = None) -> tuple[LoopState, Any]:
+    """The loop's state before its first pass at `x0`, and the `first` flag for `run`.
 
-    def evaluate(x):
-        lin, aux = descent.linearise(x, args)
-        cost = descent.cost(lin)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(lin)]))
-        return lin, aux, jnp.where(jnp.isfinite(cost) & finite, cost, jnp.inf)
-
+    `start`: `(lin, aux, given)` at `x0` when known (`given` a runtime flag); None
+    builds a placeholder and the first pass evaluates the start point. `shapes`: the
+    `jax.ShapeDtypeStruct`s of `descent.linearise`'s `(lin, aux)` when the caller knows
+    them (else they are traced: for an ODE model, seconds of Python)."""
     if start is None:
-        shapes = jax.eval_shape(descent.linearise, x0, args)
+        shapes = jax.eval_shape(descent.linearise, x0, args) if shapes is None else shapes
         lin0, aux0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
         given = jnp.asarray(False)
     else:
@@ -125,7 +118,29 @@ def run(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, max_steps, t
     cost0 = jnp.where(given, descent.cost(lin0), jnp.inf)
     dist0 = jnp.where(given, descent.distance(lin0, descent.normal(lin0), cost0, n_samples), jnp.inf)
     status0 = jnp.where(given & (dist0 < tol), Status.CONVERGED, Status.RUNNING)
-    init = LoopState(x0, lin0, aux0, cost0, dist0, jnp.asarray(1e-3), jnp.asarray(2.0), jnp.asarray(0), status0)
+    # Strong dtypes, as the loop returns them: a weakly typed scalar in the first call's
+    # state would compile the loop a second time for the calls after it.
+    real = jnp.result_type(float)
+    state = LoopState(x0, lin0, aux0, cost0, dist0, jnp.asarray(1e-3, real), jnp.asarray(2.0, real),
+                      jnp.asarray(0, jnp.result_type(int)), jnp.asarray(status0, jnp.result_type(int)))
+    return state, ~given
+
+
+# Compiled (a small program), so that the placeholder's shapes are traced once per structure.
+initial = eqx.filter_jit(_initial)
+
+
+def run(descent: AbstractDescent, state: LoopState, first, args: Any, n_samples, max_steps, tol) -> LoopState:
+    """Levenberg-Marquardt from `state` (traceable; the callers compile it) until it converges,
+    stalls, fails or has taken `max_steps` steps in all. `first`: whether the first pass
+    evaluates the start point (`initial`'s flag) rather than taking a step."""
+    dof = n_samples - _size(state.x)
+
+    def evaluate(x):
+        lin, aux = descent.linearise(x, args)
+        cost = descent.cost(lin)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(lin)]))
+        return lin, aux, jnp.where(jnp.isfinite(cost) & finite, cost, jnp.inf)
 
     def body(carry):
         st, first = carry
@@ -154,7 +169,6 @@ def run(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, max_steps, t
             (x_new, lin_new, aux_new, cost_new, dist_new), (st.x, st.lin, st.aux, st.cost, st.distance),
         )
         steps = st.steps + jnp.where(first, 0, 1)
-        jax.debug.callback(report, progress_key, steps, cost, dist)
         start_status = jnp.where(jnp.isfinite(cost), jnp.where(dist < tol, Status.CONVERGED, Status.RUNNING),
                                  Status.FAILED)
         status = jnp.where(
@@ -165,5 +179,26 @@ def run(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, max_steps, t
         status = jnp.where(first, start_status, status)
         return LoopState(x, lin, aux, cost, dist, damping, growth, steps, status), jnp.asarray(False)
 
-    st, _ = jax.lax.while_loop(lambda c: c[0].status == Status.RUNNING, body, (init, ~given))
+    st, _ = jax.lax.while_loop(lambda c: c[0].status == Status.RUNNING, body, (state, jnp.asarray(first)))
     return st
+
+
+def drive(advance: Callable[[LoopState, Any, Any], LoopState], state: LoopState, first, max_steps: int,
+          progress: Progress) -> LoopState:
+    """Run the compiled `advance(state, first, limit) -> state` (`run` under `jit`, one row
+    per start under `vmap`) one step at a time to `max_steps`, showing each step's figures.
+
+    Between calls, a start that stopped only at the limit of the call goes on; one that
+    converged, stalled or failed stays as it is (the compiled loop leaves it)."""
+    while True:
+        limit = min(int(np.max(np.asarray(state.steps))) + 1, max_steps)
+        state = jax.block_until_ready(advance(state, first, jnp.asarray(limit)))
+        first = jnp.asarray(False)  # an array, as the first call's flag: the same compiled call
+        steps, status = np.asarray(state.steps), np.asarray(state.status)
+        if int(np.max(steps)) > 0:
+            progress.show(int(np.max(steps)), f"cost {float(np.min(np.asarray(state.cost))):.6g}, Gauss-Newton step "
+                                              f"{float(np.min(np.asarray(state.distance))):.3g} stderr")
+        paused = (status == Status.MAX_STEPS) & (steps < max_steps)
+        if not np.any(paused):
+            return state
+        state = eqx.tree_at(lambda s: s.status, state, jnp.asarray(np.where(paused, Status.RUNNING, status), status.dtype))

@@ -1,60 +1,33 @@
-"""Progress of a running solver, shown from inside its compiled loop.
+"""Progress of a running solver, shown from the host between its iterations.
 
-A `Progress` is passed to the solver explicitly. Levenberg-Marquardt reports from
-inside one compiled `while_loop`, through `jax.debug.callback`; a compiled function
-can reach a host object in two ways only: through the callback's closure, fixed when
-the function is traced (so every new progress object, and progress on versus off,
-would trace and compile the solver again: tens of seconds for an ODE model), or
-through a runtime value. The solver therefore takes an integer key as a runtime
-argument (`Progress.key`), and the callback looks the object up by that key in
-`_OPEN`, a weak registry of the progress objects of the runs going on now. The
-callback is always compiled in; "off" is a `Progress` that shows nothing, and a key
-that finds nothing (`NO_PROGRESS`, or a run already closed) is ignored. So the
-compiled solver is the same with progress on or off, and a run with progress on
-after one without reuses it.
-
-`_OPEN` and its key counter `_KEYS` are the module's only mutable state: an entry
-lives from `start` to `close` (or until its object dies), so no state outlives a run.
+A `Progress` is passed to the solver explicitly. The compiled Levenberg-Marquardt
+loop holds no host callback (so that the persistent compilation cache can store it);
+`sysid.solvers.loop.drive` runs it one step per call and shows the figures between
+calls. "Off" is a `Progress` that shows nothing; progress on or off, and any progress
+object, run the same compiled loop.
 """
 
 from __future__ import annotations
 
-import itertools
 import sys
-import weakref
 
-import jax.numpy as jnp
-import numpy as np
-from jaxtyping import Array, Int
 from tqdm.auto import tqdm
-
-NO_PROGRESS = -1  # the key of a solver run that shows nothing
-
-_OPEN: "weakref.WeakValueDictionary[int, Progress]" = weakref.WeakValueDictionary()
-_KEYS = itertools.count()  # never reused, so a stale key finds nothing rather than another run
 
 
 class Progress:
     """Progress of one solver run at a time; this base shows nothing.
 
     Subclass and override `show` to send progress somewhere (`ProgressBar`: tqdm
-    on stderr). `start` and `close` register the object under a fresh `key` and
-    remove it again; an override must call them.
+    on stderr); an override of `start` or `close` must call this one's.
     """
 
     def __init__(self):
-        self._key = NO_PROGRESS
-
-    @property
-    def key(self) -> Int[Array, ""]:
-        """The runtime argument a compiled solver passes back to its callback."""
-        return jnp.asarray(self._key, dtype=jnp.int32)
+        self.running = False
 
     def start(self, total: int, desc: str) -> None:
         """A run of at most `total` steps, described by `desc`, begins."""
         self.close()
-        self._key = next(_KEYS)
-        _OPEN[self._key] = self
+        self.running = True
 
     def show(self, step: int, text: str) -> None:
         """Step `step` of the run reached; `text`: the solver's figures there."""
@@ -63,8 +36,7 @@ class Progress:
         """A line about the fit between solver runs (what was read, the steps chosen, the time taken)."""
 
     def close(self) -> None:
-        _OPEN.pop(self._key, None)
-        self._key = NO_PROGRESS
+        self.running = False
 
     def __enter__(self) -> "Progress":
         return self
@@ -106,12 +78,3 @@ def as_progress(progress: bool | Progress | None) -> Progress:
     if isinstance(progress, Progress):
         return progress
     return ProgressBar() if progress else Progress()
-
-
-def lookup(key) -> Progress | None:
-    """The progress object running under `key` (host side, from a callback), if any.
-
-    Under `vmap` (multi-start) the key may come as an array of one value per start.
-    """
-    k = np.ravel(np.asarray(key))
-    return _OPEN.get(int(k[0])) if k.size else None
