@@ -1,4 +1,4 @@
-"""Coverage study: how often the 95 % Wald and bootstrap intervals of a clamped-rig fit hold the truth.
+"""Coverage study: how often the 95 % Wald, profile and bootstrap intervals of a clamped-rig fit hold the truth.
 
 Two cases of the fit benchmark's experiment (`experiments.fit_benchmark`: damping ratios and
 piezo gains away from the defaults, `zeta` and `gamma` free, fitted from the defaults):
@@ -7,11 +7,12 @@ piezo gains away from the defaults, `zeta` and `gamma` free, fitted from the def
 - `weak`: a 2-25 Hz chirp stops below the second modes, which the response then hardly shows:
   their damping ratios are weakly identified, where the linearisation is least to be trusted.
 
-`R` replicate logs are the truth's clean response plus fresh Gaussian noise of 1.5 % of each
-output's spread, fitted with the sigmas known (`sysid.uncertainty.coverage`).
+`R` replicate logs are the truth's clean response, made by a tight adaptive solve (Tsit5,
+rtol 1e-9), not by the fit's own exact solution of the linear rig, plus fresh Gaussian noise of
+1.5 % of each output's spread, fitted with the sigmas known (`sysid.uncertainty.coverage`).
 
     twfbip study coverage --out DIR [--case well-excited|weak] [--replicates 100] [--bootstrap 0]
-        [--duration 1] [--rate 300] [--seed 0]
+        [--profile 0] [--duration 1] [--rate 300] [--seed 0]
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ CASES = {"well-excited": 60.0, "weak": 25.0}  # the chirp's end frequency [Hz]
 
 
 def problem_at_truth(case: str, duration: float, rate: float, seed: int):
-    """The fit's problem on one noisy log of `case`, with the noise sigmas known, and the truth in `z`."""
+    """The fit's problem on one noisy log of `case`, with the noise sigmas known, the truth in `z`,
+    and the clean outputs at the truth (per log, from the tight adaptive solve)."""
     p0 = tj.Params.paper(2)
     truth = p0.replace(zeta=np.asarray(p0.zeta) * ZETA_FACTORS, gamma=np.asarray(p0.gamma) * GAMMA_FACTORS)
     t = np.arange(int(round(duration * rate)) + 1) / rate
@@ -52,17 +54,20 @@ def problem_at_truth(case: str, duration: float, rate: float, seed: int):
     free = build_free("zeta,gamma", [exp])
     problem = Problem.build([exp], free, [dict(zip(outputs, map(float, sigma)))])
     values = np.concatenate([np.asarray(truth.zeta).ravel(), np.asarray(truth.gamma)])
-    return problem, z_of_values(free, values)
+    return problem, z_of_values(free, values), [clean]
 
 
 def run(case: str = "well-excited", replicates: int = 100, bootstrap: int = 0, duration: float = 1.0,
-        rate: float = 300.0, seed: int = 0, say=None) -> tuple[str, dict, Coverage]:
-    """The study's markdown table, its JSON and the `Coverage`."""
-    problem, z_true = problem_at_truth(case, duration, rate, seed)
-    cov = coverage(problem, z_true, replicates, bootstrap=bootstrap, seed=seed + 1, say=say)
+        rate: float = 300.0, seed: int = 0, profile: int = 0, say=None) -> tuple[str, dict, Coverage]:
+    """The study's markdown table, its JSON and the `Coverage` (`profile`: replicates profiled)."""
+    problem, z_true, clean = problem_at_truth(case, duration, rate, seed)
+    cov = coverage(problem, z_true, replicates, clean=clean, bootstrap=bootstrap, profile=profile, seed=seed + 1,
+                   say=say)
+    extras = ([f"{bootstrap} bootstrap replicates each"] if bootstrap else []) + (
+        [f"the first {min(profile, replicates)} profiled"] if profile else [])
     text = (f"# Coverage of 95 % intervals: clamped rig, {case} ({duration:g} s at {rate:g} Hz, chirp to "
-            f"{CASES[case]:g} Hz), {replicates} replicate logs" + (f", {bootstrap} bootstrap replicates each" if bootstrap
-                                                                     else "") + "\n\n```\n" + cov.table() + "\n```\n")
+            f"{CASES[case]:g} Hz), {replicates} replicate logs" + "".join(", " + e for e in extras)
+            + "\n\n```\n" + cov.table() + "\n```\n")
     data = {"case": case, "duration_s": duration, "rate_hz": rate, "chirp_hz": [2.0, CASES[case]],
-            "bootstrap": bootstrap, **cov.to_json()}
+            "bootstrap": bootstrap, "profiled": min(profile, replicates), **cov.to_json()}
     return text, data, cov

@@ -102,11 +102,11 @@ def clamped_fit(tmp_path_factory):
     p1 = tj.Params.paper(1)
     truth = p1.replace(gamma=np.asarray(p1.gamma) * np.array([0.8, 0.9]))
     log = str(folder / "clamped.csv")
-    daq_log(log, t, truth, tj.LinearChirp(1.0, 2.0, 40.0, T), model=tj.Model(rig=tj.Clamped()),
-            outputs=("w1_tip", "w2_tip"), noise=0.02, seed=3)
+    clean, _ = daq_log(log, t, truth, tj.LinearChirp(1.0, 2.0, 40.0, T), model=tj.Model(rig=tj.Clamped()),
+                       outputs=("w1_tip", "w2_tip"), noise=0.02, seed=3)
     result = str(folder / "result.json")
     assert twfbip(["fit", log, "--rig", "clamped", "--modes", "1", "--free", "gamma", "--out", result, "--quiet"]) == 0
-    return {"folder": folder, "log": log, "result": result, "truth": np.asarray(truth.gamma)}
+    return {"folder": folder, "log": log, "result": result, "truth": np.asarray(truth.gamma), "clean": clean}
 
 
 def test_cli_profile_of_a_piezo_gain_is_the_wald_interval(clamped_fit, capsys):
@@ -206,16 +206,20 @@ def test_coverage_of_the_wald_interval_of_a_linear_model(clamped_fit):
 
     fit = rebuild(clamped_fit["result"], [clamped_fit["log"]])
     z_true = z_of_values(fit.problem.free, clamped_fit["truth"])
-    # From the fit's estimate (z = 0), in the bootstrap test's shapes: the same compiled solve.
-    cov = coverage(fit.problem, z_true, REPLICATES, seed=7, chunk=CHUNK)
+    # From the fit's estimate (z = 0), in the bootstrap test's shapes: the same compiled solve; the
+    # clean outputs from the tight adaptive solve the log was made by, not the fit's own path.
+    cov = coverage(fit.problem, z_true, REPLICATES, clean=[clamped_fit["clean"]], profile=3, seed=7, chunk=CHUNK)
     assert cov.converged.all()
+    # A model linear in its values: the profile interval is the Wald one, so each holds the truth alike.
+    np.testing.assert_array_equal(cov.covered["profile"][:3], cov.covered["wald"][:3])
+    assert np.all(np.isnan(cov.covered["profile"][3:])) and cov.counts() == {"wald": REPLICATES, "profile": 3}
     np.testing.assert_allclose(cov.truth, clamped_fit["truth"], rtol=1e-12)
     # 95 % nominal; 40 replicates: binomial standard error 3.4 %.
     assert np.all(np.abs(cov.fractions()["wald"] - 0.95) < 0.11), cov.fractions()
     z_std = cov.z_scores.std(axis=0, ddof=1)
     assert np.all((z_std > 0.7) & (z_std < 1.35)), z_std
     data = cov.to_json()
-    assert set(data["coverage"]) == {"wald"} and data["replicates"] == REPLICATES
+    assert set(data["coverage"]) == {"wald", "profile"} and data["replicates"] == REPLICATES
     assert "gamma[0]" in cov.table()
 
 

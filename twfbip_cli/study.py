@@ -6,7 +6,7 @@
     twfbip study control-tuning --out DIR [--modes 1] [--iterations 10] [--t1 1] [--samples 11] [--tilts 0.05,0.1]
         [--held-out 0.07,0.12] [--vary 'K_t~lognormal(0.02,1.1)'] [--learning-rate 0.05]
     twfbip study coverage --out DIR [--case well-excited|weak] [--replicates 100] [--bootstrap 0]
-        [--duration 1] [--rate 300] [--seed 0]
+        [--profile 0] [--duration 1] [--rate 300] [--seed 0]
 """
 
 from __future__ import annotations
@@ -84,15 +84,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameter draws per run (default: K_t~lognormal(0.02,1.1))")
     t.add_argument("--learning-rate", type=positive_float, default=0.05,
                    help="Adam step on relative gain changes (default 0.05)")
-    v = sub.add_parser("coverage", help="how often the 95 % Wald and bootstrap intervals of a clamped fit hold the truth",
+    v = sub.add_parser("coverage", help="how often the 95 % Wald, profile and bootstrap intervals of a clamped fit hold the truth",
                        description="Fit many replicate noisy clamped-rig logs and count how often the 95 % Wald "
-                       "(and bootstrap) intervals hold the true values; writes coverage.md and coverage.json.")
+                       "(and profile, bootstrap) intervals hold the true values; writes coverage.md and coverage.json.")
     v.add_argument("--out", required=True, metavar="DIR", help="output folder (coverage.md, coverage.json)")
     v.add_argument("--case", choices=("well-excited", "weak"), default="well-excited",
                    help="chirp to 60 Hz (both modes) or to 25 Hz (second modes barely excited) (default well-excited)")
     v.add_argument("--replicates", type=_int_in(2, 100000), default=100, help="replicate logs (default 100)")
     v.add_argument("--bootstrap", type=_int_in(0, 100000), default=0,
-                   help="bootstrap replicates per fit for the percentile interval (default 0: Wald only)")
+                   help="bootstrap replicates per fit for the percentile interval (default 0: none)")
+    v.add_argument("--profile", type=_int_in(0, 100000), default=0,
+                   help="how many replicates (the first) get profile likelihood intervals (default 0: none)")
     v.add_argument("--duration", type=positive_float, default=1.0, help="log length [s] (default 1)")
     v.add_argument("--rate", type=positive_float, default=300.0, help="sample rate [Hz] (default 300)")
     v.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the command's random numbers: the noise (default 0)")
@@ -171,10 +173,11 @@ def main(argv: list[str]) -> int:
                   vary=vary, learning_rate=a.learning_rate))
         print(f"wrote {out / 'tuning.md'}, tuning.json, compare.md, cost_curves.png and gains_*.json in {out}/",
               file=sys.stderr)
+    elif a.study == "coverage":
         from experiments.coverage import run
 
         out = _check_folder(a.out)
-        text, data, _ = run(a.case, a.replicates, a.bootstrap, a.duration, a.rate, a.seed,
+        text, data, _ = run(a.case, a.replicates, a.bootstrap, a.duration, a.rate, a.seed, profile=a.profile,
                             say=say_on_stderr)
         write_text(out / "coverage.md", text)
         write_json(out / "coverage.json", data)
