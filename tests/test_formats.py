@@ -61,22 +61,49 @@ def test_mat_gives_the_csv_errors(tmp_path):
         load_log(tmp_path / "none.mat")
 
 
-@pytest.mark.parametrize("suffix, module", [(".parquet", "pyarrow"), (".h5", "h5py")])
-def test_optional_formats(tmp_path, csv_log, suffix, module):
-    path = tmp_path / f"log{suffix}"
-    if importlib.util.find_spec(module) is None:
-        path.write_bytes(b"\0" * 16)
-        with pytest.raises(LogError, match=rf"needs the optional package '{module}': pip install"):
-            load_log(path)
-        return
+OPTIONAL = [(".parquet", "pyarrow"), (".h5", "h5py")]
+
+
+def write_optional(path, suffix, columns):
+    """`columns` written as a lab's Parquet table or HDF5 group would hold them."""
     if suffix == ".parquet":
         import pyarrow as pa
         import pyarrow.parquet as pq
-        pq.write_table(pa.table(COLUMNS), path)
+        pq.write_table(pa.table(columns), path)
     else:
         import h5py
         with h5py.File(path, "w") as f:
             g = f.create_group("log")
-            for k, v in COLUMNS.items():
+            for k, v in columns.items():
                 g[k] = v
+
+
+@pytest.mark.parametrize("suffix, module", OPTIONAL)
+def test_optional_format_missing_package(tmp_path, suffix, module):
+    if importlib.util.find_spec(module) is not None:
+        pytest.skip(f"{module} is installed")
+    path = tmp_path / f"log{suffix}"
+    path.write_bytes(b"\0" * 16)
+    with pytest.raises(LogError, match=rf"needs the optional package '{module}': pip install"):
+        load_log(path)
+
+
+@pytest.mark.parametrize("suffix, module", OPTIONAL)
+def test_optional_format_round_trip(tmp_path, csv_log, suffix, module):
+    pytest.importorskip(module)
+    path = tmp_path / f"log{suffix}"
+    write_optional(path, suffix, COLUMNS)
     same_log(load_log(path), csv_log)
+    # The CSV's validation and one-line errors, through the same reader.
+    bad = dict(COLUMNS, t=T.copy())
+    bad["t"][10] = bad["t"][9]
+    write_optional(tmp_path / f"time{suffix}", suffix, bad)
+    with pytest.raises(LogError, match=rf"time{suffix}: row 12, column 't': .* t must be strictly increasing"):
+        load_log(tmp_path / f"time{suffix}")
+    if suffix == ".h5":  # a Parquet table cannot hold columns of unequal length
+        write_optional(tmp_path / "short.h5", suffix, dict(COLUMNS, strain1=COLUMNS["strain1"][:-1]))
+        with pytest.raises(LogError, match=r"short.h5: column 'strain1' has 49 samples, column '\w+' has 50"):
+            load_log(tmp_path / "short.h5")
+    (tmp_path / f"junk{suffix}").write_bytes(b"not a table at all" * 10)
+    with pytest.raises(LogError, match=rf"junk{suffix}: "):
+        load_log(tmp_path / f"junk{suffix}")

@@ -73,11 +73,13 @@ def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift
     logged = y.copy()
     if delay:  # the laser's latency; the other columns are on time
         logged[:, 0] = delayed[:, 0]
+    # The gauge factor scales the strain, not the bridge's imbalance: the gain acts before
+    # the offset is added (the measurement model's `gain * y + offset`).
+    if gain:
+        logged[:, 2] *= GAIN_S1
     if offset:
         logged[:, 0] += OFFSET_W1
         logged[:, 2] += OFFSET_S1
-    if gain:
-        logged[:, 2] *= GAIN_S1
     if drift:
         logged[:, 1] += DRIFT_W2 * (T - T[0])
     rng = np.random.default_rng(seed)
@@ -184,8 +186,6 @@ def test_spikes_robust_loss_and_diagnosis(truth_runs, tmp_path):
         np.testing.assert_allclose(robust.stderr, ls.stderr, rtol=0.15)
 
 
-@pytest.mark.xfail(strict=False, reason="known: with every defect at once, offset.strain1 comes out 5-11 standard errors "
-                   "from the truth (the other terms and the physical estimates within 1.3); cause not yet found")
 def test_all_defects_together(truth_runs, tmp_path):
     truth = truth_runs[0]
     path = sensor_log(tmp_path / "all.csv", truth_runs, delay=True, offset=True, gain=True, spikes=True, quantum=True,
@@ -202,7 +202,12 @@ def test_all_defects_together(truth_runs, tmp_path):
     for d in analysis.diagnoses:
         print("  diagnosis:", d.message)
     named = {(d.term, d.output) for d in analysis.diagnoses}
-    assert {("delay", "w1_tip"), ("spikes", "w1_tip"), ("gain", "strain1")} <= named, analysis.summary
+    assert {("delay", "w1_tip"), ("spikes", "w1_tip"), ("offset", "w1_tip"), ("offset", "strain1")} <= named, \
+        analysis.summary
+    # Without the terms, beam 1's coupling gamma[0] scales both w1_tip and strain1: the bare
+    # fit sees only their ratio, and puts it on the column its weights favour (here gamma[0]
+    # follows strain1 and w1_tip shows a gain of 1 / 1.06).
+    assert named & {("gain", "w1_tip"), ("gain", "strain1")}, analysis.summary
     assert not analysis.adequate
 
 

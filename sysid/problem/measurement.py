@@ -6,7 +6,8 @@ For each output column,
 
 with `y` the simulated output and `t0` the log's first sample time. `gain` is a
 gauge-factor or calibration error (> 0), `offset` a mounting or bridge offset (in
-the column's unit), `delay` a sensor or DAQ latency [s] (>= 0, any fraction of a
+the column's logged unit, added after the gain: a gauge factor scales the strain, not
+the bridge's imbalance), `delay` a sensor or DAQ latency [s] (>= 0, any fraction of a
 sample interval), `drift` an offset that grows linearly in time (a gyro's bias
 drift, in the column's unit per second). The defaults (gain 1, offset 0, delay 0,
 drift 0) are an ideal sensor. Each term is fixed (a calibration the user knows:

@@ -79,12 +79,14 @@ class _Regression:
     size: np.ndarray
     rss: float
     total: float
+    remainder: np.ndarray  # the residual less the terms' fitted shapes, at every sample
 
 
 def _regress(t, e, s, use, terms=(0, 1, 2, 3)) -> _Regression:
     """Least squares of `e` on `[1, s, -ds/dt, t - t0]` (the columns `terms`) over `use`."""
     rate = np.gradient(s, t)
-    X = np.stack([np.ones_like(t), s, -rate, t - t[0]], axis=1)[use][:, list(terms)]
+    X_all = np.stack([np.ones_like(t), s, -rate, t - t[0]], axis=1)[:, list(terms)]
+    X = X_all[use]
     # Unit-norm columns: the design's condition does not depend on the units.
     norms = np.linalg.norm(X, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
@@ -94,7 +96,7 @@ def _regress(t, e, s, use, terms=(0, 1, 2, 3)) -> _Regression:
     rss = float(np.sum((r - Xn @ coef) ** 2))
     total = float(np.sum(r**2))
     cov = np.linalg.pinv(Xn.T @ Xn) * rss / max(r.size - len(terms), 1)
-    out = _Regression(*(np.zeros(len(TERMS)) for _ in range(4)), rss, total)
+    out = _Regression(*(np.zeros(len(TERMS)) for _ in range(4)), rss, total, e - X_all @ (coef / norms))
     for k, i in enumerate(terms):
         others = [m for m in range(len(terms)) if m != k]
         c, *_ = np.linalg.lstsq(Xn[:, others], r, rcond=1e-12)
@@ -127,6 +129,33 @@ def peak_lag(t: Float[np.ndarray, " K"], measured: Float[np.ndarray, " K"], simu
     return best_lag
 
 
+def _spikes(e: Float[np.ndarray, " K"], ok: np.ndarray, floor: float) -> np.ndarray:
+    """The samples beyond `SPIKE_SIGMAS` robust sigmas of `e` (and of the noise floor: a
+    noise-free log's residual is the solver's error, whose tails say nothing of the sensor)."""
+    sigma = _robust_sigma(e[ok])
+    return ok & (np.abs(e - np.median(e[ok])) > SPIKE_SIGMAS * max(sigma, floor, 1e-300))
+
+
+def _regress_terms(t, y, s, use) -> tuple[_Regression, float]:
+    """The residual `y - s` regressed on the terms over `use`, with a delay found by shifting.
+
+    A latency of a good fraction of a period is not linear in the delay (it also looks
+    like a gain below 1): once the first regression sees one, shift the simulation by it
+    until the delay's coefficient vanishes (Gauss-Newton on the delay), then regress again.
+    Returns the regression (its delay estimate relative to the shift) and the shift."""
+    delay = 0.0
+    fit = _regress(t, y - s, s, use)
+    for _ in range(8):
+        if fit.tstat[2] < T_MIN or not np.isfinite(fit.estimates[2]):
+            break
+        delay = max(delay + float(fit.estimates[2]) / max(1.0 + float(fit.estimates[1]), 0.1), 0.0)
+        shifted = np.asarray(delayed(jnp.asarray(t), jnp.asarray(s)[:, None], jnp.asarray([delay])))[:, 0]
+        fit = _regress(t, y - shifted, shifted, use)
+        if abs(fit.estimates[2]) < 1e-3 * delay:
+            break
+    return fit, delay
+
+
 def diagnose_output(
     log: str, output: str, t: Float[np.ndarray, " K"], measured: Float[np.ndarray, " K"],
     simulated: Float[np.ndarray, " K"], floor: float = 0.0, free: Sequence[str] = (), robust: bool = False,
@@ -147,34 +176,27 @@ def diagnose_output(
         return []
     unit = output_table(1)[output].unit
     found: list[Diagnosis] = []
-    sigma = _robust_sigma(e[ok])
-    # Beyond the robust sigma and the floor: a noise-free log's residual is the solver's
-    # error, whose tails say nothing of the sensor.
-    spikes = ok & (np.abs(e - np.median(e[ok])) > SPIKE_SIGMAS * max(sigma, floor, 1e-300))
+    # Spikes are judged against what the sensor terms leave: a latency's or an offset's
+    # residual can be many noise sigmas wide and would hide them. First against the raw
+    # residual, then against the regression's remainder, and the regression once more
+    # without the spikes that the remainder shows.
+    spikes = _spikes(e, ok, floor)
+    fit, delay = _regress_terms(t, y, s, ok & ~spikes)
+    wider = _spikes(fit.remainder, ok, floor)
+    if np.any(wider & ~spikes):
+        spikes = spikes | wider
+        fit, delay = _regress_terms(t, y, s, ok & ~spikes)
+    use = ok & ~spikes
     n_spikes = int(np.sum(spikes))
     if n_spikes >= MIN_SPIKES and not robust:
-        z = (e[ok] - np.mean(e[ok])) / np.std(e[ok])
+        rest = fit.remainder
+        z = (rest[ok] - np.mean(rest[ok])) / np.std(rest[ok])
         kurtosis = float(np.mean(z**4) - 3.0)
-        share = float(np.sum((e[spikes] - np.median(e[ok])) ** 2) / np.sum((e[ok] - np.median(e[ok])) ** 2))
+        share = float(np.sum((rest[spikes] - np.median(rest[ok])) ** 2) / np.sum((e[ok] - np.median(e[ok])) ** 2))
         found.append(Diagnosis(log, output, "spikes", float(n_spikes), share,
                                f"{output} in {log}: {n_spikes} samples beyond {SPIKE_SIGMAS:g} sigma of the residual "
                                f"(heavy tails, excess kurtosis {kurtosis:.3g}; first at t = {t[spikes][0]:.4g} s): "
                                "a robust loss down-weights them: --loss huber"))
-    use = ok & ~spikes
-    # A latency of a good fraction of a period is not linear in the delay (it also looks
-    # like a gain below 1): once the first regression sees one, shift the simulation by it
-    # until the delay's coefficient vanishes (Gauss-Newton on the delay), then regress again.
-    delay = 0.0
-    shifted = s
-    fit = _regress(t, e, s, use)
-    for _ in range(8):
-        if fit.tstat[2] < T_MIN or not np.isfinite(fit.estimates[2]):
-            break
-        delay = max(delay + float(fit.estimates[2]) / max(1.0 + float(fit.estimates[1]), 0.1), 0.0)
-        shifted = np.asarray(delayed(jnp.asarray(t), jnp.asarray(s)[:, None], jnp.asarray([delay])))[:, 0]
-        fit = _regress(t, y - shifted, shifted, use)
-        if abs(fit.estimates[2]) < 1e-3 * delay:
-            break
     if delay > 0:
         # The delay's share: what the shift removes from the residual of the other three terms.
         without = _regress(t, e, s, use, terms=(0, 1, 3))
