@@ -5,7 +5,7 @@ rtol 1e-8, atol 1e-10. Batches of B parameter draws (zeta, gamma, K_t, 20 % logn
 through one `jit(vmap(simulate))`; per-trajectory time = steady wall time / B (best of
 `--repeats`). Gradients on one trajectory: reverse mode (`jax.grad` of a tip-deflection
 loss in zeta, gamma, K_t: 7 values) and forward mode (`jax.jacfwd` of the tip deflections
-in zeta, gamma: 6 values, `adjoint="forward"`, as a fit's Jacobian), each as a ratio to
+in zeta, gamma: 6 values, `adjoint=diffrax.ForwardMode()`, as a fit's Jacobian), each as a ratio to
 the forward solve measured in the same process. Compile time = first call - steady.
 Run: `python benchmarks/throughput.py [--batches 1 64 1024]`.
 """
