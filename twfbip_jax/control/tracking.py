@@ -15,6 +15,8 @@ parallel to the path's would need another speed to keep its along-track place.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -65,17 +67,22 @@ def drive_reference(command: AbstractSignal, t1: float, dt: float = REFERENCE_DT
 class TrackingController(AbstractPolicy):
     """`u = sat(F c - K (e - S c))`: LQR `K` on the body-frame error `e` to the reference path.
 
-    `feedback` is the balancing LQR (its gain, input channels and limits; its own
+    `balance` is the balancing LQR (its gain, input channels and limits; its own
     reference and offset are not used), `path` the table of `drive_reference`,
     `steady` and `feedforward` the `(S, F)` of `steady_state`, `c = (v, omega)` the
     command at `t`.
     """
 
-    feedback: LinearFeedback
+    balance: LinearFeedback
     path: Float[Array, "K 6"]
     steady: Float[Array, "M 2"]
     feedforward: Float[Array, "m 2"]
     lateral_gain: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(LATERAL_GAIN), converter=jnp.asarray)
+    feedback: ClassVar[bool] = True
+
+    @property
+    def drives_patches(self) -> bool:
+        return self.balance.drives_patches
 
     def reference(self, t) -> Float[Array, "5"]:
         """`(X_r, Y_r, phi_r, v, omega)` at `t` (held after the table's end)."""
@@ -95,7 +102,7 @@ class TrackingController(AbstractPolicy):
 
     def voltages(self, t, q, q_dot, params: Params):
         e, cmd = self.error(t, q, q_dot)
-        fb = self.feedback
+        fb = self.balance
         u = saturate(self.feedforward @ cmd - fb.gain @ e, fb.limits, fb.smooth)
         return (u[:2], u[2:]) if len(fb.inputs) == 4 else (jnp.zeros(2), u)
 
