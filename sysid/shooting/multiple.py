@@ -18,6 +18,14 @@ block-tridiagonal normal equations. States are minimal coordinates
 `(X_dot, Y_dot)`, so no estimated state slips sideways.
 
 Starting states come from the data (`start_states`, the rule in docs/shooting.md).
+
+Measurement terms (`sysid.problem.measurement`) are global parameters like the
+physical ones: a segment's simulated outputs pass through its log's offset, gain and
+drift (the drift counted from the log's first sample, not the segment's), so they
+enter each segment's Jacobian block `B_k` and nothing else changes. A delay cannot: the
+log at a segment's first samples shows the output before the segment starts, which
+belongs to the previous segment's state, so the residuals of segment k would depend on
+state k-1 and the blocks would no longer be independent given the parameters.
 """
 
 from __future__ import annotations
@@ -49,6 +57,7 @@ from twfbip_jax.structure.state import from_minimal, minimal_names, minimal_size
 from sysid.shooting.block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
 from sysid.problem.experiment import Experiment
 from sysid.problem.free import FreeParameters
+from sysid.problem.measurement import Measurement, split_name
 from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
@@ -91,6 +100,10 @@ class Segments(eqx.Module):
     mask: Bool[Array, "N K m"]
     scale: Float[Array, "N m"]  # each output's noise sigma in the segment's log (`noise.first_guess`)
     failed: Float[Array, "N m"]  # the residual of a sample that was not simulated
+    t0: Float[Array, " N"]  # the segment's start time from its log's first sample
+    sensors: Measurement  # the fixed measurement terms of the segment's log, per column (N, m)
+    # select[k, a, j, i] = 1 where free value i is term a (offset, gain, drift) of column j of segment k's log.
+    select: Float[Array, "N 3 m p"]
 
 
 class ShootingProblem(eqx.Module):
@@ -100,6 +113,7 @@ class ShootingProblem(eqx.Module):
     options: SolverOptions  # its fixed step times (`segment_grid`) are runtime arrays
     outputs: tuple[str, ...] = eqx.field(static=True)
     hold: bool = eqx.field(static=True)
+    observed: bool = eqx.field(static=True)  # whether any log's sensor is not ideal (else the terms are skipped)
     free: FreeParameters
     segments: Segments
     ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length
@@ -222,10 +236,13 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     if any(e.is_state for e in free.elements):
         raise ShootingError("multiple shooting estimates every segment's state: drop the free initial states (y0.*)",
                             "free_state")
-    if any(e.is_measurement for e in free.elements) or any(e.measurement for e in experiments):
-        raise ShootingError("measurement terms (offset.COL, gain.COL, delay.COL, drift.COL) are fitted by single "
-                            "shooting only: fix them at the ideal sensor's values or fit without multiple shooting",
-                            "measurement")
+    delays = [e.label for e in free.elements if e.is_measurement and split_name(e.name)[0] == "delay"]
+    delays += [f"{name} = {v:g} s in {e.log.path}" for e in experiments for name, v in e.measurement.items()
+               if split_name(name)[0] == "delay" and v != 0]
+    if delays:
+        raise ShootingError(f"multiple shooting cannot apply a sensor delay ({', '.join(delays)}): the log at a "
+                            "segment's start shows the previous segment's output; fit the delay by single shooting, "
+                            "or fix it at 0", "measurement")
     first = experiments[0]
     for exp in experiments[1:]:
         if exp.model != first.model or exp.options != first.options or exp.log.output_names != first.log.output_names:
@@ -250,12 +267,16 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         raise ShootingError("multiple shooting needs every log at the same sample rate")
     names = first.log.output_names
     spreads = output_spreads(experiments)
-    rows, link, sigma = [], [], []
-    for exp, lay in zip(experiments, layouts):
+    rows, link, sigma, t0, sensors, select = [], [], [], [], [], []
+    for k, (exp, lay) in enumerate(zip(experiments, layouts)):
         rows += _segments_of(exp, lay, names, hold)
         link += [1.0] * (lay.n - 1) + [0.0]
         noise = first_guess(exp)
         sigma += [[noise[n] for n in names]] * lay.n
+        dt = float(np.mean(np.diff(exp.times)))
+        t0 += [j * lay.m * dt for j in range(lay.n)]
+        sensors += [Measurement.build(names, exp.measurement)] * lay.n
+        select += [_selection(free, k, names)] * lay.n
     sigma = np.asarray(sigma)
     stack = lambda *xs: jnp.stack([jnp.asarray(x) for x in xs])
     measured = np.stack([r["measured"] for r in rows])
@@ -266,22 +287,48 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         motor=jax.tree.map(stack, *[r["motor"] for r in rows]),
         measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask), scale=jnp.asarray(sigma),
         failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / sigma),
+        t0=jnp.asarray(t0), sensors=jax.tree.map(stack, *sensors), select=jnp.asarray(np.array(select)),
     )
     m = layouts[0].m
     dt = float(np.mean(np.diff(first.times)))
     d = minimal_size(first.model.rig, first.params.n_modes)
     return ShootingProblem(
         model=first.model, options=dataclasses.replace(first.options, adjoint=diffrax.ForwardMode()),
-        outputs=names, hold=hold, free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
+        outputs=names, hold=hold, observed=bool(np.any(select) or any(e.measurement for e in experiments)),
+        free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
         state_scale=jnp.ones(d), link=jnp.asarray(link),
         penalty=jnp.asarray(PENALTIES[0]),
     )
 
 
+_SELECTED = ("offset", "gain", "drift")  # the measurement terms multiple shooting applies (`Segments.select`)
+
+
+def _selection(free: FreeParameters, k: int, names: tuple[str, ...]) -> np.ndarray:
+    """`Segments.select` of log `k`: which free value is which term of which column."""
+    select = np.zeros((len(_SELECTED), len(names), len(free)))
+    for i, e in enumerate(free.elements):
+        if e.is_measurement and e.applies_to(k):
+            term, column = split_name(e.name)
+            if column in names:
+                select[_SELECTED.index(term), names.index(column), i] = 1.0
+    return select
+
+
+def _sensors(problem: ShootingProblem, seg: Segments, values) -> Measurement:
+    """The segment's measurement model at the free `values` (its log's fixed terms elsewhere)."""
+    terms = {}
+    for a, term in enumerate(_SELECTED):
+        chosen = seg.select[a]  # (m, p)
+        terms[term] = jnp.where(jnp.any(chosen != 0, axis=1), chosen @ values, getattr(seg.sensors, term))
+    return eqx.tree_at(lambda m: (m.offset, m.gain, m.drift), seg.sensors, (terms["offset"], terms["gain"], terms["drift"]))
+
+
 def _segment(problem: ShootingProblem, s, z, seg: Segments):
     """One segment from scaled minimal state `s`: scaled residual rows, scaled end state, outputs."""
     rig, n = problem.model.rig, problem.n_modes
-    params = problem.free.params(seg.params, problem.free.values(z))
+    values = problem.free.values(z)
+    params = problem.free.params(seg.params, values)
     system = System.build(problem.model, params, seg.piezo, seg.motor)
     y0 = from_minimal(rig, n, s * problem.state_scale)
     # Held voltages jump where the log's change (zoh inputs at every sample): the solver
@@ -289,6 +336,11 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     trajectory = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
     y_end = trajectory.y_end
     out = output_columns(simulation(system, trajectory), problem.outputs)
+    if problem.observed:
+        # No delay here (`build` refuses one), so the sensor acts sample by sample: the
+        # drift runs from the log's first sample.
+        sensors = _sensors(problem, seg, values)
+        out = sensors.gain * out + sensors.offset + sensors.drift * (seg.t0 + problem.ts)[:, None]
     r = (out - seg.measured) / seg.scale
     r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
     return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out
@@ -357,6 +409,15 @@ def _propagate(problem: ShootingProblem, z, targets, C, C_pinv, first, rest):
     return S
 
 
+def _sensor_input(exp: Experiment, name: str) -> np.ndarray:
+    """The logged column `name` with its fixed offset, drift and gain undone (the free
+    terms start at the ideal sensor's values)."""
+    y = np.asarray(exp.log.outputs[name], float)
+    fixed = exp.measurement
+    drift = fixed.get(f"drift.{name}", 0.0) * (exp.times - exp.times[0])
+    return (y - fixed.get(f"offset.{name}", 0.0) - drift) / fixed.get(f"gain.{name}", 1.0)
+
+
 def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float, z) -> np.ndarray:
     """Minimal start states `(N, d)` [SI] by the rule of docs/shooting.md.
 
@@ -377,7 +438,7 @@ def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], se
             i = min(k * lay.m, t.size - 1)
             vals = []
             for name in used:
-                vals += list(value_and_rate(t, np.asarray(exp.log.outputs[name], float), i, sigma[name]))
+                vals += list(value_and_rate(t, _sensor_input(exp, name), i, sigma[name]))
             vals = np.asarray(vals)
             ok = np.isfinite(vals)
             C = np.where(ok[:, None], rows, 0.0)
