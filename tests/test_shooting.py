@@ -229,13 +229,17 @@ def balance(tmp_path_factory):
     sim = closed_loop(10.0, truth)
     clean = every_other_sample(tj.output_columns(sim, OUTPUTS), BALANCE_T1)
     rng = np.random.default_rng(7)
-    noisy = clean + rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    noise = rng.normal(size=clean.shape) * NOISE * clean.std(axis=0)
+    noisy = clean + noise
     folder = tmp_path_factory.mktemp("balance")
     path = str(folder / "balance.csv")
     outputs = {k: noisy[:, j] for j, k in enumerate(OUTPUTS)}
     write_log(path, every_other_sample(sim.t, BALANCE_T1), outputs,
               piezo=every_other_sample(sim.piezo_voltage, BALANCE_T1), motor=every_other_sample(sim.motor_voltage, BALANCE_T1))
-    return dict(path=path, folder=folder, truth=true_values(truth))
+    from sysid.results.residual_analysis import autocorrelation_test
+
+    noise_q = {k: autocorrelation_test(noise[:, j]).statistic for j, k in enumerate(OUTPUTS)}
+    return dict(path=path, folder=folder, truth=true_values(truth), noise_q=noise_q)
 
 
 @pytest.fixture(scope="module")
@@ -265,7 +269,12 @@ def balance_fit(balance):
     fit = shooting.fit([exp], free, SEGMENT_S, hold=True)
     result = shooting.summarize(fit, [exp])
     report = shooting.report(fit)
-    return dict(labels=result.labels, values=result.values.tolist(), stderr=result.stderr.tolist(),
+    # Ljung-Box Q of each output's residual (log minus the stitched segments), and the noise's own.
+    from sysid.results.residual_analysis import autocorrelation_test
+
+    stitched = shooting.stitched(fit, [exp])[0]
+    whiteness = {n: autocorrelation_test(exp.log.outputs[n] - stitched[:, j]) for j, n in enumerate(exp.log.output_names)}
+    return dict(whiteness=whiteness, noise_q=balance["noise_q"], labels=result.labels, values=result.values.tolist(), stderr=result.stderr.tolist(),
                 converged=fit.converged, max_defect=fit.max_defect, segments=fit.problem.n_segments,
                 rounds=[(mu, it) for mu, it, *_ in fit.rounds],
                 fit_percent=result.fit_percent, identifiability=result.identifiability.status,
@@ -300,6 +309,18 @@ def test_multiple_shooting_recovers_the_parameters(balance, balance_fit):
     errors = (np.asarray(fit["values"]) - balance["truth"]) / np.asarray(fit["stderr"])
     print(f"balancing fit, 6 s at 200 Hz, 12 x 0.5 s: rounds {fit['rounds']}, errors in stderr "
           f"{dict(zip(fit['labels'], np.round(errors, 2)))}, largest defect {fit['max_defect']:.2g}")
+
+
+def test_residuals_of_the_balancing_fit_are_white(balance_fit):
+    """No false alarm: each output's residual passes the Ljung-Box test, and `phi`'s Q is
+    the noise's own within a few units (the fit leaves no slow residual on the yaw)."""
+    q = {n: round(t.statistic, 1) for n, t in balance_fit["whiteness"].items()}
+    print("balancing fit, Ljung-Box Q of the residuals:", q, "of the noise alone:",
+          {n: round(v, 1) for n, v in balance_fit["noise_q"].items()})
+    for name, test in balance_fit["whiteness"].items():
+        assert test.statistic < test.threshold, (name, test.statistic, test.threshold)
+    phi = balance_fit["whiteness"]["phi"].statistic
+    assert abs(phi - balance_fit["noise_q"]["phi"]) < 3, (phi, balance_fit["noise_q"]["phi"])
 
 
 def test_continuity_defects_below_tolerance(balance_fit):
