@@ -173,7 +173,7 @@ class FitError(RuntimeError):
 
 def unstable_open_loop(experiments: Sequence[Experiment]) -> bool:
     """Whether the fit replays logged voltages open loop on a rig that can fall."""
-    return experiments[0].model.rig.can_fall and not experiments[0].motor.sampled
+    return experiments[0].model.rig.can_fall and not experiments[0].motor.holds_samples
 
 
 def check_replay(experiments: Sequence[Experiment], free: FreeParameters, z0) -> None:

@@ -450,7 +450,7 @@ def motor_policy(name: str, n: int):
 
 
 def _unstable_hint(experiments) -> str:
-    if not experiments[0].model.rig.can_fall or experiments[0].motor.sampled:
+    if not experiments[0].model.rig.can_fall or experiments[0].motor.holds_samples:
         return ""
     return ("; the robot is unstable open loop, so replaying logged voltages diverges: use --shooting SECONDS "
             "(multiple shooting, e.g. --shooting 0.5) or --policy GAINS.json (closed loop with the known controller)")

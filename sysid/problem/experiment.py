@@ -179,7 +179,7 @@ class Experiment(Conditions):
         A digital controller (a gains file's) closes the loop in the simulation
         instead, whatever the log's `Va` columns say (docs/shooting.md), bound to the log's samples.
         """
-        if self.motor.sampled:
+        if self.motor.holds_samples:
             try:
                 return self.motor.bind(self.times)
             except ValueError as e:

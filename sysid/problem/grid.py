@@ -79,7 +79,7 @@ def exact_applies(experiment: Experiment) -> bool:
     """Whether the fit solves `experiment` exactly (`integration.exact`): a linear rig, evenly
     spaced samples, and a motor policy that neither feeds back to the patches nor holds samples."""
     policy = experiment.motor_policy()
-    return (experiment.model.rig.linear and not policy.drives_patches and not policy.sampled
+    return (experiment.model.rig.linear and not policy.drives_patches and not policy.holds_samples
             and uniform_samples(experiment.times))
 
 
@@ -89,7 +89,7 @@ def check_grid(experiment: Experiment) -> tuple[SolverOptions, GridCheck]:
     options = experiment.options
     policy = experiment.motor_policy()
     # A digital controller's closed loop is integrated tick to tick, adaptively.
-    if experiment.steps == "adaptive" or policy.sampled:
+    if experiment.steps == "adaptive" or policy.holds_samples:
         return options, GridCheck(0, 0, math.nan)
     if exact_applies(experiment):
         return dataclasses.replace(options, exact=True, step_ts=None), GridCheck(

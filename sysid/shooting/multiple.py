@@ -249,7 +249,7 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
             raise ShootingError(f"{exp.log.path}: multiple shooting fits logs of one model with the same output columns")
         if exp.params.n_modes != first.params.n_modes:
             raise ShootingError(f"{exp.log.path}: every log needs the same number of modes")
-    if any(e.motor.sampled for e in experiments):
+    if any(e.motor.holds_samples for e in experiments):
         raise ShootingError("multiple shooting replays the logged Va1, Va2 (held from sample to sample for a digital "
                             "controller's output), it does not close the loop with a digital controller: fit the closed "
                             "loop by single shooting", "controller")

@@ -71,7 +71,7 @@ class DigitalController(AbstractPolicy):
     dither: AbstractSignal | None = None
     ticks: Float[Array, " T"] | None = None
     feedback: ClassVar[bool] = True
-    sampled: ClassVar[bool] = True
+    holds_samples: ClassVar[bool] = True
 
     def __check_init__(self):
         if isinstance(self.rate, (int, float)) and not (math.isfinite(self.rate) and self.rate > 0):

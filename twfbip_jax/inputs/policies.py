@@ -32,7 +32,7 @@ class AbstractPolicy(eqx.Module):
     #: depend on time alone, so that a linear rig driven by them stays linear.
     feedback: ClassVar[bool] = False
     #: Whether the policy holds a value between ticks that the integrator carries (`sample`).
-    sampled: ClassVar[bool] = False
+    holds_samples: ClassVar[bool] = False
 
     @property
     def drives_patches(self) -> bool:
@@ -76,6 +76,8 @@ class NoMotor(AbstractPolicy):
 
 class PaperLaw(AbstractPolicy):
     """The paper's eq 46: `V_aj = k_theta max(theta_j, 0)` with `k_theta` from `params`."""
+
+    feedback: ClassVar[bool] = True
 
     def __call__(self, t, q, q_dot, params):
         return params.k_theta * jnp.maximum(q[3:5], 0.0)

@@ -56,7 +56,7 @@ def check_linear(system: System) -> None:
     rig = system.model.rig
     if not rig.linear:
         raise ValueError(f"the exact solution needs a linear rig; the {rig.name!r} rig is not (use a solver)")
-    if system.motor.drives_patches or system.motor.sampled:
+    if system.motor.drives_patches or system.motor.holds_samples:
         raise ValueError("the exact solution needs open-loop piezo voltages and no held controller state; this "
                          "motor policy feeds the state back to the patches or holds a sample (use a solver)")
 
