@@ -39,6 +39,9 @@ from sysid.problem.measurement import delayed
 
 SPIKE_SIGMAS = 6.0
 MIN_SPIKES = 2
+# Spikes hidden under a sensor term's residual are named only if what the terms leave has
+# heavy tails (0.5 % spikes of 10-40 sigma give an excess kurtosis above 100, Gaussian noise 0).
+SPIKE_KURTOSIS = 10.0
 T_MIN = 5.0
 SHARE_MIN = 0.05
 MAX_LAG_SAMPLES = 25
@@ -129,6 +132,11 @@ def peak_lag(t: Float[np.ndarray, " K"], measured: Float[np.ndarray, " K"], simu
     return best_lag
 
 
+def _excess_kurtosis(e: Float[np.ndarray, " N"]) -> float:
+    z = (e - np.mean(e)) / max(float(np.std(e)), 1e-300)
+    return float(np.mean(z**4) - 3.0)
+
+
 def _spikes(e: Float[np.ndarray, " K"], ok: np.ndarray, floor: float) -> np.ndarray:
     """The samples beyond `SPIKE_SIGMAS` robust sigmas of `e` (and of the noise floor: a
     noise-free log's residual is the solver's error, whose tails say nothing of the sensor)."""
@@ -183,15 +191,16 @@ def diagnose_output(
     spikes = _spikes(e, ok, floor)
     fit, delay = _regress_terms(t, y, s, ok & ~spikes)
     wider = _spikes(fit.remainder, ok, floor)
-    if np.any(wider & ~spikes):
+    # Only heavy tails count there: a noise-free log's remainder is the solver's error,
+    # whose few largest samples are not spikes.
+    if np.any(wider & ~spikes) and _excess_kurtosis(fit.remainder[ok]) > SPIKE_KURTOSIS:
         spikes = spikes | wider
         fit, delay = _regress_terms(t, y, s, ok & ~spikes)
     use = ok & ~spikes
     n_spikes = int(np.sum(spikes))
     if n_spikes >= MIN_SPIKES and not robust:
         rest = fit.remainder
-        z = (rest[ok] - np.mean(rest[ok])) / np.std(rest[ok])
-        kurtosis = float(np.mean(z**4) - 3.0)
+        kurtosis = _excess_kurtosis(rest[ok])
         share = float(np.sum((rest[spikes] - np.median(rest[ok])) ** 2) / np.sum((e[ok] - np.median(e[ok])) ** 2))
         found.append(Diagnosis(log, output, "spikes", float(n_spikes), share,
                                f"{output} in {log}: {n_spikes} samples beyond {SPIKE_SIGMAS:g} sigma of the residual "
