@@ -150,7 +150,10 @@ class ResidualAnalysis:
                  f"{_few(correlated)} correlated with an input" if correlated else ""]
         tests = "; ".join(p for p in parts if p)
         if self.diagnoses:
-            causes = "; ".join(d.message for d in self.diagnoses)
+            # One line: the first cause in full, the count of the others (all are in the JSON).
+            causes = self.diagnoses[0].message
+            if len(self.diagnoses) > 1:
+                causes += f" (and {len(self.diagnoses) - 1} more in the JSON's residual_analysis)"
             head = f"FAILED ({level}): {tests} of {len(self.outputs)} outputs" if tests else f"a sensor defect ({level})"
             return f"residual analysis: {head}; the measurement model would explain it: {causes}"
         return (f"residual analysis: FAILED ({level}): {tests} of {len(self.outputs)} "
