@@ -242,8 +242,9 @@ def fit(
             if grid.substeps else "adaptive steps"))
     solver = settings.solver
     progress.note(f"fitting {len(free)} free values ({', '.join(free.labels)}) with {solver.title}"
-                  f"{f', {settings.starts} starts' if settings.starts > 1 else ''}; the first call compiles "
-                  "(about a minute)")
+                  f"{f', {settings.starts} starts' if settings.starts > 1 else ''}; the first fit of this shape "
+                  "compiles (half a minute on the clamped rig, minutes on the robot; the command's compilation "
+                  "cache keeps it for the next run)")
     started = time.perf_counter()
     loss = settings.loss if isinstance(settings.loss, Loss) else Loss.parse(settings.loss)
     problem, out, noise_model = fit_noise(problem, experiments, z0, lambda p, z: solver(p, z, progress), loss)
