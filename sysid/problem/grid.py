@@ -3,7 +3,7 @@
 On a linear rig (the clamped one) with evenly spaced samples and open-loop inputs,
 the fit needs no steps at all: the exact solution from sample to sample
 (`twfbip_jax.integration.exact`) has no discretisation error to check, and its
-residual and Jacobian cost milliseconds. Everywhere else:
+residual and Jacobian cost a fraction of a fixed-step solve's (`integration/exact.py`). Everywhere else:
 
 An adaptive ODE solver decides at every step whether to accept it; a parameter
 change of 1e-14 can flip one decision and move the whole solution by the

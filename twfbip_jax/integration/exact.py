@@ -16,9 +16,9 @@ as extra states whose derivatives shift them down). The run is then a linear
 recurrence over the samples. No step size, no tolerance, no error to check: the only
 error is round-off, and the fit's residual is an analytic function of the parameters.
 
-Measured on the clamped 6-parameter fit of a 4 s, 1 kHz log (BENCHMARKS.md): the
-residual and its Jacobian cost milliseconds instead of seconds (Tsit5 on the sample
-grid), and compile in seconds.
+Measured on the clamped 6-parameter fit of a 4 s, 1 kHz log (load 3): the residual
+costs 0.17 s and the residual with its Jacobian 0.25 s, against 1.0 s and 3.4 s with
+Tsit5 on the sample grid; the whole `twfbip fit` is in BENCHMARKS.md.
 
 The coefficients of `g` are recovered from four evaluations inside each interval (at
 `s = 1/8, 3/8, 5/8, 7/8`), away from the ends where a held input jumps: exact for
