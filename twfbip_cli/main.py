@@ -111,6 +111,13 @@ def _exit_on_interrupt(command: str) -> None:
         files = sys.modules.get("twfbip_jax.files")
         if files is not None:
             files.remove_temporaries()
+        # A progress bar on the line is cleared first, so that the message is a line of its own.
+        bars = sys.modules.get("tqdm")
+        for bar in list(getattr(getattr(bars, "tqdm", None), "_instances", ())):
+            try:
+                bar.close()
+            except Exception:  # noqa: BLE001 - the line stays as it is; the exit must not fail
+                pass
         what = STOP_SIGNALS.get(signal.Signals(signum).name, "stopped")
         print(f"twfbip {command}: {what}; no partial files written", file=sys.stderr, flush=True)
         os._exit(EXIT_INTERRUPTED if signum == signal.SIGINT else 128 + signum)

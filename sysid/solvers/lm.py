@@ -172,7 +172,6 @@ def solve(
     """
     z0 = jnp.atleast_2d(jnp.asarray(z0, dtype=float))
     progress = as_progress(progress)
-    progress.start(max_steps, desc)
     descent = DenseNormal(linearise)
     # Runtime arrays, not Python numbers: another limit, tolerance or log does not recompile.
     n, tol_ = jnp.asarray(n_samples), jnp.asarray(tol, dtype=float)
@@ -183,6 +182,7 @@ def solve(
         state = jax.tree.map(lambda a: jnp.broadcast_to(a, (z0.shape[0],) + a.shape), state)
         state = eqx.tree_at(lambda st: st.x, state, z0)
         advance = lambda st, f, limit: _advance_many(linearise, st, f, args, n, limit, tol_)
+    progress.start(max_steps, desc)
     try:
         s = loop.drive(advance, state, first, max_steps, progress)
     finally:
