@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from twfbip_jax.integration.exact import uniform_samples
+from twfbip_jax.inputs.signals import uniform_samples
 from twfbip_jax.integration.options import SolverOptions, step_grid
 from twfbip_jax.inputs.signals import join_jump_times
 

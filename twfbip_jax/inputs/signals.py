@@ -149,6 +149,12 @@ def pchip_slopes(t: Float[np.ndarray, " K"], v: Float[np.ndarray, "K m"]) -> Flo
     return m
 
 
+def uniform_samples(ts: Float[np.ndarray, " K"]) -> bool:
+    """Whether concrete sample times increase in equal steps (to 1e-9 of the step)."""
+    h = np.diff(np.asarray(ts, dtype=float))
+    return h.size > 0 and bool(np.all(h > 0) and np.all(np.abs(h - h.mean()) <= 1e-9 * h.mean()))
+
+
 class Sampled(AbstractSignal):
     """Logged samples `(t_k, v_k)` read between samples as each channel's `kind` says.
 
@@ -190,7 +196,7 @@ class Sampled(AbstractSignal):
         slopes = pchip_slopes(ts_np, v_np)
         slopes[:, [j for j in range(2) if self.kinds[j] != "pchip"]] = 0.0
         # A uniform log finds its interval by arithmetic instead of a search.
-        self.uniform = bool(np.all(np.abs(steps - steps.mean()) <= 1e-9 * steps.mean()))
+        self.uniform = uniform_samples(ts_np)
         self.ts, self.values, self.slopes = jnp.asarray(ts_np), jnp.asarray(v_np), jnp.asarray(slopes)
 
     def _interval(self, t):

@@ -45,12 +45,6 @@ FROM_NODES = np.linalg.inv(NODES[:, None] ** np.arange(DEGREE + 1)[None, :])
 FACTORIALS = np.array([1.0, 1.0, 2.0, 6.0])[: DEGREE + 1]
 
 
-def uniform_samples(ts: Float[np.ndarray, " K"]) -> bool:
-    """Whether concrete sample times are evenly spaced (to 1e-9 of the step, as `signals.Sampled` tells)."""
-    h = np.diff(np.asarray(ts, dtype=float))
-    return h.size > 0 and bool(np.all(h > 0) and np.all(np.abs(h - h.mean()) <= 1e-9 * h.mean()))
-
-
 def check_linear(system: System) -> None:
     """ValueError unless the rig is linear and the motor policy adds no state feedback on the patches."""
     rig = system.model.rig
@@ -97,7 +91,7 @@ def linear_model(system: System, ts: Float[Array, " K"], R: int) -> tuple[Float[
 def solve_linear(system: System, y0: Float[Array, " R"], ts: Float[Array, " K"]) -> Float[Array, "K R"]:
     """The states at `ts` (from `ts[0]`, where the state is `y0`) of a linear rig (`check_linear`).
 
-    `ts` must be uniform (`uniform_samples`): one exponential serves every interval. (A
+    `ts` must be uniform (`signals.uniform_samples`): one exponential serves every interval. (A
     log with jittered sample times would need one per interval; the fit solves those
     with fixed steps instead.)"""
     check_linear(system)

@@ -32,7 +32,8 @@ from jaxtyping import Array, Bool, Float, Int, PyTree
 from twfbip_jax.structure.coordinates import coordinate_names
 from twfbip_jax.eom.dynamics import System, accelerations, constraint_row, total_energy, vector_field
 from twfbip_jax.integration import program_cache
-from twfbip_jax.integration.exact import solve_linear, uniform_samples
+from twfbip_jax.integration.exact import solve_linear
+from twfbip_jax.inputs.signals import uniform_samples
 from twfbip_jax.integration.fixed_steps import StepToJumps
 from twfbip_jax.physics.kinematics import forward_speed, tip_deflection
 from twfbip_jax.structure.model import Model
