@@ -310,7 +310,7 @@ SHOOTING_HINTS = {
                   "the logged Va1, Va2)",
     "encoders": " (--outputs without them)",
     "hold": " (drop --intersample Va1=zoh / Va2=zoh)",
-    "measurement": " (drop --shooting, or the delay from --free and the sidecar)",
+    "delay": " (drop --shooting: single shooting applies any delay)",
     "loss": " (drop --shooting or --loss)",
 }
 

@@ -20,12 +20,21 @@ block-tridiagonal normal equations. States are minimal coordinates
 Starting states come from the data (`start_states`, the rule in docs/shooting.md).
 
 Measurement terms (`sysid.problem.measurement`) are global parameters like the
-physical ones: a segment's simulated outputs pass through its log's offset, gain and
-drift (the drift counted from the log's first sample, not the segment's), so they
-enter each segment's Jacobian block `B_k` and nothing else changes. A delay cannot: the
-log at a segment's first samples shows the output before the segment starts, which
-belongs to the previous segment's state, so the residuals of segment k would depend on
-state k-1 and the blocks would no longer be independent given the parameters.
+physical ones: a segment's simulated outputs pass through its log's offset, gain,
+delay and drift (the drift counted from the log's first sample, not the segment's), so
+they enter each segment's Jacobian block `B_k` and nothing else changes. A delay needs
+one thing more: the log at a segment's first samples shows the output before the
+segment's first sample. So when any column has a delay (fixed or free), every segment
+but a log's first starts `lead` samples (`DELAY_REACH_S`) before its first own sample,
+from its own state there, and is simulated over the lead and its own span; its delayed
+output at an own sample is the interpolant (`measurement.delayed`) of its own samples,
+and the defect compares its state at the next segment's start, `lead` samples before
+its end. Segments overlap by the lead, each log sample is still the residual of one
+segment, and the blocks stay independent; at zero defects the overlapping spans are one
+trajectory and the fit is single shooting's. A log's first segment starts at the first
+sample, before which the output is held (as in single shooting). A delay must stay
+below the lead less one sample (where the interpolant's slopes are central), which the
+fit checks (docs/shooting.md).
 """
 
 from __future__ import annotations
@@ -39,7 +48,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from twfbip_jax.structure.coordinates import coordinate_names, n_coordinates
 from twfbip_jax.eom.dynamics import System
@@ -57,7 +66,7 @@ from twfbip_jax.structure.state import from_minimal, minimal_names, minimal_size
 from sysid.shooting.block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
 from sysid.problem.experiment import Experiment
 from sysid.problem.free import FreeParameters
-from sysid.problem.measurement import Measurement, split_name
+from sysid.problem.measurement import Measurement, delayed, split_name
 from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
@@ -73,6 +82,10 @@ DEFECT_TOL = 1e-6  # largest continuity defect accepted, in units of each state'
 # the fit's rtol 1e-6 / atol 1e-10 a clamped beam's modal state (scale 5e-6 m) is only
 # held to 2e-5 of its scale: the defects stalled at 4.5e-5 (docs/shooting.md).
 SOLVE_FRACTION = 1e-3
+# How far back a segment reaches when a column has a delay: the longest delay it can
+# apply (less one sample). A DAQ's or a sensor's latency is milliseconds; each segment
+# simulates these extra samples.
+DELAY_REACH_S = 0.02
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
 STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
@@ -101,9 +114,10 @@ class Segments(eqx.Module):
     scale: Float[Array, "N m"]  # each output's noise sigma in the segment's log (`noise.first_guess`)
     failed: Float[Array, "N m"]  # the residual of a sample that was not simulated
     t0: Float[Array, " N"]  # the segment's start time from its log's first sample
+    end: Int[Array, " N"]  # the sample (local) whose state meets the next segment's start
     sensors: Measurement  # the fixed measurement terms of the segment's log, per column (N, m)
-    # select[k, a, j, i] = 1 where free value i is term a (offset, gain, drift) of column j of segment k's log.
-    select: Float[Array, "N 3 m p"]
+    # select[k, a, j, i] = 1 where free value i is term a (offset, gain, delay, drift) of column j of segment k's log.
+    select: Float[Array, "N 4 m p"]
 
 
 class ShootingProblem(eqx.Module):
@@ -113,10 +127,11 @@ class ShootingProblem(eqx.Module):
     options: SolverOptions  # its fixed step times (`segment_grid`) are runtime arrays
     outputs: tuple[str, ...] = eqx.field(static=True)
     hold: bool = eqx.field(static=True)
+    lead: int = eqx.field(static=True)  # samples a segment (not a log's first) starts before its own (a delay's reach)
     observed: bool = eqx.field(static=True)  # whether any log's sensor is not ideal (else the terms are skipped)
     free: FreeParameters
     segments: Segments
-    ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length
+    ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length (+ lead)
     state_scale: Float[Array, " d"]
     link: Float[Array, " N"]  # 1 where segment k+1 continues segment k, else 0
     penalty: Float[Array, ""]
@@ -150,6 +165,15 @@ class Layout:
     def padded(self) -> int:
         return self.n * self.m + 1
 
+    def first(self, k: int, lead: int) -> int:
+        """The log sample at which segment `k` starts (its state's time): `lead` samples
+        before its own first sample, except a log's first segment."""
+        return k * self.m - (lead if k else 0)
+
+    def own(self, k: int, lead: int) -> int:
+        """The local index of segment `k`'s first own sample."""
+        return k * self.m - self.first(k, lead)
+
 
 def layout(experiment: Experiment, segment_s: float) -> Layout:
     t = experiment.times
@@ -172,12 +196,15 @@ def _pad(a: np.ndarray, L: int, fill=None) -> np.ndarray:
     return np.concatenate([a, tail], axis=0)
 
 
-def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Sampled:
+def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int, last: bool = False) -> Sampled:
     """The held voltages of one segment: a `zoh` signal with a sample at the segment's start
     and at every change (its jump times), padded past the segment's end (never reached)
-    to `n_ticks` + 2 samples so that every segment's signal has the same shape."""
+    to `n_ticks` + 2 samples so that every segment's signal has the same shape. `last`:
+    the log's last segment, whose end sample is its own (a tick there shows the new
+    voltage in that sample's motor current)."""
     change = np.concatenate([[True], np.any(np.diff(values, axis=0) != 0, axis=1)])
-    change[-1] = False  # a change at the end sample belongs to the next segment
+    if not last:
+        change[-1] = False  # a change at the end sample belongs to the next segment (its first sample)
     ticks, held = local[change], values[change]
     pad = n_ticks + 2 - ticks.size
     # Pads 1, 2, 4, ... s past the end: never a uniform grid, so every segment reads its
@@ -189,9 +216,10 @@ def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Sampled
     return signal
 
 
-def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool) -> list[dict]:
-    """Per segment: its parameters, inputs and measured samples (local times from 0)."""
-    L, m = lay.padded, lay.m
+def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool, lead: int = 0) -> list[dict]:
+    """Per segment: its parameters, inputs and measured samples (local times from 0, `m + lead + 1`
+    of them); samples that are not the segment's own are NaN in `measured`."""
+    L, m = lay.padded + lead, lay.m
     dt = float(np.mean(np.diff(exp.times)))
     t = np.arange(L) * dt
     piezo = _pad(exp.log.piezo, L)
@@ -206,28 +234,33 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
         motor_slopes = pchip_slopes(t, motor)
         motor_slopes[:, [j for j in range(2) if motor_kinds[j] != "pchip"]] = 0.0
     meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
-    local = t[: m + 1]
+    local = t[: m + lead + 1]
     out = []
     # Jump times: the samples where a held voltage changes (every one of them at most);
     # the same count for every segment, so that they stack.
     hold_ticks = 1
     if motor is not None and hold:
         changes = np.any(np.diff(motor, axis=0) != 0, axis=1)
-        hold_ticks = max(1 + int(np.sum(changes[k * m: k * m + m])) for k in range(lay.n))
+        hold_ticks = max(1 + int(np.sum(changes[lay.first(k, lead): lay.first(k, lead) + m + lead]))
+                         for k in range(lay.n))
     for k in range(lay.n):
-        sl = slice(k * m, k * m + m + 1)
+        g = lay.first(k, lead)
+        sl = slice(g, g + m + lead + 1)
         pz = eqx.tree_at(lambda x: x.slopes, Sampled(local, piezo[sl], piezo_kinds), jnp.asarray(slopes[sl]))
         if motor is None:
             mo = exp.motor
         elif hold:
-            mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks))
+            mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks, last=k == lay.n - 1))
         else:
             mo = GivenVoltages(eqx.tree_at(lambda x: x.slopes, Sampled(local, motor[sl], motor_kinds),
                                            jnp.asarray(motor_slopes[sl])))
         y = meas[sl].copy()
-        if k < lay.n - 1:
-            y[-1] = np.nan  # the shared end sample belongs to the next segment
-        out.append(dict(params=exp.params, piezo=pz, motor=mo, measured=y))
+        own = np.zeros(y.shape[0], bool)
+        r0 = lay.own(k, lead)
+        own[r0: r0 + m + (k == lay.n - 1)] = True  # the shared end sample belongs to the next segment
+        y[~own] = np.nan
+        end = m if k else m - lead  # the next segment's start, local
+        out.append(dict(params=exp.params, piezo=pz, motor=mo, measured=y, t0=g * dt, end=end))
     return out
 
 
@@ -236,13 +269,6 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     if any(e.is_state for e in free.elements):
         raise ShootingError("multiple shooting estimates every segment's state: drop the free initial states (y0.*)",
                             "free_state")
-    delays = [e.label for e in free.elements if e.is_measurement and split_name(e.name)[0] == "delay"]
-    delays += [f"{name} = {v:g} s in {e.log.path}" for e in experiments for name, v in e.measurement.items()
-               if split_name(name)[0] == "delay" and v != 0]
-    if delays:
-        raise ShootingError(f"multiple shooting cannot apply a sensor delay ({', '.join(delays)}): the log at a "
-                            "segment's start shows the previous segment's output; fit the delay by single shooting, "
-                            "or fix it at 0", "measurement")
     first = experiments[0]
     for exp in experiments[1:]:
         if exp.model != first.model or exp.options != first.options or exp.log.output_names != first.log.output_names:
@@ -267,14 +293,13 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         raise ShootingError("multiple shooting needs every log at the same sample rate")
     names = first.log.output_names
     spreads = output_spreads(experiments)
-    rows, link, sigma, t0, sensors, select = [], [], [], [], [], []
+    lead = delay_lead(experiments, free, layouts[0].m)
+    rows, link, sigma, sensors, select = [], [], [], [], []
     for k, (exp, lay) in enumerate(zip(experiments, layouts)):
-        rows += _segments_of(exp, lay, names, hold)
+        rows += _segments_of(exp, lay, names, hold, lead)
         link += [1.0] * (lay.n - 1) + [0.0]
         noise = first_guess(exp)
         sigma += [[noise[n] for n in names]] * lay.n
-        dt = float(np.mean(np.diff(exp.times)))
-        t0 += [j * lay.m * dt for j in range(lay.n)]
         sensors += [Measurement.build(names, exp.measurement)] * lay.n
         select += [_selection(free, k, names)] * lay.n
     sigma = np.asarray(sigma)
@@ -287,21 +312,62 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         motor=jax.tree.map(stack, *[r["motor"] for r in rows]),
         measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask), scale=jnp.asarray(sigma),
         failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / sigma),
-        t0=jnp.asarray(t0), sensors=jax.tree.map(stack, *sensors), select=jnp.asarray(np.array(select)),
+        t0=jnp.asarray([r["t0"] for r in rows]), end=jnp.asarray([r["end"] for r in rows]),
+        sensors=jax.tree.map(stack, *sensors), select=jnp.asarray(np.array(select)),
     )
     m = layouts[0].m
     dt = float(np.mean(np.diff(first.times)))
     d = minimal_size(first.model.rig, first.params.n_modes)
     return ShootingProblem(
         model=first.model, options=dataclasses.replace(first.options, adjoint=diffrax.ForwardMode()),
-        outputs=names, hold=hold, observed=bool(np.any(select) or any(e.measurement for e in experiments)),
-        free=free, segments=segments, ts=jnp.asarray(np.arange(m + 1) * dt),
+        outputs=names, hold=hold, lead=lead,
+        observed=bool(np.any(select) or any(e.measurement for e in experiments)),
+        free=free, segments=segments, ts=jnp.asarray(np.arange(m + lead + 1) * dt),
         state_scale=jnp.ones(d), link=jnp.asarray(link),
         penalty=jnp.asarray(PENALTIES[0]),
     )
 
 
-_SELECTED = ("offset", "gain", "drift")  # the measurement terms multiple shooting applies (`Segments.select`)
+_SELECTED = ("offset", "gain", "delay", "drift")  # the measurement terms of `Segments.select`
+
+
+def _delays(experiments: Sequence[Experiment], free: FreeParameters) -> tuple[list[str], float]:
+    """The delayed columns' names (free or fixed at a value > 0) and the longest fixed or starting delay [s]."""
+    named, longest = [], 0.0
+    values = np.asarray(free.values(jnp.zeros(len(free))))
+    for e, v in zip(free.elements, values):
+        if e.is_measurement and split_name(e.name)[0] == "delay":
+            named.append(e.label)
+            longest = max(longest, float(v))
+    for exp in experiments:
+        for name, v in exp.measurement.items():
+            if split_name(name)[0] == "delay" and v != 0:
+                named.append(f"{name} = {v:g} s in {exp.log.path}")
+                longest = max(longest, float(v))
+    return named, longest
+
+
+def delay_lead(experiments: Sequence[Experiment], free: FreeParameters, m: int) -> int:
+    """Samples each segment reaches back before its own (0 without a delay): `DELAY_REACH_S`,
+    or more for a longer fixed or starting delay; `ShootingError` if a segment is not longer."""
+    named, longest = _delays(experiments, free)
+    if not named:
+        return 0
+    dt = float(np.mean(np.diff(experiments[0].times)))
+    lead = max(int(np.ceil(DELAY_REACH_S / dt - 1e-9)), int(np.ceil(longest / dt - 1e-9)) + 2)
+    if lead >= m:
+        raise ShootingError(f"a delay ({', '.join(named)}) in multiple shooting needs segments longer than the "
+                            f"{lead * dt:g} s each reaches back ({m * dt:g} s)", "segment")
+    return lead
+
+
+def check_delays(problem: ShootingProblem, z, dt: float) -> None:
+    """`ShootingError` if a free delay at `z` reaches further back than the segments do."""
+    reach = (problem.lead - 1) * dt
+    for e, v in zip(problem.free.elements, np.asarray(problem.free.values(jnp.asarray(z)))):
+        if e.is_measurement and split_name(e.name)[0] == "delay" and v > reach:
+            raise ShootingError(f"{e.label} = {v:g} s: beyond the {reach:g} s that multiple shooting's segments "
+                                "reach back (DELAY_REACH_S); fit it by single shooting", "delay")
 
 
 def _selection(free: FreeParameters, k: int, names: tuple[str, ...]) -> np.ndarray:
@@ -321,7 +387,8 @@ def _sensors(problem: ShootingProblem, seg: Segments, values) -> Measurement:
     for a, term in enumerate(_SELECTED):
         chosen = seg.select[a]  # (m, p)
         terms[term] = jnp.where(jnp.any(chosen != 0, axis=1), chosen @ values, getattr(seg.sensors, term))
-    return eqx.tree_at(lambda m: (m.offset, m.gain, m.drift), seg.sensors, (terms["offset"], terms["gain"], terms["drift"]))
+    return eqx.tree_at(lambda m: (m.offset, m.gain, m.delay, m.drift), seg.sensors,
+                       tuple(terms[k] for k in ("offset", "gain", "delay", "drift")))
 
 
 def _segment(problem: ShootingProblem, s, z, seg: Segments):
@@ -335,11 +402,16 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     # stops exactly there (`integrate` reads the inputs' jump times).
     trajectory = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
     y_end = trajectory.y_end
+    if problem.lead:
+        # The next segment starts `lead` samples before this one's end (`Layout.first`).
+        y_end = jnp.where(trajectory.valid[seg.end], trajectory.ys[seg.end], jnp.nan)
     out = output_columns(simulation(system, trajectory), problem.outputs)
     if problem.observed:
-        # No delay here (`build` refuses one), so the sensor acts sample by sample: the
-        # drift runs from the log's first sample.
+        # The drift runs from the log's first sample; a delay reads the segment's own
+        # samples (its lead covers the delay, `delay_lead`).
         sensors = _sensors(problem, seg, values)
+        if problem.lead:
+            out = delayed(problem.ts, out, sensors.delay)
         out = sensors.gain * out + sensors.offset + sensors.drift * (seg.t0 + problem.ts)[:, None]
     r = (out - seg.measured) / seg.scale
     r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
@@ -435,7 +507,7 @@ def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], se
         t = exp.times
         sigma = first_guess(exp)
         for k in range(lay.n):
-            i = min(k * lay.m, t.size - 1)
+            i = min(lay.first(k, problem.lead), t.size - 1)
             vals = []
             for name in used:
                 vals += list(value_and_rate(t, _sensor_input(exp, name), i, sigma[name]))
@@ -591,16 +663,24 @@ def fit(
         # the defect rows re-weighted (`linearise` only scales them by the penalty).
         if i + 1 < len(penalties):
             start = (eqx.tree_at(lambda b: b.w, sol.blocks, problem.link * penalties[i + 1]), sol.aux)
+    if problem.lead:
+        check_delays(problem, z, float(problem.ts[1] - problem.ts[0]))
     return ShootingFit(problem, sol, rounds, float(segment_s), steps)
 
 
 def stitched(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[np.ndarray]:
     """Simulated outputs of every log at its own samples, each from its segment's start."""
-    out = np.asarray(fit.solution.aux)  # (N, m + 1, outputs)
+    return stitch(np.asarray(fit.solution.aux), experiments, fit.segment_s, fit.problem.lead)
+
+
+def stitch(out: np.ndarray, experiments: Sequence[Experiment], segment_s: float, lead: int = 0) -> list[np.ndarray]:
+    """Every log's samples from the segments' outputs `out` `(N, m + lead + 1, outputs)`: each
+    sample from the segment it belongs to."""
     logs, k0 = [], 0
     for exp in experiments:
-        lay = layout(exp, fit.segment_s)
-        parts = [out[k0 + k, : lay.m] for k in range(lay.n)] + [out[k0 + lay.n - 1, lay.m:]]
+        lay = layout(exp, segment_s)
+        parts = [out[k0 + k, lay.own(k, lead): lay.own(k, lead) + lay.m] for k in range(lay.n)]
+        parts.append(out[k0 + lay.n - 1, lay.own(lay.n - 1, lead) + lay.m:])
         logs.append(np.concatenate(parts)[: lay.K])
         k0 += lay.n
     return logs
@@ -635,6 +715,7 @@ def report(fit: ShootingFit) -> dict:
     return {
         "segment_s": fit.segment_s,
         "segments": p.n_segments,
+        "lead_samples": p.lead,
         "state": names,
         "segment_states": S.tolist(),
         "state_scale": np.asarray(p.state_scale).tolist(),
