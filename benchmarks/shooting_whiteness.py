@@ -12,7 +12,8 @@ statistic of the noise alone is known for every column.
 The fit is `benchmarks/shooting.py`'s (`K_t, K_B, zeta, gamma` free, held voltages,
 multiple shooting, segments of `--segment` s); its residuals (log minus stitched
 segments) are written to `DIR/fit.npz`. Printed, one JSON line: each estimate's error in
-standard errors, each output's Ljung-Box Q (residual and noise alone, threshold), the
+standard errors, the residual analysis's verdict and diagnosis lines (as `twfbip fit`
+prints them), each output's Ljung-Box Q (residual and noise alone, threshold), the
 RMS of the residual's slow part (a 25-sample moving mean) in noise sigmas, the first-guess
 noise sigmas against the true ones, and the largest residuals in noise sigmas with the
 phase of their sample against the controller's ticks.
@@ -81,7 +82,13 @@ def fit_log(csv, folder, n, segment_s):
     guess = first_guess(exp)
     truth = truth_params(n)
     true = np.concatenate([[TRUTH["K_t"], TRUTH["K_B"]], np.ravel(truth.zeta), np.ravel(truth.gamma)])
-    out = dict(names=np.array(names), residual=measured - stitched, simulated=stitched, labels=np.array(result.labels),
+    # The residual analysis and diagnoses as `twfbip fit` makes them (`sysid.fitting._finish`).
+    from sysid.problem.noise import resolution
+    from sysid.results.residual_analysis import analyse_logs
+
+    analysis = analyse_logs([exp.log], [stitched], floors=[{k: resolution(exp, k) for k in names}])
+    out = dict(names=np.array(names), residual=measured - stitched, adequate=analysis.adequate,
+               analysis=np.array(analysis.summary), diagnoses=np.array([d.message for d in analysis.diagnoses]), simulated=stitched, labels=np.array(result.labels),
                values=result.values, stderr=result.stderr, true=true, wall=wall, max_defect=fit.max_defect,
                rounds=np.array([(mu, it, dm) for mu, it, dm, _, _ in fit.rounds]),
                first_guess=np.array([guess[k] for k in names]),
@@ -106,6 +113,8 @@ def analyse(log, fit, rate):
     t = log["t"]
     phase = np.round((t * TICK_HZ) % 1.0 * rate / TICK_HZ).astype(int)  # samples since the last tick
     row = dict(wall_s=round(float(fit["wall"]), 1), max_defect=float(fit["max_defect"]),
+               adequate=bool(fit["adequate"]), analysis=str(fit["analysis"]),
+               diagnoses=[str(d) for d in fit["diagnoses"]],
                rounds=fit["rounds"].tolist(),
                error_in_stderr=dict(zip([str(k) for k in fit["labels"]],
                                         np.round((fit["values"] - fit["true"]) / fit["stderr"], 2).tolist())))
