@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from twfbip_jax.inputs.signals import Sampled
 from experiments.design_check import replicate_fits
 from sysid.data.input_file import load_inputs
 from sysid.design import DesignError, criterion, design, relative_stderr, setup
+from sysid.design.information import response
 from twfbip_cli.design import write_csv
 from twfbip_cli.main import main
 
@@ -52,10 +52,10 @@ def test_simulate_plays_the_design_file_as_python_plays_the_samples(designed, tm
     table = np.genfromtxt(out, delimiter=",", names=True)
     np.testing.assert_allclose(table["t"], s.t, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(table["V1"], r.u[0])
-    options = tj.SolverOptions.from_names("dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
-    sim = tj.simulate(tj.Params.paper(1), Sampled(s.t, s.piezo_samples(r.u), "zoh"), None,
-                      model=tj.Model(rig=tj.Clamped()), options=options, ts=s.t)
-    expected = np.asarray(sim.output("w1_tip"))
+    # The exact solution of the linear rig from sample to sample (the fit's, already compiled
+    # by the fixture): another path than simulate's adaptive solver.
+    _, y = response(s, r.u)
+    expected = y[:, 0]
     np.testing.assert_allclose(table["w1_tip"], expected, rtol=0, atol=1e-9 * np.max(np.abs(expected)))
 
 
@@ -95,6 +95,9 @@ def test_criteria_of_a_known_information():
         (["--rig", "robot"], ["robot", "clamped"]),
         (["--prior", "zeta~beta(1,2)"], ["--prior", "beta"]),
         (["--out", "design.txt"], ["--out", ".csv"]),
+        (["--baseline-band", "50,1"], ["--baseline-band", "LO < HI"]),
+        (["--baseline-band", "1"], ["--baseline-band", "LO,HI"]),
+        (["--focus", "K_t"], ["--focus K_t", "zeta"]),
     ],
 )
 def test_design_cli_bad_input_is_one_line(argv, words, tmp_path, capsys):

@@ -2,14 +2,15 @@
 
     twfbip design --rig clamped --modes 2 --free zeta,gamma --duration 4 --rate 1000
         --limit V1=100 --limit V2=100 --outputs w1_tip,w2_tip --noise w1_tip=2e-6 --noise w2_tip=2e-6
-        [--prior 'zeta~uniform(0.005,0.03)' ...] [--draws 8] [--criterion D|A|E] [--starts K]
-        [--iterations N] [--max-output w1_tip=0.005] [--set NAME=VALUE] --out design.csv
+        [--prior 'zeta~uniform(0.005,0.03)' ...] [--draws 8] [--criterion D|A|E] [--focus zeta] [--starts K]
+        [--iterations N] [--max-output w1_tip=0.005] [--baseline-band 1,50] [--set NAME=VALUE] --out design.csv
 
 Writes `design.csv` (columns `t` and the designed channels, one row per DAQ sample, to
 be played held: `twfbip simulate --input design.csv --intersample V1=zoh`, and fitted
 with `--intersample V1=zoh`), `design.json` (criterion, predicted standard errors under
-the design and the baseline chirp, limits, prior) and `design.png`, each atomically,
-named after `--out`.
+the design, the baseline chirp and the chirp over the modal band, limits, prior) and
+`design.png`, each atomically, named after `--out`. The baseline is the chirp a user
+runs without a design, by default over the `sweep` scenario's band (docs/design.md).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from .args import (
 def build_parser() -> argparse.ArgumentParser:
     from twfbip_jax.structure.model import BASES, RIGS
 
+    from twfbip_jax.inputs.scenarios import SWEEP_F0_HZ, SWEEP_F1_HZ
+
     from sysid.design.optimise import CRITERIA
 
     from .args import modes_type
@@ -62,15 +65,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--draws", type=int_at_least(1), default=8, metavar="N", help="prior draws, one batch (default 8)")
     p.add_argument("--criterion", choices=list(CRITERIA), default="D",
                    help="; ".join(f"{k}: {v}" for k, v in CRITERIA.items()) + " (default D)")
+    p.add_argument("--focus", default="", metavar="NAMES",
+                   help="comma list of the free values the criterion is of (zeta), the others estimated alongside "
+                        "(default: all of --free)")
     p.add_argument("--starts", type=int_at_least(1), default=4, metavar="K", help="random starts, one batch (default 4)")
     p.add_argument("--iterations", type=int_at_least(1), default=300, metavar="N", help="Adam steps (default 300)")
     p.add_argument("--max-output", action="append", default=[], metavar="NAME=PEAK",
                    help="peak of an output the design must not exceed (beam tip, strain) [its SI unit] (default: none)")
+    p.add_argument("--baseline-band", type=_band, default=(SWEEP_F0_HZ, SWEEP_F1_HZ), metavar="LO,HI",
+                   help="band [Hz] of the baseline chirp the design is compared with, at the same peak and duration "
+                        f"(default {SWEEP_F0_HZ:g},{SWEEP_F1_HZ:g}: the sweep scenario's; the chirp over the modal band "
+                        "is reported too)")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the command's random numbers: the starts and prior draws (default 0)")
     p.add_argument("--out", required=True, metavar="design.csv",
                    help="the designed input (CSV); design.json and design.png are written beside it")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
+
+
+def _band(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in Hz (1,50), got {text!r}") from None
+    return lo, hi
 
 
 def companion(path: str, suffix: str) -> str:
@@ -91,10 +109,15 @@ def write_csv(path: str, t, channels, u) -> None:
 
 def _print_summary(result) -> None:
     labels = result.setup.labels
-    print(f"{'parameter':<12} {'nominal':>12} {'stderr design':>14} {'stderr chirp':>13} {'gain':>7}")
+    s = result.setup
+    print(f"stderr chirp: the baseline over {s.baseline_band.lo:.3g}-{s.baseline_band.hi:.3g} Hz; modal chirp: "
+          f"over the modal band {s.band.lo:.3g}-{s.band.hi:.3g} Hz (gain: theirs over the design's)")
+    print(f"{'parameter':<12} {'nominal':>12} {'stderr design':>14} {'stderr chirp':>13} {'gain':>7} "
+          f"{'modal chirp':>12} {'gain':>7}")
     for i, label in enumerate(labels):
         print(f"{label:<12} {result.design.values[i]:12.5g} {result.design.stderr[i]:14.3g} "
-              f"{result.chirp.stderr[i]:13.3g} {result.improvement()[i]:6.2f}x")
+              f"{result.chirp.stderr[i]:13.3g} {result.improvement()[i]:6.2f}x "
+              f"{result.modal_chirp.stderr[i]:12.3g} {result.improvement_over_modal_chirp()[i]:6.2f}x")
 
 
 def run(a: argparse.Namespace) -> int:
@@ -103,6 +126,7 @@ def run(a: argparse.Namespace) -> int:
     from twfbip_jax.structure.outputs import MEASURED_OUTPUTS
 
     from sysid.design import DesignError, design, setup
+    from sysid.design.optimise import focus_indices
     from sysid.design.plots import plot_design
     from sysid.problem.free import split_names
     from twfbip_jax.files import write_json
@@ -132,11 +156,14 @@ def run(a: argparse.Namespace) -> int:
     sets = assignments(a.set, "--set")
     try:
         s = setup(model, params.n_modes, a.free, outputs, noise, a.duration, a.rate, limits, overrides=sets,
-                  prior=prior, draws=a.draws, seed=a.seed)
+                  prior=prior, draws=a.draws, seed=a.seed, baseline_band=a.baseline_band)
+        focus = tuple(split_names(a.focus)) if a.focus else ()
+        focus_indices(s.labels, focus)  # a bad --focus is refused before the work
         say(f"{len(s.labels)} free values ({', '.join(s.labels)}), {s.t.size} samples, band {s.band.lo:.3g}-"
             f"{s.band.hi:.3g} Hz, {s.frequencies.size} tones per channel; {a.starts} starts x {a.iterations} Adam steps"
             f"{f', {a.draws} prior draws' if prior else ''} (the first call compiles: minutes)")
-        result = design(s, a.criterion, starts=a.starts, iterations=a.iterations, max_output=max_output, seed=a.seed)
+        result = design(s, a.criterion, starts=a.starts, iterations=a.iterations, max_output=max_output, seed=a.seed,
+                        focus=focus)
     except (DesignError, ValueError) as e:
         raise UsageError(str(e)) from None
     say(f"designed in {result.wall_s:.1f} s; the optimiser's information is within {result.surrogate_error:.2g} "

@@ -15,9 +15,17 @@ time-invariant linear map from one sample's state and input to the next, so the
 response to any held input is the sum of the responses to one-sample pulses, each
 a shift of the first: `J(u)[k] = sum_c sum_j u_c[j] h_c[k - j]`. `pulse_responses`
 computes `h` (outputs and their parameter derivatives, per volt, per channel) with
-the fit's own Jacobian, once per prior draw and all draws in one `vmap`; the
-convolution then costs an FFT. The final design is checked against
+the fit's own Jacobian (`residual_jacobian`: on the clamped rig the exact solution
+from sample to sample, `twfbip_jax.integration.exact`), once per channel and prior
+draw; the convolution then costs an FFT. Every call of the fit's Jacobian here
+(pulses, draws, the final design and the baselines) swaps runtime arrays into one
+problem, so the whole design compiles it once. The final design is checked against
 `exact_information`: `DesignResult.surrogate_error` in `sysid.design.optimise`.
+
+The baseline is what a user runs without a design: a linear chirp at the same peak
+and duration over `baseline_band`, by default the band of the `sweep` scenario
+(`twfbip_jax.inputs.scenarios`, 1-50 Hz); the chirp over the modal band itself
+(`DesignSetup.modal_chirp`), a far better chirp than that, is reported beside it.
 """
 
 from __future__ import annotations
@@ -33,11 +41,10 @@ from jaxtyping import Array, Float
 
 from twfbip_jax.analysis.linearize import natural_frequencies_hz
 from twfbip_jax.ensembles.distributions import Vary, draw_params
-from twfbip_jax.inputs.signals import Sampled
+from twfbip_jax.inputs.scenarios import SWEEP_F0_HZ, SWEEP_F1_HZ
 from twfbip_jax.physics.constraints import NonNegative, Positive
 from twfbip_jax.physics.params import Params
 from twfbip_jax.structure.model import Model
-from twfbip_jax.structure.outputs import output_columns
 
 from sysid.data.logs import INPUT_COLUMNS, PIEZO_COLUMNS, Log
 from sysid.design.family import Band, chirp, modal_band, tones
@@ -54,9 +61,9 @@ class DesignError(ValueError):
 @dataclass(frozen=True, eq=False)
 class DesignSetup:
     """The fit of the log to be designed: sample times `t`, designed `channels` and their
-    peak `limits`, the `band` and `frequencies` of the tones, the nominal `experiment`
-    (played with the baseline chirp) and its `problem`, and the prior `draws` (stacked
-    `Params`, or None)."""
+    peak `limits`, the modal `band` and the `frequencies` of the tones, the nominal
+    `experiment` and its `problem`, the prior `draws` (stacked `Params`, or None) and the
+    band of the baseline chirp `baseline_band`."""
 
     t: Float[np.ndarray, " K"]
     channels: tuple[str, ...]
@@ -67,6 +74,7 @@ class DesignSetup:
     problem: Problem
     draws: Params | None
     prior: tuple[Vary, ...] = ()
+    baseline_band: Band | None = None
 
     @property
     def free(self) -> FreeParameters:
@@ -85,7 +93,11 @@ class DesignSetup:
         return _piezo(self.t, self.channels, u)
 
     def baseline(self) -> Float[np.ndarray, "C K"]:
-        """The linear chirp over the band at the channels' peak limits."""
+        """The linear chirp over `baseline_band` at the channels' peak limits."""
+        return chirp(self.t, self.baseline_band or self.band, self.limits)
+
+    def modal_chirp(self) -> Float[np.ndarray, "C K"]:
+        """The linear chirp over the modal band (the tones' band) at the channels' peak limits."""
         return chirp(self.t, self.band, self.limits)
 
 
@@ -93,10 +105,12 @@ def setup(
     model: Model, n_modes: int, free: str | Sequence[str], outputs: Sequence[str], noise: Mapping[str, float],
     duration: float, rate: float, limits: Mapping[str, float], *, overrides: Mapping | None = None,
     prior: Sequence[Vary] = (), draws: int = 8, seed: int = 0,
+    baseline_band: tuple[float, float] = (SWEEP_F0_HZ, SWEEP_F1_HZ),
 ) -> DesignSetup:
     """The design's fit: `limits` `{channel: peak volts}` of the designed channels, `noise`
     `{output: sigma}` of every output, `prior` the distributions of uncertain parameters
-    (`montecarlo --vary`'s), `draws` of them."""
+    (`montecarlo --vary`'s), `draws` of them, `baseline_band` `(lo, hi)` [Hz] of the
+    baseline chirp (default the `sweep` scenario's)."""
     if model.rig.can_fall:
         raise DesignError(f"--rig {model.rig.name}: the robot falls open loop, so its design needs the balancing "
                           "loop; design on the clamped rig")
@@ -128,21 +142,17 @@ def setup(
         raise DesignError(f"--rate {rate:g}: {e}") from None
     zeta = float(np.median(np.asarray(params.zeta)))
     frequencies = tones(band, zeta, duration)
+    lo, hi = (float(x) for x in baseline_band)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi <= rate / 2):
+        raise DesignError(f"--baseline-band {lo:g},{hi:g}: expected 0 <= LO < HI <= {rate / 2:g} Hz "
+                          "(half the --rate)")
     zoh = {c: "zoh" for c in INPUT_COLUMNS}
-    log = Log(path="design", t=t, piezo=np.zeros((K, 2)), motor=None, outputs={o: np.zeros(K) for o in outputs},
-              inputs=PIEZO_COLUMNS)
-    base = chirp(t, band, limit)
-    dry = Experiment(log, model=model, n_modes=n_modes, overrides=dict(overrides or {}), intersample=zoh,
-                     noise=dict(noise))
-    piezo = _piezo(t, channels, base)
-    # The outputs of the baseline at the nominal values: what a noise-free chirp log would hold
-    # (the fit's problem needs measured values; the information does not depend on them).
-    sim = _simulate(dry, piezo)
-    y = np.asarray(output_columns(sim, tuple(outputs)))
-    if not np.all(np.isfinite(y)):
-        raise DesignError("the nominal simulation of the baseline chirp failed; check the parameters and limits")
-    log = Log(path="design", t=t, piezo=piezo, motor=None, outputs={o: y[:, j] for j, o in enumerate(outputs)},
-              inputs=PIEZO_COLUMNS)
+    piezo = _piezo(t, channels, chirp(t, band, limit))
+    # The fit's problem needs measured values, which the information does not depend on
+    # (J^T J is the Jacobian's alone): a placeholder of unit-noise numbers, no simulation.
+    placeholder = np.random.default_rng(0).normal(size=(K, len(outputs))) * np.array([noise[o] for o in outputs])
+    log = Log(path="design", t=t, piezo=piezo, motor=None,
+              outputs={o: placeholder[:, j] for j, o in enumerate(outputs)}, inputs=PIEZO_COLUMNS)
     experiment = Experiment(log, model=model, n_modes=n_modes, overrides=dict(overrides or {}), intersample=zoh,
                             noise=dict(noise))
     try:
@@ -162,7 +172,8 @@ def setup(
         except ValueError as e:
             raise DesignError(f"--prior: {e}") from None
     return DesignSetup(t=t, channels=channels, limits=limit, band=band, frequencies=frequencies,
-                       experiment=experiment, problem=problem, draws=stacked, prior=tuple(prior))
+                       experiment=experiment, problem=problem, draws=stacked, prior=tuple(prior),
+                       baseline_band=Band(lo=lo, hi=hi, modes=band.modes))
 
 
 def _piezo(t, channels, u) -> np.ndarray:
@@ -172,31 +183,24 @@ def _piezo(t, channels, u) -> np.ndarray:
     return out
 
 
-def _simulate(experiment: Experiment, piezo: np.ndarray):
-    import twfbip_jax as tj
-
-    return tj.simulate(experiment.params, Sampled(experiment.times, piezo, "zoh"), experiment.motor_policy(),
-                       model=experiment.model, options=experiment.options, ts=experiment.times,
-                       y0=experiment.initial_state(), check=False)
-
-
 def _at(problem: Problem, params: Params, u0, values) -> Problem:
-    """`problem` at other parameter values (the free ones' `u0` with them) and input samples."""
+    """`problem` at other parameter values (the free ones' `u0` with them) and input samples,
+    every one a runtime array, so that `residual_jacobian` compiles once for all of them."""
+    params = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), params)
     return eqx.tree_at(lambda p: (p.experiments[0].params, p.free.u0, p.experiments[0].piezo.values),
-                       problem, (params, u0, values))
+                       problem, (params, jnp.asarray(u0, dtype=float), jnp.asarray(values, dtype=float)))
 
 
-def _response(problem: Problem, params: Params, u0, values):
-    p = _at(problem, params, u0, values)
-    _, J, sims = residuals_and_jacobian(jnp.zeros(len(p.free)), p)
+def response(s: "DesignSetup", u: Float[np.ndarray, "C K"], params: Params | None = None,
+             u0=None) -> tuple[Float[np.ndarray, "K m p"], Float[np.ndarray, "K m"]]:
+    """The fit's weighted Jacobian `(K, m, p)` and the simulated outputs `(K, m)` for samples `u`
+    of the designed channels, at `params` (default the nominal values, `u0` theirs)."""
+    params = s.experiment.params if params is None else params
+    u0 = s.free.u0 if u0 is None else u0
+    p = _at(s.problem, params, u0, s.piezo_samples(u))
+    _, J, sims = residual_jacobian(jnp.zeros(len(p.free)), p)
     K, m = sims[0].shape
-    return J.reshape(K, m, -1), sims[0]
-
-
-@eqx.filter_jit
-def _pulse_batch(problem: Problem, params: Params, u0, pulses):
-    per_channel = jax.vmap(_response, in_axes=(None, None, None, 0))
-    return jax.vmap(per_channel, in_axes=(None, 0, 0, None))(problem, params, u0, pulses)
+    return np.asarray(J).reshape(K, m, -1), np.asarray(sims[0])
 
 
 def _unconstrained(free: FreeParameters, params: Params) -> Float[np.ndarray, " p"]:
@@ -232,7 +236,7 @@ class PulseResponses:
 
 def pulse_responses(s: DesignSetup) -> PulseResponses:
     """The responses to a one-sample pulse on each designed channel, at the nominal values
-    and at every prior draw, in one compiled batch."""
+    and at every prior draw, from the one compiled Jacobian of the fit."""
     free = s.free
     nominal = s.experiment.params
     if s.draws is None:
@@ -243,13 +247,25 @@ def pulse_responses(s: DesignSetup) -> PulseResponses:
     draws = [jax.tree.map(lambda x: np.asarray(x)[d], params) for d in range(D)]
     u0 = np.stack([_unconstrained(free, p) for p in draws])
     T = np.stack([_relative(free, u)[1] for u in u0])
-    # A pulse of the channel's full limit (1 V for a channel held at 0), then per volt.
+    # A pulse of the channel's full limit (1 V for a channel held at 0), then per volt;
+    # one call of the fit's compiled Jacobian per channel and draw.
     amplitude = np.where(s.limits > 0, s.limits, 1.0)
-    pulses = np.zeros((len(s.channels), s.t.size, 2))
-    for c, name in enumerate(s.channels):
-        pulses[c, 0, PIEZO_COLUMNS.index(name)] = amplitude[c]
-    J, y = _pulse_batch(s.problem, params, jnp.asarray(u0), jnp.asarray(pulses))
-    J, y = np.asarray(J), np.asarray(y)
+    C, K = len(s.channels), s.t.size
+    J, y = [], []
+    for d in range(D):
+        Jd, yd = [], []
+        for c in range(C):
+            pulse = np.zeros((C, K))
+            pulse[c, 0] = amplitude[c]
+            Jc, yc = response(s, pulse, draws[d], u0[d])
+            Jd.append(Jc)
+            yd.append(yc)
+        J.append(Jd)
+        y.append(yd)
+    J, y = np.array(J), np.array(y)
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(y))):
+        raise DesignError("the response to a pulse is not finite at the nominal values or a prior draw; check "
+                          "--set and --prior")
     a = amplitude[None, :, None, None]
     return PulseResponses(y=y / a, J=J / a[..., None], T=T)
 
@@ -295,10 +311,9 @@ def exact_information(s: DesignSetup, u: Float[np.ndarray, "C K"]) -> Prediction
     """The fit's own Jacobian for samples `u` at the nominal values, and the standard errors
     it gives (`identifiability.analyse` with the noise model's sigmas, as `twfbip fit`)."""
     free = s.free
-    problem = eqx.tree_at(lambda p: p.experiments[0].piezo.values, s.problem, jnp.asarray(s.piezo_samples(u)))
     z = jnp.zeros(len(free))
-    _, J, _ = residual_jacobian(z, problem)
-    J = np.asarray(J)
+    J, _ = response(s, u)
+    J = J.reshape(-1, J.shape[-1])
     values, T = _relative(free, free.u0)
     dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
     log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
