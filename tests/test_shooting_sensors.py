@@ -107,3 +107,14 @@ def test_a_delay_of_whole_samples_is_the_shifted_output(sensor_fit):
     # Across the log, segment boundaries included.
     np.testing.assert_allclose(B[2:], A[:-2], rtol=0, atol=1e-5 * spread)
     np.testing.assert_allclose(B[:3], B[0], rtol=0, atol=1e-15 * spread)
+
+
+def test_segments_shorter_than_a_delays_lead_are_refused():
+    _, log = clamped_log()
+    fixed = Experiment(log, model=MODEL, n_modes=1, measurement={"delay.w1_tip": 0.002})
+    free = build_free("zeta", [fixed])
+    assert shooting.build([fixed], free, 0.2).lead == int(np.ceil(shooting.DELAY_REACH_S * FS))
+    with pytest.raises(shooting.ShootingError, match="delay.w1_tip = 0.002 s.*longer than the 0.02 s") as info:
+        shooting.build([fixed], free, 0.02)
+    assert info.value.reason == "segment"
+    assert shooting.build([Experiment(log, model=MODEL, n_modes=1)], free, 0.02).lead == 0  # no delay: no lead

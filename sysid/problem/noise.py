@@ -7,8 +7,7 @@ re-estimated from the residuals at the current estimate (`sigma_j^2 = mean
 r_j^2`, the maximum-likelihood value for independent Gaussian noise of unknown
 variance per output), until they settle. The first guess is robust and needs no
 model: the median absolute deviation of the differenced samples, which removes a
-smooth response and leaves the noise (the smallest over difference orders 1-4,
-`differenced_mad`).
+smooth response and leaves the noise (scaled by 1.4826 / sqrt(2)).
 
 Every sigma is floored at what the simulation itself resolves for that output,
 `rtol * max|y| + atol`, the error the ODE solve is held to: a residual below it is
@@ -27,7 +26,6 @@ weights from the residuals, and an estimated sigma is the residuals' robust scal
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from math import comb
 from typing import Callable, Sequence
 
 import numpy as np
@@ -39,7 +37,6 @@ from sysid.problem.experiment import Experiment
 from sysid.problem.robust import Loss, Outliers, robust_sigma
 
 MAD_TO_SIGMA = 1.482602218505602  # sigma / MAD of a Gaussian
-DIFFERENCE_ORDERS = (1, 2, 3, 4)  # differences whose MAD estimates the noise (`differenced_mad`)
 SETTLED = 0.02  # relative change of every sigma between rounds below which they have settled
 MAX_ROUNDS = 8
 ROBUST_ROUNDS = 25  # rounds of reweighting a robust loss may take (each a short warm-started solve)
@@ -78,26 +75,14 @@ def resolution(experiment: Experiment, name: str) -> float:
     return max(experiment.options.rtol * scale + experiment.options.atol, q / np.sqrt(12.0))
 
 
-def differenced_mad(y: Float[np.ndarray, " K"], orders: Sequence[int] = DIFFERENCE_ORDERS) -> float:
-    """Robust noise sigma from the differences of consecutive measured samples.
-
-    The `k`-th difference of white noise of sigma `s` has sigma `s sqrt(C(2k, k))`; that of
-    a smooth signal shrinks as `(omega dt)^k`. A first difference leaves a signal sampled
-    a few dozen times per period (a beam mode at 1 kHz) at several noise sigmas, a
-    higher one removes it but spreads a jump (a motor current at a controller tick) over
-    `k + 1` differences: each order's MAD estimate is formed and the smallest kept, the
-    one that the signal inflates least.
-    """
+def differenced_mad(y: Float[np.ndarray, " K"]) -> float:
+    """Robust noise sigma from first differences of consecutive measured samples."""
     y = np.asarray(y, dtype=float)
-    best = np.inf
-    for k in orders:
-        d = np.diff(y, n=k)  # NaN wherever one of its k + 1 samples is missing
-        d = d[np.isfinite(d)]
-        if d.size == 0:
-            continue
-        mad = np.median(np.abs(d - np.median(d)))
-        best = min(best, float(MAD_TO_SIGMA * mad / np.sqrt(comb(2 * k, k))))
-    return 0.0 if not np.isfinite(best) else best
+    both = np.isfinite(y[1:]) & np.isfinite(y[:-1])
+    d = (y[1:] - y[:-1])[both]
+    if d.size == 0:
+        return 0.0
+    return float(MAD_TO_SIGMA * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
 def first_guess(experiment: Experiment) -> dict[str, float]:
