@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 import twfbip_jax as tj
+from common import header
 from experiments.design_check import replicate_fits
 from twfbip_jax.ensembles.distributions import Vary
 from sysid.design import Band, chirp, design, exact_information, setup
@@ -40,6 +41,7 @@ def load() -> str:
     return open("/proc/loadavg").read().split()[0]
 
 
+print(header(f", {a.replicates} replicates"), flush=True)
 cpu, wall = time.process_time(), time.perf_counter()
 s = setup(tj.Model(rig=tj.Clamped()), a.modes, "zeta,gamma", ("w1_tip", "w2_tip"), {"w1_tip": 2e-6, "w2_tip": 2e-6},
           a.duration, a.rate, {"V1": 100.0, "V2": 100.0}, prior=[Vary.parse(v) for v in a.prior])

@@ -25,7 +25,7 @@ LIMIT = 100.0
 def designed():
     s = setup(tj.Model(rig=tj.Clamped()), 1, "zeta[0,0],gamma[0]", ("w1_tip",), {"w1_tip": NOISE},
               duration=2.0, rate=200.0, limits={"V1": LIMIT, "V2": 0.0})
-    return s, design(s, "D", starts=2, iterations=150)
+    return s, design(s, "D", starts=2, iterations=400)
 
 
 def test_limits_hold_exactly_and_a_zero_limit_leaves_the_channel_at_zero(designed, tmp_path):
@@ -68,12 +68,21 @@ def test_predicted_standard_errors_match_replicate_fits_and_beat_the_chirp(desig
     ratio = fits.spread / r.design.stderr
     # Sample sd of 16 Gaussian estimates: 18 % Monte Carlo error; these bounds are 2.5 of them.
     assert np.all((ratio > 0.55) & (ratio < 1.45)), (fits.labels, ratio)
-    chirp = replicate_fits(s, r.baseline, 16, seed=4)
     zeta = fits.labels.index("zeta[0,0]")
+    # The baseline: the 1-50 Hz chirp at the same 100 V peak and duration. The predicted
+    # gain is the fit's own information; the fitted one has the two spreads' Monte Carlo
+    # error (about 25 % on their ratio), so it is held to the prediction within that.
     predicted = r.chirp.stderr[zeta] / r.design.stderr[zeta]
+    assert predicted > 5.0, predicted
+    chirp = replicate_fits(s, r.baseline, 16, seed=4)
     achieved = chirp.spread[zeta] / fits.spread[zeta]
-    assert predicted > 2.0, predicted
     assert achieved > 0.6 * predicted, (achieved, predicted)
+    # No worse than a sine at the linearised modal frequency at the same peak (predicted 2.2x
+    # better), measured by fitting.
+    sine = np.zeros_like(r.u)
+    sine[0] = LIMIT * np.sin(2 * np.pi * s.band.modes[0] * s.t)
+    tone = replicate_fits(s, sine, 16, seed=5)
+    assert tone.spread[zeta] > fits.spread[zeta], (tone.spread[zeta], fits.spread[zeta])
 
 
 def test_criteria_of_a_known_information():

@@ -1,23 +1,32 @@
-"""The designed input: a multisine per channel, scaled to its peak limit on the sample grid.
+"""The designed input: a clipped multisine per channel, scaled to its peak limit on the sample grid.
 
 Each designed channel `c` plays, held from sample to sample (zero-order hold, as a
 DAQ's output does),
 
-    v_c(t_k) = sum_n a_cn cos(2 pi f_n t_k + phi_cn),   u_c = g_c L_c v_c / max_k |v_c(t_k)|
+    v_c(t_k) = sum_n a_cn cos(2 pi f_n t_k + phi_cn),   w_c = tanh(kappa_c v_c / max_k |v_c|),
+    u_c = g_c L_c w_c / max_k |w_c(t_k)|
 
 with free amplitudes `a` and phases `phi` over a fixed set of tones `f_n`, the
-channel's peak limit `L_c` and a gain `g_c` in (0, 1] (1 unless an output limit
-asks for less). The peak is taken on the samples themselves, the values the DAQ
-plays, so no sample exceeds `L_c`: `v / max|v|` is at most 1 in floating point and
-`L_c` times it at most `L_c`, and a limit of 0 leaves the channel at exactly 0.
+channel's peak limit `L_c`, a gain `g_c` in (0, 1] (1 unless an output limit asks
+for less) and a clipping `kappa_c > 0`. The peak is taken on the samples
+themselves, the values the DAQ plays, so no sample exceeds `L_c`: `w / max|w|` is
+at most 1 in floating point and `L_c` times it at most `L_c`, and a limit of 0
+leaves the channel at exactly 0.
+
+Why the clipping: under a peak limit a multisine's power is bounded by its crest
+factor, and a tone at a mode carries the most information per volt of peak as a
+square wave (its fundamental is `4/pi` of the peak). `kappa` near 0 is the plain
+multisine; a large `kappa` tends to the binary signal `L sign(v)`. The optimiser
+chooses it (it starts plain, `kappa` about 0.05).
 
 The tones are where the information is. A damping ratio is seen in the response
 within about `zeta f` of its mode's frequency, so each linearised modal frequency
 (`twfbip_jax.natural_frequencies_hz`) gets a cluster of tones that far apart (at
 least a quarter of the log's frequency resolution `1 / T`); log-spaced tones over
 the band (half the lowest to 1.5 times the highest modal frequency) carry the
-gains. The baseline the design is compared with is the linear chirp over the same
-band at the same peak limit and duration.
+gains. The baseline the design is compared with is a linear chirp (`chirp`) at the
+same peak limit and duration, by default over the `sweep` scenario's band
+(`information.DesignSetup.baseline`, docs/design.md).
 """
 
 from __future__ import annotations
@@ -68,19 +77,21 @@ def tones(band: Band, zeta: float, duration: float) -> Float[np.ndarray, " N"]:
 
 
 class Multisine(eqx.Module):
-    """Free amplitudes `a` `(C, N)` and phases `phi` `(C, N)` of each channel's tones, and the
-    unconstrained gains `g` `(C,)` (`sigmoid`, so each channel's gain lies in (0, 1))."""
+    """Free amplitudes `a` `(C, N)` and phases `phi` `(C, N)` of each channel's tones, the
+    unconstrained gains `g` `(C,)` (`sigmoid`, so each channel's gain lies in (0, 1)) and
+    clippings `k` `(C,)` (`kappa = softplus(k)`)."""
 
     a: Float[Array, "C N"]
     phi: Float[Array, "C N"]
     g: Float[Array, " C"]
+    k: Float[Array, " C"]
 
     @classmethod
     def random(cls, key, channels: int, n_tones: int) -> "Multisine":
         ka, kp = jax.random.split(key)
         return cls(a=jax.random.uniform(ka, (channels, n_tones), minval=0.5, maxval=1.0),
                    phi=jax.random.uniform(kp, (channels, n_tones), maxval=2 * jnp.pi),
-                   g=jnp.full(channels, 8.0))
+                   g=jnp.full(channels, 8.0), k=jnp.full(channels, -3.0))
 
 
 def unit_waveforms(design: Multisine, frequencies: Float[Array, " N"], t: Float[Array, " K"]) -> Float[Array, "C K"]:
@@ -92,10 +103,15 @@ def unit_waveforms(design: Multisine, frequencies: Float[Array, " N"], t: Float[
 def samples(design: Multisine, frequencies: Float[Array, " N"], t: Float[Array, " K"],
             limits: Float[Array, " C"], gains: bool) -> Float[Array, "C K"]:
     """The played samples `u_c(t_k)`: each channel's peak on the grid is `g_c L_c` (`L_c` if not `gains`)."""
+    tiny = jnp.finfo(float).tiny
     v = unit_waveforms(design, frequencies, t)
-    peak = jnp.max(jnp.abs(v), axis=1, keepdims=True)
+    v = v / jnp.maximum(jnp.max(jnp.abs(v), axis=1, keepdims=True), tiny)
+    w = jnp.tanh(jax.nn.softplus(design.k)[:, None] * v)
+    peak = jnp.max(jnp.abs(w), axis=1, keepdims=True)
     scale = limits[:, None] * (jax.nn.sigmoid(design.g)[:, None] if gains else 1.0)
-    u = scale * (v / jnp.maximum(peak, jnp.finfo(float).tiny))
+    # The peak sample is set to exactly +-1 (XLA may divide by multiplying with the reciprocal).
+    x = jnp.where(jnp.abs(w) == peak, jnp.sign(w), w / jnp.maximum(peak, tiny))
+    u = scale * x
     return jnp.where(limits[:, None] > 0, u, 0.0)
 
 

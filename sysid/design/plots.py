@@ -3,7 +3,7 @@
 Top: each designed channel's samples (held). Middle: their amplitude spectra,
 design and baseline chirp, with the modal frequencies marked. Bottom: the
 relative standard error of every free value the fit will report, design against
-baseline (log scale). matplotlib's Agg backend, written atomically.
+the baseline chirp and the chirp over the modal band (log scale). matplotlib's Agg backend, written atomically.
 """
 
 from __future__ import annotations
@@ -41,8 +41,10 @@ def plot_design(result: DesignResult, path: str | os.PathLike) -> None:
              ylabel="amplitude [V]", title="spectrum")
     ax_f.legend(loc="upper right", fontsize=8)
     x = np.arange(len(s.labels))
-    ax_s.bar(x - 0.2, 100 * result.design.relative, 0.4, label="design")
-    ax_s.bar(x + 0.2, 100 * result.chirp.relative, 0.4, label="baseline chirp")
+    b, m = s.baseline_band, s.band
+    ax_s.bar(x - 0.27, 100 * result.design.relative, 0.27, label="design")
+    ax_s.bar(x, 100 * result.chirp.relative, 0.27, label=f"baseline chirp {b.lo:.3g}-{b.hi:.3g} Hz")
+    ax_s.bar(x + 0.27, 100 * result.modal_chirp.relative, 0.27, label=f"chirp over the modal band {m.lo:.3g}-{m.hi:.3g} Hz")
     ax_s.set_yscale("log")
     ax_s.set_xticks(x, s.labels, rotation=30, fontsize=8)
     ax_s.set(ylabel="predicted standard error [% of value]", title="what the fit will report")
