@@ -43,6 +43,19 @@ def test_limits_hold_exactly_and_a_zero_limit_leaves_the_channel_at_zero(designe
     np.testing.assert_array_equal(back.t, s.t)
 
 
+def test_design_json_reports_both_baselines(designed):
+    s, r = designed
+    out = r.to_json()
+    # The default baseline: the sweep scenario's 1-50 Hz chirp at the limit, independently written out.
+    tau = s.t - s.t[0]
+    wave = LIMIT * np.sin(2 * np.pi * (1.0 * tau + (50.0 - 1.0) * tau**2 / (2 * tau[-1])))
+    np.testing.assert_allclose(r.baseline[0], wave, rtol=0, atol=1e-9)
+    assert (out["baseline"]["f0_hz"], out["baseline"]["f1_hz"]) == (1.0, 50.0)
+    assert (out["modal_band_chirp"]["f0_hz"], out["modal_band_chirp"]["f1_hz"]) == (s.band.lo, s.band.hi)
+    for key, chirp in (("improvement", r.chirp), ("improvement_over_modal_band_chirp", r.modal_chirp)):
+        np.testing.assert_allclose(list(out[key].values()), chirp.stderr / r.design.stderr, rtol=1e-12)
+
+
 def test_simulate_plays_the_design_file_as_python_plays_the_samples(designed, tmp_path):
     s, r = designed
     path, out = tmp_path / "design.csv", tmp_path / "run.csv"
