@@ -62,8 +62,12 @@ def replicate_fits(s: DesignSetup, u: Float[np.ndarray, "C K"], replicates: int,
                    folder: str | None = None) -> Replicates:
     """Fit `replicates` logs simulated from samples `u` (channels of `s`) with fresh noise."""
     exp0 = s.experiment
-    piezo = s.piezo_samples(u)
-    sim = tj.simulate(exp0.params, Sampled(s.t, piezo, "zoh"), exp0.motor_policy(), model=exp0.model,
+    samples = s.piezo_samples(u)
+    if s.drive == "piezo":
+        piezo, motor = samples, exp0.motor_policy()
+    else:  # the motor dither of the balancing controller: the loop closed in the truth and in the fits
+        piezo, motor = np.zeros_like(samples), eqx.tree_at(lambda c: c.dither.values, exp0.motor, jnp.asarray(samples))
+    sim = tj.simulate(exp0.params, Sampled(s.t, piezo, "zoh"), motor, model=exp0.model,
                       options=TIGHT, ts=s.t, check=True)
     clean = np.asarray(output_columns(sim, s.outputs))
     sigma = np.asarray(s.problem.experiments[0].scale)
@@ -79,7 +83,7 @@ def replicate_fits(s: DesignSetup, u: Float[np.ndarray, "C K"], replicates: int,
             log = load_log(path)
             if problem is None:
                 exp = Experiment(log, model=exp0.model, n_modes=exp0.n_modes, overrides=dict(exp0.overrides),
-                                 intersample={c: "zoh" for c in ("V1", "V2")},
+                                 intersample={c: "zoh" for c in ("V1", "V2")}, motor=motor,
                                  noise={o: float(x) for o, x in zip(s.outputs, sigma)})
                 free = build_free(",".join(labels), [exp])
                 problem = Problem.build([exp], free, sigmas=[dict(exp.noise)])

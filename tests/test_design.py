@@ -114,7 +114,7 @@ def test_criteria_of_a_known_information():
         (["--limit", "V1=0"], ["--limit", "above 0"]),
         (["--noise", "w1_tip=2e-6"], ["--noise w2_tip", "not given"]),
         (["--criterion", "Q"], ["--criterion", "Q"]),
-        (["--rig", "robot"], ["robot", "clamped"]),
+        (["--rig", "robot"], ["robot", "--scenario balance"]),
         (["--prior", "zeta~beta(1,2)"], ["--prior", "beta"]),
         (["--out", "design.txt"], ["--out", ".csv"]),
         (["--baseline-band", "50,1"], ["--baseline-band", "LO < HI"]),
@@ -147,3 +147,23 @@ def test_a_parameter_no_channel_moves_is_refused():
     with pytest.raises(DesignError, match="limit"):
         setup(tj.Model(rig=tj.Clamped()), 1, "zeta", ("w1_tip",), {"w1_tip": NOISE}, duration=1.0, rate=200.0,
               limits={"V1": 0.0, "V2": 0.0})
+
+
+def test_balance_dither_design_in_the_closed_loop():
+    # The robot balancing under the balance scenario's digital LQR, its motor dither designed
+    # (Va2 held at 0 V); the fit's Jacobian runs through the closed-loop simulation.
+    s = setup(tj.Model(), 1, "K_t,R_a", ("theta1", "i1"), {"theta1": 1e-3, "i1": 1e-3}, duration=1.0, rate=200.0,
+              limits={"Va1": 1.0, "Va2": 0.0}, scenario="balance")
+    assert s.drive == "dither" and s.channels == ("Va1", "Va2")
+    r = design(s, "D", starts=2, iterations=100)
+    assert np.max(np.abs(r.u[0])) == 1.0 and np.all(r.u[1] == 0.0)
+    # The pulse responses add up to the closed loop's own Jacobian: it is linear in the dither
+    # about rest upright to within this (the saturation at 12 V is never reached).
+    assert r.surrogate_error < 1e-3, r.surrogate_error
+    assert np.max(r.chirp.relative) > np.max(r.design.relative)
+    with pytest.raises(DesignError, match="--rate"):
+        setup(tj.Model(), 1, "K_t", ("theta1",), {"theta1": 1e-3}, duration=1.0, rate=1000.0,
+              limits={"Va1": 1.0}, scenario="balance")
+    with pytest.raises(DesignError, match="--limit V1"):
+        setup(tj.Model(), 1, "K_t", ("theta1",), {"theta1": 1e-3}, duration=1.0, rate=200.0,
+              limits={"V1": 1.0}, scenario="balance")

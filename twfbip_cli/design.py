@@ -46,7 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = Parser(prog="twfbip design", description="Design the excitation of a test: the input, within the limits, "
                "that makes the free parameters most precise; predicted standard errors against a chirp.")
-    p.add_argument("--rig", required=True, choices=list(RIGS), help="the rig (the design runs open loop: clamped)")
+    p.add_argument("--rig", required=True, choices=list(RIGS),
+                   help="the rig: clamped (open loop, the patches designed), or robot with --scenario balance")
+    p.add_argument("--scenario", choices=["balance"], default=None,
+                   help="balance: the robot under the balance scenario's digital LQR, the motor dither (Va1, Va2) "
+                        "designed, from rest upright, --rate 200 (the controller's) (default: none, open loop)")
     p.add_argument("--basis", default="uniform", choices=list(BASES), help="modal basis (default uniform)")
     p.add_argument("--modes", type=modes_type, default=None, metavar="N", help="bending modes per beam (default 2)")
     p.add_argument("--free", required=True, metavar="NAMES", help="comma list of the parameters to make precise (zeta,gamma)")
@@ -72,10 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int_at_least(1), default=300, metavar="N", help="Adam steps (default 300)")
     p.add_argument("--max-output", action="append", default=[], metavar="NAME=PEAK",
                    help="peak of an output the design must not exceed (beam tip, strain) [its SI unit] (default: none)")
-    p.add_argument("--baseline-band", type=_band, default=(SWEEP_F0_HZ, SWEEP_F1_HZ), metavar="LO,HI",
+    p.add_argument("--baseline-band", type=_band, default=None, metavar="LO,HI",
                    help="band [Hz] of the baseline chirp the design is compared with, at the same peak and duration "
-                        f"(default {SWEEP_F0_HZ:g},{SWEEP_F1_HZ:g}: the sweep scenario's; the chirp over the modal band "
-                        "is reported too)")
+                        f"(default {SWEEP_F0_HZ:g},{SWEEP_F1_HZ:g}: the sweep scenario's; with --scenario balance its "
+                        "dither's; the chirp over the modal band is reported too)")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the command's random numbers: the starts and prior draws (default 0)")
     p.add_argument("--out", required=True, metavar="design.csv",
                    help="the designed input (CSV); design.json and design.png are written beside it")
@@ -156,7 +160,7 @@ def run(a: argparse.Namespace) -> int:
     sets = assignments(a.set, "--set")
     try:
         s = setup(model, params.n_modes, a.free, outputs, noise, a.duration, a.rate, limits, overrides=sets,
-                  prior=prior, draws=a.draws, seed=a.seed, baseline_band=a.baseline_band)
+                  prior=prior, draws=a.draws, seed=a.seed, baseline_band=a.baseline_band, scenario=a.scenario)
         focus = tuple(split_names(a.focus)) if a.focus else ()
         focus_indices(s.labels, focus)  # a bad --focus is refused before the work
         say(f"{len(s.labels)} free values ({', '.join(s.labels)}), {s.t.size} samples, band {s.band.lo:.3g}-"

@@ -41,12 +41,13 @@ from jaxtyping import Array, Float
 
 from twfbip_jax.analysis.linearize import natural_frequencies_hz
 from twfbip_jax.ensembles.distributions import Vary, draw_params
-from twfbip_jax.inputs.scenarios import SWEEP_F0_HZ, SWEEP_F1_HZ
+from twfbip_jax.inputs.scenarios import BALANCE_DITHER, BALANCE_RATE_HZ, SCENARIOS, SWEEP_F0_HZ, SWEEP_F1_HZ
+from twfbip_jax.inputs.signals import Sampled
 from twfbip_jax.physics.constraints import NonNegative, Positive
 from twfbip_jax.physics.params import Params
 from twfbip_jax.structure.model import Model
 
-from sysid.data.logs import INPUT_COLUMNS, PIEZO_COLUMNS, Log
+from sysid.data.logs import INPUT_COLUMNS, MOTOR_COLUMNS, PIEZO_COLUMNS, Log
 from sysid.design.family import Band, chirp, modal_band, tones
 from sysid.problem.experiment import Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
@@ -75,6 +76,9 @@ class DesignSetup:
     draws: Params | None
     prior: tuple[Vary, ...] = ()
     baseline_band: Band | None = None
+    #: "piezo": the channels are the patches' voltages (V1, V2), played open loop; "dither":
+    #: the motor dither (Va1, Va2) of the balancing controller, the loop closed in the fit.
+    drive: str = "piezo"
 
     @property
     def free(self) -> FreeParameters:
@@ -89,8 +93,10 @@ class DesignSetup:
         return self.experiment.log.output_names
 
     def piezo_samples(self, u: Float[np.ndarray, "C K"]) -> Float[np.ndarray, "K 2"]:
-        """The designed channels' samples `(C, K)` as the log's piezo columns (others at 0 V)."""
-        return _piezo(self.t, self.channels, u)
+        """The designed channels' samples `(C, K)` as the two columns they drive (the piezo
+        columns, or the dither's two motors), the others at 0 V."""
+        names = PIEZO_COLUMNS if self.drive == "piezo" else MOTOR_COLUMNS
+        return _piezo(self.t, self.channels, u, names)
 
     def baseline(self) -> Float[np.ndarray, "C K"]:
         """The linear chirp over `baseline_band` at the channels' peak limits."""
@@ -105,20 +111,33 @@ def setup(
     model: Model, n_modes: int, free: str | Sequence[str], outputs: Sequence[str], noise: Mapping[str, float],
     duration: float, rate: float, limits: Mapping[str, float], *, overrides: Mapping | None = None,
     prior: Sequence[Vary] = (), draws: int = 8, seed: int = 0,
-    baseline_band: tuple[float, float] = (SWEEP_F0_HZ, SWEEP_F1_HZ),
+    baseline_band: tuple[float, float] | None = None, scenario: str | None = None,
 ) -> DesignSetup:
     """The design's fit: `limits` `{channel: peak volts}` of the designed channels, `noise`
     `{output: sigma}` of every output, `prior` the distributions of uncertain parameters
     (`montecarlo --vary`'s), `draws` of them, `baseline_band` `(lo, hi)` [Hz] of the
-    baseline chirp (default the `sweep` scenario's)."""
-    if model.rig.can_fall:
+    baseline chirp (default the `sweep` scenario's; for `balance`, its dither's).
+
+    `scenario="balance"`: the robot balancing under the scenario's digital LQR, the
+    designed channels its motor dither (`Va1`, `Va2`, added before the saturation), from
+    rest upright, logged at the controller's rate (the pulse responses shift by ticks)."""
+    balance = scenario == "balance"
+    if scenario not in (None, "balance"):
+        raise DesignError(f"--scenario {scenario}: only balance is designed (or none, open loop)")
+    if model.rig.can_fall and not balance:
         raise DesignError(f"--rig {model.rig.name}: the robot falls open loop, so its design needs the balancing "
-                          "loop; design on the clamped rig")
+                          "loop (--scenario balance), or design on the clamped rig")
+    if balance and not model.rig.can_fall:
+        raise DesignError(f"--scenario balance: the {model.rig.name} rig does not balance; use --rig robot")
+    if balance and not np.isclose(rate, BALANCE_RATE_HZ):
+        raise DesignError(f"--rate {rate:g}: the balance design logs at the controller's {BALANCE_RATE_HZ:g} Hz")
+    driven = MOTOR_COLUMNS if balance else PIEZO_COLUMNS
     for name, limit in limits.items():
         if name not in INPUT_COLUMNS:
-            raise DesignError(f"--limit {name}: unknown input channel; expected among {', '.join(PIEZO_COLUMNS)}")
-        if name not in PIEZO_COLUMNS:
-            raise DesignError(f"--limit {name}: a motor channel; the clamped rig is driven by {', '.join(PIEZO_COLUMNS)}")
+            raise DesignError(f"--limit {name}: unknown input channel; expected among {', '.join(driven)}")
+        if name not in driven:
+            raise DesignError(f"--limit {name}: not a designed channel; the {'dither' if balance else 'clamped rig'} "
+                              f"is driven by {', '.join(driven)}")
         if not (np.isfinite(limit) and limit >= 0):
             raise DesignError(f"--limit {name}: expected a peak voltage >= 0, got {limit!r}")
     if not limits or not any(v > 0 for v in limits.values()):
@@ -133,13 +152,18 @@ def setup(
     if K < 3:
         raise DesignError(f"--duration {duration:g} s at --rate {rate:g} Hz gives {K} samples; expected at least 3")
     t = np.arange(K) / rate
-    channels = tuple(c for c in PIEZO_COLUMNS if c in limits)
+    channels = tuple(c for c in driven if c in limits)
     limit = np.array([float(limits[c]) for c in channels])
     params = Params.paper(n_modes).replace(**dict(overrides or {}))
     try:
         band = modal_band(np.asarray(natural_frequencies_hz(params, model)), rate)
     except ValueError as e:
         raise DesignError(f"--rate {rate:g}: {e}") from None
+    if balance:
+        # The dither's band reaches down to the body's motion, which the motor constants drive.
+        band = Band(lo=min(band.lo, BALANCE_DITHER["f0"]), hi=band.hi, modes=band.modes)
+    if baseline_band is None:
+        baseline_band = (BALANCE_DITHER["f0"], BALANCE_DITHER["f1"]) if balance else (SWEEP_F0_HZ, SWEEP_F1_HZ)
     zeta = float(np.median(np.asarray(params.zeta)))
     frequencies = tones(band, zeta, duration)
     lo, hi = (float(x) for x in baseline_band)
@@ -147,14 +171,19 @@ def setup(
         raise DesignError(f"--baseline-band {lo:g},{hi:g}: expected 0 <= LO < HI <= {rate / 2:g} Hz "
                           "(half the --rate)")
     zoh = {c: "zoh" for c in INPUT_COLUMNS}
-    piezo = _piezo(t, channels, chirp(t, band, limit))
+    piezo = np.zeros((K, 2)) if balance else _piezo(t, channels, chirp(t, band, limit))
     # The fit's problem needs measured values, which the information does not depend on
     # (J^T J is the Jacobian's alone): a placeholder of unit-noise numbers, no simulation.
     placeholder = np.random.default_rng(0).normal(size=(K, len(outputs))) * np.array([noise[o] for o in outputs])
     log = Log(path="design", t=t, piezo=piezo, motor=None,
               outputs={o: placeholder[:, j] for j, o in enumerate(outputs)}, inputs=PIEZO_COLUMNS)
+    extra = {}
+    if balance:
+        controller = SCENARIOS["balance"].controller(params, float(t[-1]))
+        dither = Sampled(t, _piezo(t, channels, chirp(t, band, limit), MOTOR_COLUMNS), "zoh")
+        extra["motor"] = eqx.tree_at(lambda c: c.dither, controller, dither)
     experiment = Experiment(log, model=model, n_modes=n_modes, overrides=dict(overrides or {}), intersample=zoh,
-                            noise=dict(noise))
+                            noise=dict(noise), **extra)
     try:
         free_params = build_free(free, [experiment])
     except ValueError as e:
@@ -173,21 +202,24 @@ def setup(
             raise DesignError(f"--prior: {e}") from None
     return DesignSetup(t=t, channels=channels, limits=limit, band=band, frequencies=frequencies,
                        experiment=experiment, problem=problem, draws=stacked, prior=tuple(prior),
-                       baseline_band=Band(lo=lo, hi=hi, modes=band.modes))
+                       baseline_band=Band(lo=lo, hi=hi, modes=band.modes), drive="dither" if balance else "piezo")
 
 
-def _piezo(t, channels, u) -> np.ndarray:
+def _piezo(t, channels, u, names=PIEZO_COLUMNS) -> np.ndarray:
     out = np.zeros((t.size, 2))
     for c, name in enumerate(channels):
-        out[:, PIEZO_COLUMNS.index(name)] = u[c]
+        out[:, names.index(name)] = u[c]
     return out
 
 
-def _at(problem: Problem, params: Params, u0, values) -> Problem:
-    """`problem` at other parameter values (the free ones' `u0` with them) and input samples,
-    every one a runtime array, so that `residual_jacobian` compiles once for all of them."""
+def _at(problem: Problem, params: Params, u0, values, drive: str = "piezo") -> Problem:
+    """`problem` at other parameter values (the free ones' `u0` with them) and input samples
+    (the piezo's, or the dither's), every one a runtime array, so that `residual_jacobian`
+    compiles once for all of them."""
     params = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), params)
-    return eqx.tree_at(lambda p: (p.experiments[0].params, p.free.u0, p.experiments[0].piezo.values),
+    samples = ((lambda p: p.experiments[0].piezo.values) if drive == "piezo"
+               else (lambda p: p.experiments[0].motor.dither.values))
+    return eqx.tree_at(lambda p: (p.experiments[0].params, p.free.u0, samples(p)),
                        problem, (params, jnp.asarray(u0, dtype=float), jnp.asarray(values, dtype=float)))
 
 
@@ -197,7 +229,7 @@ def response(s: "DesignSetup", u: Float[np.ndarray, "C K"], params: Params | Non
     of the designed channels, at `params` (default the nominal values, `u0` theirs)."""
     params = s.experiment.params if params is None else params
     u0 = s.free.u0 if u0 is None else u0
-    p = _at(s.problem, params, u0, s.piezo_samples(u))
+    p = _at(s.problem, params, u0, s.piezo_samples(u), s.drive)
     _, J, sims = residual_jacobian(jnp.zeros(len(p.free)), p)
     K, m = sims[0].shape
     return np.asarray(J).reshape(K, m, -1), np.asarray(sims[0])
