@@ -266,3 +266,35 @@ def test_cli_map_fit_follows_a_narrow_prior(clamped_fit, capsys):
     assert abs(gamma[0] - target) < 0.01 * se[0]
     # The posterior standard error is the prior's (the data add 1e-4 of its precision).
     assert np.asarray(data["stderr"]["gamma"])[0] == pytest.approx(se[0] / 100, rel=0.01)
+
+
+def test_cli_posterior_with_a_wide_prior_is_the_fit(clamped_fit, capsys):
+    """The tip response is linear in `gamma`: with a prior far wider than the data's, the posterior
+    is the Gaussian of the fit's estimate and Gauss-Newton covariance, which the draws must recover
+    within their Monte Carlo error."""
+    pytest.importorskip("blackjax")
+    from twfbip_cli.main import main as twfbip
+    from sysid.uncertainty.rebuild import wald
+
+    folder, log = clamped_fit["folder"], clamped_fit["log"]
+    fit = json.loads(open(clamped_fit["result"]).read())
+    labels = ["gamma[0]", "gamma[1]"]
+    est, se, corr = wald(fit, labels)
+    priors = [f"{k}~normal({float(m)!r},{float(100 * s)!r})" for k, m, s in zip(labels, est, se)]
+    out = folder / "post.npz"
+    rc = twfbip(["posterior", clamped_fit["result"], log, *sum((["--prior", p] for p in priors), []),
+                 "--draws", "300", "--warmup", "100", "--chains", "4", "--seed", "1", "--out", str(out), "--quiet"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["divergences"] == 0 and summary["converged"], summary
+    with np.load(out) as data:
+        v = np.asarray(data["samples"])
+    assert v.shape == (4 * 300, 2)
+    ess = np.asarray([summary["ess"][k] for k in labels])
+    assert np.all(ess > 200), ess
+    # Mean: Monte Carlo error sd / sqrt(ESS); (co)variance: sqrt((s_ii s_jj + s_ij^2) / ESS).
+    assert np.all(np.abs(v.mean(axis=0) - est) < 4 * se / np.sqrt(ess)), (v.mean(axis=0), est, se)
+    cov = corr * np.outer(se, se)
+    se_cov = np.sqrt((np.outer(se**2, se**2) + cov**2) / ess.min())
+    assert np.all(np.abs(np.cov(v.T) - cov) < 4 * se_cov), (np.cov(v.T), cov)

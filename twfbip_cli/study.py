@@ -5,7 +5,7 @@
     twfbip study fit-benchmark [--duration 4] [--rate 1000] [--seed 1] [--scipy] [--out FILE.json]
     twfbip study control-tuning --out DIR [--modes 1] [--iterations 10] [--t1 1] [--samples 11] [--tilts 0.05,0.1]
         [--held-out 0.07,0.12] [--vary 'K_t~lognormal(0.02,1.1)'] [--learning-rate 0.05]
-    twfbip study coverage --out DIR [--case well-excited|weak] [--replicates 100] [--bootstrap 0]
+    twfbip study coverage --out DIR [--case well-excited|weak|faint] [--replicates 100] [--bootstrap 0]
         [--profile 0] [--duration 1] [--rate 300] [--seed 0]
 """
 
@@ -88,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Fit many replicate noisy clamped-rig logs and count how often the 95 % Wald "
                        "(and profile, bootstrap) intervals hold the true values; writes coverage.md and coverage.json.")
     v.add_argument("--out", required=True, metavar="DIR", help="output folder (coverage.md, coverage.json)")
-    v.add_argument("--case", choices=("well-excited", "weak"), default="well-excited",
-                   help="chirp to 60 Hz (both modes) or to 25 Hz (second modes barely excited) (default well-excited)")
+    v.add_argument("--case", choices=("well-excited", "weak", "faint"), default="well-excited",
+                   help="chirp to 60 Hz (both modes), to 25 Hz (second modes barely excited), or one heavily damped "
+                        "mode per beam under noise 6 times its response (default well-excited)")
     v.add_argument("--replicates", type=_int_in(2, 100000), default=100, help="replicate logs (default 100)")
     v.add_argument("--bootstrap", type=_int_in(0, 100000), default=0,
                    help="bootstrap replicates per fit for the percentile interval (default 0: none)")

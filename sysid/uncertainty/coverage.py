@@ -131,7 +131,9 @@ def coverage(problem, z_true: Float[np.ndarray, " p"], R: int, *, z_start: Float
             for j, pp in enumerate(prof.profiles):
                 lo, hi = pp.interval
                 inside[r, j] = float((lo is None or lo <= truth[j]) and (hi is None or truth[j] <= hi))
-            say(f"profiled {r + 1} of {n_prof} replicates")
+            # the running count, so that a long study shows its profile coverage as it goes
+            held = ", ".join(f"{lab} {int(np.sum(inside[:r + 1, j]))}" for j, lab in enumerate(free.labels))
+            say(f"profiled {r + 1} of {n_prof} replicates; intervals holding the truth: {held}")
         covered["profile"] = inside
         times["profile"] = time.perf_counter() - started
         times["profile_per_replicate"] = times["profile"] / n_prof
