@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import twfbip_jax as tj
-from twfbip_jax.inputs.signals import Sampled
 from experiments.design_check import replicate_fits
 from sysid.data.input_file import load_inputs
 from sysid.design import DesignError, criterion, design, relative_stderr, setup
+from sysid.design.information import response
 from twfbip_cli.design import write_csv
 from twfbip_cli.main import main
 
@@ -25,7 +25,7 @@ LIMIT = 100.0
 def designed():
     s = setup(tj.Model(rig=tj.Clamped()), 1, "zeta[0,0],gamma[0]", ("w1_tip",), {"w1_tip": NOISE},
               duration=2.0, rate=200.0, limits={"V1": LIMIT, "V2": 0.0})
-    return s, design(s, "D", starts=2, iterations=150)
+    return s, design(s, "D", starts=2, iterations=400)
 
 
 def test_limits_hold_exactly_and_a_zero_limit_leaves_the_channel_at_zero(designed, tmp_path):
@@ -43,6 +43,19 @@ def test_limits_hold_exactly_and_a_zero_limit_leaves_the_channel_at_zero(designe
     np.testing.assert_array_equal(back.t, s.t)
 
 
+def test_design_json_reports_both_baselines(designed):
+    s, r = designed
+    out = r.to_json()
+    # The default baseline: the sweep scenario's 1-50 Hz chirp at the limit, independently written out.
+    tau = s.t - s.t[0]
+    wave = LIMIT * np.sin(2 * np.pi * (1.0 * tau + (50.0 - 1.0) * tau**2 / (2 * tau[-1])))
+    np.testing.assert_allclose(r.baseline[0], wave, rtol=0, atol=1e-9)
+    assert (out["baseline"]["f0_hz"], out["baseline"]["f1_hz"]) == (1.0, 50.0)
+    assert (out["modal_band_chirp"]["f0_hz"], out["modal_band_chirp"]["f1_hz"]) == (s.band.lo, s.band.hi)
+    for key, chirp in (("improvement", r.chirp), ("improvement_over_modal_band_chirp", r.modal_chirp)):
+        np.testing.assert_allclose(list(out[key].values()), chirp.stderr / r.design.stderr, rtol=1e-12)
+
+
 def test_simulate_plays_the_design_file_as_python_plays_the_samples(designed, tmp_path):
     s, r = designed
     path, out = tmp_path / "design.csv", tmp_path / "run.csv"
@@ -52,10 +65,10 @@ def test_simulate_plays_the_design_file_as_python_plays_the_samples(designed, tm
     table = np.genfromtxt(out, delimiter=",", names=True)
     np.testing.assert_allclose(table["t"], s.t, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(table["V1"], r.u[0])
-    options = tj.SolverOptions.from_names("dopri8", rtol=1e-8, atol=1e-10, max_steps=200_000)
-    sim = tj.simulate(tj.Params.paper(1), Sampled(s.t, s.piezo_samples(r.u), "zoh"), None,
-                      model=tj.Model(rig=tj.Clamped()), options=options, ts=s.t)
-    expected = np.asarray(sim.output("w1_tip"))
+    # The exact solution of the linear rig from sample to sample (the fit's, already compiled
+    # by the fixture): another path than simulate's adaptive solver.
+    _, y = response(s, r.u)
+    expected = y[:, 0]
     np.testing.assert_allclose(table["w1_tip"], expected, rtol=0, atol=1e-9 * np.max(np.abs(expected)))
 
 
@@ -68,12 +81,21 @@ def test_predicted_standard_errors_match_replicate_fits_and_beat_the_chirp(desig
     ratio = fits.spread / r.design.stderr
     # Sample sd of 16 Gaussian estimates: 18 % Monte Carlo error; these bounds are 2.5 of them.
     assert np.all((ratio > 0.55) & (ratio < 1.45)), (fits.labels, ratio)
-    chirp = replicate_fits(s, r.baseline, 16, seed=4)
     zeta = fits.labels.index("zeta[0,0]")
+    # The baseline: the 1-50 Hz chirp at the same 100 V peak and duration. The predicted
+    # gain is the fit's own information; the fitted one has the two spreads' Monte Carlo
+    # error (about 25 % on their ratio), so it is held to the prediction within that.
     predicted = r.chirp.stderr[zeta] / r.design.stderr[zeta]
+    assert predicted > 5.0, predicted
+    chirp = replicate_fits(s, r.baseline, 16, seed=4)
     achieved = chirp.spread[zeta] / fits.spread[zeta]
-    assert predicted > 2.0, predicted
     assert achieved > 0.6 * predicted, (achieved, predicted)
+    # No worse than a sine at the linearised modal frequency at the same peak (predicted 2.2x
+    # better), measured by fitting.
+    sine = np.zeros_like(r.u)
+    sine[0] = LIMIT * np.sin(2 * np.pi * s.band.modes[0] * s.t)
+    tone = replicate_fits(s, sine, 16, seed=5)
+    assert tone.spread[zeta] > fits.spread[zeta], (tone.spread[zeta], fits.spread[zeta])
 
 
 def test_criteria_of_a_known_information():
@@ -95,6 +117,9 @@ def test_criteria_of_a_known_information():
         (["--rig", "robot"], ["robot", "clamped"]),
         (["--prior", "zeta~beta(1,2)"], ["--prior", "beta"]),
         (["--out", "design.txt"], ["--out", ".csv"]),
+        (["--baseline-band", "50,1"], ["--baseline-band", "LO < HI"]),
+        (["--baseline-band", "1"], ["--baseline-band", "LO,HI"]),
+        (["--focus", "K_t"], ["--focus K_t", "zeta"]),
     ],
 )
 def test_design_cli_bad_input_is_one_line(argv, words, tmp_path, capsys):
