@@ -174,7 +174,11 @@ def run(a: argparse.Namespace) -> int:
         "(relative, standard errors) of the fit's own")
     _print_summary(result)
     channels = " ".join(f"--intersample {c}=zoh" for c in s.channels)
-    say(f"play it held: twfbip simulate --input {a.out} {channels} --rig {a.rig}")
+    if s.drive == "dither":
+        say(f"{a.out} holds the dither (Va1, Va2: volts added to the balancing LQR's output at each tick, before "
+            "the saturation), not motor voltages to play open loop")
+    else:
+        say(f"play it held: twfbip simulate --input {a.out} {channels} --rig {a.rig}")
     writers = (
         (a.out, lambda p: write_csv(p, s.t, s.channels, result.u)),
         (files["--out (json)"], lambda p: write_json(p, result.to_json())),

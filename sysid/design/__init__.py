@@ -6,7 +6,10 @@
     result.u                          # (channels, samples): play them held (zoh) at the DAQ rate
     result.design.stderr, result.chirp.stderr   # what the fit will report, design vs baseline chirp
 
-`family`: the multisine and the baseline chirp; `information`: the fit's Fisher
+`setup(..., scenario="balance")` designs the motor dither of the balancing robot
+instead (the LQR in the loop; docs/design.md).
+
+`family`: the clipped multisine and the baseline chirp; `information`: the fit's Fisher
 information for a log not yet taken; `optimise`: criteria and the optimiser. The
 command line is `twfbip design` (`twfbip_cli.design`).
 """
