@@ -1,9 +1,11 @@
-"""A second identical `twfbip fit` compiles nothing: the fit's programs come from the caches.
+"""A second identical `twfbip fit` traces and compiles nothing: its programs come from the caches.
 
-Counted, not timed: JAX reports every persistent-cache miss (`JAX_EXPLAIN_CACHE_MISSES`)
-and every program it will not store (one with a host callback). The first run stores the
-Levenberg-Marquardt loop (it holds no callback); the second finds every program that
-took long enough to compile to be stored, and gives the same estimates to the last bit.
+Counted, not timed: JAX reports every persistent-cache miss and every function it traces
+(`JAX_EXPLAIN_CACHE_MISSES`), and every program it will not store (one with a host
+callback). The first run stores the Levenberg-Marquardt loop as a traced program
+(`program_cache`, it holds no callback) and every compiled program; the second traces
+neither the loop nor the residuals, compiles nothing, and gives the same estimates to the
+last bit.
 """
 
 import json
@@ -41,14 +43,19 @@ def test_second_identical_fit_hits_the_caches(tmp_path):
             outputs=("w1_tip", "w2_tip"), noise=0.01, seed=3)
     cache = tmp_path / "cache"
     first = _fit(tmp_path / "log.csv", tmp_path / "one.json", cache)
-    # The fit's loop is stored: no host callback keeps it out of the cache.
-    assert not re.search(r"Not writing persistent cache entry for '[^']*_advance[^']*' because it uses host", first)
-    assert re.search(r"CACHE MISS for '[^']*_advance", first)  # compiled, the first time
+    # The fit's loop is stored, traced and compiled: no host callback keeps it out.
+    assert not re.search(r"Not writing persistent cache entry for '[^']*' because it uses host", first)
+    assert len(list((cache / "programs").glob("lm-advance-*.jaxexport"))) == 1
+    assert re.search(r"CACHE MISS for 'jit_call", first)  # compiled, the first time
     second = _fit(tmp_path / "log.csv", tmp_path / "two.json", cache)
-    quick = set(re.findall(r"Not writing persistent cache entry for '([^']+)' because it took <", first))
-    missed = set(re.findall(r"CACHE MISS for '([^']+)'", second))
-    # A miss the second time is only a program too quick to compile to have been stored.
-    assert missed <= quick, missed - quick
+    missed = set(re.findall(r"PERSISTENT COMPILATION CACHE MISS for '([^']+)'", second))
+    assert not missed, missed
+    # Where JAX traced a function: the loop, the exact solve and the field's linear algebra
+    # the first time; none of them the second.
+    traced = lambda log: set(re.findall(r"TRACING CACHE MISS at \S*/(\w+/\w+)\.py", log))
+    inner = {"solvers/loop", "integration/exact", "eom/small_linalg"}
+    assert inner <= traced(first), traced(first)
+    assert not inner & traced(second), traced(second)
     one, two = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("one", "two"))
     assert one["estimates"] == two["estimates"] and one["stderr"] == two["stderr"]
     assert one["steps"][0]["kind"] == "exact"

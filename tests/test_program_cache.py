@@ -211,3 +211,32 @@ def test_a_full_disk_is_one_warning_and_the_result(cache, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0], err
     assert not list(cache.glob("*.jaxexport"))
+
+
+class _Pair(eqx.Module):
+    """An output `jax.export` cannot serialize by itself (an equinox module)."""
+
+    y: jax.Array
+    total: jax.Array
+
+
+def _apply(scale_fn, x):
+    return _Pair(scale_fn(x), jnp.sum(x))
+
+
+def _double(x):
+    return 2.0 * x
+
+
+def test_a_module_output_and_a_named_function_are_stored(cache):
+    x = jnp.linspace(0.0, 1.0, 4)
+    like = _Pair(jnp.zeros(4), jnp.zeros(()))
+    got = program_cache.cached_call("pair", _apply, (_double, x), out_like=like)
+    assert isinstance(got, _Pair)
+    np.testing.assert_array_equal(np.asarray(got.y), 2.0 * np.asarray(x))
+    assert len(list(cache.glob("pair-*.jaxexport"))) == 1
+    again = program_cache.cached_call("pair", _apply, (_double, x + 1), out_like=like)  # the stored program
+    np.testing.assert_array_equal(np.asarray(again.y), 2.0 * (np.asarray(x) + 1))
+    assert len(list(cache.glob("pair-*.jaxexport"))) == 1
+    # A lambda has no name that says what it computes: no key, so no stored program.
+    assert program_cache.cached_call("pair", _apply, (lambda v: 3.0 * v, x), out_like=like) is None

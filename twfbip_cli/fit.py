@@ -39,8 +39,6 @@ from sysid.fitting import (
 from sysid.problem.experiment import FIT_OPTIONS, STEPS, ExperimentError, ZeroOutputError
 from sysid.problem.fitted import MOTOR_POLICIES
 from sysid.problem.free import FreeParameterError, FreeParameters, build_free, split_names
-from sysid.results.plots import plot_fit
-from sysid.results.residual_plots import plot_residuals
 from sysid.shooting.multiple import ShootingError
 from sysid.solvers.progress import Progress, ProgressBar
 from sysid.solvers.status import Status
@@ -65,6 +63,19 @@ from .args import (
     write_results,
 )
 
+
+
+def _residual_plots():
+    # Imported when a figure is asked for: matplotlib is about 2 s of every command's start.
+    from sysid.results import residual_plots
+
+    return residual_plots
+
+
+def _plots():
+    from sysid.results import plots
+
+    return plots
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(
@@ -361,8 +372,8 @@ def _report_and_write(result, args, say) -> int:
         print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
     writers = (
         (args.out, result.write_json),
-        (args.plot, lambda p: plot_fit(result, p)),
-        (args.resid, lambda p: plot_residuals(result.analysis, p)),
+        (args.plot, lambda p: _plots().plot_fit(result, p)),
+        (args.resid, lambda p: _residual_plots().plot_residuals(result.analysis, p)),
     )
     # What was written is a result, not progress: said under --quiet too.
     return write_results(writers, "twfbip fit", say_on_stderr)

@@ -70,8 +70,9 @@ def _use_compilation_cache(command: str) -> None:
     jax.config.update("jax_compilation_cache_dir", folder)
     # And the traced programs of single runs, so that a second run skips Python tracing too.
     os.environ.setdefault(program_cache.ENVIRONMENT, os.path.join(folder, "programs"))
-    # Cache every compile worth a second: the solves take 5-60 s, the small helpers less.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Every compile is cached, the small ones too: a fit's eager array operations are some
+    # seventy programs of 10-200 ms each, seconds of a second run if compiled afresh.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 # Ensemble commands split a CPU into one XLA host device per core (before JAX starts):

@@ -38,16 +38,25 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+import statistics
+
 import numpy as np
 from jaxtyping import Float
-from scipy.stats import chi2, norm
 
 from sysid.results.diagnosis import Diagnosis, diagnose_logs
 
 MAX_LAG = 25  # MATLAB resid's default
 CONFIDENCE = 0.99
-Z = float(norm.ppf(0.5 + CONFIDENCE / 2))  # 2.576
+Z = statistics.NormalDist().inv_cdf(0.5 + CONFIDENCE / 2)  # 2.576
 RANK_TOL = 1e-10  # relative eigenvalue of the lagged inputs' Gram matrix below which a direction is not tested
+
+
+def _chi2_quantile(dof: int) -> float:
+    """The chi-square quantile at `CONFIDENCE` with `dof` degrees of freedom: the tests' threshold."""
+    # scipy.special, not scipy.stats: the latter's import is seconds of every fit's start.
+    from scipy.special import chdtri
+
+    return float(chdtri(dof, 1 - CONFIDENCE))
 
 
 @dataclass(frozen=True)
@@ -209,7 +218,7 @@ def autocorrelation_test(e: Float[np.ndarray, " K"], max_lag: int = MAX_LAG) -> 
     rho = _correlation(e, e, lags)
     k = lags[1:]
     Q = float(N * (N + 2) * np.sum(rho[1:] ** 2 / (N - k)))
-    return CorrelationTest(lags, rho, Z / np.sqrt(N), Q, float(chi2.ppf(CONFIDENCE, max_lag)), max_lag)
+    return CorrelationTest(lags, rho, Z / np.sqrt(N), Q, _chi2_quantile(max_lag), max_lag)
 
 
 def cross_correlation_test(
@@ -245,7 +254,7 @@ def cross_correlation_test(
     b = V[:, keep].T @ (U.T @ e)
     S = float(np.sum(b**2 / w[keep]) / (np.sum(e**2) / N))
     dof = int(np.sum(keep))
-    return CorrelationTest(lags, rho, Z * np.sqrt(max(P, 0.0) / N), S, float(chi2.ppf(CONFIDENCE, dof)), dof)
+    return CorrelationTest(lags, rho, Z * np.sqrt(max(P, 0.0) / N), S, _chi2_quantile(dof), dof)
 
 
 def analyse_output(

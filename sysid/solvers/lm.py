@@ -42,6 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from twfbip_jax.integration import program_cache
+
 from sysid.solvers import loop
 from sysid.solvers.loop import LAMBDA_MAX, LAMBDA_MIN, MAX_STEP, AbstractDescent  # noqa: F401 (re-exported)
 from sysid.solvers.multistart import keep_best
@@ -177,7 +179,12 @@ def solve(
     n, tol_ = jnp.asarray(n_samples), jnp.asarray(tol, dtype=float)
     state, first = loop.initial(descent, z0[0], args, n, tol_, None, shapes)
     if z0.shape[0] == 1:
-        advance = lambda st, f, limit: _advance_one(linearise, st, f, args, n, limit, tol_)
+        def advance(st, f, limit):
+            call = (linearise, st, f, args, n, limit, tol_)
+            # A stored program (`program_cache`, on in the command line) skips the Python
+            # tracing of the residuals' Jacobian in a new process: most of a second fit's time.
+            stored = program_cache.cached_call("lm-advance", _advance, call, out_like=st, packages=("sysid",))
+            return _advance_one(*call) if stored is None else stored
     else:
         state = jax.tree.map(lambda a: jnp.broadcast_to(a, (z0.shape[0],) + a.shape), state)
         state = eqx.tree_at(lambda st: st.x, state, z0)

@@ -39,6 +39,7 @@ import re
 import stat
 import sys
 import tempfile
+import types
 from typing import Any, Callable
 
 import equinox as eqx
@@ -55,26 +56,48 @@ _off: dict[str, str] = {}  # folder -> why the cache is off there (warned once)
 
 
 @functools.cache
-def _code_version() -> str:
+def _code_version(packages: tuple[str, ...] = ("twfbip_jax",)) -> str:
     import diffrax
     import jaxlib
 
     h = hashlib.sha256()
     for v in (jax.__version__, jaxlib.__version__, diffrax.__version__, eqx.__version__):
         h.update(v.encode())
-    root = pathlib.Path(__file__).resolve().parents[1]  # the whole twfbip_jax package
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
+    for package in sorted(set(packages) | {"twfbip_jax"}):
+        module = sys.modules.get(package)
+        if module is None or getattr(module, "__file__", None) is None:
+            raise ValueError(f"program_cache: package {package!r} is not imported; its source cannot key a program")
+        root = pathlib.Path(module.__file__).resolve().parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(f"{package}/{path.relative_to(root)}".encode())
+            h.update(path.read_bytes())
     return h.hexdigest()
 
 
-def _key(name: str, static, treedef, leaves) -> str | None:
-    text = repr(static)
+class _Named:
+    """A module-level function in a key: its qualified name (the source hash covers its code)."""
+
+    def __init__(self, fn):
+        self.text = f"{fn.__module__}.{fn.__qualname__}"
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+def _named(leaf):
+    # A lambda or a closure (`<locals>`) has no name that says what it computes: left as
+    # it is, its repr holds an address and the key is refused.
+    if isinstance(leaf, types.FunctionType) and "<" not in leaf.__qualname__:
+        return _Named(leaf)
+    return leaf
+
+
+def _key(name: str, static, treedef, leaves, packages: tuple[str, ...] = ("twfbip_jax",)) -> str | None:
+    text = repr(jax.tree.map(_named, static))
     if " at 0x" in text:  # a function or object without a stable repr
         return None
     h = hashlib.sha256()
-    for part in (name, _code_version(), jax.default_backend(), text, str(treedef)):
+    for part in (name, _code_version(tuple(packages)), jax.default_backend(), text, str(treedef)):
         h.update(part.encode())
         h.update(b"\0")
     for leaf in leaves:
@@ -179,8 +202,16 @@ def _write(path: pathlib.Path, data: bytes) -> None:
         os.chmod(tmp, mode & ~mask)
 
 
-def cached_call(name: str, fn: Callable, args: tuple) -> Any | None:
-    """`fn(*args)` through a stored program, or None where the cache is off or cannot serve."""
+def cached_call(name: str, fn: Callable, args: tuple, *, out_like: Any = None,
+                packages: tuple[str, ...] = ("twfbip_jax",)) -> Any | None:
+    """`fn(*args)` through a stored program, or None where the cache is off or cannot serve.
+
+    `out_like`: a pytree with the structure of `fn`'s output, for an output whose own
+    structure `jax.export` cannot serialize (an `equinox.Module`): the program then returns
+    the flat leaves and they are put back into that structure here. `packages`: the
+    packages whose source keys the program besides `twfbip_jax` (a `sysid` program names
+    `sysid`), so that an edit to any code the program runs makes a new key.
+    """
     folder = os.environ.get(ENVIRONMENT)
     if not folder or folder in _off:
         return None
@@ -188,20 +219,38 @@ def cached_call(name: str, fn: Callable, args: tuple) -> Any | None:
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
     if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
         return None
-    key = _key(name, static, treedef, leaves)
+    key = _key(name, static, treedef, leaves, packages)
     if key is None or not _usable(folder):
         return None
+    out_tree = None if out_like is None else jax.tree_util.tree_structure(out_like)
     fun_name = f"{name}_{key}"
     path = pathlib.Path(folder) / f"{name}-{key}{SUFFIX}"
+
+    def rebuilt(out):
+        if out_tree is None:
+            return out
+        if not isinstance(out, (list, tuple)) or len(out) != out_tree.num_leaves:
+            return None
+        return jax.tree_util.tree_unflatten(out_tree, list(out))
+
+    # Every input committed to one device: host arrays and a previous call's outputs then
+    # reach the stored program alike, and it compiles once, not once per mix of the two.
+    leaves = jax.device_put(leaves, jax.devices()[0])
     program = _stored(path, fun_name, leaves)
     if program is not None:
         try:
-            return program(*leaves)
+            return rebuilt(program(*leaves))
         except Exception:  # noqa: BLE001 - a program this jax cannot run after all: export anew
             pass
 
     def flat(*arrays):
-        return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, arrays), static))
+        out = fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, arrays), static))
+        if out_tree is None:
+            return out
+        out_leaves, tree = jax.tree_util.tree_flatten(out)
+        if tree != out_tree:
+            raise ValueError(f"{name}: the output's structure is not out_like's")
+        return out_leaves
 
     flat.__name__ = flat.__qualname__ = fun_name  # the key travels inside the file
     try:
@@ -213,4 +262,7 @@ def cached_call(name: str, fn: Callable, args: tuple) -> Any | None:
         _write(path, data)
     except OSError as e:  # the disk filled, the folder vanished: the run goes on without the cache
         _turn_off(folder, f"cannot write {path.name} ({e.strerror or e})")
-    return jax.jit(exported.call)(*leaves)
+    # The stored file's program, so that the next calls in this process are the same jitted
+    # function (one compile), as they are in a process that finds the file.
+    program = _stored(path, fun_name, leaves) or jax.jit(exported.call)
+    return rebuilt(program(*leaves))
