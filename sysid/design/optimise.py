@@ -146,7 +146,9 @@ class DesignResult:
                                 "modal_band_chirp": dict(zip(labels, self.modal_chirp.relative.tolist()))},
             "improvement": dict(zip(labels, self.improvement().tolist())),
             "improvement_over_modal_band_chirp": dict(zip(labels, self.improvement_over_modal_chirp().tolist())),
-            "baseline": _chirp_json(s.baseline_band, s, "the sweep scenario's band unless --baseline-band"),
+            "baseline": _chirp_json(s.baseline_band, s, ("the sweep scenario's band" if s.drive == "piezo" else
+                                                         "the balance scenario's dither band") + " unless --baseline-band"),
+            "drive": s.drive,
             "modal_band_chirp": _chirp_json(s.band, s, "the tones' band: 0.5 x the lowest to 1.5 x the highest "
                                                        "modal frequency"),
             "surrogate_error": self.surrogate_error,
