@@ -88,18 +88,6 @@ def test_held_voltages_change_only_at_ticks(ten_seconds):
     assert np.max(np.abs(va)) <= 12.0  # saturation
 
 
-def test_held_voltages_of_a_segment_jump_at_its_ticks():
-    """A segment holds each logged voltage from its tick on; a tick at a segment's end sample
-    is the next segment's first, except at the log's end, whose sample (its motor current)
-    shows the new voltage."""
-    local = np.arange(6) / 1000.0
-    va = np.array([[1.0, 2.0]] * 3 + [[3.0, 4.0]] * 2 + [[5.0, 6.0]])
-    for last, end in ((False, [3.0, 4.0]), (True, [5.0, 6.0])):
-        signal = shooting.held_segment(local, va, 4, last=last)
-        held = np.array([np.asarray(signal(jnp.asarray(t))) for t in local])
-        np.testing.assert_array_equal(held, np.concatenate([va[:5], [end]]))
-
-
 def test_gains_file_round_trip():
     c = tj.SCENARIOS["balance"].controller(tj.Params.paper(N_MODES), 6.0)
     data = json.loads(json.dumps(controller_to_json(c, N_MODES)))

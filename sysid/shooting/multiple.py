@@ -196,15 +196,12 @@ def _pad(a: np.ndarray, L: int, fill=None) -> np.ndarray:
     return np.concatenate([a, tail], axis=0)
 
 
-def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int, last: bool = False) -> Sampled:
+def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Sampled:
     """The held voltages of one segment: a `zoh` signal with a sample at the segment's start
     and at every change (its jump times), padded past the segment's end (never reached)
-    to `n_ticks` + 2 samples so that every segment's signal has the same shape. `last`:
-    the log's last segment, whose end sample is its own (a tick there shows the new
-    voltage in that sample's motor current)."""
+    to `n_ticks` + 2 samples so that every segment's signal has the same shape."""
     change = np.concatenate([[True], np.any(np.diff(values, axis=0) != 0, axis=1)])
-    if not last:
-        change[-1] = False  # a change at the end sample belongs to the next segment (its first sample)
+    change[-1] = False  # a change at the end sample belongs to the next segment
     ticks, held = local[change], values[change]
     pad = n_ticks + 2 - ticks.size
     # Pads 1, 2, 4, ... s past the end: never a uniform grid, so every segment reads its
@@ -250,7 +247,7 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
         if motor is None:
             mo = exp.motor
         elif hold:
-            mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks, last=k == lay.n - 1))
+            mo = GivenVoltages(held_segment(local, motor[sl], hold_ticks))
         else:
             mo = GivenVoltages(eqx.tree_at(lambda x: x.slopes, Sampled(local, motor[sl], motor_kinds),
                                            jnp.asarray(motor_slopes[sl])))
