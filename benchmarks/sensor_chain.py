@@ -24,34 +24,13 @@ import tempfile
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 
 def truth_runs():
     """tests/test_sensor_chain.py's `truth_runs` fixture."""
-    import twfbip_jax as tj
-    from daq import TIGHT
-    from test_sensor_chain import CLAMPED, DELAY, OUTPUTS, T
-    from twfbip_jax.structure.outputs import output_columns
+    from test_sensor_chain import make_truth_runs
 
-    p = tj.Params.paper(1)
-    truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
-    chirp = tj.LinearChirp([1.0, 0.8], 2.0, 60.0, T[-1])
-    V = np.asarray(jax.vmap(chirp)(jnp.asarray(T)))
-    piezo = tj.Sampled(T, V, "pchip")
-
-    def clean(ts):
-        sim = tj.simulate(truth, piezo, tj.NoMotor(), model=CLAMPED, options=TIGHT, ts=ts, check=True)
-        return np.asarray(output_columns(sim, OUTPUTS))
-
-    y = clean(T)
-    late = T >= DELAY
-    delayed = np.empty_like(y)
-    delayed[late] = clean(T[late] - DELAY)
-    delayed[~late] = y[0]
-    return truth, V, y, delayed
+    return make_truth_runs()
 
 
 def main(argv=None):

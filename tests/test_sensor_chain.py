@@ -43,9 +43,9 @@ DELAY, OFFSET_W1, GAIN_S1, OFFSET_S1, DRIFT_W2 = 0.0046, 4e-6, 1.06, 2e-8, 3e-6
 TIMES: dict[str, float] = {}
 
 
-@pytest.fixture(scope="module")
-def truth_runs():
-    """The truth's clean outputs at the sample times and at the times a 4.6 ms latency shows."""
+def make_truth_runs():
+    """The truth's clean outputs at the sample times and at the times a 4.6 ms latency shows
+    (also `benchmarks/sensor_chain.py`'s logs)."""
     p = tj.Params.paper(1)
     truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
     chirp = tj.LinearChirp([1.0, 0.8], 2.0, 60.0, T[-1])
@@ -62,6 +62,11 @@ def truth_runs():
     delayed[late] = clean(T[late] - DELAY)
     delayed[~late] = y[0]  # the rig at rest before the first sample
     return truth, V, y, delayed
+
+
+@pytest.fixture(scope="module")
+def truth_runs():
+    return make_truth_runs()
 
 
 def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift=False, spikes=False,
