@@ -27,6 +27,7 @@ from sysid.problem.experiment import ZeroOutputError
 from sysid.problem.fitted import FittedModel
 from sysid.data.logs import load_log
 from sysid.results.plots import response_figure, save_figure
+from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
 
 from .aliases import deprecated_alias
@@ -37,13 +38,6 @@ from .args import (
 from .fit_result import RESULT_ERRORS, add_result_arguments
 from .fit import output_names
 
-
-
-def _residual_plots():
-    # Imported when a figure is asked for: matplotlib is about 2 s of every command's start.
-    from sysid.results import residual_plots
-
-    return residual_plots
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(
@@ -123,7 +117,7 @@ def main(argv: list[str]) -> int:
     writers = (
         (args.out, lambda p: write_json(p, result.to_json())),
         (args.plot, lambda p: save_figure(comparison_figure(result), p)),
-        (args.resid, lambda p: _residual_plots().plot_residuals(result.residuals, p)),
+        (args.resid, lambda p: plot_residuals(result.residuals, p)),
     )
     # What was written is a result, not progress: said under --quiet too.
     return write_results(writers, "twfbip compare", say_on_stderr)

@@ -64,18 +64,19 @@ from .args import (
 )
 
 
+def _plot_fit(result, path) -> None:
+    # The figures' modules are imported when a figure is asked for: matplotlib is about 2 s
+    # of the command's start, which a fit without --plot or --resid need not pay.
+    from sysid.results.plots import plot_fit
 
-def _residual_plots():
-    # Imported when a figure is asked for: matplotlib is about 2 s of every command's start.
-    from sysid.results import residual_plots
-
-    return residual_plots
+    plot_fit(result, path)
 
 
-def _plots():
-    from sysid.results import plots
+def _plot_residuals(analysis, path) -> None:
+    from sysid.results.residual_plots import plot_residuals
 
-    return plots
+    plot_residuals(analysis, path)
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(
@@ -372,8 +373,8 @@ def _report_and_write(result, args, say) -> int:
         print(f"twfbip fit: warning: inadequate fit: {reason}", file=sys.stderr)
     writers = (
         (args.out, result.write_json),
-        (args.plot, lambda p: _plots().plot_fit(result, p)),
-        (args.resid, lambda p: _residual_plots().plot_residuals(result.analysis, p)),
+        (args.plot, lambda p: _plot_fit(result, p)),
+        (args.resid, lambda p: _plot_residuals(result.analysis, p)),
     )
     # What was written is a result, not progress: said under --quiet too.
     return write_results(writers, "twfbip fit", say_on_stderr)
