@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from sysid.data.logs import Log, LogError, load_log
@@ -257,12 +258,16 @@ def fit(
         raise FitError(f"the fit did not converge: {out.message}", kind="not_converged", status=out.status,
                        unstable=unstable, output=out)
     result = summarize(problem, experiments, out, noise_model=True, loss=loss)
-    residuals = [np.asarray(d.residuals(np.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
+    residuals = [np.asarray(_weighted_residuals(d, jnp.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
     noise = noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments])
     extra = {"noise": noise, "iterations_per_round": noise_model.iterations}
     if noise_model.outliers is not None:
         extra["robust"] = noise_model.outliers.to_json()
     return _finish(result, grids, noise_model.rounds_json(), extra, robust=loss.robust)
+
+
+# One program for the weighted residuals of the noise model's report (eagerly, six).
+_weighted_residuals = eqx.filter_jit(lambda data, simulated: data.residuals(simulated))
 
 
 def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, settings: FitSettings,

@@ -1,8 +1,9 @@
 """The exact solution of the linear rig (`twfbip_jax.integration.exact`) against a tight solver.
 
 References no one can tune: superposition of the clamped rig's vector field (what makes
-the rig linear), Dopri8 at rtol 1e-12 on the same sampled inputs, and central finite
-differences of the exact solution in a damping ratio.
+the rig linear) and the beams' matrices against that field, Dopri8 at rtol 1e-12 on the
+same sampled inputs, scipy's matrix exponential, and central finite differences of the
+exact solution in a damping ratio.
 """
 
 import dataclasses
@@ -11,10 +12,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.linalg
 
 import twfbip_jax as tj
 from twfbip_jax.eom.dynamics import System, vector_field
 from twfbip_jax.inputs.signals import Sampled
+from twfbip_jax.integration import exact
+from twfbip_jax.physics.clamped import beam_equations
 
 CLAMPED = tj.Model(rig=tj.Clamped())
 RATE, DURATION = 1000.0, 0.25
@@ -55,6 +59,41 @@ def test_clamped_field_is_affine_in_the_state(model):
     lhs = f(0.7 * y1 - 1.9 * y2) - g0
     rhs = 0.7 * (f(y1) - g0) - 1.9 * (f(y2) - g0)
     assert float(jnp.max(jnp.abs(lhs - rhs))) <= 1e-12 * float(jnp.max(jnp.abs(lhs)))
+    # The beams' matrices (`physics.clamped`, what the exact solution integrates) are this field:
+    # f(t, y) = A y + b V(t), beam by beam, in the field's layout y = (q_1, q_2, q_1', q_2').
+    A, b = (np.asarray(x) for x in exact.beam_matrices(beam_equations(system.params, system.integrals,
+                                                                      model.self_weight_stiffness)))
+    n = 3
+    rows = [np.r_[j * n:(j + 1) * n, 2 * n + j * n:2 * n + (j + 1) * n] for j in range(2)]
+    A_full, b_full = np.zeros((R, R)), np.zeros((R, 2))
+    for j in range(2):
+        A_full[np.ix_(rows[j], rows[j])] = A[j]
+        b_full[rows[j], j] = b[j]
+    forcing = b_full @ np.asarray(system.piezo(0.123))
+    assert np.max(np.abs(np.asarray(g0) - forcing)) <= 1e-12 * np.max(np.abs(forcing))
+    for y in (y1, y2):
+        want = np.asarray(f(y) - g0)
+        assert np.max(np.abs(A_full @ np.asarray(y) - want)) <= 1e-12 * np.max(np.abs(want))
+
+
+@pytest.mark.parametrize("scale", [1e-3, 0.7, 40.0, 3e5])
+def test_matrix_exponential_against_scipy(scale):
+    """Norms that need no squaring, a few and many (a stiff beam at a slow sample rate);
+    and its derivative in reverse mode (the fit's Adam) equals forward mode."""
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(8, 8))
+    X = X - 2.0 * np.eye(8)  # stable, as a damped beam: e^X stays of order one
+    X = scale * X / np.linalg.norm(X, 1)
+    ref = scipy.linalg.expm(X)
+    got = np.asarray(exact.expm(jnp.asarray(X)))
+    assert np.max(np.abs(got - ref)) <= 1e-12 * max(np.max(np.abs(ref)), 1e-300) + 1e-300
+    E = jnp.asarray(rng.normal(size=(8, 8)))
+    fwd = jax.jvp(exact.expm, (jnp.asarray(X),), (E,))[1]
+    rev = jax.grad(lambda a: jnp.sum(exact.expm(a) * E))(jnp.asarray(X))
+    frechet = scipy.linalg.expm_frechet(X, np.asarray(E), compute_expm=False)
+    assert np.max(np.abs(np.asarray(fwd) - frechet)) <= 1e-10 * np.max(np.abs(frechet)) + 1e-300
+    # <grad, E> = <d expm(X)[E], E> (the reverse-mode gradient against the forward derivative)
+    assert abs(float(jnp.sum(rev * E)) - float(jnp.sum(fwd * E))) <= 1e-10 * float(jnp.sum(jnp.abs(fwd * E)))
 
 
 @pytest.fixture(scope="module")

@@ -35,9 +35,8 @@ from jaxtyping import Array, Bool, Float
 
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions
-from twfbip_jax.structure.outputs import output_columns
 from twfbip_jax.physics.params import Params
-from twfbip_jax.integration.simulate import simulate
+from twfbip_jax.integration.simulate import simulate_columns
 
 from twfbip_jax.inputs.signals import Sampled
 
@@ -133,10 +132,10 @@ class ExperimentData(eqx.Module):
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
         options = dataclasses.replace(self.options, adjoint=adjoint)
-        # A digital controller (a gains file's) closes the loop in the same solve.
-        sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
-                       check=False)
-        y = output_columns(sim, self.outputs)
+        # A digital controller (a gains file's) closes the loop in the same solve. Only the
+        # fitted columns are evaluated, inside the caller's trace (`simulate_columns`).
+        y = simulate_columns(params, self.piezo, self.motor, self.outputs, model=self.model, options=options,
+                             ts=self.ts, y0=y0)
         return self.sensors(values)(self.ts, y) if self.observed else y
 
     def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:
@@ -173,11 +172,12 @@ class Problem(eqx.Module):
 
     def with_sigmas(self, sigmas: Sequence[Float[np.ndarray, " m"]]) -> "Problem":
         """The same fit with other noise standard deviations (same compiled solver)."""
-        spreads = [d.failed * d.scale for d in self.experiments]
-        new = [jnp.asarray(s, dtype=float) for s in sigmas]
+        # On the host: eagerly on the device each product is a program to compile on a first run.
+        spreads = [np.asarray(d.failed) * np.asarray(d.scale) for d in self.experiments]
+        new = [np.asarray(s, dtype=float) for s in sigmas]
         return eqx.tree_at(
             lambda p: [x for d in p.experiments for x in (d.scale, d.failed)], self,
-            [x for s, f in zip(new, spreads) for x in (s, f / s)],
+            [jnp.asarray(x) for s, f in zip(new, spreads) for x in (s, f / s)],
         )
 
     def with_weights(self, weights: Sequence[Float[np.ndarray, "K m"]]) -> "Problem":

@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,6 +23,7 @@ from twfbip_jax.physics.constraints import NonNegative, Positive
 from twfbip_jax.physics.params import Params
 
 from sysid.problem.experiment import Experiment
+from sysid.problem.free import FreeParameters
 from sysid.problem.fitted import settings_json
 from sysid.results.identifiability import Z95, Identifiability, analyse
 from twfbip_jax.files import json_safe, write_json
@@ -175,6 +177,14 @@ def _intervals(x):
     return [_intervals(v) for v in a]
 
 
+@eqx.filter_jit
+def _values_and_params(free: FreeParameters, z, bases: list[Params]):
+    """The free values at `z`, their derivatives in `z` and each log's parameters: one small
+    program (eagerly, some thirty of them, each compiled on a first run)."""
+    values = free.values(z)
+    return values, jnp.diag(jax.jacfwd(free.values)(z)), [free.params(b, values) for b in bases]
+
+
 def summarize(
     problem: Problem, experiments: Sequence[Experiment], out: SolverOutput, *, noise_model: bool = False,
     nuisance: int = 0, loss: Loss | None = None,
@@ -192,9 +202,8 @@ def summarize(
     correlations are then the sandwich covariance's.
     """
     free = problem.free
-    z = jnp.asarray(out.z)
-    values = np.asarray(free.values(z))
-    dvalues = np.diag(np.asarray(jax.jacfwd(free.values)(z)))
+    values, dvalues, params = jax.tree_util.tree_map(
+        np.asarray, _values_and_params(free, jnp.asarray(out.z), [d.params for d in problem.experiments]))
     n_samples = problem.n_samples
     log_space = [isinstance(e.constraint, (Positive, NonNegative)) for e in free.elements]
     stderr, corr, ident, variance = analyse(out.J, out.r, n_samples - nuisance, values, dvalues, free.labels,
@@ -211,7 +220,6 @@ def summarize(
             pooled_yhat.setdefault(name, []).append(sim[:, j])
         per_log.append(row)
     pooled = {n: fit_percent(np.concatenate(pooled_y[n]), np.concatenate(pooled_yhat[n])) for n in pooled_y}
-    params = [jax.tree_util.tree_map(np.asarray, free.params(d.params, jnp.asarray(values))) for d in problem.experiments]
     states = []
     for k, exp in enumerate(experiments):
         s = {e.state: float(values[i]) for i, e in enumerate(free.elements) if e.is_state and e.experiment == k}

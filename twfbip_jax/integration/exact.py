@@ -1,26 +1,30 @@
-"""The exact solution of a linear rig at its samples (a matrix exponential per interval).
+"""The exact solution of the clamped rig at its samples (a small matrix exponential per beam).
 
-On the clamped rig the bases are locked, and the beams' modal equations are linear
-in the state with constant coefficients: `y' = A y + g(t)`, where the forcing `g`
-is the piezo voltages through the patches' gains (docs/model.md; `Clamped.linear`,
-tested by superposition). Between two samples of a logged input the voltage is a
-polynomial of degree at most three (held, linear or pchip: `signals.Sampled`), so
-`g` is too, and the state at the next sample is exactly
+On the clamped rig the bases are locked, and each beam's modal equations are linear
+with constant coefficients (`physics.clamped`): in the beam's state `z = (q_j, q_j')`,
+`z' = A_j z + b_j V_j(t)`, driven by the beam's piezo voltage (docs/model.md;
+`Clamped.linear`, tested by superposition and against the vector field). Between two
+samples of a logged input the voltage is a polynomial of degree at most three (held,
+linear or pchip: `signals.Sampled`), and the state at the next sample is exactly
 
-    y(t_k + h) = e^{hA} y(t_k) + sum_j P_j c_jk,
+    z(t_k + h) = e^{hA} z(t_k) + sum_m p_m c_mk,
 
-with `c_jk` the coefficients of `g` on the interval in the local time `s = (t - t_k) / h`
-and `P_j = int_0^1 e^{hA(1-s)} h s^j ds`. All of `e^{hA}` and the `P_j` come from one
-exponential of a block matrix (Van Loan's method: the polynomial's coefficients ride
-as extra states whose derivatives shift them down). The run is then a linear
-recurrence over the samples. No step size, no tolerance, no error to check: the only
-error is round-off, and the fit's residual is an analytic function of the parameters.
+with `c_mk` the voltage's coefficients on the interval in the local time `s = (t - t_k) / h`
+and `p_m = int_0^1 e^{hA(1-s)} h b s^m ds`. `e^{hA}` and the `p_m` come from one
+exponential of a block matrix (Van Loan's method: the polynomial's coefficients ride as
+extra states whose derivatives shift them down), of size `2n + 4` per beam. The run is
+then a linear recurrence over the samples. No step size, no tolerance, no error to
+check: the only error is round-off, and the fit's residual is an analytic function of
+the parameters.
 
-Measured on the clamped 6-parameter fit of a 4 s, 1 kHz log (load 3): the residual
-costs 0.17 s and the residual with its Jacobian 0.25 s, against 1.0 s and 3.4 s with
-Tsit5 on the sample grid; the whole `twfbip fit` is in BENCHMARKS.md.
+The exponential is a Taylor polynomial of the matrix scaled to unit norm, then squared
+back (`expm`): one branch, where `jax.scipy.linalg.expm` compiles five Padé degrees and an
+LU solve, for the residual's Jacobian twice. With the beams' matrices in place of the
+vector field this is a small program: the compile of the clamped fit's solver step
+(residuals, Jacobian and the Levenberg-Marquardt loop) went from 28 s to a few seconds
+(BENCHMARKS.md, "Wall time of `twfbip fit`").
 
-The coefficients of `g` are recovered from four evaluations inside each interval (at
+The voltage's coefficients are recovered from four evaluations inside each interval (at
 `s = 1/8, 3/8, 5/8, 7/8`), away from the ends where a held input jumps: exact for
 any input that is a cubic or lower between consecutive samples, whatever its
 signal type. An input that is not (a chirp given as a function) is interpolated by
@@ -32,76 +36,107 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float
 
-from twfbip_jax.eom.dynamics import System, vector_field
+from twfbip_jax.eom import small_linalg
+from twfbip_jax.eom.dynamics import System, inputs
+from twfbip_jax.physics.clamped import BeamEquations, beam_equations
+from twfbip_jax.structure.rigs import Clamped
 
 DEGREE = 3  # a pchip segment is a cubic
 NODES = (np.arange(DEGREE + 1) + 0.5) / (DEGREE + 1)  # inside the interval, clear of its ends
 # g(s) = sum_j c_j s^j from g at NODES: the inverse Vandermonde matrix.
 FROM_NODES = np.linalg.inv(NODES[:, None] ** np.arange(DEGREE + 1)[None, :])
 FACTORIALS = np.array([1.0, 1.0, 2.0, 6.0])[: DEGREE + 1]
+TAYLOR_DEGREE = 18  # at unit norm the remainder of e^X is below 1/19! ~ 1e-17
+MAX_SQUARINGS = 64  # a scaled norm of 2^64: beyond any sampled beam (e^X is then NaN, as scipy's overflow)
 
 
 def check_linear(system: System) -> None:
-    """ValueError unless the rig is linear and the motor policy adds no state feedback on the patches."""
+    """ValueError unless the rig is the clamped one and the motor policy adds no state feedback on the patches."""
     rig = system.model.rig
-    if not rig.linear:
+    if not rig.linear or not isinstance(rig, Clamped):
         raise ValueError(f"the exact solution needs a linear rig; the {rig.name!r} rig is not (use a solver)")
     if system.motor.drives_patches or system.motor.holds_samples:
         raise ValueError("the exact solution needs open-loop piezo voltages and no held controller state; this "
                          "motor policy feeds the state back to the patches or holds a sample (use a solver)")
 
 
-def propagators(A: Float[Array, "R R"], h: Float[Array, ""]) -> tuple[Float[Array, "R R"], Float[Array, "D R R"]]:
-    """`(e^{hA}, P)` for one interval of length `h`: `P[j]` maps the coefficient of `s^j` of the forcing."""
-    R = A.shape[0]
+def expm(X: Float[Array, "N N"]) -> Float[Array, "N N"]:
+    """`e^X`: a Taylor polynomial of `X` scaled to 1-norm at most 1, squared back.
+
+    One branch and a fixed-length scan of squarings (those past the needed number keep
+    the value), so that it differentiates in forward and reverse mode alike; the
+    number of squarings is a constant of the derivative (the scaling is exact, a power of two)."""
+    norm = jnp.max(jnp.sum(jnp.abs(jax.lax.stop_gradient(X)), axis=0))
+    s = jnp.maximum(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300))), 0.0)
+    scaled = X * 2.0 ** -s
+    eye = jnp.eye(X.shape[0], dtype=X.dtype)
+    E = eye
+    for k in range(TAYLOR_DEGREE, 0, -1):  # Horner: I + X (I + X/2 (I + X/3 (...)))
+        E = eye + scaled @ E / k
+
+    def square(E, i):
+        return jnp.where(i < s, E @ E, E), None
+
+    E, _ = jax.lax.scan(square, E, jnp.arange(MAX_SQUARINGS, dtype=s.dtype))
+    return jnp.where(s <= MAX_SQUARINGS, E, jnp.nan)
+
+
+def beam_matrices(eq: BeamEquations) -> tuple[Float[Array, "2 N N"], Float[Array, "2 N"]]:
+    """Per beam, `A` and `b` of `z' = A z + b V(t)` in `z = (q_j, q_j')`, `N = 2n`."""
+    n = eq.mass.shape[0]
+    # One factor of the modal mass for every right-hand side (pure XLA, as the field's).
+    rhs = jnp.concatenate([eq.stiffness, jnp.diag(eq.damping[0]), jnp.diag(eq.damping[1]), eq.b.T], axis=1)
+    x = small_linalg.cho_solve(small_linalg.cholesky(eq.mass), rhs)
+    stiffness, damping, b = x[:, :n], jnp.stack([x[:, n:2 * n], x[:, 2 * n:3 * n]]), x[:, 3 * n:].T
+    zero, eye = jnp.zeros((n, n), dtype=x.dtype), jnp.eye(n, dtype=x.dtype)
+    A = jnp.stack([jnp.block([[zero, eye], [-stiffness, -damping[j]]]) for j in range(2)])
+    return A, jnp.concatenate([jnp.zeros_like(b), b], axis=1)
+
+
+def propagators(A: Float[Array, "N N"], b: Float[Array, " N"], h: Float[Array, ""]) -> tuple[Float[Array, "N N"], Float[Array, "D N"]]:
+    """`(e^{hA}, p)` for one interval of length `h`: `p[m]` the state's response to the voltage's coefficient of `s^m`."""
+    N = A.shape[0]
     D = DEGREE + 1
-    # z = (y, x_0, ..., x_D-1) with dy/ds = hA y + h x_0 and dx_j/ds = x_j+1: from
-    # x_j(0) = j! c_j, x_0(s) = sum_j c_j s^j is the forcing.
-    F = jnp.zeros(((D + 1) * R, (D + 1) * R), dtype=A.dtype)
-    F = F.at[:R, :R].set(h * A).at[:R, R:2 * R].set(h * jnp.eye(R))
-    for j in range(1, D):
-        F = F.at[j * R:(j + 1) * R, (j + 1) * R:(j + 2) * R].set(jnp.eye(R))
-    top = jsl.expm(F)[:R]
-    Phi = top[:, :R]
-    P = jnp.stack([top[:, (j + 1) * R:(j + 2) * R] * FACTORIALS[j] for j in range(D)])
-    return Phi, P
+    # w = (z, x_0, ..., x_D-1) with dz/ds = hA z + h b x_0 and dx_m/ds = x_m+1: from
+    # x_m(0) = m! c_m, x_0(s) = sum_m c_m s^m is the voltage.
+    shift = jnp.asarray(np.eye(D, k=1))
+    F = jnp.block([[h * A, h * b[:, None], jnp.zeros((N, D - 1), dtype=A.dtype)],
+                   [jnp.zeros((D, N), dtype=A.dtype), shift]])
+    top = expm(F)[:N]
+    return top[:, :N], (top[:, N:] * jnp.asarray(FACTORIALS)[None, :]).T
 
 
-def linear_model(system: System, ts: Float[Array, " K"], R: int) -> tuple[Float[Array, "R R"], Float[Array, "K-1 D R"]]:
-    """`A` and the coefficients of the forcing `g(t) = f(t, 0)` in `s` on every interval of `ts`.
-
-    The field is exactly affine in the state, so `A e_i = f(t, e_i) - f(t, 0)`: one
-    batch of field evaluations gives `A` and the forcing together (a Jacobian by
-    autodiff would compile the field's derivative as well, twice the compile)."""
+def voltage_coefficients(system: System, ts: Float[Array, " K"]) -> Float[Array, "K-1 D 2"]:
+    """The piezo voltages as the rig applies them, as polynomials in `s` on every interval of `ts`."""
     h = jnp.diff(ts)
     t = (ts[:-1, None] + h[:, None] * jnp.asarray(NODES)[None, :]).reshape(-1)
-    eye = jnp.eye(R, dtype=ts.dtype)
-    times = jnp.concatenate([jnp.full(R + 1, ts[0]), t])
-    states = jnp.concatenate([jnp.zeros((1, R), dtype=ts.dtype), eye, jnp.zeros((t.shape[0], R), dtype=ts.dtype)])
-    f = jax.vmap(lambda tt, y: vector_field(tt, y, system))(times, states)
-    A = (f[1:R + 1] - f[0]).T
-    g = f[R + 1:].reshape(h.shape[0], NODES.size, R)
-    return A, jnp.einsum("jn,knr->kjr", jnp.asarray(FROM_NODES), g)
+    rest = jnp.zeros(system.embedding.shape[0], dtype=ts.dtype)
+    V = jax.vmap(lambda tt: inputs(tt, rest, rest, system)[0])(t).reshape(h.shape[0], NODES.size, 2)
+    return jnp.einsum("mn,knj->kmj", jnp.asarray(FROM_NODES), V)
 
 
 def solve_linear(system: System, y0: Float[Array, " R"], ts: Float[Array, " K"]) -> Float[Array, "K R"]:
-    """The states at `ts` (from `ts[0]`, where the state is `y0`) of a linear rig (`check_linear`).
+    """The states at `ts` (from `ts[0]`, where the state is `y0`) of the clamped rig (`check_linear`).
 
-    `ts` must be uniform (`signals.uniform_samples`): one exponential serves every interval. (A
-    log with jittered sample times would need one per interval; the fit solves those
-    with fixed steps instead.)"""
+    `ts` must be uniform (`signals.uniform_samples`): one exponential per beam serves every
+    interval. (A log with jittered sample times would need one per interval; the fit
+    solves those with fixed steps instead.)"""
     check_linear(system)
-    R = y0.shape[0]
-    A, c = linear_model(system, ts, R)
-    Phi, P = propagators(A, ts[1] - ts[0])
+    n = system.params.n_modes
+    eq = beam_equations(system.params, system.integrals, system.model.self_weight_stiffness)
+    A, b = beam_matrices(eq)
+    Phi, p = jax.vmap(propagators, in_axes=(0, 0, None))(A, b, ts[1] - ts[0])
+    d = jnp.einsum("jmr,kmj->kjr", p, voltage_coefficients(system, ts))
+    # State per beam, z_j = (q_j, q_j'), from y = (q_1, q_2, q_1', q_2').
+    z0 = jnp.concatenate([y0[:2 * n].reshape(2, n), y0[2 * n:].reshape(2, n)], axis=1)
 
-    def advance(y, d_k):
-        y = Phi @ y + d_k
-        return y, y
+    def advance(z, d_k):
+        z = jnp.einsum("jab,jb->ja", Phi, z) + d_k
+        return z, z
 
-    _, ys = jax.lax.scan(advance, y0, jnp.einsum("jrs,kjs->kr", P, c))
+    _, zs = jax.lax.scan(advance, z0, d)
+    ys = jnp.concatenate([zs[:, :, :n].reshape(-1, 2 * n), zs[:, :, n:].reshape(-1, 2 * n)], axis=1)
     return jnp.concatenate([y0[None], ys])

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 from typing import Mapping
 
@@ -39,7 +40,7 @@ from twfbip_jax.physics.kinematics import forward_speed, tip_deflection
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import DEFAULT_TILT_LIMIT, SolverOptions
 from twfbip_jax.integration.resampled import Resampled
-from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.structure.outputs import output_columns, output_fields
 from twfbip_jax.physics.params import Params
 from twfbip_jax.physics.sensors import encoder_angles, gauge_strain, tip_specific_force
 from twfbip_jax.inputs.signals import join_jump_times
@@ -165,33 +166,37 @@ def _state_norm(error):
     return optx.rms_norm(error[0])
 
 
-def _outputs(system: System, q0, t, y_r, travel, held, valid):
+def _outputs(system: System, q0, t, y_r, travel, held, valid, fields=None):
+    """The output fields of a `Simulation` at one sample; `fields`: only those (default all),
+    the vector field among them only where one needs the accelerations."""
     # A sample at a tick shows the value held from it on (the end of a run may be a tick
     # that no step after it has sampled yet).
     system = _applying(system, _sample(system, t, y_r, held))
     E = jnp.asarray(system.embedding)
     k = y_r.shape[0] // 2
     q_r, q_r_dot = y_r[:k], y_r[k:]
-    q_r_ddot, lam, extras = accelerations(t, q_r, q_r_dot, system)
-    q, q_dot, q_ddot = E @ q_r, E @ q_r_dot, E @ q_r_ddot
+    q, q_dot = E @ q_r, E @ q_r_dot
     p, I = system.params, system.integrals
-    nan = jnp.nan
-    out = dict(
-        q=q,
-        q_dot=q_dot,
-        tip_deflection=tip_deflection(q, p, I),
-        lateral_force=-lam,
-        energy=total_energy(q, q_dot, system),
-        constraint=constraint_row(q) @ q_dot,
-        travel=travel,
-        strain=gauge_strain(q, p, I),
-        tip_specific_force=tip_specific_force(q, q_dot, q_ddot, p, I),
-        encoder=encoder_angles(q, q0, travel, p),
-        **extras,
+    dynamics = functools.cache(lambda: accelerations(t, q_r, q_r_dot, system))
+    make = dict(
+        q=lambda: q,
+        q_dot=lambda: q_dot,
+        tip_deflection=lambda: tip_deflection(q, p, I),
+        lateral_force=lambda: -dynamics()[1],
+        energy=lambda: total_energy(q, q_dot, system),
+        constraint=lambda: constraint_row(q) @ q_dot,
+        travel=lambda: travel,
+        strain=lambda: gauge_strain(q, p, I),
+        tip_specific_force=lambda: tip_specific_force(q, q_dot, E @ dynamics()[0], p, I),
+        encoder=lambda: encoder_angles(q, q0, travel, p),
+        **{name: (lambda name=name: dynamics()[2][name]) for name in _EXTRAS},
     )
-    return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, nan), out)
+    out = {name: make[name]() for name in make if fields is None or name in fields}
+    return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, jnp.nan), out)
 
 
+# The outputs `accelerations` gives besides the accelerations themselves.
+_EXTRAS = ("piezo_voltage", "motor_voltage", "motor_current", "motor_torque")
 OUTPUT_CHUNK = 256  # samples per step of the output evaluation of a long record
 OUTPUT_CHUNK_ABOVE = 4096  # records longer than this are evaluated in chunks
 DEFAULT_MODEL = Model()
@@ -296,10 +301,11 @@ def _integrate_exact(system: System, y0_r, ts) -> Trajectory:
                       status=jnp.where(ok, SolveStatus.SUCCESSFUL, SolveStatus.FAILED), n_steps=jnp.asarray(K - 1))
 
 
-def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation:
+def simulation(system: System, trajectory: Trajectory, valid=None, fields=None) -> Simulation:
     """The `Simulation` of `trajectory` (outputs evaluated with `system`'s inputs; `valid`:
     the samples to keep, default those the solve reached). The encoders count from the
-    state at t = 0."""
+    state at t = 0. `fields`: the output fields to evaluate (`outputs.output_fields`), the
+    others None; default all."""
     valid = trajectory.valid if valid is None else valid
     ts, ys, travel, held = trajectory.ts, trajectory.ys, trajectory.travel, trajectory.held
     E = jnp.asarray(system.embedding)
@@ -309,16 +315,19 @@ def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation
     # per sample at n = 2). Long records go in chunks of samples so that memory does
     # not scale with K; short ones in one vmap, which compiles faster (measured: the
     # chunked form adds ~35 % to the compile of a 201-sample run).
-    one = lambda a: _outputs(system, q0, *a)
+    one = lambda a: _outputs(system, q0, *a, fields=fields)
     args = (ts, ys, travel, held, valid)
     out = jax.lax.map(one, args, batch_size=OUTPUT_CHUNK) if K > OUTPUT_CHUNK_ABOVE else jax.vmap(one)(args)
     fell = trajectory.status == SolveStatus.FELL
+    missing = {f.name: None for f in dataclasses.fields(Simulation) if f.name not in out and f.name not in _RUN}
     return Simulation(t=ts, valid=valid, fell=fell, t_fall=jnp.where(fell, trajectory.t_end, jnp.inf),
-                      n_steps=trajectory.n_steps, **out)
+                      n_steps=trajectory.n_steps, **out, **missing)
 
 
-@eqx.filter_jit
-def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances):
+_RUN = ("t", "valid", "fell", "t_fall", "n_steps")  # the fields of a `Simulation` that are not outputs
+
+
+def _run(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances, fields=None):
     # Built inside the compiled function: the modal integrals are computed once per
     # call (per parameter set under vmap), outside the time loop.
     rtol, atol, dt0, tilt_limit = tolerances
@@ -333,12 +342,14 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     falls = options.tilt_limit is not None and model.rig.can_fall
     trajectory = integrate(system, options, y0, ts, t1, tolerances=(rtol, atol, dt0),
                            tilt_limit=tilt_limit if falls else None)
-    sim = simulation(system, trajectory, trajectory.valid & admissible)
+    sim = simulation(system, trajectory, trajectory.valid & admissible, fields)
     status = jnp.where(admissible, trajectory.status, SolveStatus.INVALID_PARAMS)
     fell = status == SolveStatus.FELL
-    run = ("t", "valid", "fell", "t_fall", "n_steps")
-    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim) if f.name not in run}
+    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim) if f.name not in _RUN}
     return out, sim.valid, fell, jnp.where(fell, trajectory.t_end, jnp.inf), sim.n_steps, status
+
+
+_solve = eqx.filter_jit(_run)
 
 
 def _controller(options: SolverOptions, system: System, rtol, atol):
@@ -469,6 +480,25 @@ def simulate(
             msg = "; ".join(reasons[c] for c in failed)
             raise SimulationError(f"simulation failed ({options.describe()}): {msg}")
     return Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
+
+
+def simulate_columns(
+    params: Params, piezo, motor, names: tuple[str, ...], *, model: Model = DEFAULT_MODEL,
+    options: SolverOptions = DEFAULT_OPTIONS, ts, y0=None,
+) -> Float[Array, "K m"]:
+    """`output_columns(simulate(...), names)` at the samples `ts`, unchecked, for a caller
+    that traces and differentiates it (the fit's residuals).
+
+    Only the fields the columns read are evaluated (`outputs.output_fields`), and the solve
+    is traced into the caller's program rather than compiled as a function of its own: a
+    `Simulation` holds every output, the accelerations among them, and a Jacobian of a
+    compiled function transforms all of it. Measured on the clamped 4 s, 1 kHz fit: the
+    trace of its solver step went from 5.1 s to about 1 s."""
+    motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, None, ts, 0, y0)
+    fields = output_fields(names, params.n_modes)
+    out, valid, fell, t_fall, n_steps, _ = _run(model, options, params, piezo, motor, y0_r, ts, t1, tolerances, fields)
+    sim = Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
+    return output_columns(sim, names)
 
 
 @eqx.filter_jit

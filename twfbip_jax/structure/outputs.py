@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
-
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -26,24 +24,51 @@ ROLES = ("time", "input", "output", "derived")
 
 @dataclass(frozen=True)
 class Output:
-    """One column: `compute(sim)` gives its `(K,)` samples from a `Simulation`, in `unit`."""
+    """One column: `compute(sim)` gives its `(K,)` samples from a `Simulation`, in `unit`;
+    `compute.field` names the one field of the `Simulation` it reads."""
 
     name: str
     unit: str
     role: str
     description: str
-    compute: Callable[..., Float[Array, " K"]]
+    compute: _Field | _Coordinate
     #: The largest magnitude the rig can show [unit]: a logged value beyond it is a
     #: unit or column mistake (a log in mm, counts or garbage), refused before a fit.
     limit: float = math.inf
 
 
-def _coordinate(name: str):
-    return lambda sim: sim.coordinate(name)
+@dataclass(frozen=True)
+class _Field:
+    """A column that is a field of a `Simulation`, or one entry of it along the last axis."""
+
+    field: str
+    index: int | None = None
+
+    def __call__(self, sim) -> Float[Array, " K"]:
+        value = getattr(sim, self.field)
+        return value if self.index is None else value[..., self.index]
 
 
-def _column(field: str, j: int):
-    return lambda sim: getattr(sim, field)[..., j]
+@dataclass(frozen=True)
+class _Coordinate:
+    """A coordinate or rate by name (`Simulation.coordinate`): it reads `q` or `q_dot`."""
+
+    name: str
+
+    @property
+    def field(self) -> str:
+        return "q_dot" if self.name.endswith("_dot") else "q"
+
+    def __call__(self, sim) -> Float[Array, " K"]:
+        return sim.coordinate(self.name)
+
+
+def _coordinate(name: str) -> _Coordinate:
+    return _Coordinate(name)
+
+
+def _column(field: str, j: int) -> _Field:
+    return _Field(field, j)
 
 
 def _unit_of(coordinate: str, rate: bool) -> str:
@@ -62,7 +87,7 @@ def _per_side(name: str, unit: str, description: str, field: str | None, limit: 
 
 
 def _fixed_rows() -> list[Output]:
-    rows = [Output("t", "s", "time", "sample time", lambda sim: sim.t)]
+    rows = [Output("t", "s", "time", "sample time", _Field("t"))]
     rows += [
         Output("X", "m", "output", "base midpoint, forward (ground frame)", _coordinate("X"), 1e5),
         Output("Y", "m", "output", "base midpoint, left (ground frame)", _coordinate("Y"), 1e5),
@@ -72,7 +97,7 @@ def _fixed_rows() -> list[Output]:
         Output("w1_tip", "m", "output", "tip deflection of beam 1", _column("tip_deflection", 0), 10.0),
         Output("w2_tip", "m", "output", "tip deflection of beam 2", _column("tip_deflection", 1), 10.0),
         Output("Fs", "N", "output", "lateral (no-slip) force on the wheels, positive to the left",
-               lambda sim: sim.lateral_force, 1e6),
+               _Field("lateral_force"), 1e6),
         Output("V1", "V", "input", "piezo voltage of beam 1", _column("piezo_voltage", 0), 1e5),
         Output("V2", "V", "input", "piezo voltage of beam 2", _column("piezo_voltage", 1), 1e5),
         Output("Va1", "V", "input", "armature voltage of motor 1", _column("motor_voltage", 0), 1e4),
@@ -91,7 +116,7 @@ def _fixed_rows() -> list[Output]:
     rows += [
         Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0)),
         Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1)),
-        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy),
+        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", _Field("energy")),
     ]
     return rows
 
@@ -143,6 +168,16 @@ def output_columns(sim, names: tuple[str, ...] | list[str]) -> Float[Array, "K m
     if unknown:
         raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
     return jnp.stack([table[name].compute(sim) for name in names], axis=-1)
+
+
+def output_fields(names: tuple[str, ...] | list[str], n: int) -> frozenset[str]:
+    """The fields of a `Simulation` with `n` modes that `output_columns(sim, names)` reads
+    (`q` always: it gives `n`); KeyError as `output_columns` for an unknown name."""
+    table = output_table(n)
+    unknown = [name for name in names if name not in table]
+    if unknown:
+        raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
+    return frozenset({"q"} | {table[name].compute.field for name in names})
 
 
 def output_bytes(n: int, n_samples: int) -> int:
