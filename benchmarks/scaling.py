@@ -1,6 +1,8 @@
-"""How a batch of straight runs scales with the number of modes and with the horizon.
+"""How the cost of a batch of runs grows with the modes, the horizon and the batch size.
 
-Straight scenario (1 V piezo steps, the paper's motor law), Dopri8 rtol 1e-8, atol 1e-10,
+Mode rows: the straight scenario (1 V piezo steps, the paper's motor law), 2 s. Horizon
+rows: n = 2, the robot held upright by the LQR under a piezo chirp (`held_upright`; the
+open-loop straight run falls within about 4 s). Both: Dopri8 rtol 1e-8, atol 1e-10,
 201 samples, from rest; batches of `--batch` draws (throughput.py's spread) through one
 `jit(vmap(simulate))` on one CPU device. Per row: per-trajectory steady time (best of
 `--repeats`), compile (`lower().compile()`), mean accepted steps, XLA's temporary
@@ -10,9 +12,11 @@ can be set against a float64 matmul on the same machine (printed first).
 Batch rows (`--batches`, n = 2, 2 s): the same straight runs through `simulate_ensemble` on
 one device with each run reduced to its metrics inside the compiled call (chunks of at most
 `--chunk` runs), so that batches up to 1e5 fit in memory; per trajectory steady time and the
-host's peak resident memory after the row (`resource.getrusage`).
-Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 0.5 1 2 4] [--batch 256]
-[--batches 1 16 256 4096 100000]`.
+host's peak resident memory after the row (`resource.getrusage`). Batches of `ONCE_ABOVE` runs
+or more are timed once: their chunk program is the one the row before compiled (same chunk
+size), so the one call is steady, and its compile column is blank.
+Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 1 2 4 8 16] [--batch 256]
+[--batches 1 16 256 4096 100000]` (an empty list skips those rows).
 """
 
 from __future__ import annotations
@@ -52,9 +56,19 @@ def field_cost(n: int, batch: int = 1024, repeats: int = 20) -> tuple[float, flo
     return us, float((cost[0] if isinstance(cost, list) else cost)["flops"])
 
 
-def batch_row(n: int, t1: float, batch: int, repeats: int) -> dict:
+def held_upright(t1: float):
+    """Inputs of the horizon rows: a 1-20 Hz piezo chirp over the whole run with the LQR
+    holding the robot up (`balancing_controller`, designed on the defaults), so that a long
+    run keeps working to its end; the open-loop straight run falls within about 4 s and
+    its solve stops there."""
+    from twfbip_jax.control.lqr import balancing_controller
+
+    return tj.LinearChirp([1.0, 1.0], 1.0, 20.0, t1), balancing_controller(tj.Params.paper(2))
+
+
+def batch_row(n: int, t1: float, batch: int, repeats: int, inputs=None) -> dict:
     draws = tj.sample_params(tj.Params.paper(n), batch, SPREAD, seed=0)
-    inputs = (tj.Step(1.0), tj.PaperLaw())
+    inputs = (tj.Step(1.0), tj.PaperLaw()) if inputs is None else inputs
     run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, check=False)))
     t = time.perf_counter()
     compiled = run.lower(draws).compile()
@@ -70,6 +84,9 @@ def batch_row(n: int, t1: float, batch: int, repeats: int) -> dict:
                 temp=temp / batch)
 
 
+ONCE_ABOVE = 20_000
+
+
 def ensemble_row(batch: int, chunk: int, repeats: int) -> dict:
     from twfbip_jax.ensembles.metrics import run_metrics
 
@@ -77,19 +94,24 @@ def ensemble_row(batch: int, chunk: int, repeats: int) -> dict:
     chunk = min(chunk, batch)
     run = lambda: tj.simulate_ensemble(draws, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=201, chunk_size=chunk,
                                        n_devices=1, progress=False, reduce=run_metrics)
-    first, best = timed(run, repeats)
+    # A batch of many chunks reuses the chunk program an earlier row compiled in this process,
+    # so its one call is already steady; repeating it would only double a long row.
+    once = batch >= ONCE_ABOVE
+    first, best = timed(run, 0 if once else repeats)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    if once:
+        return dict(per=first / batch, compile=float("nan"), chunk=chunk, rss=rss)
     return dict(per=best / batch, compile=max(first - best, 0.0), chunk=chunk, rss=rss)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--modes", type=int, nargs="*", default=[1, 2, 4, 8])
-    ap.add_argument("--horizons", type=float, nargs="*", default=[0.5, 1.0, 2.0, 4.0])
+    ap.add_argument("--horizons", type=float, nargs="*", default=[1.0, 2.0, 4.0, 8.0, 16.0])
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--batches", type=int, nargs="*", default=[1, 16, 256, 4096],
-                    help="batch sizes of the ensemble rows (n = 2, 2 s; default 1 16 256 4096)")
+    ap.add_argument("--batches", type=int, nargs="*", default=[1, 16, 256, 4096, 100_000],
+                    help="batch sizes of the ensemble rows (n = 2, 2 s; default 1 16 256 4096 100000)")
     ap.add_argument("--chunk", type=int, default=1024, help="runs per compiled call in the batch rows")
     a = ap.parse_args()
     print(header(f", batch {a.batch}"))
@@ -97,13 +119,20 @@ def main():
     print("\n| n | t1 [s] | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
           "| field [us/eval] | field FLOPs | field GFLOP/s |")
     print("|---|---|---|---|---|---|---|---|---|")
-    rows = [(n, 2.0) for n in a.modes] + [(2, t1) for t1 in a.horizons if t1 != 2.0]
-    for n, t1 in rows:
-        r = batch_row(n, t1, a.batch, a.repeats)
-        us, flops = field_cost(n) if t1 == 2.0 else (float("nan"), float("nan"))
-        rate = flops / us / 1e3 if t1 == 2.0 else float("nan")
-        print(f"| {n} | {t1:g} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
-              f"| {us:.3f} | {flops:.0f} | {rate:.2f} |", flush=True)
+    for n in a.modes:
+        r = batch_row(n, 2.0, a.batch, a.repeats)
+        us, flops = field_cost(n)
+        print(f"| {n} | 2 | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
+              f"| {us:.3f} | {flops:.0f} | {flops / us / 1e3:.2f} |", flush=True)
+    if a.horizons:
+        print("\nHorizon rows: n = 2, the robot held upright by the LQR under a 1-20 Hz piezo chirp (`held_upright`).")
+        print("\n| t1 [s] | per trajectory [ms] | per trajectory per second simulated [ms] | compile [s] | steps "
+              "| XLA temporaries per trajectory [kB] |")
+        print("|---|---|---|---|---|---|")
+        for t1 in a.horizons:
+            r = batch_row(2, t1, a.batch, a.repeats, held_upright(t1))
+            print(f"| {t1:g} | {r['per'] * 1e3:.2f} | {r['per'] * 1e3 / t1:.2f} | {r['compile']:.1f} | {r['steps']:.0f} "
+                  f"| {r['temp'] / 1e3:.1f} |", flush=True)
     if a.batches:
         print("\n| batch | chunk | per trajectory [ms] | compile [s] | peak host RSS [GB] |")
         print("|---|---|---|---|---|")

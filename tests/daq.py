@@ -21,7 +21,8 @@ def daq_log(path, t, truth, piezo, motor=None, *, model, outputs, noise=0.0, see
     and write the CSV with the inputs sampled at `t` (`log_piezo`: the samples to log);
     `y0`: the initial state (named entries, default rest).
     Returns the clean outputs `(K, m)` and the noise sigmas `(m,)`."""
-    sim = tj.simulate(truth, piezo, motor, model=model, options=TIGHT, ts=t, y0=y0, check=True)
+    fields = tj.fields_for(tuple(outputs)) + (() if log_piezo is not None else ("piezo_voltage",))
+    sim = tj.simulate(truth, piezo, motor, model=model, options=TIGHT, ts=t, y0=y0, check=True, fields=fields)
     clean = np.asarray(tj.structure.outputs.output_columns(sim, tuple(outputs)))
     rng = np.random.default_rng(seed)
     sigma = np.array([0.0 if n in noiseless else noise * clean[:, j].std() for j, n in enumerate(outputs)])

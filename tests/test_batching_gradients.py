@@ -8,6 +8,7 @@ import numpy as np
 import twfbip_jax as tj
 
 KW = dict(t1=2.0, n_samples=101, options=tj.SolverOptions(rtol=1e-10, atol=1e-12))  # same static structure as conftest's runs
+TIP = ("tip_deflection",)
 
 
 def test_vmap_and_batch_equal_python_loop(paper2):
@@ -16,8 +17,10 @@ def test_vmap_and_batch_equal_python_loop(paper2):
     singles = [paper2.replace(K_t=float(k), zeta=np.asarray(paper2.zeta) * c) for k, c in zip(K_t, scale)]
     batched = tj.stack_params(singles)
     piezo, motor = tj.Step(1.0), tj.PaperLaw()
-    vm = jax.vmap(lambda p: tj.simulate(p, piezo, motor, check=False, **KW))(batched)
-    chunked = tj.simulate_batch(batched, piezo, motor, chunk_size=2, **KW)
+    # The batched runs compute only the deflections they are compared on (fewer fields
+    # compile faster); the single runs all of them.
+    vm = jax.vmap(lambda p: tj.simulate(p, piezo, motor, check=False, fields=TIP, **KW))(batched)
+    chunked = tj.simulate_batch(batched, piezo, motor, chunk_size=2, fields=TIP, **KW)
     for i in range(3):
         ref = tj.simulate(singles[i], piezo, motor, **KW)
         for got in (vm, chunked):
@@ -35,7 +38,7 @@ def test_gradients_match_finite_differences(paper2):
     def loss(theta):
         zeta, gamma, K_t = theta
         p = eqx.tree_at(lambda q: (q.zeta, q.gamma, q.K_t), paper2, (zeta, gamma, K_t))
-        s = tj.simulate(p, piezo, motor, **kw)
+        s = tj.simulate(p, piezo, motor, fields=TIP, **kw)
         # metres and radians scaled to O(1)
         return jnp.sum((s.tip_deflection / 1e-5) ** 2) + jnp.sum((s.q[:, 3:5] / 1e-4) ** 2) + jnp.sum((s.q[:, 0] / 1e-6) ** 2)
 
@@ -60,6 +63,7 @@ def test_vmap_over_inputs_equals_loop(paper2):
     """A batch of piezo signals (step amplitudes per beam) through one compiled solve."""
     amplitudes = np.array([[1.0, 0.5], [-0.3, 2.0], [0.0, 1.0]])
     kw = dict(model=tj.Model(rig=tj.Clamped()), t1=0.3, n_samples=16)
+    kw["fields"] = TIP
     vm = jax.vmap(lambda a: tj.simulate(paper2, tj.Step(a), None, check=False, **kw).tip_deflection)(jnp.asarray(amplitudes))
     for i, a in enumerate(amplitudes):
         ref = tj.simulate(paper2, tj.Step(a), None, **kw).tip_deflection

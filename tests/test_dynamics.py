@@ -122,3 +122,23 @@ def test_linearisation_matches_modes(paper2):
     A_c, _ = tj.linearize(paper2.replace(zeta=np.zeros((2, 2))), tj.Model(rig=tj.Clamped()))
     f = np.sort(np.abs(np.linalg.eigvals(np.asarray(A_c)).imag))[::2] / (2 * math.pi)
     np.testing.assert_allclose(f, tj.natural_frequencies(paper2, tj.Model(rig=tj.Clamped()))["freq_hz"], rtol=1e-9)
+
+
+def test_fields_asked_for_equal_the_full_run_and_the_rest_is_absent(paper2, straight_run):
+    """A run asked for some outputs computes them exactly as a full run does; the others
+    are None, and a column that needs one of them is refused by name."""
+    from conftest import TIGHT
+
+    names = ("w1_tip", "acc2_tip", "i1")
+    fields = tj.fields_for(names)
+    assert fields == ("tip_deflection", "tip_specific_force", "motor_current")
+    part = tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=101, options=TIGHT,
+                       fields=("motor_current", "tip_specific_force", "tip_deflection"))
+    np.testing.assert_array_equal(np.asarray(tj.output_columns(part, names)),
+                                  np.asarray(tj.output_columns(straight_run, names)))
+    np.testing.assert_array_equal(np.asarray(part.q), np.asarray(straight_run.q))
+    assert part.energy is None and part.lateral_force is None and part.strain is None
+    with pytest.raises(ValueError, match="Fs need the Simulation field.*lateral_force"):
+        tj.output_columns(part, ("w1_tip", "Fs"))
+    with pytest.raises(ValueError, match="unknown Simulation field.*'tip'"):
+        tj.simulate(paper2, t1=0.1, fields=("tip",))

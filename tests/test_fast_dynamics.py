@@ -43,10 +43,12 @@ def _both(system, q, qd):
     return jax.vmap(one)(q, qd)
 
 
-# Both options off and both on for every rig and n; each alone on the robot at n = 2
-# (the options touch only the forces and U, which both paths share: fewer compiles).
-CASES = [(rig, n, opt, opt) for rig in ("robot", "clamped", "planar") for n in (1, 2, 3) for opt in (False, True)]
-CASES += [("robot", 2, True, False), ("robot", 2, False, True)]
+# Every rig with one mode and the options off, and with three modes and both options on;
+# the robot at the paper's n = 2 with each combination. The options touch only the forces
+# and U, which both paths share, and neither path branches on n (only its arrays' sizes
+# change): each case is one compile, and compiles are this file's cost.
+CASES = [(rig, n, opt, opt) for rig in ("robot", "clamped", "planar") for n, opt in ((1, False), (3, True))]
+CASES += [("robot", 2, a, b) for a in (False, True) for b in (False, True)]
 
 
 @pytest.mark.parametrize("rig, n, motor_reaction, self_weight", CASES)

@@ -55,6 +55,7 @@ from twfbip_jax.structure.outputs import (
     INPUT_CHANNELS as INPUT_CHANNELS,
     MEASURED_OUTPUTS as MEASURED_OUTPUTS,
     Output as Output,
+    fields_for as fields_for,
     output_columns as output_columns,
     output_table as output_table,
 )
@@ -89,6 +90,7 @@ from twfbip_jax.inputs.signals import (
     Zero as Zero,
 )
 from twfbip_jax.integration.simulate import (
+    OPTIONAL_FIELDS as OPTIONAL_FIELDS,
     Simulation as Simulation,
     SimulationError as SimulationError,
     SolveStatus as SolveStatus,

@@ -195,10 +195,11 @@ class Experiment(Conditions):
             channels.update({c: self.log.motor[:, j] for j, c in enumerate(MOTOR_COLUMNS)})
         return [f"{self.log.path}: {line}" for line in step_warnings(self.log.t, channels, self.kinds)]
 
-    def simulate(self, params: Params, y0=None, *, options: SolverOptions | None = None, check: bool = False) -> Simulation:
+    def simulate(self, params: Params, y0=None, *, options: SolverOptions | None = None, check: bool = False,
+                 fields=None) -> Simulation:
         """Simulate this experiment at the log's sample times (with `options`, default the experiment's);
-        a digital controller closes the loop in the same solve."""
+        a digital controller closes the loop in the same solve. `fields`: as in `simulate` (default all)."""
         return simulate(
             params, self.piezo(), self.motor_policy(), model=self.model, options=options or self.options,
-            ts=self.times, y0=self.initial_state() if y0 is None else y0, check=check,
+            ts=self.times, y0=self.initial_state() if y0 is None else y0, check=check, fields=fields,
         )

@@ -42,7 +42,7 @@ from twfbip_jax.inputs.signals import uniform_samples
 from twfbip_jax.integration.options import SolverOptions, step_grid
 from twfbip_jax.inputs.signals import join_jump_times
 
-from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.structure.outputs import fields_for, output_columns
 
 from sysid.problem.experiment import Experiment
 
@@ -71,7 +71,7 @@ class GridCheck:
 
 
 def _outputs(experiment: Experiment, options: SolverOptions) -> tuple[np.ndarray, int]:
-    sim = experiment.simulate(experiment.params, options=options)
+    sim = experiment.simulate(experiment.params, options=options, fields=fields_for(experiment.log.output_names))
     return np.asarray(output_columns(sim, experiment.log.output_names)), int(sim.n_steps)
 
 

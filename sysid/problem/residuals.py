@@ -35,7 +35,7 @@ from jaxtyping import Array, Bool, Float
 
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions
-from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.structure.outputs import fields_for, output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.integration.simulate import simulate
 
@@ -135,7 +135,7 @@ class ExperimentData(eqx.Module):
         options = dataclasses.replace(self.options, adjoint=adjoint)
         # A digital controller (a gains file's) closes the loop in the same solve.
         sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
-                       check=False)
+                       check=False, fields=fields_for(self.outputs))
         y = output_columns(sim, self.outputs)
         return self.sensors(values)(self.ts, y) if self.observed else y
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
-from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.structure.outputs import fields_for, output_columns
 
 from sysid.problem.experiment import Experiment
 from sysid.problem.measurement import Measurement
@@ -61,7 +61,7 @@ def compare(fitted: FittedModel, logs: Sequence[Log], y0: Mapping[str, float] | 
     pooled: dict[str, tuple[list, list]] = {}
     for exp in experiments:
         names = exp.log.output_names
-        sim = output_columns(exp.simulate(fitted.params, check=True), names)
+        sim = output_columns(exp.simulate(fitted.params, check=True, fields=fields_for(names)), names)
         if exp.measurement:  # through the fit's sensor chain
             sim = Measurement.build(names, exp.measurement)(jnp.asarray(exp.times), sim)
         sim = np.asarray(sim)

@@ -57,7 +57,7 @@ from twfbip_jax.physics.kinematics import tip_deflection
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions, step_grid
 from twfbip_jax.integration.simulate import integrate, simulation
-from twfbip_jax.structure.outputs import output_columns
+from twfbip_jax.structure.outputs import fields_for, output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.inputs.policies import GivenVoltages
 from twfbip_jax.inputs.signals import Sampled, join_jump_times, pchip_slopes
@@ -402,7 +402,7 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     if problem.lead:
         # The next segment starts `lead` samples before this one's end (`Layout.first`).
         y_end = jnp.where(trajectory.valid[seg.end], trajectory.ys[seg.end], jnp.nan)
-    out = output_columns(simulation(system, trajectory), problem.outputs)
+    out = output_columns(simulation(system, trajectory, fields=fields_for(problem.outputs)), problem.outputs)
     if problem.observed:
         # The drift runs from the log's first sample; a delay reads the segment's own
         # samples (its lead covers the delay, `delay_lead`).

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 from typing import Mapping
 
@@ -83,7 +84,8 @@ class Simulation(eqx.Module):
     rolled along the heading since t = 0 [m]; the sensors (`sensors.py`): strain `(K, 2)`
     at `x_gauge` [-], tip_specific_force `(K, 2)` the tip accelerometers [m/s^2],
     encoder `(K, 2)` wheel angle relative to the base since t = 0 [rad]; valid `(K,)`;
-    fell: a base tilt passed `tilt_limit`; t_fall [s] (inf if not); n_steps.
+    fell: a base tilt passed `tilt_limit`; t_fall [s] (inf if not); n_steps. A field
+    that `simulate(..., fields=...)` was not asked for is None.
     """
 
     t: Float[Array, " K"]
@@ -165,31 +167,58 @@ def _state_norm(error):
     return optx.rms_norm(error[0])
 
 
-def _outputs(system: System, q0, t, y_r, travel, held, valid):
+#: The fields of a `Simulation` that `simulate(..., fields=...)` may leave out: everything but
+#: the times, the coordinates and rates, and the run's flags, which are always there.
+OPTIONAL_FIELDS: tuple[str, ...] = (
+    "tip_deflection", "lateral_force", "motor_voltage", "motor_current", "motor_torque", "piezo_voltage",
+    "energy", "constraint", "travel", "strain", "tip_specific_force", "encoder",
+)
+
+
+def output_fields(fields=None) -> tuple[str, ...]:
+    """The optional fields to compute, in `OPTIONAL_FIELDS`' order (None: all of them).
+
+    The order is canonical, so that the same set compiles to the same program whatever
+    order it was asked in."""
+    if fields is None:
+        return OPTIONAL_FIELDS
+    if isinstance(fields, str):
+        fields = (fields,)
+    unknown = [f for f in fields if f not in OPTIONAL_FIELDS and f not in ("q", "q_dot")]
+    if unknown:
+        raise ValueError(f"fields: unknown Simulation field(s) {', '.join(map(repr, unknown))}; "
+                         f"expected among {', '.join(OPTIONAL_FIELDS)} (q and q_dot are always computed)")
+    return tuple(f for f in OPTIONAL_FIELDS if f in fields)
+
+
+def _outputs(system: System, q0, t, y_r, travel, held, valid, fields: tuple[str, ...]):
     # A sample at a tick shows the value held from it on (the end of a run may be a tick
     # that no step after it has sampled yet).
     system = _applying(system, _sample(system, t, y_r, held))
     E = jnp.asarray(system.embedding)
     k = y_r.shape[0] // 2
     q_r, q_r_dot = y_r[:k], y_r[k:]
-    q_r_ddot, lam, extras = accelerations(t, q_r, q_r_dot, system)
-    q, q_dot, q_ddot = E @ q_r, E @ q_r_dot, E @ q_r_ddot
+    q, q_dot = E @ q_r, E @ q_r_dot
     p, I = system.params, system.integrals
-    nan = jnp.nan
-    out = dict(
-        q=q,
-        q_dot=q_dot,
-        tip_deflection=tip_deflection(q, p, I),
-        lateral_force=-lam,
-        energy=total_energy(q, q_dot, system),
-        constraint=constraint_row(q) @ q_dot,
-        travel=travel,
-        strain=gauge_strain(q, p, I),
-        tip_specific_force=tip_specific_force(q, q_dot, q_ddot, p, I),
-        encoder=encoder_angles(q, q0, travel, p),
-        **extras,
+    # Only the fields asked for are traced: the accelerations behind the lateral force and
+    # the tip accelerometers are most of the compile of a run's outputs (BENCHMARKS.md),
+    # and a fit or a test log needs only its own columns.
+    dynamics = functools.cache(lambda: accelerations(t, q_r, q_r_dot, system))
+    q_ddot = lambda: E @ dynamics()[0]
+    make = dict(
+        tip_deflection=lambda: tip_deflection(q, p, I),
+        lateral_force=lambda: -dynamics()[1],
+        energy=lambda: total_energy(q, q_dot, system),
+        constraint=lambda: constraint_row(q) @ q_dot,
+        travel=lambda: travel,
+        strain=lambda: gauge_strain(q, p, I),
+        tip_specific_force=lambda: tip_specific_force(q, q_dot, q_ddot(), p, I),
+        encoder=lambda: encoder_angles(q, q0, travel, p),
+        **{name: (lambda name=name: dynamics()[2][name])
+           for name in ("motor_voltage", "motor_current", "motor_torque", "piezo_voltage")},
     )
-    return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, nan), out)
+    out = dict(q=q, q_dot=q_dot, **{name: make[name]() for name in fields})
+    return jax.tree_util.tree_map(lambda v: jnp.where(valid, v, jnp.nan), out)
 
 
 OUTPUT_CHUNK = 256  # samples per step of the output evaluation of a long record
@@ -296,10 +325,11 @@ def _integrate_exact(system: System, y0_r, ts) -> Trajectory:
                       status=jnp.where(ok, SolveStatus.SUCCESSFUL, SolveStatus.FAILED), n_steps=jnp.asarray(K - 1))
 
 
-def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation:
+def simulation(system: System, trajectory: Trajectory, valid=None, fields=None) -> Simulation:
     """The `Simulation` of `trajectory` (outputs evaluated with `system`'s inputs; `valid`:
-    the samples to keep, default those the solve reached). The encoders count from the
-    state at t = 0."""
+    the samples to keep, default those the solve reached; `fields`: the optional fields
+    to compute, default all, the others None). The encoders count from the state at t = 0."""
+    fields = output_fields(fields)
     valid = trajectory.valid if valid is None else valid
     ts, ys, travel, held = trajectory.ts, trajectory.ys, trajectory.travel, trajectory.held
     E = jnp.asarray(system.embedding)
@@ -309,16 +339,22 @@ def simulation(system: System, trajectory: Trajectory, valid=None) -> Simulation
     # per sample at n = 2). Long records go in chunks of samples so that memory does
     # not scale with K; short ones in one vmap, which compiles faster (measured: the
     # chunked form adds ~35 % to the compile of a 201-sample run).
-    one = lambda a: _outputs(system, q0, *a)
+    one = lambda a: _outputs(system, q0, *a, fields)
     args = (ts, ys, travel, held, valid)
     out = jax.lax.map(one, args, batch_size=OUTPUT_CHUNK) if K > OUTPUT_CHUNK_ABOVE else jax.vmap(one)(args)
     fell = trajectory.status == SolveStatus.FELL
     return Simulation(t=ts, valid=valid, fell=fell, t_fall=jnp.where(fell, trajectory.t_end, jnp.inf),
-                      n_steps=trajectory.n_steps, **out)
+                      n_steps=trajectory.n_steps, **_absent(out))
+
+
+def _absent(out: dict) -> dict:
+    """`out` with None for each optional field it lacks."""
+    return {name: None for name in OPTIONAL_FIELDS} | out
 
 
 @eqx.filter_jit
-def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances):
+def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y0, ts, t1, tolerances,
+           fields: tuple[str, ...] = OPTIONAL_FIELDS):
     # Built inside the compiled function: the modal integrals are computed once per
     # call (per parameter set under vmap), outside the time loop.
     rtol, atol, dt0, tilt_limit = tolerances
@@ -333,11 +369,12 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     falls = options.tilt_limit is not None and model.rig.can_fall
     trajectory = integrate(system, options, y0, ts, t1, tolerances=(rtol, atol, dt0),
                            tilt_limit=tilt_limit if falls else None)
-    sim = simulation(system, trajectory, trajectory.valid & admissible)
+    sim = simulation(system, trajectory, trajectory.valid & admissible, fields)
     status = jnp.where(admissible, trajectory.status, SolveStatus.INVALID_PARAMS)
     fell = status == SolveStatus.FELL
     run = ("t", "valid", "fell", "t_fall", "n_steps")
-    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim) if f.name not in run}
+    out = {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim)
+           if f.name not in run and getattr(sim, f.name) is not None}
     return out, sim.valid, fell, jnp.where(fell, trajectory.t_end, jnp.inf), sim.n_steps, status
 
 
@@ -432,6 +469,7 @@ def simulate(
     n_samples: int = 201,
     y0=None,
     check: bool = True,
+    fields=None,
 ) -> Simulation:
     """Simulate the robot from rest (or `y0`) to `t1`, sampled at `ts`.
 
@@ -450,9 +488,15 @@ def simulate(
         check: raise `SimulationError` when the solver fails. Under `jit`/`vmap`/`grad`
             tracing a Python exception is impossible; then failed samples are NaN
             and `valid` is False, which the caller must check.
+        fields: the optional outputs to compute (names among `OPTIONAL_FIELDS`, such as
+            `("tip_deflection",)`; `structure.outputs.fields_for` gives those of some
+            columns); the others are None. Default all. `t`, `q`, `q_dot` and the run's
+            flags are always there. Fewer fields compile faster: the accelerations behind
+            `lateral_force` and `tip_specific_force` are most of a run's output program.
     """
+    fields = output_fields(fields)
     motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
-    args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances)
+    args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances, fields)
     # A stored program skips the Python tracing of the solve in a new process (program_cache.py).
     stored = program_cache.cached_call("simulate", _solve, args)
     out, valid, fell, t_fall, n_steps, status = _solve(*args) if stored is None else stored
@@ -468,17 +512,18 @@ def simulate(
             }
             msg = "; ".join(reasons[c] for c in failed)
             raise SimulationError(f"simulation failed ({options.describe()}): {msg}")
-    return Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
+    return Simulation(t=ts, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **_absent(out))
 
 
 @eqx.filter_jit
-def _batch(params, piezo, motor, model, options, ts, t1, y0_r, tolerances, chunk_size: int, batched_inputs: bool):
+def _batch(params, piezo, motor, model, options, ts, t1, y0_r, tolerances, chunk_size: int, batched_inputs: bool,
+           fields: tuple[str, ...] = OPTIONAL_FIELDS):
     if batched_inputs:
         xs = (params, piezo, motor)
-        one = lambda args: _solve(model, options, args[0], args[1], args[2], y0_r, ts, t1, tolerances)
+        one = lambda args: _solve(model, options, args[0], args[1], args[2], y0_r, ts, t1, tolerances, fields)
     else:
         xs = params
-        one = lambda p: _solve(model, options, p, piezo, motor, y0_r, ts, t1, tolerances)
+        one = lambda p: _solve(model, options, p, piezo, motor, y0_r, ts, t1, tolerances, fields)
     return jax.lax.map(one, xs, batch_size=chunk_size)
 
 
@@ -496,20 +541,23 @@ def simulate_batch(
     chunk_size: int = 256,
     batched_inputs: bool = False,
     check: bool = True,
+    fields=None,
 ) -> Simulation:
     """`simulate` over a leading batch axis of `params` (and of `piezo`/`motor` if batched).
 
     Every array leaf of `params` must have the batch axis (`stack_params`); with
     `batched_inputs=True` the leaves of `piezo` and `motor` have it too. Chunks of
     `chunk_size` runs go through one vmapped solve (`jax.lax.map` with `batch_size`),
-    which bounds memory; the whole is compiled once per structure and shape.
+    which bounds memory; the whole is compiled once per structure and shape. `fields`: as
+    in `simulate`.
     """
+    fields = output_fields(fields)
     motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
     out, valid, fell, t_fall, n_steps, status = _batch(
-        params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs)
+        params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs), fields
     )
     ts_b = jnp.broadcast_to(ts, valid.shape)
-    result = Simulation(t=ts_b, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **out)
+    result = Simulation(t=ts_b, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **_absent(out))
     if check:
         bad = ~np.isin(np.asarray(status), (SolveStatus.SUCCESSFUL, SolveStatus.FELL))
         if bad.any():

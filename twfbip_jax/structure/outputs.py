@@ -36,6 +36,9 @@ class Output:
     #: The largest magnitude the rig can show [unit]: a logged value beyond it is a
     #: unit or column mistake (a log in mm, counts or garbage), refused before a fit.
     limit: float = math.inf
+    #: The optional `Simulation` field it reads (`simulate(..., fields=...)`); None for
+    #: the time, coordinates and rates, which every run has.
+    field: str | None = None
 
 
 def _coordinate(name: str):
@@ -56,7 +59,7 @@ def _per_side(name: str, unit: str, description: str, field: str | None, limit: 
     """The two sides' columns of one sensor (`{j}` is the side); `field` of `Simulation`, or a rate."""
     return [
         Output(name.format(j=j + 1), unit, "output", description.format(j=j + 1),
-               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit)
+               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit, field)
         for j in range(2)
     ]
 
@@ -69,16 +72,16 @@ def _fixed_rows() -> list[Output]:
         Output("phi", "rad", "output", "heading, positive to the left", _coordinate("phi"), 1e5),
         Output("theta1", "rad", "output", "tilt of base 1 (right), positive forward", _coordinate("theta1"), 100.0),
         Output("theta2", "rad", "output", "tilt of base 2 (left), positive forward", _coordinate("theta2"), 100.0),
-        Output("w1_tip", "m", "output", "tip deflection of beam 1", _column("tip_deflection", 0), 10.0),
-        Output("w2_tip", "m", "output", "tip deflection of beam 2", _column("tip_deflection", 1), 10.0),
+        Output("w1_tip", "m", "output", "tip deflection of beam 1", _column("tip_deflection", 0), 10.0, "tip_deflection"),
+        Output("w2_tip", "m", "output", "tip deflection of beam 2", _column("tip_deflection", 1), 10.0, "tip_deflection"),
         Output("Fs", "N", "output", "lateral (no-slip) force on the wheels, positive to the left",
-               lambda sim: sim.lateral_force, 1e6),
-        Output("V1", "V", "input", "piezo voltage of beam 1", _column("piezo_voltage", 0), 1e5),
-        Output("V2", "V", "input", "piezo voltage of beam 2", _column("piezo_voltage", 1), 1e5),
-        Output("Va1", "V", "input", "armature voltage of motor 1", _column("motor_voltage", 0), 1e4),
-        Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4),
-        Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4),
-        Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4),
+               lambda sim: sim.lateral_force, 1e6, "lateral_force"),
+        Output("V1", "V", "input", "piezo voltage of beam 1", _column("piezo_voltage", 0), 1e5, "piezo_voltage"),
+        Output("V2", "V", "input", "piezo voltage of beam 2", _column("piezo_voltage", 1), 1e5, "piezo_voltage"),
+        Output("Va1", "V", "input", "armature voltage of motor 1", _column("motor_voltage", 0), 1e4, "motor_voltage"),
+        Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4, "motor_voltage"),
+        Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4, "motor_current"),
+        Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4, "motor_current"),
         # The rig's sensors (docs/model.md, Sensors): gyros, encoders, strain gauges, tip accelerometers.
         Output("phi_dot", "rad/s", "output", "yaw rate gyro, positive to the left", _coordinate("phi_dot"), 100.0),
     ]
@@ -89,9 +92,9 @@ def _fixed_rows() -> list[Output]:
     rows += _per_side("acc{j}_tip", "m/s^2", "tip accelerometer of beam {j}: specific force along the bending direction",
                       "tip_specific_force", 1e4)
     rows += [
-        Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0)),
-        Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1)),
-        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy),
+        Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0), field="motor_torque"),
+        Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1), field="motor_torque"),
+        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy, field="energy"),
     ]
     return rows
 
@@ -135,6 +138,20 @@ def unit(name: str, n: int = 8) -> str:
     return table[name].unit
 
 
+def fields_for(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The optional `Simulation` fields the named columns read (`simulate(..., fields=...)`)."""
+    table = output_table(8)
+    unknown = [name for name in names if name not in table and not _is_coordinate(name)]
+    if unknown:
+        raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
+    return tuple(dict.fromkeys(table[name].field for name in names if name in table and table[name].field))
+
+
+def _is_coordinate(name: str) -> bool:
+    # Modal coordinates past the table's n (`q1_9`) are coordinates too.
+    return name.startswith(("q1_", "q2_"))
+
+
 def output_columns(sim, names: tuple[str, ...] | list[str]) -> Float[Array, "K m"]:
     """The named columns of a `Simulation`, stacked in the order of `names`."""
     n = (sim.q.shape[-1] - 5) // 2
@@ -142,6 +159,11 @@ def output_columns(sim, names: tuple[str, ...] | list[str]) -> Float[Array, "K m
     unknown = [name for name in names if name not in table]
     if unknown:
         raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
+    missing = [name for name in names if table[name].field and getattr(sim, table[name].field) is None]
+    if missing:
+        raise ValueError(f"output(s) {', '.join(missing)} need the Simulation field(s) "
+                         f"{', '.join(dict.fromkeys(table[m].field for m in missing))}, which this run did not "
+                         "compute: simulate(..., fields=fields_for(names)) computes them")
     return jnp.stack([table[name].compute(sim) for name in names], axis=-1)
 
 
