@@ -35,8 +35,9 @@ from jaxtyping import Array, Bool, Float
 
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions
+from twfbip_jax.structure.outputs import fields_for, output_columns
 from twfbip_jax.physics.params import Params
-from twfbip_jax.integration.simulate import simulate_columns
+from twfbip_jax.integration.simulate import simulate
 
 from twfbip_jax.inputs.signals import Sampled
 
@@ -132,10 +133,10 @@ class ExperimentData(eqx.Module):
         state_values = jnp.where(jnp.any(self.state_matrix != 0, axis=1), values, 0.0)
         y0 = self.y0 + self.state_matrix.T @ state_values
         options = dataclasses.replace(self.options, adjoint=adjoint)
-        # A digital controller (a gains file's) closes the loop in the same solve. Only the
-        # fitted columns are evaluated, inside the caller's trace (`simulate_columns`).
-        y = simulate_columns(params, self.piezo, self.motor, self.outputs, model=self.model, options=options,
-                             ts=self.ts, y0=y0)
+        # A digital controller (a gains file's) closes the loop in the same solve.
+        sim = simulate(params, self.piezo, self.motor, model=self.model, options=options, ts=self.ts, y0=y0,
+                       check=False, fields=fields_for(self.outputs))
+        y = output_columns(sim, self.outputs)
         return self.sensors(values)(self.ts, y) if self.observed else y
 
     def residuals(self, simulated: Float[Array, "K m"]) -> Float[Array, "K m"]:

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
+
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -24,51 +26,27 @@ ROLES = ("time", "input", "output", "derived")
 
 @dataclass(frozen=True)
 class Output:
-    """One column: `compute(sim)` gives its `(K,)` samples from a `Simulation`, in `unit`;
-    `compute.field` names the one field of the `Simulation` it reads."""
+    """One column: `compute(sim)` gives its `(K,)` samples from a `Simulation`, in `unit`."""
 
     name: str
     unit: str
     role: str
     description: str
-    compute: _Field | _Coordinate
+    compute: Callable[..., Float[Array, " K"]]
     #: The largest magnitude the rig can show [unit]: a logged value beyond it is a
     #: unit or column mistake (a log in mm, counts or garbage), refused before a fit.
     limit: float = math.inf
+    #: The optional `Simulation` field it reads (`simulate(..., fields=...)`); None for
+    #: the time, coordinates and rates, which every run has.
+    field: str | None = None
 
 
-@dataclass(frozen=True)
-class _Field:
-    """A column that is a field of a `Simulation`, or one entry of it along the last axis."""
-
-    field: str
-    index: int | None = None
-
-    def __call__(self, sim) -> Float[Array, " K"]:
-        value = getattr(sim, self.field)
-        return value if self.index is None else value[..., self.index]
+def _coordinate(name: str):
+    return lambda sim: sim.coordinate(name)
 
 
-@dataclass(frozen=True)
-class _Coordinate:
-    """A coordinate or rate by name (`Simulation.coordinate`): it reads `q` or `q_dot`."""
-
-    name: str
-
-    @property
-    def field(self) -> str:
-        return "q_dot" if self.name.endswith("_dot") else "q"
-
-    def __call__(self, sim) -> Float[Array, " K"]:
-        return sim.coordinate(self.name)
-
-
-def _coordinate(name: str) -> _Coordinate:
-    return _Coordinate(name)
-
-
-def _column(field: str, j: int) -> _Field:
-    return _Field(field, j)
+def _column(field: str, j: int):
+    return lambda sim: getattr(sim, field)[..., j]
 
 
 def _unit_of(coordinate: str, rate: bool) -> str:
@@ -81,29 +59,29 @@ def _per_side(name: str, unit: str, description: str, field: str | None, limit: 
     """The two sides' columns of one sensor (`{j}` is the side); `field` of `Simulation`, or a rate."""
     return [
         Output(name.format(j=j + 1), unit, "output", description.format(j=j + 1),
-               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit)
+               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit, field)
         for j in range(2)
     ]
 
 
 def _fixed_rows() -> list[Output]:
-    rows = [Output("t", "s", "time", "sample time", _Field("t"))]
+    rows = [Output("t", "s", "time", "sample time", lambda sim: sim.t)]
     rows += [
         Output("X", "m", "output", "base midpoint, forward (ground frame)", _coordinate("X"), 1e5),
         Output("Y", "m", "output", "base midpoint, left (ground frame)", _coordinate("Y"), 1e5),
         Output("phi", "rad", "output", "heading, positive to the left", _coordinate("phi"), 1e5),
         Output("theta1", "rad", "output", "tilt of base 1 (right), positive forward", _coordinate("theta1"), 100.0),
         Output("theta2", "rad", "output", "tilt of base 2 (left), positive forward", _coordinate("theta2"), 100.0),
-        Output("w1_tip", "m", "output", "tip deflection of beam 1", _column("tip_deflection", 0), 10.0),
-        Output("w2_tip", "m", "output", "tip deflection of beam 2", _column("tip_deflection", 1), 10.0),
+        Output("w1_tip", "m", "output", "tip deflection of beam 1", _column("tip_deflection", 0), 10.0, "tip_deflection"),
+        Output("w2_tip", "m", "output", "tip deflection of beam 2", _column("tip_deflection", 1), 10.0, "tip_deflection"),
         Output("Fs", "N", "output", "lateral (no-slip) force on the wheels, positive to the left",
-               _Field("lateral_force"), 1e6),
-        Output("V1", "V", "input", "piezo voltage of beam 1", _column("piezo_voltage", 0), 1e5),
-        Output("V2", "V", "input", "piezo voltage of beam 2", _column("piezo_voltage", 1), 1e5),
-        Output("Va1", "V", "input", "armature voltage of motor 1", _column("motor_voltage", 0), 1e4),
-        Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4),
-        Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4),
-        Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4),
+               lambda sim: sim.lateral_force, 1e6, "lateral_force"),
+        Output("V1", "V", "input", "piezo voltage of beam 1", _column("piezo_voltage", 0), 1e5, "piezo_voltage"),
+        Output("V2", "V", "input", "piezo voltage of beam 2", _column("piezo_voltage", 1), 1e5, "piezo_voltage"),
+        Output("Va1", "V", "input", "armature voltage of motor 1", _column("motor_voltage", 0), 1e4, "motor_voltage"),
+        Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4, "motor_voltage"),
+        Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4, "motor_current"),
+        Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4, "motor_current"),
         # The rig's sensors (docs/model.md, Sensors): gyros, encoders, strain gauges, tip accelerometers.
         Output("phi_dot", "rad/s", "output", "yaw rate gyro, positive to the left", _coordinate("phi_dot"), 100.0),
     ]
@@ -114,9 +92,9 @@ def _fixed_rows() -> list[Output]:
     rows += _per_side("acc{j}_tip", "m/s^2", "tip accelerometer of beam {j}: specific force along the bending direction",
                       "tip_specific_force", 1e4)
     rows += [
-        Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0)),
-        Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1)),
-        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", _Field("energy")),
+        Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0), field="motor_torque"),
+        Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1), field="motor_torque"),
+        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy, field="energy"),
     ]
     return rows
 
@@ -160,6 +138,20 @@ def unit(name: str, n: int = 8) -> str:
     return table[name].unit
 
 
+def fields_for(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The optional `Simulation` fields the named columns read (`simulate(..., fields=...)`)."""
+    table = output_table(8)
+    unknown = [name for name in names if name not in table and not _is_coordinate(name)]
+    if unknown:
+        raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
+    return tuple(dict.fromkeys(table[name].field for name in names if name in table and table[name].field))
+
+
+def _is_coordinate(name: str) -> bool:
+    # Modal coordinates past the table's n (`q1_9`) are coordinates too.
+    return name.startswith(("q1_", "q2_"))
+
+
 def output_columns(sim, names: tuple[str, ...] | list[str]) -> Float[Array, "K m"]:
     """The named columns of a `Simulation`, stacked in the order of `names`."""
     n = (sim.q.shape[-1] - 5) // 2
@@ -167,17 +159,12 @@ def output_columns(sim, names: tuple[str, ...] | list[str]) -> Float[Array, "K m
     unknown = [name for name in names if name not in table]
     if unknown:
         raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
+    missing = [name for name in names if table[name].field and getattr(sim, table[name].field) is None]
+    if missing:
+        raise ValueError(f"output(s) {', '.join(missing)} need the Simulation field(s) "
+                         f"{', '.join(dict.fromkeys(table[m].field for m in missing))}, which this run did not "
+                         "compute: simulate(..., fields=fields_for(names)) computes them")
     return jnp.stack([table[name].compute(sim) for name in names], axis=-1)
-
-
-def output_fields(names: tuple[str, ...] | list[str], n: int) -> frozenset[str]:
-    """The fields of a `Simulation` with `n` modes that `output_columns(sim, names)` reads
-    (`q` always: it gives `n`); KeyError as `output_columns` for an unknown name."""
-    table = output_table(n)
-    unknown = [name for name in names if name not in table]
-    if unknown:
-        raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
-    return frozenset({"q"} | {table[name].compute.field for name in names})
 
 
 def output_bytes(n: int, n_samples: int) -> int:
