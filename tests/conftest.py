@@ -14,9 +14,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 # The suite's time is XLA's compiles, and its runs are short: XLA's backend without LLVM's
-# costly optimisations compiles the robot's solve with 23 % less CPU (9.1 s against 11.8 s)
-# and runs it as fast at the tests' sizes (45 ms against 46 ms; BENCHMARKS.md, Test suite).
-# Users' runs keep XLA's defaults; the numbers differ at most in the last bits.
+# costly optimisations compiles a run with 34-41 % less CPU, and runs it 1.5-2.3x slower
+# (BENCHMARKS.md, Compile cost of a run). Users' runs keep XLA's defaults; the numbers
+# differ at most in the last bits.
 if "--xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]:
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
