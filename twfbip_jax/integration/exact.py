@@ -19,10 +19,10 @@ the parameters.
 
 The exponential is a Taylor polynomial of the matrix scaled to unit norm, then squared
 back (`expm`): one branch, where `jax.scipy.linalg.expm` compiles five Padé degrees and an
-LU solve, for the residual's Jacobian twice. With the beams' matrices in place of the
-vector field this is a small program: the compile of the clamped fit's solver step
-(residuals, Jacobian and the Levenberg-Marquardt loop) went from 28 s to a few seconds
-(BENCHMARKS.md, "Wall time of `twfbip fit`").
+LU solve, each under the Jacobian's tangents. With the beams' matrices in place of the
+robot's vector field this is a small program: the compile of the clamped fit's solver step
+(residuals, Jacobian and the Levenberg-Marquardt loop, 4 s at 1 kHz) fell from 21.6 to 7.0
+CPU seconds (BENCHMARKS.md, "Wall time of `twfbip fit`").
 
 The voltage's coefficients are recovered from four evaluations inside each interval (at
 `s = 1/8, 3/8, 5/8, 7/8`), away from the ends where a held input jumps: exact for
