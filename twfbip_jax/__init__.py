@@ -51,6 +51,7 @@ from twfbip_jax.integration.options import (
     OptionsError as OptionsError,
     SolverOptions as SolverOptions,
 )
+from twfbip_jax.integration.solver_choice import Automatic as Automatic
 from twfbip_jax.structure.outputs import (
     INPUT_CHANNELS as INPUT_CHANNELS,
     MEASURED_OUTPUTS as MEASURED_OUTPUTS,

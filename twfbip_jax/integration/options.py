@@ -25,8 +25,11 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float
 
+from twfbip_jax.integration.solver_choice import Automatic
+
 # Names the command line offers; the library takes the objects.
 SOLVERS = {
+    "auto": Automatic,  # dopri8, or kencarp5 on the modal split when the modes are stiff
     "tsit5": diffrax.Tsit5,
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
@@ -36,7 +39,7 @@ SOLVERS = {
 # "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
 # (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.
 ADJOINTS = {"recursive": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode}
-DEFAULT_SOLVER = "dopri8"  # measured: fewest steps and least time at n = 2 and n = 8 (BENCHMARKS.md)
+DEFAULT_SOLVER = "auto"  # measured: Dopri8 up to n = 2, the modal split above (BENCHMARKS.md)
 DEFAULT_TILT_LIMIT = math.pi / 2  # rad: the beam lies on the ground
 
 
@@ -54,9 +57,11 @@ def _positive_finite(name: str, value) -> None:
 
 
 class SolverOptions(eqx.Module):
-    """Integration settings of `simulate` (defaults: Dopri8, rtol 1e-8, atol 1e-10).
+    """Integration settings of `simulate` (defaults: automatic solver, rtol 1e-8, atol 1e-10).
 
-    solver: a diffrax solver instance. rtol, atol: tolerances of the PID step-size
+    solver: a diffrax solver instance, or `Automatic()` (the default): Dopri8, or
+    KenCarp5 on the beams' modal split (`modal_split`) when the modes are stiff
+    (`solver_choice`). An IMEX solver (`diffrax.KenCarp5`) always gets the split. rtol, atol: tolerances of the PID step-size
     controller (atol is small because beam coordinates are ~1e-5 m). dt0: first
     step [s] (None: the controller chooses). max_steps: step limit of one solve.
     tilt_limit: stop when `|theta_j|` reaches it [rad] (`Simulation.fell`); None
@@ -70,7 +75,7 @@ class SolverOptions(eqx.Module):
     instead of the solver (`integration.exact`); solver, tolerances and steps unused.
     """
 
-    solver: diffrax.AbstractSolver = eqx.field(static=True, default_factory=diffrax.Dopri8)
+    solver: diffrax.AbstractSolver | Automatic = eqx.field(static=True, default_factory=Automatic)
     rtol: float = 1e-8
     atol: float = 1e-10
     dt0: float | None = None
@@ -82,8 +87,9 @@ class SolverOptions(eqx.Module):
     exact: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
-        if not isinstance(self.solver, diffrax.AbstractSolver):
-            raise OptionsError(f"solver must be a diffrax solver instance (e.g. diffrax.Dopri8()), got {self.solver!r}")
+        if not isinstance(self.solver, (diffrax.AbstractSolver, Automatic)):
+            raise OptionsError(f"solver must be a diffrax solver instance (e.g. diffrax.Dopri8()) or "
+                               f"Automatic(), got {self.solver!r}")
         if not isinstance(self.adjoint, diffrax.AbstractAdjoint):
             raise OptionsError(f"adjoint must be a diffrax adjoint instance, got {self.adjoint!r}")
         _positive_finite("rtol", self.rtol)

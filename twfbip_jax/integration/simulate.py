@@ -31,7 +31,7 @@ from jaxtyping import Array, Bool, Float, Int, PyTree
 
 from twfbip_jax.structure.coordinates import coordinate_names
 from twfbip_jax.eom.dynamics import System, accelerations, constraint_row, total_energy, vector_field
-from twfbip_jax.integration import program_cache
+from twfbip_jax.integration import modal_split, program_cache
 from twfbip_jax.integration.exact import solve_linear
 from twfbip_jax.inputs.signals import uniform_samples
 from twfbip_jax.integration.fixed_steps import StepToJumps
@@ -39,6 +39,7 @@ from twfbip_jax.physics.kinematics import forward_speed, tip_deflection
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import DEFAULT_TILT_LIMIT, SolverOptions
 from twfbip_jax.integration.resampled import Resampled
+from twfbip_jax.integration.solver_choice import resolve as resolve_solver
 from twfbip_jax.structure.outputs import output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.physics.sensors import encoder_angles, gauge_strain, tip_specific_force
@@ -242,7 +243,9 @@ def integrate(
     E = jnp.asarray(system.embedding)
     t0 = jnp.zeros_like(jnp.asarray(t1, dtype=float))
     held0 = _sample(system, t0, y0_r, None)
-    solver = options.solver if held0 is None else Resampled(options.solver, _resample)
+    # The automatic choice is made here, from static structure (`solver_choice`).
+    base_solver = resolve_solver(options.solver, system.model, system.params.n_modes, options.rtol)
+    solver = base_solver if held0 is None else Resampled(base_solver, _resample)
     event = None
     if tilt_limit is not None:
         def fallen(t, y, args, **kwargs):
@@ -254,7 +257,7 @@ def integrate(
         root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
         event = diffrax.Event(fallen, root_finder=root_finder)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_field),
+        modal_split.terms(_field, system, base_solver),
         solver,
         t0=t0,
         t1=t1,
