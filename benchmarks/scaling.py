@@ -12,7 +12,8 @@ one device with each run reduced to its metrics inside the compiled call (chunks
 `--chunk` runs), so that batches up to 1e5 fit in memory; per trajectory steady time and the
 host's peak resident memory after the row (`resource.getrusage`).
 Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 0.5 1 2 4] [--batch 256]
-[--batches 1 16 256 4096 100000]`.
+[--batches 1 16 256 4096 100000] [--solvers dopri8 split auto]` (`--solvers`: the mode rows'
+solvers side by side, `SOLVERS` names; `split` is KenCarp5 on the beams' modal split).
 """
 
 from __future__ import annotations
@@ -52,10 +53,11 @@ def field_cost(n: int, batch: int = 1024, repeats: int = 20) -> tuple[float, flo
     return us, float((cost[0] if isinstance(cost, list) else cost)["flops"])
 
 
-def batch_row(n: int, t1: float, batch: int, repeats: int) -> dict:
+def batch_row(n: int, t1: float, batch: int, repeats: int, solver: str = "dopri8") -> dict:
     draws = tj.sample_params(tj.Params.paper(n), batch, SPREAD, seed=0)
     inputs = (tj.Step(1.0), tj.PaperLaw())
-    run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, check=False)))
+    options = tj.SolverOptions.from_names(solver)
+    run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, options=options, check=False)))
     t = time.perf_counter()
     compiled = run.lower(draws).compile()
     compile_s = time.perf_counter() - t
@@ -91,18 +93,20 @@ def main():
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 16, 256, 4096],
                     help="batch sizes of the ensemble rows (n = 2, 2 s; default 1 16 256 4096)")
     ap.add_argument("--chunk", type=int, default=1024, help="runs per compiled call in the batch rows")
+    ap.add_argument("--solvers", nargs="+", default=["dopri8"],
+                    help="solvers of the mode rows (SOLVERS names: dopri8, split, auto), side by side")
     a = ap.parse_args()
     print(header(f", batch {a.batch}"))
     print(f"float64 matmul 1024 x 1024: {matmul_gflops():.1f} GFLOP/s")
-    print("\n| n | t1 [s] | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
+    print("\n| n | t1 [s] | solver | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
           "| field [us/eval] | field FLOPs | field GFLOP/s |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    rows = [(n, 2.0) for n in a.modes] + [(2, t1) for t1 in a.horizons if t1 != 2.0]
-    for n, t1 in rows:
-        r = batch_row(n, t1, a.batch, a.repeats)
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    rows = [(n, 2.0, s) for n in a.modes for s in a.solvers] + [(2, t1, a.solvers[0]) for t1 in a.horizons if t1 != 2.0]
+    for n, t1, solver in rows:
+        r = batch_row(n, t1, a.batch, a.repeats, solver)
         us, flops = field_cost(n) if t1 == 2.0 else (float("nan"), float("nan"))
         rate = flops / us / 1e3 if t1 == 2.0 else float("nan")
-        print(f"| {n} | {t1:g} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
+        print(f"| {n} | {t1:g} | {solver} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
               f"| {us:.3f} | {flops:.0f} | {rate:.2f} |", flush=True)
     if a.batches:
         print("\n| batch | chunk | per trajectory [ms] | compile [s] | peak host RSS [GB] |")

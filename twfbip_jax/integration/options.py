@@ -25,11 +25,13 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float
 
+from twfbip_jax.integration.modal_split import AffineChord, split_solver
 from twfbip_jax.integration.solver_choice import Automatic
 
 # Names the command line offers; the library takes the objects.
 SOLVERS = {
-    "auto": Automatic,  # dopri8, or kencarp5 on the modal split when the modes are stiff
+    "auto": Automatic,  # dopri8, or the split when the modes are stiff for the tolerance
+    "split": split_solver,  # KenCarp5 on the beams' modal split (`modal_split`)
     "tsit5": diffrax.Tsit5,
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
@@ -39,7 +41,7 @@ SOLVERS = {
 # "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
 # (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.
 ADJOINTS = {"recursive": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode}
-DEFAULT_SOLVER = "auto"  # measured: Dopri8 up to n = 2, the modal split above (BENCHMARKS.md)
+DEFAULT_SOLVER = "dopri8"  # measured: fewest steps and least time at n = 2 and n = 8 (BENCHMARKS.md)
 DEFAULT_TILT_LIMIT = math.pi / 2  # rad: the beam lies on the ground
 
 
@@ -57,11 +59,12 @@ def _positive_finite(name: str, value) -> None:
 
 
 class SolverOptions(eqx.Module):
-    """Integration settings of `simulate` (defaults: automatic solver, rtol 1e-8, atol 1e-10).
+    """Integration settings of `simulate` (defaults: Dopri8, rtol 1e-8, atol 1e-10).
 
-    solver: a diffrax solver instance, or `Automatic()` (the default): Dopri8, or
-    KenCarp5 on the beams' modal split (`modal_split`) when the modes are stiff
-    (`solver_choice`). An IMEX solver (`diffrax.KenCarp5`) always gets the split. rtol, atol: tolerances of the PID step-size
+    solver: a diffrax solver instance, or `Automatic()`: Dopri8, or KenCarp5 on the
+    beams' modal split when the modes are stiff for the tolerance (`solver_choice`).
+    An IMEX solver (`modal_split.split_solver()`, `diffrax.KenCarp5`) always gets the
+    split (`modal_split`). rtol, atol: tolerances of the PID step-size
     controller (atol is small because beam coordinates are ~1e-5 m). dt0: first
     step [s] (None: the controller chooses). max_steps: step limit of one solve.
     tilt_limit: stop when `|theta_j|` reaches it [rad] (`Simulation.fell`); None
@@ -75,7 +78,7 @@ class SolverOptions(eqx.Module):
     instead of the solver (`integration.exact`); solver, tolerances and steps unused.
     """
 
-    solver: diffrax.AbstractSolver | Automatic = eqx.field(static=True, default_factory=Automatic)
+    solver: diffrax.AbstractSolver | Automatic = eqx.field(static=True, default_factory=diffrax.Dopri8)
     rtol: float = 1e-8
     atol: float = 1e-10
     dt0: float | None = None
@@ -113,6 +116,8 @@ class SolverOptions(eqx.Module):
     @property
     def solver_name(self) -> str:
         """The solver's name as the command line spells it (its class name otherwise)."""
+        if isinstance(self.solver, diffrax.KenCarp5) and isinstance(self.solver.root_finder, AffineChord):
+            return "split"
         for name, kind in SOLVERS.items():
             if type(self.solver) is kind:
                 return name
