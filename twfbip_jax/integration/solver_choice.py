@@ -14,7 +14,9 @@ Dopri8's stability limit, which does not depend on the tolerance, so
 
     split  if  omega_max > OMEGA_CROSSOVER * (rtol / 1e-8)^(-1/5),
 
-with `OMEGA_CROSSOVER` measured on the straight run (BENCHMARKS.md, "Solver choice").
+with `OMEGA_CROSSOVER` set from the straight run's measurements (BENCHMARKS.md, "Solver
+choice"): they put it above every supported number of modes, so that today `Automatic`
+keeps Dopri8 for n <= 8 at rtol 1e-8 .. 1e-5.
 
 The choice is structure (a different solver compiles a different program), so it is
 made from static information: the rig, the basis and the number of modes, through
@@ -37,10 +39,15 @@ from twfbip_jax.physics.integrals import modal_integrals
 from twfbip_jax.physics.params import Params
 from twfbip_jax.structure.model import Model
 
-# rad/s at rtol 1e-8: between the highest modal frequency of the robot at n = 2
-# (272 rad/s), where Dopri8 is faster, and at n = 4, where the split is
-# (BENCHMARKS.md, "Solver choice").
-OMEGA_CROSSOVER = 1000.0
+# rad/s at rtol 1e-8. Measured on the straight run (BENCHMARKS.md, "Solver choice"):
+# at n = 8 (omega_max 5,857 rad/s) the split is slower than Dopri8 at rtol 1e-8, and
+# where it is cheaper (rtol 1e-5, 1e-6: 3-7x fewer steps) its error is 400-500x
+# Dopri8's, so at equal accuracy Dopri8 wins at every n up to MAX_MODES = 8. The
+# crossover is set at four times the n = 8 frequency: from the stability limit's growth
+# (as omega_max) against the split's step count (3.1x from n = 2 to 8 while omega_max
+# grew 21.7x), an extrapolation that no supported number of modes reaches at
+# rtol 1e-8 .. 1e-5.
+OMEGA_CROSSOVER = 24_000.0
 REFERENCE_RTOL = 1e-8
 SPLIT_ORDER = 5  # KenCarp5: its step count grows as rtol^(-1/5)
 
