@@ -60,7 +60,7 @@ def test_clamped_field_is_affine_in_the_state(model):
 @pytest.fixture(scope="module")
 def exact_outputs():
     return jax.jit(lambda p, piezo, ts: tj.simulate(p, piezo, None, model=CLAMPED, options=EXACT, ts=ts,
-                                                      check=False).tip_deflection)
+                                                      check=False, fields=("tip_deflection",)).tip_deflection)
 
 
 def test_exact_solution_equals_a_tight_solve(exact_outputs):

@@ -67,9 +67,10 @@ def test_zoh_of_a_sampled_step_is_the_analytic_step():
     t = np.arange(int(T1 * FS) + 1) / FS
     p = truth()
     opts = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
-    exact = tj.simulate(p, tj.Step([1.0, 0.8], T_STEP), None, model=CLAMPED, options=opts, ts=t)
+    exact = tj.simulate(p, tj.Step([1.0, 0.8], T_STEP), None, model=CLAMPED, options=opts, ts=t,
+                        fields=("tip_deflection", "piezo_voltage"))
     v = np.asarray(exact.piezo_voltage)
-    held = tj.simulate(p, tj.Sampled(t, v, "zoh"), None, model=CLAMPED, options=opts, ts=t)
+    held = tj.simulate(p, tj.Sampled(t, v, "zoh"), None, model=CLAMPED, options=opts, ts=t, fields=("tip_deflection",))
     scale = float(jnp.max(jnp.abs(exact.tip_deflection)))
     assert float(jnp.max(jnp.abs(held.tip_deflection - exact.tip_deflection))) < 1e-7 * scale
 

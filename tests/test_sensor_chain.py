@@ -53,7 +53,8 @@ def make_truth_runs():
     piezo = tj.Sampled(T, V, "pchip")
 
     def clean(ts):
-        sim = tj.simulate(truth, piezo, tj.NoMotor(), model=CLAMPED, options=TIGHT, ts=ts, check=True)
+        sim = tj.simulate(truth, piezo, tj.NoMotor(), model=CLAMPED, options=TIGHT, ts=ts, check=True,
+                          fields=tj.fields_for(OUTPUTS))
         return np.asarray(output_columns(sim, OUTPUTS))
 
     y = clean(T)

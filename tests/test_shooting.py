@@ -349,7 +349,7 @@ def clamped_fits():
     piezo = np.stack([chirp[:, 0], 0.8 * chirp[:, 1]], axis=1)
     model = tj.Model(rig=tj.Clamped())
     blank = Log("clamped.csv", t, piezo, None, {"w1_tip": t * 0, "w2_tip": t * 0})
-    sim = Experiment(blank, model=model, n_modes=1, options=TIGHT, steps="adaptive").simulate(truth)
+    sim = Experiment(blank, model=model, n_modes=1, options=TIGHT, steps="adaptive").simulate(truth, fields=("tip_deflection",))
     clean = np.asarray(tj.output_columns(sim, ("w1_tip", "w2_tip")))
     noisy = clean + np.random.default_rng(3).normal(size=clean.shape) * 0.015 * clean.std(axis=0)
     # Adaptive steps in both fits: the comparison is of the two formulations, not of step rules.

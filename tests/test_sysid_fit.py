@@ -50,7 +50,7 @@ def main(argv):
 def synthetic(path, t, piezo, motor, outputs, rig, truth, seed, missing=0.0):
     """Simulate `truth` through the same input interpolation the fit uses; add noise."""
     blank = Log(path, t, piezo, motor, {name: np.zeros_like(t) for name in outputs})
-    sim = Experiment(blank, model=RIGS[rig], options=TIGHT).simulate(truth, check=True)
+    sim = Experiment(blank, model=RIGS[rig], options=TIGHT).simulate(truth, check=True, fields=tj.fields_for(outputs))
     from twfbip_jax.structure.outputs import output_columns
 
     clean = np.asarray(output_columns(sim, tuple(outputs)))
