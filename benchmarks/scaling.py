@@ -16,7 +16,9 @@ host's peak resident memory after the row (`resource.getrusage`). Batches of `ON
 or more are timed once: their chunk program is the one the row before compiled (same chunk
 size), so the one call is steady, and its compile column is blank.
 Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 1 2 4 8 16] [--batch 256]
-[--batches 1 16 256 4096 100000]` (an empty list skips those rows).
+[--batches 1 16 256 4096 100000] [--solvers dopri8 split auto]` (an empty list skips those
+rows; `--solvers`: the mode rows' solvers side by side, `SOLVERS` names; `split` is KenCarp5
+on the beams' modal split).
 """
 
 from __future__ import annotations
@@ -66,10 +68,11 @@ def held_upright(t1: float):
     return tj.LinearChirp([1.0, 1.0], 1.0, 20.0, t1), balancing_controller(tj.Params.paper(2))
 
 
-def batch_row(n: int, t1: float, batch: int, repeats: int, inputs=None) -> dict:
+def batch_row(n: int, t1: float, batch: int, repeats: int, inputs=None, solver: str = "dopri8") -> dict:
     draws = tj.sample_params(tj.Params.paper(n), batch, SPREAD, seed=0)
     inputs = (tj.Step(1.0), tj.PaperLaw()) if inputs is None else inputs
-    run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, check=False)))
+    options = tj.SolverOptions.from_names(solver)
+    run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, options=options, check=False)))
     t = time.perf_counter()
     compiled = run.lower(draws).compile()
     compile_s = time.perf_counter() - t
@@ -113,16 +116,18 @@ def main():
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 16, 256, 4096, 100_000],
                     help="batch sizes of the ensemble rows (n = 2, 2 s; default 1 16 256 4096 100000)")
     ap.add_argument("--chunk", type=int, default=1024, help="runs per compiled call in the batch rows")
+    ap.add_argument("--solvers", nargs="+", default=["dopri8"],
+                    help="solvers of the mode rows (SOLVERS names: dopri8, split, auto), side by side")
     a = ap.parse_args()
     print(header(f", batch {a.batch}"))
     print(f"float64 matmul 1024 x 1024: {matmul_gflops():.1f} GFLOP/s")
-    print("\n| n | t1 [s] | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
+    print("\n| n | t1 [s] | solver | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
           "| field [us/eval] | field FLOPs | field GFLOP/s |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for n in a.modes:
-        r = batch_row(n, 2.0, a.batch, a.repeats)
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for n, solver in [(n, s) for n in a.modes for s in a.solvers]:
+        r = batch_row(n, 2.0, a.batch, a.repeats, solver=solver)
         us, flops = field_cost(n)
-        print(f"| {n} | 2 | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
+        print(f"| {n} | 2 | {solver} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
               f"| {us:.3f} | {flops:.0f} | {flops / us / 1e3:.2f} |", flush=True)
     if a.horizons:
         print("\nHorizon rows: n = 2, the robot held upright by the LQR under a 1-20 Hz piezo chirp (`held_upright`).")
