@@ -50,7 +50,7 @@ def test_second_identical_fit_hits_the_caches(tmp_path):
     second = _fit(tmp_path / "log.csv", tmp_path / "two.json", cache)
     missed = set(re.findall(r"PERSISTENT COMPILATION CACHE MISS for '([^']+)'", second))
     assert not missed, missed
-    # Where JAX traced a function: the loop, the exact solve and the field's linear algebra
+    # Where JAX traced a function: the loop, the exact solve and its factor of the modal mass
     # the first time; none of them the second.
     traced = lambda log: set(re.findall(r"TRACING CACHE MISS at \S*/(\w+/\w+)\.py", log))
     inner = {"solvers/loop", "integration/exact", "eom/small_linalg"}
