@@ -109,6 +109,10 @@ def test_automatic_choice():
     split = auto.choose(robot, 8, 1e-3)
     assert isinstance(split, diffrax.KenCarp5) and isinstance(split.root_finder, modal_split.AffineChord)
     assert solver_choice.crossover_frequency(1e-10) > solver_choice.crossover_frequency(1e-8)
+    # The choice is made while the solve is traced, where no value is concrete.
+    picked = []
+    jax.eval_shape(lambda x: picked.append(auto.choose(tj.Model.from_names("clamped"), 7, 1e-8)) or x, 0.0)
+    assert isinstance(picked[0], diffrax.Dopri8)
     assert tj.SolverOptions(solver=split).solver_name == "split"
     assert tj.SolverOptions.from_names("auto").solver_name == "auto"
 

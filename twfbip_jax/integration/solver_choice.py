@@ -26,12 +26,12 @@ made from static information: the rig, the basis and the number of modes, throug
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 
 import diffrax
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from twfbip_jax.integration.modal_split import split_solver
@@ -52,15 +52,23 @@ REFERENCE_RTOL = 1e-8
 SPLIT_ORDER = 5  # KenCarp5: its step count grows as rtol^(-1/5)
 
 
+def _highest_frequency_now(model: Model, n_modes: int) -> float:
+    I = modal_integrals(Params.paper(n_modes), model.basis)
+    omega_sq = np.linalg.eigvals(np.linalg.solve(np.asarray(I.modal_mass), np.asarray(I.stiffness)))
+    return float(np.sqrt(np.max(omega_sq.real)))
+
+
 @functools.lru_cache(maxsize=64)
 def highest_frequency(model: Model, n_modes: int) -> float:
     """`omega_max` [rad/s]: the highest undamped modal frequency of the paper's beam at
     `n_modes` modes in `model`'s basis, clamped (`sqrt` of the largest eigenvalue of the
     pencil (stiffness, modal mass)). The bases' coupling moves it by under 0.1 % on the
     robot (measured: 5,859 against 5,857 rad/s at n = 8)."""
-    I = modal_integrals(Params.paper(n_modes), model.basis)
-    omega_sq = np.linalg.eigvals(np.linalg.solve(np.asarray(I.modal_mass), np.asarray(I.stiffness)))
-    return float(np.sqrt(np.max(omega_sq.real)))
+    # The choice is made while `simulate`'s solve is traced, where every JAX value is
+    # traced too; JAX's tracing state is per thread, so a fresh thread computes these
+    # constants concretely (once per process and structure).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        return pool.submit(_highest_frequency_now, model, n_modes).result()
 
 
 def crossover_frequency(rtol: float) -> float:
@@ -79,7 +87,7 @@ class Automatic(eqx.Module):
 
     def choose(self, model: Model, n_modes: int, rtol) -> diffrax.AbstractSolver:
         """The solver for `model` at `n_modes` and relative tolerance `rtol` (a traced rtol counts as 1e-8)."""
-        rtol = REFERENCE_RTOL if isinstance(rtol, jax.core.Tracer) else float(jnp.asarray(rtol))
+        rtol = float(rtol) if isinstance(rtol, (int, float, np.floating)) else REFERENCE_RTOL
         stiff = highest_frequency(model, int(n_modes)) > crossover_frequency(rtol)
         return self.split if stiff else self.explicit
 
