@@ -173,11 +173,12 @@ class Problem(eqx.Module):
 
     def with_sigmas(self, sigmas: Sequence[Float[np.ndarray, " m"]]) -> "Problem":
         """The same fit with other noise standard deviations (same compiled solver)."""
-        spreads = [d.failed * d.scale for d in self.experiments]
-        new = [jnp.asarray(s, dtype=float) for s in sigmas]
+        # On the host: eagerly on the device each product is a program to compile on a first run.
+        spreads = [np.asarray(d.failed) * np.asarray(d.scale) for d in self.experiments]
+        new = [np.asarray(s, dtype=float) for s in sigmas]
         return eqx.tree_at(
             lambda p: [x for d in p.experiments for x in (d.scale, d.failed)], self,
-            [x for s, f in zip(new, spreads) for x in (s, f / s)],
+            [jnp.asarray(x) for s, f in zip(new, spreads) for x in (s, f / s)],
         )
 
     def with_weights(self, weights: Sequence[Float[np.ndarray, "K m"]]) -> "Problem":
