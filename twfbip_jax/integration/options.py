@@ -36,7 +36,8 @@ SOLVERS = {
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
     "kvaerno5": diffrax.Kvaerno5,
-    "kencarp4": diffrax.KenCarp4,
+    # The split's other order; diffrax's own chord stalls on the affine stage equation.
+    "kencarp4": lambda: diffrax.KenCarp4(root_finder=AffineChord(rtol=1.0, atol=1.0)),
 }
 # "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
 # (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.
@@ -116,8 +117,8 @@ class SolverOptions(eqx.Module):
     @property
     def solver_name(self) -> str:
         """The solver's name as the command line spells it (its class name otherwise)."""
-        if isinstance(self.solver, diffrax.KenCarp5) and isinstance(self.solver.root_finder, AffineChord):
-            return "split"
+        if isinstance(getattr(self.solver, "root_finder", None), AffineChord):
+            return "kencarp4" if isinstance(self.solver, diffrax.KenCarp4) else "split"
         for name, kind in SOLVERS.items():
             if type(self.solver) is kind:
                 return name
