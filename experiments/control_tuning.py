@@ -81,7 +81,8 @@ def plot_cost_curves(path: str, results: dict[str, TuneResult]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    # Constrained layout, as every figure of the project (`plotting.py`'s style).
+    fig, ax = plt.subplots(figsize=(5.5, 3.8), constrained_layout=True)
     for k, (start, result) in enumerate(results.items()):
         color = f"C{k}"
         ax.semilogy(result.costs, marker="o", color=color, label=f"{start} start, training")
@@ -91,7 +92,6 @@ def plot_cost_curves(path: str, results: dict[str, TuneResult]) -> None:
     ax.set_ylabel("cost [-]")
     ax.set_title("gradient tuning of the feedback gain")
     ax.legend(fontsize=8)
-    fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
