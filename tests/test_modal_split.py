@@ -115,6 +115,10 @@ def test_automatic_choice():
     assert isinstance(picked[0], diffrax.Dopri8)
     assert tj.SolverOptions(solver=split).solver_name == "split"
     assert tj.SolverOptions.from_names("auto").solver_name == "auto"
+    # KenCarp4 by name is the split at order 4, with the same affine stage solve.
+    kencarp4 = tj.SolverOptions.from_names("kencarp4")
+    assert isinstance(kencarp4.solver, diffrax.KenCarp4) and isinstance(kencarp4.solver.root_finder, modal_split.AffineChord)
+    assert kencarp4.solver_name == "kencarp4"
 
 
 def test_split_agrees_with_peer(robot_n2):

@@ -96,10 +96,14 @@ class AffineChord(diffrax.VeryChord):
         return state.step >= 1, state.result
 
 
-def split_solver() -> diffrax.KenCarp5:
-    """KenCarp5 with the affine stage solve (`AffineChord`): the split's solver."""
+def split_solver(order: int = 5) -> diffrax.KenCarp5 | diffrax.KenCarp4:
+    """KenCarp5 (or KenCarp4, `order=4`) with the affine stage solve (`AffineChord`): the
+    split's solver. diffrax's own chord stalls on the affine stage equation."""
+    kinds = {5: diffrax.KenCarp5, 4: diffrax.KenCarp4}
+    if order not in kinds:
+        raise ValueError(f"order must be 4 or 5 (KenCarp4, KenCarp5), got {order!r}")
     # The tolerances only scale the chord's (unused) size of the correction.
-    return diffrax.KenCarp5(root_finder=AffineChord(rtol=1.0, atol=1.0))
+    return kinds[order](root_finder=AffineChord(rtol=1.0, atol=1.0))
 
 
 def wants_split(solver: diffrax.AbstractSolver) -> bool:

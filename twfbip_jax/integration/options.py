@@ -18,6 +18,7 @@ to the next (`integration.exact`).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import diffrax
@@ -36,8 +37,7 @@ SOLVERS = {
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
     "kvaerno5": diffrax.Kvaerno5,
-    # The split's other order; diffrax's own chord stalls on the affine stage equation.
-    "kencarp4": lambda: diffrax.KenCarp4(root_finder=AffineChord(rtol=1.0, atol=1.0)),
+    "kencarp4": functools.partial(split_solver, 4),  # the split at order 4
 }
 # "recursive": reverse mode (jax.grad), checkpointed; "forward": forward mode
 # (jax.jvp / jax.jacfwd), cheaper when parameters are few, as in a fit's Jacobian.

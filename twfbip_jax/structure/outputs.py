@@ -49,6 +49,13 @@ def _column(field: str, j: int):
     return lambda sim: getattr(sim, field)[..., j]
 
 
+def _of_field(name: str, unit: str, role: str, description: str, field: str, j: int | None = None,
+              limit: float = math.inf) -> Output:
+    """A column read from an optional `Simulation` field (its side `j`, or the whole field)."""
+    compute = (lambda sim: getattr(sim, field)) if j is None else _column(field, j)
+    return Output(name, unit, role, description, compute, limit, field)
+
+
 def _unit_of(coordinate: str, rate: bool) -> str:
     # Mode shapes are dimensionless (|W_i(L)| = 2), so modal coordinates are in metres.
     base = {"phi": "rad", "theta1": "rad", "theta2": "rad"}.get(coordinate, "m")
@@ -58,8 +65,9 @@ def _unit_of(coordinate: str, rate: bool) -> str:
 def _per_side(name: str, unit: str, description: str, field: str | None, limit: float) -> list[Output]:
     """The two sides' columns of one sensor (`{j}` is the side); `field` of `Simulation`, or a rate."""
     return [
-        Output(name.format(j=j + 1), unit, "output", description.format(j=j + 1),
-               _column(field, j) if field else _coordinate(name.format(j=j + 1)), limit, field)
+        _of_field(name.format(j=j + 1), unit, "output", description.format(j=j + 1), field, j, limit) if field
+        else Output(name.format(j=j + 1), unit, "output", description.format(j=j + 1),
+                    _coordinate(name.format(j=j + 1)), limit)
         for j in range(2)
     ]
 
@@ -72,16 +80,16 @@ def _fixed_rows() -> list[Output]:
         Output("phi", "rad", "output", "heading, positive to the left", _coordinate("phi"), 1e5),
         Output("theta1", "rad", "output", "tilt of base 1 (right), positive forward", _coordinate("theta1"), 100.0),
         Output("theta2", "rad", "output", "tilt of base 2 (left), positive forward", _coordinate("theta2"), 100.0),
-        Output("w1_tip", "m", "output", "tip deflection of beam 1", _column("tip_deflection", 0), 10.0, "tip_deflection"),
-        Output("w2_tip", "m", "output", "tip deflection of beam 2", _column("tip_deflection", 1), 10.0, "tip_deflection"),
-        Output("Fs", "N", "output", "lateral (no-slip) force on the wheels, positive to the left",
-               lambda sim: sim.lateral_force, 1e6, "lateral_force"),
-        Output("V1", "V", "input", "piezo voltage of beam 1", _column("piezo_voltage", 0), 1e5, "piezo_voltage"),
-        Output("V2", "V", "input", "piezo voltage of beam 2", _column("piezo_voltage", 1), 1e5, "piezo_voltage"),
-        Output("Va1", "V", "input", "armature voltage of motor 1", _column("motor_voltage", 0), 1e4, "motor_voltage"),
-        Output("Va2", "V", "input", "armature voltage of motor 2", _column("motor_voltage", 1), 1e4, "motor_voltage"),
-        Output("i1", "A", "output", "armature current of motor 1", _column("motor_current", 0), 1e4, "motor_current"),
-        Output("i2", "A", "output", "armature current of motor 2", _column("motor_current", 1), 1e4, "motor_current"),
+        _of_field("w1_tip", "m", "output", "tip deflection of beam 1", "tip_deflection", 0, 10.0),
+        _of_field("w2_tip", "m", "output", "tip deflection of beam 2", "tip_deflection", 1, 10.0),
+        _of_field("Fs", "N", "output", "lateral (no-slip) force on the wheels, positive to the left",
+                  "lateral_force", limit=1e6),
+        _of_field("V1", "V", "input", "piezo voltage of beam 1", "piezo_voltage", 0, 1e5),
+        _of_field("V2", "V", "input", "piezo voltage of beam 2", "piezo_voltage", 1, 1e5),
+        _of_field("Va1", "V", "input", "armature voltage of motor 1", "motor_voltage", 0, 1e4),
+        _of_field("Va2", "V", "input", "armature voltage of motor 2", "motor_voltage", 1, 1e4),
+        _of_field("i1", "A", "output", "armature current of motor 1", "motor_current", 0, 1e4),
+        _of_field("i2", "A", "output", "armature current of motor 2", "motor_current", 1, 1e4),
         # The rig's sensors (docs/model.md, Sensors): gyros, encoders, strain gauges, tip accelerometers.
         Output("phi_dot", "rad/s", "output", "yaw rate gyro, positive to the left", _coordinate("phi_dot"), 100.0),
     ]
@@ -92,9 +100,9 @@ def _fixed_rows() -> list[Output]:
     rows += _per_side("acc{j}_tip", "m/s^2", "tip accelerometer of beam {j}: specific force along the bending direction",
                       "tip_specific_force", 1e4)
     rows += [
-        Output("tau1", "N m", "derived", "motor torque on wheel 1", _column("motor_torque", 0), field="motor_torque"),
-        Output("tau2", "N m", "derived", "motor torque on wheel 2", _column("motor_torque", 1), field="motor_torque"),
-        Output("energy", "J", "derived", "total energy T + U (U up to a constant)", lambda sim: sim.energy, field="energy"),
+        _of_field("tau1", "N m", "derived", "motor torque on wheel 1", "motor_torque", 0),
+        _of_field("tau2", "N m", "derived", "motor torque on wheel 2", "motor_torque", 1),
+        _of_field("energy", "J", "derived", "total energy T + U (U up to a constant)", "energy"),
     ]
     return rows
 
@@ -139,17 +147,11 @@ def unit(name: str, n: int = 8) -> str:
 
 
 def fields_for(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
-    """The optional `Simulation` fields the named columns read (`simulate(..., fields=...)`)."""
-    table = output_table(8)
-    unknown = [name for name in names if name not in table and not _is_coordinate(name)]
-    if unknown:
-        raise KeyError(f"unknown output(s) {', '.join(unknown)}; expected among {', '.join(table)}")
-    return tuple(dict.fromkeys(table[name].field for name in names if name in table and table[name].field))
+    """The optional `Simulation` fields the named columns read (`simulate(..., fields=...)`).
 
-
-def _is_coordinate(name: str) -> bool:
-    # Modal coordinates past the table's n (`q1_9`) are coordinates too.
-    return name.startswith(("q1_", "q2_"))
+    Only the fixed columns read optional fields; a modal coordinate or rate reads `q` or
+    `q_dot`, which every run has, and a name of no column is refused by `output_columns`."""
+    return tuple(dict.fromkeys(_FIXED[name].field for name in names if name in _FIXED and _FIXED[name].field))
 
 
 def output_columns(sim, names: tuple[str, ...] | list[str]) -> Float[Array, "K m"]:
