@@ -26,6 +26,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float
 
+from twfbip_jax.integration.exponential import ExponentialRK
 from twfbip_jax.integration.modal_split import AffineChord, split_solver
 from twfbip_jax.integration.solver_choice import Automatic
 
@@ -33,6 +34,7 @@ from twfbip_jax.integration.solver_choice import Automatic
 SOLVERS = {
     "auto": Automatic,  # dopri8, or the split when the modes are stiff for the tolerance
     "split": split_solver,  # KenCarp5 on the beams' modal split (`modal_split`)
+    "exponential": ExponentialRK,  # ETDRK4, the beams' linear part exact (`exponential`)
     "tsit5": diffrax.Tsit5,
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
