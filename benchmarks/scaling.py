@@ -16,9 +16,12 @@ host's peak resident memory after the row (`resource.getrusage`). Batches of `ON
 or more are timed once: their chunk program is the one the row before compiled (same chunk
 size), so the one call is steady, and its compile column is blank.
 Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 1 2 4 8 16] [--batch 256]
-[--batches 1 16 256 4096 100000] [--solvers dopri8 split auto]` (an empty list skips those
-rows; `--solvers`: the mode rows' solvers side by side, `SOLVERS` names; `split` is KenCarp5
-on the beams' modal split).
+[--batches 1 16 256 4096 100000] [--solvers dopri8 split exponential auto] [--accuracy]` (an empty
+list skips those rows; `--solvers`: the mode rows' solvers side by side, `SOLVERS` names; `split`
+is KenCarp5 on the beams' modal split, `exponential` ETDRK4 with the beams' linear part exact).
+`--accuracy` adds to each mode row the error of the batch against the same draws solved by
+Dopri8 at rtol 1e-12, atol 1e-14 (one more compile per n): the worst over draws and samples of
+the tip deflection's and of the tilt's difference, relative to the reference's maximum.
 """
 
 from __future__ import annotations
@@ -68,10 +71,11 @@ def held_upright(t1: float):
     return tj.LinearChirp([1.0, 1.0], 1.0, 20.0, t1), balancing_controller(tj.Params.paper(2))
 
 
-def batch_row(n: int, t1: float, batch: int, repeats: int, inputs=None, solver: str = "dopri8") -> dict:
+def batch_row(n: int, t1: float, batch: int, repeats: int, inputs=None, solver: str = "dopri8", rtol: float = 1e-8,
+              atol: float = 1e-10) -> dict:
     draws = tj.sample_params(tj.Params.paper(n), batch, SPREAD, seed=0)
     inputs = (tj.Step(1.0), tj.PaperLaw()) if inputs is None else inputs
-    options = tj.SolverOptions.from_names(solver)
+    options = tj.SolverOptions.from_names(solver, rtol=rtol, atol=atol, max_steps=400_000)
     run = jax.jit(jax.vmap(lambda p: tj.simulate(p, *inputs, t1=t1, n_samples=201, options=options, check=False)))
     t = time.perf_counter()
     compiled = run.lower(draws).compile()
@@ -79,12 +83,18 @@ def batch_row(n: int, t1: float, batch: int, repeats: int, inputs=None, solver: 
     mem = compiled.memory_analysis()
     temp = getattr(mem, "temp_size_in_bytes", float("nan")) if mem is not None else float("nan")
     best = np.inf
-    for _ in range(repeats):
+    for _ in range(max(repeats, 1)):
         t = time.perf_counter()
         sim = jax.block_until_ready(compiled(draws))
         best = min(best, time.perf_counter() - t)
     return dict(per=best / batch, compile=compile_s, steps=float(np.mean(np.asarray(sim.n_steps))),
-                temp=temp / batch)
+                temp=temp / batch, sim=sim)
+
+
+def batch_error(sim, reference) -> tuple[float, float]:
+    """(tip deflection, tilt theta1) error of a batch against its reference, relative to the reference's maximum."""
+    err = lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / np.max(np.abs(np.asarray(b))))
+    return err(sim.tip_deflection, reference.tip_deflection), err(sim.q[..., 3], reference.q[..., 3])
 
 
 ONCE_ABOVE = 20_000
@@ -117,18 +127,24 @@ def main():
                     help="batch sizes of the ensemble rows (n = 2, 2 s; default 1 16 256 4096 100000)")
     ap.add_argument("--chunk", type=int, default=1024, help="runs per compiled call in the batch rows")
     ap.add_argument("--solvers", nargs="+", default=["dopri8"],
-                    help="solvers of the mode rows (SOLVERS names: dopri8, split, auto), side by side")
+                    help="solvers of the mode rows (SOLVERS names: dopri8, split, exponential, auto), side by side")
+    ap.add_argument("--accuracy", action="store_true",
+                    help="mode rows: the error against Dopri8 at rtol 1e-12 on the same draws")
     a = ap.parse_args()
     print(header(f", batch {a.batch}"))
     print(f"float64 matmul 1024 x 1024: {matmul_gflops():.1f} GFLOP/s")
+    accuracy = " rel. err tip | rel. err theta |" if a.accuracy else ""
     print("\n| n | t1 [s] | solver | per trajectory [ms] | compile [s] | steps | XLA temporaries per trajectory [kB] "
-          "| field [us/eval] | field FLOPs | field GFLOP/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for n, solver in [(n, s) for n in a.modes for s in a.solvers]:
-        r = batch_row(n, 2.0, a.batch, a.repeats, solver=solver)
+          "| field [us/eval] | field FLOPs | field GFLOP/s |" + accuracy)
+    print("|---|---|---|---|---|---|---|---|---|---|" + "---|" * (2 if a.accuracy else 0))
+    for n in a.modes:
+        reference = batch_row(n, 2.0, a.batch, 0, solver="dopri8", rtol=1e-12, atol=1e-14)["sim"] if a.accuracy else None
         us, flops = field_cost(n)
-        print(f"| {n} | 2 | {solver} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
-              f"| {us:.3f} | {flops:.0f} | {flops / us / 1e3:.2f} |", flush=True)
+        for solver in a.solvers:
+            r = batch_row(n, 2.0, a.batch, a.repeats, solver=solver)
+            errors = " {:.1e} | {:.1e} |".format(*batch_error(r["sim"], reference)) if a.accuracy else ""
+            print(f"| {n} | 2 | {solver} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
+                  f"| {us:.3f} | {flops:.0f} | {flops / us / 1e3:.2f} |" + errors, flush=True)
     if a.horizons:
         print("\nHorizon rows: n = 2, the robot held upright by the LQR under a 1-20 Hz piezo chirp (`held_upright`).")
         print("\n| t1 [s] | per trajectory [ms] | per trajectory per second simulated [ms] | compile [s] | steps "

@@ -8,6 +8,9 @@ vector-field evaluation (XLA's cost analysis).
 Run: `python benchmarks/solvers.py [--modes 2 8] [--solvers dopri8 split] [--t1 0.5] [--rtol 1e-8 1e-6]`.
 `--split-check` instead compares the split with Dopri8 (both at rtol 1e-10) at n = 1..8 on
 every rig from a tilted, moving start over 0.02 s (tests/test_modal_split.py's case).
+`--exponential-check` compares the exponential integrator at rtol 1e-8 with Dopri8 at rtol
+1e-12 (on the clamped rig with its exact solution) at n = 1..8 on every rig over 0.05 s
+(tests/test_exponential.py's case); `--modes` narrows the numbers of modes.
 """
 
 from __future__ import annotations
@@ -55,9 +58,12 @@ def main():
     ap.add_argument("--t1", type=float, default=2.0)
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-8])
     ap.add_argument("--split-check", action="store_true")
+    ap.add_argument("--exponential-check", action="store_true")
     a = ap.parse_args()
     if a.split_check:
         return split_check()
+    if a.exponential_check:
+        return exponential_check(a.modes if a.modes != [2, 8] else range(1, 9))
     print(f"# {platform.processor() or platform.machine()}, {jax.devices()[0].platform}, jax {jax.__version__}")
     rows = []
     for n in a.modes:
@@ -98,6 +104,31 @@ def split_check():
         for n in range(1, 9):
             (ys_e, _, st_e), (ys_s, _, st_s) = case._both(model, tj.Params.paper(n), case._start(model, n))
             print(f"| {rig} | {n} | {int(st_e)} | {int(st_s)} | {case._agreement(ys_s, ys_e):.1e} |", flush=True)
+
+
+def exponential_check(modes):
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+    import diffrax
+    import jax.numpy as jnp
+    import test_exponential as case
+    from twfbip_jax.integration.exact import solve_linear
+    from twfbip_jax.integration.exponential import ExponentialRK
+
+    print(f"rtol {case.RTOL:g} against a reference at {case.TIGHT:g} (clamped: the exact solution), {case.T1:g} s")
+    print("| rig | n | reference steps | exponential steps | worst difference / range |")
+    print("|---|---|---|---|---|")
+    for rig in ("robot", "planar", "clamped"):
+        model = tj.Model.from_names(rig)
+        for n in modes:
+            params, y0 = tj.Params.paper(n), case._start(model, n)
+            ys, status, steps = case._solve(model, params, y0, ExponentialRK(), case.RTOL)
+            if rig == "clamped":
+                ref, ref_steps = solve_linear(case._system(model, params), y0, jnp.linspace(0.0, case.T1, case.SAMPLES)), "exact"
+            else:
+                ref, _, ref_steps = case._solve(model, params, y0, diffrax.Dopri8(), case.TIGHT)
+                ref_steps = int(ref_steps)
+            ok = "" if int(status) == 0 else f" (status {int(status)})"
+            print(f"| {rig} | {n} | {ref_steps} | {int(steps)}{ok} | {case._agreement(ys, ref):.1e} |", flush=True)
 
 
 if __name__ == "__main__":

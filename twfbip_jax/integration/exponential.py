@@ -142,35 +142,56 @@ class ExponentialRK(diffrax.AbstractSolver):
         A, lam, V, W = solver_state
         z0, unravel = ravel_pytree(y0)
         h = t1 - t0
-
-        def N(t, z):
-            # f - A z with the constant A of the factors: the sum of both terms is f itself,
-            # tangents included (module docstring).
-            y = unravel(z)
-            f = ravel_pytree(self.func(terms, t, y, args))[0]
-            return W @ (f - A @ z)
-
-        def state(du):
-            return z0 + jnp.real(V @ du)
-
-        _, q1, _, _ = phi_functions(0.5 * h * lam)
-        _, p1, p2, p3 = phi_functions(h * lam)
-        half = 0.5 * h * q1  # (h/2) phi_1(hA/2)
-        e_half = 1.0 + 0.5 * h * lam * q1  # e^{hA/2}, without cancelling its 1
+        g, a = _tableau(h * lam)
         lu0 = lam * (W @ z0)  # A y0 in eigen-coordinates
-        n_a = N(t0, z0)
-        du_a = half * (lu0 + n_a)
-        n_b = N(t0 + 0.5 * h, state(du_a))
-        n_c = N(t0 + 0.5 * h, state(half * (lu0 + n_b)))
-        n_d = N(t1, state(e_half * du_a + half * (lu0 + 2.0 * n_c - n_a)))
-        n_m = 0.5 * (n_b + n_c)
-        f0 = lu0 + n_a
-        du_1 = h * (p1 * f0 + (-3.0 * p2 + 4.0 * p3) * n_a + (4.0 * p2 - 8.0 * p3) * n_m + (4.0 * p3 - p2) * n_d)
-        z1 = state(du_1)
-        n_5 = N(t1, z1)
-        error = jnp.real(V @ (h * (4.0 * p3 - p2) * (n_d - n_5)))
-        dense = dict(y0=y0, lam=lam, V=V, f0=f0, c1=-3.0 * n_a + 4.0 * n_m - n_d, c2=2.0 * n_a - 4.0 * n_m + 2.0 * n_d)
-        return unravel(z1), unravel(error), dense, solver_state, diffrax.RESULTS.successful
+
+        def stage(n_s, i):
+            # u_i - u_0 = h (g_i A u_0 + sum_j a_ij N_j), then N_i there, in eigen-coordinates:
+            # N = f - A y with the constant A of the factors, so that the terms' sum is f itself,
+            # tangents included (module docstring).
+            du = h * (g[i] * lu0 + jnp.sum(a[i] * n_s, axis=0))
+            z = z0 + jnp.real(V @ du)
+            f = ravel_pytree(self.func(terms, t0 + jnp.asarray(NODES)[i] * h, unravel(z), args))[0]
+            return n_s.at[i].set(W @ (f - A @ z)), z
+
+        n_s, zs = jax.lax.scan(stage, jnp.zeros((STAGES,) + lam.shape, lam.dtype), jnp.arange(STAGES))
+        _, _, p2, p3 = phi_functions(h * lam)
+        # The embedded solution takes N at the new state (the last stage) where ETDRK4 takes
+        # its fourth stage: the difference of the two is the error estimate.
+        error = jnp.real(V @ (h * (4.0 * p3 - p2) * (n_s[3] - n_s[4])))
+        n_m = 0.5 * (n_s[1] + n_s[2])
+        dense = dict(y0=y0, lam=lam, V=V, f0=lu0 + n_s[0], c1=-3.0 * n_s[0] + 4.0 * n_m - n_s[3],
+                     c2=2.0 * n_s[0] - 4.0 * n_m + 2.0 * n_s[3])
+        return unravel(zs[-1]), unravel(error), dense, solver_state, diffrax.RESULTS.successful
+
+
+# Stage times of ETDRK4 as c_i h; the fifth stage is the new solution itself.
+NODES = np.array([0.0, 0.5, 0.5, 1.0, 1.0])
+STAGES = NODES.size
+
+
+def _tableau(z: Complex[Array, " M"]) -> tuple[Complex[Array, "S M"], Complex[Array, "S S M"]]:
+    """Cox and Matthews' ETDRK4 in increment form at `z = h lambda`: stage `i` is
+    `u_i = u_0 + h (g_i lambda u_0 + sum_j a_ij N_j)`, each coefficient a function of `z`.
+
+    With `q_1 = phi_1(z / 2)`: `u_2 - u_0 = (h/2) q_1 (lambda u_0 + N_1)`, `u_3` likewise with
+    `N_2`, `u_4 = e^{z/2} u_2 + (h/2) q_1 (2 N_3 - N_1)` (so `g_4 = phi_1(z)`), and the new
+    solution `phi_1 (lambda u_0 + N_1) + (-3 phi_2 + 4 phi_3) N_1 + (2 phi_2 - 4 phi_3)(N_2 + N_3)
+    + (4 phi_3 - phi_2) N_4`: the exponential quadrature of the quadratic through N at 0, h/2
+    (the mean of N_2 and N_3) and h."""
+    _, q1, _, _ = phi_functions(0.5 * z)
+    _, p1, p2, p3 = phi_functions(z)
+    e_half = 1.0 + 0.5 * z * q1  # e^{z/2}, without cancelling its 1
+    zero = jnp.zeros_like(z)
+    g = jnp.stack([zero, 0.5 * q1, 0.5 * q1, p1, p1])
+    rows = [
+        [zero] * STAGES,
+        [0.5 * q1] + [zero] * 4,
+        [zero, 0.5 * q1] + [zero] * 3,
+        [0.5 * q1 * (e_half - 1.0), zero, q1, zero, zero],
+        [p1 - 3.0 * p2 + 4.0 * p3, 2.0 * p2 - 4.0 * p3, 2.0 * p2 - 4.0 * p3, 4.0 * p3 - p2, zero],
+    ]
+    return g, jnp.stack([jnp.stack(r) for r in rows])
 
 
 def exponential_solver() -> ExponentialRK:
