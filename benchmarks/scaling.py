@@ -17,7 +17,8 @@ or more are timed once: their chunk program is the one the row before compiled (
 size), so the one call is steady, and its compile column is blank.
 Run: `python benchmarks/scaling.py [--modes 1 2 4 8] [--horizons 1 2 4 8 16] [--batch 256]
 [--batches 1 16 256 4096 100000] [--solvers dopri8 split exponential auto] [--accuracy]` (an empty
-list skips those rows; `--solvers`: the mode rows' solvers side by side, `SOLVERS` names; `split`
+list skips those rows; `--solvers`: the mode rows' solvers side by side, `SOLVERS` names, each
+at rtol 1e-8 or at its own as `name:rtol` (atol = rtol / 100); `split`
 is KenCarp5 on the beams' modal split, `exponential` ETDRK4 with the beams' linear part exact).
 `--accuracy` adds to each mode row the error of the batch against the same draws solved by
 Dopri8 at rtol 1e-12, atol 1e-14 (one more compile per n): the worst over draws and samples of
@@ -141,7 +142,10 @@ def main():
         reference = batch_row(n, 2.0, a.batch, 0, solver="dopri8", rtol=1e-12, atol=1e-14)["sim"] if a.accuracy else None
         us, flops = field_cost(n)
         for solver in a.solvers:
-            r = batch_row(n, 2.0, a.batch, a.repeats, solver=solver)
+            # `name:rtol` runs a solver at its own tolerance (atol = rtol / 100).
+            name, _, rtol = solver.partition(":")
+            tol = dict(rtol=float(rtol), atol=float(rtol) / 100) if rtol else {}
+            r = batch_row(n, 2.0, a.batch, a.repeats, solver=name, **tol)
             errors = " {:.1e} | {:.1e} |".format(*batch_error(r["sim"], reference)) if a.accuracy else ""
             print(f"| {n} | 2 | {solver} | {r['per'] * 1e3:.2f} | {r['compile']:.1f} | {r['steps']:.0f} | {r['temp'] / 1e3:.1f} "
                   f"| {us:.3f} | {flops:.0f} | {flops / us / 1e3:.2f} |" + errors, flush=True)

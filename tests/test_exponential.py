@@ -117,7 +117,7 @@ def test_phi_matrices_against_augmented_expm(norm):
 # --- the solve -----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("n", [1, 4])
+@pytest.mark.parametrize("n", [1, 3])
 def test_exact_on_the_clamped_rig(n):
     # The clamped rig is linear with a held input: ETDRK4 integrates it exactly but for
     # round-off, in a few steps, whatever the tolerance; its reference is the exact solution.
@@ -141,7 +141,9 @@ def robot_n2():
             _solve(model, params, y0, diffrax.Dopri8(), TIGHT))
 
 
-@pytest.mark.parametrize("rig,n", [("robot", 1), ("planar", 1), ("planar", 2)])
+# n = 1 on these rigs, and n = 3..8, are `benchmarks/solvers.py --exponential-check` (each
+# case compiles two solves: the suite's time).
+@pytest.mark.parametrize("rig,n", [("planar", 2)])
 def test_agrees_with_tight_dopri8(rig, n):
     model = tj.Model.from_names(rig)
     params = tj.Params.paper(n)
@@ -177,13 +179,14 @@ def test_agrees_with_peer(robot_n2):
 
 def test_gradient_against_finite_differences():
     # On fixed steps the solve is a smooth function of the parameters, so central
-    # differences see its derivative, not the step-size controller's decisions.
+    # differences see its derivative, not the step-size controller's decisions. Forward
+    # mode, and one compiled program for the derivative and the differences alike.
     model = tj.Model.from_names("clamped")
     n = 1
     y0 = _start(model, n)
     ts = jnp.linspace(0.0, T1, SAMPLES)
-    options = tj.SolverOptions(solver=exponential.ExponentialRK(), step_ts=jnp.linspace(0.0, T1, 4 * (SAMPLES - 1) + 1),
-                               tilt_limit=None, adjoint=diffrax.RecursiveCheckpointAdjoint())
+    options = tj.SolverOptions(solver=exponential.ExponentialRK(), step_ts=jnp.linspace(0.0, T1, 2 * (SAMPLES - 1) + 1),
+                               tilt_limit=None, adjoint=diffrax.ForwardMode())
 
     def tip(log_gamma):
         params = tj.Params.paper(n)
@@ -191,10 +194,9 @@ def test_gradient_against_finite_differences():
         traj = integrate(_system(model, params), options, y0, ts, jnp.asarray(T1))
         return jnp.sum(traj.ys[:, 0] * jnp.linspace(1.0, 2.0, SAMPLES))
 
-    value_and_grad = jax.jit(jax.value_and_grad(tip))
-    f = jax.jit(tip)
-    _, g = value_and_grad(0.0)
+    derivative = jax.jit(lambda x: jax.jvp(tip, (x,), (jnp.ones_like(x),)))
+    _, g = derivative(jnp.asarray(0.0))
     eps = 1e-4
-    fd = (f(eps) - f(-eps)) / (2 * eps)
-    assert abs(float(g) - float(fd)) < 1e-6 * abs(float(fd)), (float(g), float(fd))
+    fd = (derivative(jnp.asarray(eps))[0] - derivative(jnp.asarray(-eps))[0]) / (2 * eps)
     assert abs(float(fd)) > 0
+    assert abs(float(g) - float(fd)) < 1e-6 * abs(float(fd)), (float(g), float(fd))

@@ -9,10 +9,14 @@ accuracy of the motion alone, never the stability limit of the highest mode.
 
 The scheme is Cox and Matthews' ETDRK4 (four stages at `0, 1/2, 1/2, 1`; order four,
 and exact for the clamped rig's linear part with a held input), written in
-Hochbruck and Ostermann's phi-function form. The step-size controller gets an embedded
-estimate of order three: the same step with the last stage's `N` replaced by `N` at
-the new solution (the exponential form of classical RK4's FSAL embedding with weights
-`(1/6, 1/3, 1/3, 0, 1/6)`), so the error is `h (4 phi_3 - phi_2)(hA) (N_4 - N_5)`.
+Hochbruck and Ostermann's phi-function form. The step-size controller's error estimate
+is the difference between the step and the exponential trapezoid rule
+`u_0 + h (phi_1(hA) f(y_0) + phi_2(hA) (N_5 - N_1))`, with `N_5` the remainder at the new
+solution (a fifth evaluation per step): an estimate of order two, whose `h^3 N''` sees
+how fast the remainder moves within the step. The sharper embedding of order three (the
+exponential form of classical RK4's FSAL pair, `h (4 phi_3 - phi_2)(hA) (N_4 - N_5)`)
+measures only the error of the last stage, and on the robot the solve's true error was
+1e3-1e5 times its tolerance with it (BENCHMARKS.md, "The exponential integrator").
 Between steps the solution is the exponential quadrature of the quadratic that
 interpolates `N` at the stage times `0, h/2, h` (`ExponentialInterpolation`): the
 step's end value exactly at `h`, of order three inside, with the stiff part exact.
@@ -123,7 +127,7 @@ class ExponentialRK(diffrax.AbstractSolver):
         return 4
 
     def error_order(self, terms):
-        return 4  # the embedded solution is of order three: its local error is O(h^4)
+        return 3  # the trapezoid rule's local error is O(h^3)
 
     def init(self, terms, t0, t1, y0, args):
         z0, unravel = ravel_pytree(y0)
@@ -156,10 +160,12 @@ class ExponentialRK(diffrax.AbstractSolver):
 
         n_s, zs = jax.lax.scan(stage, jnp.zeros((STAGES,) + lam.shape, lam.dtype), jnp.arange(STAGES))
         _, _, p2, p3 = phi_functions(h * lam)
-        # The embedded solution takes N at the new state (the last stage) where ETDRK4 takes
-        # its fourth stage: the difference of the two is the error estimate.
-        error = jnp.real(V @ (h * (4.0 * p3 - p2) * (n_s[3] - n_s[4])))
         n_m = 0.5 * (n_s[1] + n_s[2])
+        # The new solution less the exponential trapezoid rule on N at 0 and at the new state
+        # (module docstring): h [(4 phi_3 - 2 phi_2) N_1 + (4 phi_2 - 8 phi_3) N_m
+        # + (4 phi_3 - phi_2) N_4 - phi_2 N_5].
+        error = jnp.real(V @ (h * ((4.0 * p3 - 2.0 * p2) * n_s[0] + (4.0 * p2 - 8.0 * p3) * n_m
+                                   + (4.0 * p3 - p2) * n_s[3] - p2 * n_s[4])))
         dense = dict(y0=y0, lam=lam, V=V, f0=lu0 + n_s[0], c1=-3.0 * n_s[0] + 4.0 * n_m - n_s[3],
                      c2=2.0 * n_s[0] - 4.0 * n_m + 2.0 * n_s[3])
         return unravel(zs[-1]), unravel(error), dense, solver_state, diffrax.RESULTS.successful

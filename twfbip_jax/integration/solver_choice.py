@@ -18,6 +18,14 @@ with `OMEGA_CROSSOVER` set from the straight run's measurements (BENCHMARKS.md, 
 choice"): they put it above every supported number of modes, so that today `Automatic`
 keeps Dopri8 for n <= 8 at rtol 1e-8 .. 1e-5.
 
+The exponential integrator (`exponential`, `SOLVERS["exponential"]`: ETDRK4 with the
+beams' linear part exact) is not among the choices: it steps for accuracy alone, and at
+the same tolerance it is the cheapest at n = 8, but its error there is orders of
+magnitude above Dopri8's (the remainder `f - A y` moves at the modal frequencies once
+the bases tilt, which A, fixed at rest, does not follow), and at equal accuracy it loses
+at n = 2 and n = 8 alike (BENCHMARKS.md, "The exponential integrator"). It is
+there by name for runs that accept its accuracy.
+
 The choice is structure (a different solver compiles a different program), so it is
 made from static information: the rig, the basis and the number of modes, through
 `omega_max` of the paper's beams (`Params.paper(n)`), and the tolerance of
