@@ -117,6 +117,15 @@ def test_phi_matrices_against_augmented_expm(norm):
 # --- the solve -----------------------------------------------------------------------
 
 
+def test_named_and_split():
+    options = tj.SolverOptions.from_names("exponential")
+    assert isinstance(options.solver, exponential.ExponentialRK) and options.solver_name == "exponential"
+    # `simulate` hands it the split, as it does an IMEX solver; `Automatic` never picks it (measured).
+    from twfbip_jax.integration import modal_split
+    assert modal_split.wants_split(options.solver)
+    assert not isinstance(tj.Automatic().choose(tj.Model(), 8, 1e-8), exponential.ExponentialRK)
+
+
 @pytest.mark.parametrize("n", [1, 3])
 def test_exact_on_the_clamped_rig(n):
     # The clamped rig is linear with a held input: ETDRK4 integrates it exactly but for

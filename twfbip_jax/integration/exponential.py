@@ -16,7 +16,7 @@ solution (a fifth evaluation per step): an estimate of order two, whose `h^3 N''
 how fast the remainder moves within the step. The sharper embedding of order three (the
 exponential form of classical RK4's FSAL pair, `h (4 phi_3 - phi_2)(hA) (N_4 - N_5)`)
 measures only the error of the last stage, and on the robot the solve's true error was
-1e3-1e5 times its tolerance with it (BENCHMARKS.md, "The exponential integrator").
+3e3 (n = 2) to 2e5 (n = 8) times its tolerance with it (BENCHMARKS.md, "The exponential integrator").
 Between steps the solution is the exponential quadrature of the quadratic that
 interpolates `N` at the stage times `0, h/2, h` (`ExponentialInterpolation`): the
 step's end value exactly at `h`, of order three inside, with the stiff part exact.
@@ -34,6 +34,13 @@ input); it is diagonalisable because its beam block is not singular.
 
 `ExponentialRK` has the split's term structure (`modal_split.wants_split` sees a pair of
 terms), so `simulate` hands it the split unchanged.
+
+What it buys (BENCHMARKS.md): its steps do not grow with the modes (1,572 at n = 2, 1,298
+at n = 8 on the straight run at rtol 1e-8, against Dopri8's 396 and 3,427), but the
+remainder is not slow once the bases tilt (the beams' terms through the configuration's
+mass matrix, which `A`, fixed at rest, leaves in `N`, move at the modal frequencies), and
+at equal accuracy it costs 4.4x Dopri8 at n = 2 and 2.2x at n = 8. `Automatic` does not
+choose it.
 """
 
 from __future__ import annotations
