@@ -388,8 +388,9 @@ def _sensors(problem: ShootingProblem, seg: Segments, values) -> Measurement:
                        tuple(terms[k] for k in ("offset", "gain", "delay", "drift")))
 
 
-def _segment(problem: ShootingProblem, s, z, seg: Segments):
-    """One segment from scaled minimal state `s`: scaled residual rows, scaled end state, outputs."""
+def _segment(problem: ShootingProblem, s, z, seg: Segments, tolerances=None):
+    """One segment from scaled minimal state `s`: scaled residual rows, scaled end state, outputs.
+    `tolerances`: `(rtol, atol, dt0)` as runtime values for an adaptive solve (default the options')."""
     rig, n = problem.model.rig, problem.n_modes
     values = problem.free.values(z)
     params = problem.free.params(seg.params, values)
@@ -397,7 +398,7 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments):
     y0 = from_minimal(rig, n, s * problem.state_scale)
     # Held voltages jump where the log's change (zoh inputs at every sample): the solver
     # stops exactly there (`integrate` reads the inputs' jump times).
-    trajectory = integrate(system, problem.options, y0, problem.ts, problem.ts[-1])
+    trajectory = integrate(system, problem.options, y0, problem.ts, problem.ts[-1], tolerances=tolerances)
     y_end = trajectory.y_end
     if problem.lead:
         # The next segment starts `lead` samples before this one's end (`Layout.first`).
@@ -462,20 +463,45 @@ def measurement_rows(model: Model, params: Params, names: tuple[str, ...]) -> tu
     return used, np.array(rows).reshape(-1, 2 * E.shape[1])
 
 
+class SweepData(eqx.Module):
+    """What `_sweep` needs to propagate start states from the data: per segment the smoothed
+    data `targets` of the outputs linear in the state, their rows `C` on the state and `C`'s
+    pseudo-inverse, and whether the segment is its log's first."""
+
+    targets: Float[Array, "N c"]
+    C: Float[Array, "N c R"]
+    C_pinv: Float[Array, "N R c"]
+    first: Bool[Array, " N"]
+
+
 @eqx.filter_jit
-def _propagate(problem: ShootingProblem, z, targets, C, C_pinv, first, rest):
+def _sweep(problem: ShootingProblem, z, s_given, given, data: SweepData, tolerances):
+    """Every segment in turn (`lax.scan`): from `s_given[k]` where `given[k]`, else from the
+    previous segment's end (rest for a log's first) changed by the least amount that matches
+    the smoothed data. Returns the scaled starts, scaled ends and outputs.
+
+    One compiled program serves the start states and the grid check's adaptive reference
+    (the tolerances are runtime values), and a scan traces one segment's solve where a
+    `vmap` over segments batches diffrax's loops (measured: the vmapped form's trace and
+    compile cost twice as much)."""
     rig, n = problem.model.rig, problem.n_modes
+    rest = jnp.zeros(data.C.shape[-1])
 
     def body(y_end_prev, xs):
-        seg, target, Ck, Pk, first_k = xs
+        seg, s_k, given_k, target, Ck, Pk, first_k = xs
         y = jnp.where(first_k, rest, y_end_prev)
         y = y + Pk @ (target - Ck @ y)  # minimal-norm change that matches the smoothed data
-        s = to_minimal(rig, n, y) / problem.state_scale
-        _, end, _ = _segment(problem, s, z, seg)
-        return from_minimal(rig, n, end * problem.state_scale), s
+        s = jnp.where(given_k, s_k, to_minimal(rig, n, y) / problem.state_scale)
+        _, end, out = _segment(problem, s, z, seg, tolerances)
+        return from_minimal(rig, n, end * problem.state_scale), (s, end, out)
 
-    _, S = jax.lax.scan(body, rest, (problem.segments, targets, C, C_pinv, first))
-    return S
+    xs = (problem.segments, s_given, given, data.targets, data.C, data.C_pinv, data.first)
+    _, (S, ends, out) = jax.lax.scan(body, rest, xs)
+    return S, ends, out
+
+
+def _tolerances(options: SolverOptions, factor: float = 1.0):
+    return (jnp.asarray(options.rtol * factor, float), jnp.asarray(options.atol * factor, float), options.dt0)
 
 
 def _sensor_input(exp: Experiment, name: str) -> np.ndarray:
@@ -487,15 +513,8 @@ def _sensor_input(exp: Experiment, name: str) -> np.ndarray:
     return (y - fixed.get(f"offset.{name}", 0.0) - drift) / fixed.get(f"gain.{name}", 1.0)
 
 
-def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float, z) -> np.ndarray:
-    """Minimal start states `(N, d)` [SI] by the rule of docs/shooting.md.
-
-    At each segment start: a propagated state (rest for a log's first segment, else the
-    end of simulating the previous segment from its own start, at the initial parameters),
-    changed by the least amount that makes every measured coordinate and tip deflection
-    and their rates equal to the smoothed data (a local quadratic whose window follows
-    from the output's noise, `smoothing.value_and_rate`).
-    """
+def sweep_data(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float) -> SweepData:
+    """The smoothed data each segment's start state is matched to (`start_states`)."""
     names = problem.outputs
     used, rows = measurement_rows(problem.model, experiments[0].params, names)
     targets, Cs, Ps, first = [], [], [], []
@@ -518,9 +537,25 @@ def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], se
     R = rows.shape[1]
     if not used:
         targets, Cs, Ps = [np.zeros(1)] * len(first), [np.zeros((1, R))] * len(first), [np.zeros((R, 1))] * len(first)
+    return SweepData(jnp.asarray(np.array(targets)), jnp.asarray(np.array(Cs)), jnp.asarray(np.array(Ps)),
+                     jnp.asarray(first))
+
+
+def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float, z,
+                 data: SweepData | None = None) -> np.ndarray:
+    """Minimal start states `(N, d)` [SI] by the rule of docs/shooting.md.
+
+    At each segment start: a propagated state (rest for a log's first segment, else the
+    end of simulating the previous segment from its own start, at the initial parameters),
+    changed by the least amount that makes every measured coordinate and tip deflection
+    and their rates equal to the smoothed data (a local quadratic whose window follows
+    from the output's noise, `smoothing.value_and_rate`).
+    """
+    data = sweep_data(problem, experiments, segment_s) if data is None else data
     unit = eqx.tree_at(lambda p: p.state_scale, problem, jnp.ones_like(problem.state_scale))
-    S = _propagate(unit, jnp.asarray(z), jnp.asarray(np.array(targets)), jnp.asarray(np.array(Cs)),
-                   jnp.asarray(np.array(Ps)), jnp.asarray(first), jnp.zeros(R))
+    N, d = problem.n_segments, problem.state_size
+    S, _, _ = _sweep(unit, jnp.asarray(z, float), jnp.zeros((N, d)), jnp.zeros(N, bool), data,
+                     _tolerances(problem.options))
     return np.asarray(S)
 
 
@@ -570,10 +605,15 @@ def segment_options(options: SolverOptions, scale: np.ndarray, defect_tol: float
     return dataclasses.replace(options, rtol=rtol, atol=atol)
 
 
-@eqx.filter_jit
-def _forward(problem: ShootingProblem, s, z):
-    """Every segment's outputs and scaled end state from scaled starts `s`."""
-    _, end, out = jax.vmap(lambda s_k, seg: _segment(problem, s_k, z, seg))(s, problem.segments)
+def _forward(problem: ShootingProblem, s, z, data: SweepData | None = None, tolerances=None):
+    """Every segment's outputs and scaled end state from scaled starts `s` (`_sweep`; `data`
+    only sets the compiled program's shapes: pass the start states' to share theirs)."""
+    N = problem.n_segments
+    if data is None:
+        R = 2 * problem.model.rig.embedding(problem.n_modes).shape[1]
+        data = SweepData(jnp.zeros((N, 1)), jnp.zeros((N, 1, R)), jnp.zeros((N, R, 1)), jnp.zeros(N, bool))
+    tolerances = _tolerances(problem.options) if tolerances is None else tolerances
+    _, end, out = _sweep(problem, jnp.asarray(z, float), jnp.asarray(s, float), jnp.ones(N, bool), data, tolerances)
     return out, end
 
 
@@ -590,7 +630,7 @@ def _jump_times(problem: ShootingProblem) -> np.ndarray | None:
     return np.unique(np.concatenate(found)) if found else None
 
 
-def segment_grid(problem: ShootingProblem, s, z) -> tuple[ShootingProblem | None, GridCheck]:
+def segment_grid(problem: ShootingProblem, s, z, data: SweepData | None = None) -> tuple[ShootingProblem | None, GridCheck]:
     """Fixed steps on the segments' sample grid, as `sysid.problem.grid` gives single shooting.
 
     Adaptive segment solves need tolerances far below the defect tolerance
@@ -601,10 +641,10 @@ def segment_grid(problem: ShootingProblem, s, z) -> tuple[ShootingProblem | None
     starting states at the initial parameters, are within the fit's tolerances
     (`rtol * max|y| + atol` per output) of an adaptive solve `REFERENCE_FACTOR` tighter.
     Returns the problem on that grid (None if no grid up to `MAX_SUBSTEPS` is) and the check.
+    `data`: the start states' `SweepData`, so that the reference runs their compiled program.
     """
     options = problem.options
-    tight = dataclasses.replace(options, rtol=options.rtol * REFERENCE_FACTOR, atol=options.atol * REFERENCE_FACTOR)
-    reference, _ = _forward(dataclasses.replace(problem, options=tight), s, z)
+    reference, _ = _forward(problem, s, z, data, _tolerances(options, REFERENCE_FACTOR))
     reference = np.asarray(reference)
     if not np.all(np.isfinite(reference)):
         return None, GridCheck(0, 0, np.nan)
@@ -614,7 +654,7 @@ def segment_grid(problem: ShootingProblem, s, z) -> tuple[ShootingProblem | None
     while m <= MAX_SUBSTEPS:
         grid = step_grid(np.asarray(problem.ts), m, jumps)
         fixed = dataclasses.replace(problem, options=dataclasses.replace(options, step_ts=jnp.asarray(grid)))
-        out, _ = _forward(fixed, s, z)
+        out, _ = _forward(fixed, s, z, data)
         out = np.asarray(out)
         ratio = float(np.max(np.abs(out - reference) / tolerance)) if np.all(np.isfinite(out)) else np.inf
         if ratio <= 1.0:
@@ -636,11 +676,13 @@ def fit(
     """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`."""
     problem = build(experiments, free, segment_s, hold=hold)
     z = jnp.zeros(len(free)) if z0 is None else jnp.asarray(z0, float)
-    S = start_states(problem, experiments, segment_s, z)
+    data = sweep_data(problem, experiments, segment_s)
+    S = start_states(problem, experiments, segment_s, z, data)
     scale = state_scales(problem, S)
     problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
     s = jnp.asarray(S / scale)
-    on_grid, steps = (None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive" else segment_grid(problem, s, z)
+    on_grid, steps = ((None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive"
+                      else segment_grid(problem, s, z, data))
     problem = on_grid if on_grid is not None else dataclasses.replace(
         problem, options=segment_options(problem.options, scale, defect_tol))
     rounds, start = [], None
