@@ -56,7 +56,7 @@ from twfbip_jax.physics.integrals import modal_integrals
 from twfbip_jax.physics.kinematics import tip_deflection
 from twfbip_jax.structure.model import Model
 from twfbip_jax.integration.options import SolverOptions, step_grid
-from twfbip_jax.integration.simulate import integrate, simulation
+from twfbip_jax.integration.simulate import simulate_system
 from twfbip_jax.structure.outputs import fields_for, output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.inputs.policies import GivenVoltages
@@ -398,12 +398,13 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments, tolerances=None):
     y0 = from_minimal(rig, n, s * problem.state_scale)
     # Held voltages jump where the log's change (zoh inputs at every sample): the solver
     # stops exactly there (`integrate` reads the inputs' jump times).
-    trajectory = integrate(system, problem.options, y0, problem.ts, problem.ts[-1], tolerances=tolerances)
+    sim, trajectory = simulate_system(system, problem.options, y0, problem.ts, problem.ts[-1],
+                                      fields=fields_for(problem.outputs), tolerances=tolerances)
     y_end = trajectory.y_end
     if problem.lead:
         # The next segment starts `lead` samples before this one's end (`Layout.first`).
         y_end = jnp.where(trajectory.valid[seg.end], trajectory.ys[seg.end], jnp.nan)
-    out = output_columns(simulation(system, trajectory, fields=fields_for(problem.outputs)), problem.outputs)
+    out = output_columns(sim, problem.outputs)
     if problem.observed:
         # The drift runs from the log's first sample; a delay reads the segment's own
         # samples (its lead covers the delay, `delay_lead`).

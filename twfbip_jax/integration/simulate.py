@@ -11,7 +11,8 @@ once per structure and shape.
 Every run goes through one `diffeqsolve` (`integrate`), whatever drives the motors:
 a continuous policy, logged voltages, or a digital controller whose held voltage
 rides in the state and is resampled at its ticks (`resampled.py`). `integrate`
-returns the states (`Trajectory`); `simulation` evaluates the outputs on them.
+returns the states (`Trajectory`); `simulation` evaluates the outputs on them;
+`simulate_system` is the two in turn, for `simulate` and for multiple shooting's segments.
 """
 
 from __future__ import annotations
@@ -350,6 +351,18 @@ def simulation(system: System, trajectory: Trajectory, valid=None, fields=None) 
                       n_steps=trajectory.n_steps, **_absent(out))
 
 
+def simulate_system(
+    system: System, options: SolverOptions, y0_r: Float[Array, " R"], ts: Float[Array, " K"], t1, *,
+    fields=None, tolerances=None, tilt_limit=None, keep=True,
+) -> tuple[Simulation, Trajectory]:
+    """One run of a built `system`: `integrate`, then the outputs `fields` (`simulation`) on
+    the samples it reached where `keep` (a mask, or True). Returns the run and its states:
+    the way `simulate` runs every experiment, and the way multiple shooting runs each
+    segment (which needs the state at its end, `Trajectory.y_end`)."""
+    trajectory = integrate(system, options, y0_r, ts, t1, tolerances=tolerances, tilt_limit=tilt_limit)
+    return simulation(system, trajectory, trajectory.valid & keep, fields), trajectory
+
+
 def _absent(out: dict) -> dict:
     """`out` with None for each optional field it lacks."""
     return {name: None for name in OPTIONAL_FIELDS} | out
@@ -370,9 +383,8 @@ def _solve(model: Model, options: SolverOptions, params: Params, piezo, motor, y
     )
     system = System.build(model, params, piezo, motor)
     falls = options.tilt_limit is not None and model.rig.can_fall
-    trajectory = integrate(system, options, y0, ts, t1, tolerances=(rtol, atol, dt0),
-                           tilt_limit=tilt_limit if falls else None)
-    sim = simulation(system, trajectory, trajectory.valid & admissible, fields)
+    sim, trajectory = simulate_system(system, options, y0, ts, t1, fields=fields, tolerances=(rtol, atol, dt0),
+                                      tilt_limit=tilt_limit if falls else None, keep=admissible)
     status = jnp.where(admissible, trajectory.status, SolveStatus.INVALID_PARAMS)
     fell = status == SolveStatus.FELL
     run = ("t", "valid", "fell", "t_fall", "n_steps")
