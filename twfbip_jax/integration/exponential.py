@@ -30,14 +30,15 @@ gradient stopped, and `N` is formed with that same constant matrix, so the tange
 those of the full field `f` (the split cancels in them exactly) and no derivative of an
 eigen-decomposition is ever taken (it would be singular: the two beams' modes coincide).
 `A` has zero eigenvalues on the bases' columns and on the extra states (travel, held
-input); it is diagonalisable because its beam block is not singular.
+input); it is diagonalisable when its beam block is (distinct or decoupled modes) and
+not singular, so that the zero eigenvalues have a full set of eigenvectors.
 
 `ExponentialRK` has the split's term structure (`modal_split.wants_split` sees a pair of
 terms), so `simulate` hands it the split unchanged.
 
 What it buys (BENCHMARKS.md): its steps do not grow with the modes (1,572 at n = 2, 1,298
 at n = 8 on the straight run at rtol 1e-8, against Dopri8's 396 and 3,427), but the
-remainder is not slow once the bases tilt (the beams' terms through the configuration's
+remainder is, most likely, not slow once the bases tilt (the beams' terms through the configuration's
 mass matrix, which `A`, fixed at rest, leaves in `N`, move at the modal frequencies), and
 at equal accuracy it costs 4.4x Dopri8 at n = 2 and 2.2x at n = 8. `Automatic` does not
 choose it.
