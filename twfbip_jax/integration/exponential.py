@@ -79,17 +79,16 @@ def phi_functions(z: Complex[Array, "*shape"]) -> tuple[Complex[Array, "*shape"]
     return tuple(out)
 
 
-def phi_matrices(A: Float[Array, "M M"], h) -> tuple[Complex[Array, "M M"], ...]:
-    """`phi_k(hA)`, k = 0..3, through the eigen-decomposition of `A` (what the solver applies)."""
-    lam, V = jnp.linalg.eig(A)
-    W = jnp.linalg.inv(V)
-    return tuple((V * p[None, :]) @ W for p in phi_functions(h * lam))
-
-
 def _eigen(A: Float[Array, "M M"]):
     """`(lambda, V, V^-1)` of `A`, its gradient stopped (module docstring)."""
     lam, V = jnp.linalg.eig(jax.lax.stop_gradient(A))
     return lam, V, jnp.linalg.inv(V)
+
+
+def phi_matrices(A: Float[Array, "M M"], h) -> tuple[Complex[Array, "M M"], ...]:
+    """`phi_k(hA)`, k = 0..3, through the eigen-decomposition of `A`, as the solver applies them."""
+    lam, V, W = _eigen(A)
+    return tuple((V * p[None, :]) @ W for p in phi_functions(h * lam))
 
 
 class ExponentialInterpolation(diffrax.AbstractLocalInterpolation):
@@ -123,7 +122,7 @@ class ExponentialInterpolation(diffrax.AbstractLocalInterpolation):
 
 
 class ExponentialRK(diffrax.AbstractSolver):
-    """ETDRK4 on the split `(N, A y)` with an embedded order-3 error estimate (module docstring).
+    """ETDRK4 on the split `(N, A y)`, its error estimated against the exponential trapezoid rule (module docstring).
 
     The terms are `modal_split.terms`' pair: the remainder `f - A y` and the linear term,
     whose vector field is linear in the state (its matrix is read off by `jax.jacfwd`)."""
@@ -206,8 +205,3 @@ def _tableau(z: Complex[Array, " M"]) -> tuple[Complex[Array, "S M"], Complex[Ar
         [p1 - 3.0 * p2 + 4.0 * p3, 2.0 * p2 - 4.0 * p3, 2.0 * p2 - 4.0 * p3, 4.0 * p3 - p2, zero],
     ]
     return g, jnp.stack([jnp.stack(r) for r in rows])
-
-
-def exponential_solver() -> ExponentialRK:
-    """The exponential integrator of the beams' split (`SOLVERS["exponential"]`)."""
-    return ExponentialRK()
