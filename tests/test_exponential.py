@@ -34,7 +34,7 @@ TIGHT = 1e-12
 PIEZO = (1.0, 0.9)  # both sides differ, so Y and phi move
 # The worst error over the samples relative to each coordinate's range, at RTOL, against a
 # reference at TIGHT: what the step-size controller's local tolerance gives after 0.05 s.
-AGREE = 1e-5  # measured against Dopri8: 1.8e-8 .. 1.9e-7 on the robot at n = 1..5 (BENCHMARKS.md)
+AGREE = 1e-5  # measured against Dopri8: 5.4e-8 (robot), 1.8e-9 (planar) at n = 2; at n = 7, 8.5e-6 and 2.3e-5 (BENCHMARKS.md)
 
 
 def _start(model, n):
