@@ -483,8 +483,8 @@ def _sweep(problem: ShootingProblem, z, s_given, given, data: SweepData, toleran
 
     One compiled program serves the start states and the grid check's adaptive reference
     (the tolerances are runtime values), and a scan traces one segment's solve where a
-    `vmap` over segments batches diffrax's loops (measured: the vmapped form's trace and
-    compile cost twice as much)."""
+    `vmap` over segments batches diffrax's nested loops while tracing (BENCHMARKS.md,
+    "Multiple shooting of a balancing log")."""
     rig, n = problem.model.rig, problem.n_modes
     rest = jnp.zeros(data.C.shape[-1])
 

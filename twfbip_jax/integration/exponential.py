@@ -153,7 +153,7 @@ class ExponentialRK(diffrax.AbstractSolver):
         A, lam, V, W = solver_state
         z0, unravel = ravel_pytree(y0)
         h = t1 - t0
-        g, a = _tableau(h * lam)
+        g, a, p2, p3 = _tableau(h * lam)
         lu0 = lam * (W @ z0)  # A y0 in eigen-coordinates
 
         def stage(n_s, i):
@@ -166,7 +166,6 @@ class ExponentialRK(diffrax.AbstractSolver):
             return n_s.at[i].set(W @ (f - A @ z)), z
 
         n_s, zs = jax.lax.scan(stage, jnp.zeros((STAGES,) + lam.shape, lam.dtype), jnp.arange(STAGES))
-        _, _, p2, p3 = phi_functions(h * lam)
         n_m = 0.5 * (n_s[1] + n_s[2])
         # The new solution less the exponential trapezoid rule on N at 0 and at the new state
         # (module docstring): h [(4 phi_3 - 2 phi_2) N_1 + (4 phi_2 - 8 phi_3) N_m
@@ -183,7 +182,8 @@ NODES = np.array([0.0, 0.5, 0.5, 1.0, 1.0])
 STAGES = NODES.size
 
 
-def _tableau(z: Complex[Array, " M"]) -> tuple[Complex[Array, "S M"], Complex[Array, "S S M"]]:
+def _tableau(z: Complex[Array, " M"]) -> tuple[Complex[Array, "S M"], Complex[Array, "S S M"],
+                                                Complex[Array, " M"], Complex[Array, " M"]]:
     """Cox and Matthews' ETDRK4 in increment form at `z = h lambda`: stage `i` is
     `u_i = u_0 + h (g_i lambda u_0 + sum_j a_ij N_j)`, each coefficient a function of `z`.
 
@@ -191,7 +191,7 @@ def _tableau(z: Complex[Array, " M"]) -> tuple[Complex[Array, "S M"], Complex[Ar
     `N_2`, `u_4 = e^{z/2} u_2 + (h/2) q_1 (2 N_3 - N_1)` (so `g_4 = phi_1(z)`), and the new
     solution `phi_1 (lambda u_0 + N_1) + (-3 phi_2 + 4 phi_3) N_1 + (2 phi_2 - 4 phi_3)(N_2 + N_3)
     + (4 phi_3 - phi_2) N_4`: the exponential quadrature of the quadratic through N at 0, h/2
-    (the mean of N_2 and N_3) and h."""
+    (the mean of N_2 and N_3) and h. Also returns `phi_2(z)`, `phi_3(z)`, for the error estimate."""
     _, q1, _, _ = phi_functions(0.5 * z)
     _, p1, p2, p3 = phi_functions(z)
     e_half = 1.0 + 0.5 * z * q1  # e^{z/2}, without cancelling its 1
@@ -204,4 +204,4 @@ def _tableau(z: Complex[Array, " M"]) -> tuple[Complex[Array, "S M"], Complex[Ar
         [0.5 * q1 * (e_half - 1.0), zero, q1, zero, zero],
         [p1 - 3.0 * p2 + 4.0 * p3, 2.0 * p2 - 4.0 * p3, 2.0 * p2 - 4.0 * p3, 4.0 * p3 - p2, zero],
     ]
-    return g, jnp.stack([jnp.stack(r) for r in rows])
+    return g, jnp.stack([jnp.stack(r) for r in rows]), p2, p3
