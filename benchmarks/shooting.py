@@ -9,7 +9,8 @@ on every output; it is written once to `--log` and reused. The fit frees
 Wall time is from building the problem to the summary, compile included; CPU time
 the process's over the same span (the number to compare on a loaded machine); peak
 memory the process's maximum resident set. One segment length per process, so each
-measurement includes its own compile. Results: BENCHMARKS.md.
+measurement includes its own compile. XLA compiles as the CLI has it compile
+(`twfbip_jax.use_fast_compile`) unless `--fusion-emitters`. Results: BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -76,9 +77,13 @@ def main(argv=None):
     ap.add_argument("--modes", type=int, default=2)
     ap.add_argument("--log", default="/tmp/twfbip_balance_6s_1kHz.csv")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--fusion-emitters", action="store_true",
+                    help="keep XLA:CPU's default emitters (without it, as the CLI: twfbip_jax.use_fast_compile)")
     a = ap.parse_args(argv)
 
     import twfbip_jax as tj
+
+    fast_compile = False if a.fusion_emitters else tj.use_fast_compile()
     from sysid.shooting import multiple as shooting
     from sysid.problem.experiment import Experiment
     from sysid.problem.free import build_free
@@ -98,7 +103,7 @@ def main(argv=None):
                iterations=fit.iterations, rounds=[(mu, it, dm) for mu, it, dm, _, _ in fit.rounds],
                converged=fit.converged, max_defect=fit.max_defect,
                error_in_stderr=dict(zip(result.labels, np.round(z, 2).tolist())),
-               cpu_s=round(_cpu() - cpu0, 1),
+               cpu_s=round(_cpu() - cpu0, 1), elemental_emitters=fast_compile,
                peak_rss_mib=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 0),
                load_before=load0, load_after=os.getloadavg())
     print(json.dumps(row))

@@ -43,6 +43,10 @@ import pytest
 
 import twfbip_jax as tj
 
+# XLA:CPU's elemental emitters where this XLA knows the flag: the same programs compile with
+# 35-50 % less CPU (twfbip_jax.integration.xla_flags). The workers inherit the flag.
+tj.use_fast_compile(ROOT / ".pytest_cache" / "xla-flags.json")
+
 
 def _atomic_cache_writes() -> None:
     """JAX writes a cache entry in place (`write_bytes`), so a process reading it while

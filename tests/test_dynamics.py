@@ -125,8 +125,13 @@ def test_linearisation_matches_modes(paper2):
 
 
 def test_fields_asked_for_equal_the_full_run_and_the_rest_is_absent(paper2, straight_run):
-    """A run asked for some outputs computes them exactly as a full run does; the others
-    are None, and a column that needs one of them is refused by name."""
+    """A run asked for some outputs computes them as a full run does; the others are None,
+    and a column that needs one of them is refused by name.
+
+    The two are different XLA programs, so their fusions may round differently: under XLA:CPU's
+    fusion emitters they agreed to the bit, under the elemental ones (tests/conftest.py) to
+    2.5e-10 of a column's largest value (the tip acceleration; the robot falls, which grows the
+    last bits over 2 s). A field computed any other way differs by orders of magnitude more."""
     from conftest import TIGHT
 
     names = ("w1_tip", "acc2_tip", "i1")
@@ -134,9 +139,14 @@ def test_fields_asked_for_equal_the_full_run_and_the_rest_is_absent(paper2, stra
     assert fields == ("tip_deflection", "tip_specific_force", "motor_current")
     part = tj.simulate(paper2, tj.Step(1.0), tj.PaperLaw(), t1=2.0, n_samples=101, options=TIGHT,
                        fields=("motor_current", "tip_specific_force", "tip_deflection"))
-    np.testing.assert_array_equal(np.asarray(tj.output_columns(part, names)),
-                                  np.asarray(tj.output_columns(straight_run, names)))
-    np.testing.assert_array_equal(np.asarray(part.q), np.asarray(straight_run.q))
+    def agree(a, b):  # column by column, each to its own scale; Y and phi are zero to rounding (< 1e-18)
+        a, b = np.asarray(a), np.asarray(b)
+        for j in range(b.shape[1]):
+            np.testing.assert_allclose(a[:, j], b[:, j], rtol=0, atol=1e-9 * np.max(np.abs(b[:, j])) + 1e-15,
+                                       err_msg=f"column {j}")
+
+    agree(tj.output_columns(part, names), tj.output_columns(straight_run, names))
+    agree(part.q, straight_run.q)
     assert part.energy is None and part.lateral_force is None and part.strain is None
     with pytest.raises(ValueError, match="Fs need the Simulation field.*lateral_force"):
         tj.output_columns(part, ("w1_tip", "Fs"))

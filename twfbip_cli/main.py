@@ -40,17 +40,17 @@ USAGE = "usage: twfbip {" + ",".join(COMMANDS) + "} ...\n\n" + "".join(
 )
 
 
-def _use_compilation_cache(command: str) -> None:
+def _use_compilation_cache(command: str) -> str | None:
     """JAX's persistent compilation cache, so that a second run skips XLA's compile, and
     the program cache of single runs (`twfbip_jax.integration.program_cache`), so that it skips tracing.
 
     `TWFBIP_CACHE_DIR` sets the folder (default `~/.cache/twfbip-jax`);
     `TWFBIP_NO_CACHE=1` turns it off (the tests do, to leave the home folder alone).
     A folder that cannot be used (a file, read-only, `/proc`, a full disk) gives one
-    warning line and a run without either cache.
+    warning line and a run without either cache. Returns the folder in use, if any.
     """
     if os.environ.get("TWFBIP_NO_CACHE"):
-        return
+        return None
     # equinox's runtime checks are host callbacks, which make an executable uncacheable;
     # as NaN instead they still fail the run (every command checks for non-finite
     # results and the solver's status), so the compiled solve can be cached.
@@ -66,13 +66,24 @@ def _use_compilation_cache(command: str) -> None:
         where = "TWFBIP_CACHE_DIR" if given else "the default cache folder"
         print(f"twfbip {command}: warning: {where} {folder}: {problem}; running without the cache "
               "(TWFBIP_NO_CACHE=1 turns it off)", file=sys.stderr, flush=True)
-        return
+        return None
     jax.config.update("jax_compilation_cache_dir", folder)
     # And the traced programs of single runs, so that a second run skips Python tracing too.
     os.environ.setdefault(program_cache.ENVIRONMENT, os.path.join(folder, "programs"))
     # Every compile is cached, the small ones too: a fit's eager array operations are some
     # seventy programs of 10-200 ms each, seconds of a second run if compiled afresh.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return folder
+
+
+def _fast_compile(cache_folder: str | None) -> None:
+    """XLA:CPU's faster-compiling emitters where this XLA knows the flag (half the compile
+    CPU of a fit; `twfbip_jax.integration.xla_flags`). The child Python that checks the
+    flag runs once per jaxlib version when a cache folder keeps its answer, else every run."""
+    from twfbip_jax.integration import xla_flags
+
+    record = os.path.join(cache_folder, "xla-flags.json") if cache_folder else None
+    xla_flags.use_fast_compile(record)
 
 
 # Ensemble commands split a CPU into one XLA host device per core (before JAX starts):
@@ -145,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"twfbip: unknown command {command!r}; expected one of {', '.join(COMMANDS)}")
         if not (rest and rest[0] in ("-h", "--help")):
             _host_devices(command)
-            _use_compilation_cache(command)
+            _fast_compile(_use_compilation_cache(command))
         module = importlib.import_module(COMMANDS[command][0])
         return module.main(rest)
     except UsageError as e:

@@ -99,4 +99,5 @@ from twfbip_jax.integration.simulate import (
     simulate as simulate,
     simulate_batch as simulate_batch,
 )
+from twfbip_jax.integration.xla_flags import use_fast_compile as use_fast_compile
 from twfbip_jax.structure.state import StateError as StateError, full_state as full_state, reduce_state as reduce_state
