@@ -62,7 +62,7 @@ def main():
         t, c = time.perf_counter(), _cpu()
         compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
         wall, cpu = time.perf_counter() - t, _cpu() - c
-        tips = np.asarray(jax.block_until_ready(compiled(p))[0].tip_deflection)
+        tips = np.asarray(jax.block_until_ready(compiled(p))[0]["tip_deflection"])
         if reference is None:
             reference = tips
         differs = float(np.max(np.abs(tips - reference)) / np.max(np.abs(reference)))
