@@ -14,9 +14,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 # The suite's time is XLA's compiles, and its runs are short: XLA's backend without LLVM's
-# costly optimisations compiles a run with 34-41 % less CPU, and runs it 1.5-2.3x slower
-# (BENCHMARKS.md, Compile cost of a run). Users' runs keep XLA's defaults; the numbers
-# differ at most in the last bits.
+# costly optimisations, with the elemental emitters below, compiles a run with about half the
+# CPU of the emitters alone, and runs it 1.2-1.3x slower (BENCHMARKS.md, Compile cost of a
+# run). Users' runs keep XLA's backend defaults; the numbers differ at most in the last bits.
 if "--xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]:
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
@@ -204,6 +204,13 @@ def pytest_sessionfinish(session, exitstatus):
     costs = _recorded(config)
     costs.update({name: round(seconds, 1) for name, seconds in _measured.items()})
     cache.set(COSTS_KEY, costs)
+
+
+def xla_flags(devices: int) -> str:
+    """The run's `XLA_FLAGS` (its compile settings above) with `devices` host devices: for
+    the processes a test starts that set their own device count."""
+    kept = [f for f in os.environ["XLA_FLAGS"].split() if not f.startswith("--xla_force_host_platform_device_count")]
+    return " ".join([*kept, f"--xla_force_host_platform_device_count={devices}"])
 
 
 # Tight tolerances shared by the reference runs (one compiled solve for all of them).

@@ -41,7 +41,9 @@ SCRIPT = textwrap.dedent(
 
 def test_ensemble_chunk_64_two_host_devices_does_not_hang():
     root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    from conftest import xla_flags
+
+    env = dict(os.environ, XLA_FLAGS=xla_flags(2), JAX_PLATFORMS="cpu")
     env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
     # Compile takes ~30 s on a loaded 2-core machine; a hang is forever.
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=240)

@@ -97,14 +97,17 @@ def _free_port() -> int:
 def test_montecarlo_cli_two_processes_equal_one(tmp_path):
     args = ["montecarlo", "--scenario", "straight", "--t1", "0.2", "--samples", "5", "--draws", "5", "--chunk", "1",
             "--modes", "1", "--vary", "K_t~lognormal(0.02,1.3)", "--quiet"]
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1", TWFBIP_NO_CACHE="1")
+    from conftest import xla_flags
+
+    env = dict(os.environ, XLA_FLAGS=xla_flags(1), TWFBIP_NO_CACHE="1")
     run = lambda *extra: subprocess.Popen([sys.executable, "-m", "twfbip_cli.main", *args, *extra], env=env,
                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     port = _free_port()
     procs = [run("--out", str(tmp_path / f"p{k}"), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
                  "--process-id", str(k)) for k in range(2)]
     single = run("--out", str(tmp_path / "one"))
-    # Without XLA_FLAGS the command splits the CPU into one host device per core itself.
+    # Without XLA_FLAGS the command splits the CPU into one host device per core itself (and
+    # checks in a child Python that XLA knows the faster-compiling flag: the user's own path).
     auto_env = {k: v for k, v in env.items() if k != "XLA_FLAGS"}
     auto = subprocess.Popen([sys.executable, "-m", "twfbip_cli.main", *args, "--out", str(tmp_path / "auto")],
                             env=auto_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

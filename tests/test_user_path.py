@@ -17,7 +17,10 @@ import sys
 import numpy as np
 import pytest
 
-ENV = dict(os.environ, TWFBIP_NO_CACHE="1", XLA_FLAGS="--xla_force_host_platform_device_count=1")
+from conftest import xla_flags
+
+# One device, and the suite's compile settings (tests/conftest.py).
+ENV = dict(os.environ, TWFBIP_NO_CACHE="1", XLA_FLAGS=xla_flags(1))
 TRUE_ZETA, TRUE_GAMMA = 0.02, 8e-5
 
 
