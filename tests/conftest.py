@@ -6,6 +6,7 @@ whole groups of tests; see `pytest_collection_modifyitems` for what a group is.
 """
 
 import collections
+import json
 import os
 import pathlib
 
@@ -117,26 +118,10 @@ def _bounded_mappings():
 SHARED_SESSION_FIXTURES = ("quick_reproduce",)
 COSTS_KEY = "twfbip/file_seconds"
 NEW_FILE_SECONDS = 120.0
-# Seconds of the files that take longest (their compiles), from a full run on the quiet 2-core
-# machine, for a run with no record yet (a fresh checkout): they start first.
-WITHOUT_A_RECORD = {
-    "tests/test_shooting.py": 352.0,
-    "tests/test_noise_weights.py": 198.5,
-    "tests/test_fast_dynamics.py": 181.9,
-    "tests/test_dynamics.py": 160.3,
-    "tests/test_batching_gradients.py": 115.8,
-    "tests/test_figures.py": 112.5,
-    "tests/test_reliability.py": 105.3,
-    "tests/test_stepped.py": 100.5,
-    "tests/test_design.py": 93.2,
-    "tests/test_compare.py": 91.8,
-    "tests/test_sysid_fit.py": 89.4,
-    "tests/test_exponential.py": 81.4,
-    "tests/test_shooting_sensors.py": 77.6,
-    "tests/test_montecarlo.py": 76.3,
-    "tests/test_user_path.py": 67.0,
-    "tests/test_uncertainty.py": 65.1,
-}
+# Every file's seconds in a full run from a clean clone on the 2-core machine (copied from
+# that run's `.pytest_cache/v/twfbip/file_seconds`), for a checkout with no record yet: a
+# fresh clone starts its longest files first, and only a file added since runs early.
+WITHOUT_A_RECORD = json.loads((ROOT / "tests" / "file_seconds.json").read_text())
 
 
 def _file(nodeid: str) -> str:
