@@ -45,7 +45,7 @@ import pytest
 import twfbip_jax as tj
 
 # XLA:CPU's elemental emitters where this XLA knows the flag: the same programs compile with
-# 35-50 % less CPU (twfbip_jax.integration.xla_flags). The workers inherit the flag.
+# 35-38 % less CPU (twfbip_jax.integration.xla_flags). The workers inherit the flag.
 tj.use_fast_compile(ROOT / ".pytest_cache" / "xla-flags.json")
 
 

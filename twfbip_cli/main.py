@@ -77,8 +77,8 @@ def _use_compilation_cache(command: str) -> str | None:
 
 
 def _fast_compile(cache_folder: str | None) -> None:
-    """XLA:CPU's faster-compiling emitters where this XLA knows the flag (half the compile
-    CPU of a fit; `twfbip_jax.integration.xla_flags`). The child Python that checks the
+    """XLA:CPU's faster-compiling emitters where this XLA knows the flag (about a third less
+    compile CPU; `twfbip_jax.integration.xla_flags`). The child Python that checks the
     flag runs once per jaxlib version when a cache folder keeps its answer, else every run."""
     from twfbip_jax.integration import xla_flags
 

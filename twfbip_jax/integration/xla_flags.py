@@ -1,9 +1,9 @@
-"""XLA:CPU flags under which the project's programs compile in about half the time.
+"""XLA:CPU flags under which the project's programs compile with about a third less CPU.
 
 XLA:CPU emits its fused kernels through MLIR fusion emitters by default. For this
 model's programs (diffrax's nested loops over a small state, many small fusions) the
-older elemental emitters compile the same program with 35-50 % less CPU and run it as
-fast or faster, to the last bits (BENCHMARKS.md, Compile cost of a run). Compiles are
+older elemental emitters compile the same program with 35-38 % less CPU and run it as
+fast or faster, with results equal to rounding (1e-12; BENCHMARKS.md, Compile cost of a run). Compiles are
 most of what a fit, a first simulation and the test suite wait for.
 
 The flag must reach XLA before JAX starts its CPU backend (`XLA_FLAGS` is read once,
