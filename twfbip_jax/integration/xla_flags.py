@@ -38,7 +38,7 @@ def _jaxlib_version() -> str:
         from importlib.metadata import version
 
         return version("jaxlib")
-    except Exception:  # noqa: BLE001 - no metadata: never reuse a record
+    except Exception:  # noqa: BLE001 - no metadata
         return ""
 
 
@@ -103,12 +103,13 @@ def use_fast_compile(record: str | os.PathLike | None = None) -> bool:
         return all(f in flags.split() for f in FAST_COMPILE_FLAGS)
     if backend_started():
         return False
-    key = f"jaxlib {_jaxlib_version()}: {' '.join(missing)}"
-    path = Path(record) if record is not None else None
-    known = _read_record(path, key) if path is not None and _jaxlib_version() else None
+    version = _jaxlib_version()
+    key = f"jaxlib {version}: {' '.join(missing)}"
+    path = Path(record) if record is not None and version else None  # no version: never reuse a record
+    known = _read_record(path, key) if path is not None else None
     if known is None:
         known = accepted(tuple(flags.split()) + missing)
-        if path is not None and _jaxlib_version():
+        if path is not None:
             _write_record(path, key, known)
     if known:
         os.environ["XLA_FLAGS"] = " ".join([*flags.split(), *missing])
