@@ -50,6 +50,7 @@ from sysid.solvers.multistart import start_points
 from sysid.solvers.progress import Progress, as_progress
 from sysid.solvers.solution import SolverOutput
 from sysid.solvers.status import Status
+from twfbip_jax.structure.outputs import fields_for
 
 # Percent: a replay whose tilt fit is below this has an error several times the logged
 # tilt's own spread (4x at -300 %): it departs from the log, it is not a poor guess.
@@ -186,7 +187,8 @@ def check_replay(experiments: Sequence[Experiment], free: FreeParameters, z0) ->
     for k, exp in enumerate(experiments):
         D = free.state_matrix(exp, k)
         y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
-        sim = exp.simulate(free.params(exp.params, values), y0)
+        # The fitted columns' fields alone: the program of the grid check's adaptive solve.
+        sim = exp.simulate(free.params(exp.params, values), y0, fields=fields_for(exp.log.output_names))
         where = f"{exp.log.path}: replaying the logged inputs open loop from the initial guess, "
         if bool(sim.fell):
             raise FitError(where + f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of "

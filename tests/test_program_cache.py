@@ -62,7 +62,7 @@ def test_static_structure_and_tracing(tmp_path, monkeypatch):
     _as_the_command_line(monkeypatch)
     monkeypatch.setenv(program_cache.ENVIRONMENT, str(tmp_path))
     p = tj.Params.paper(1)
-    _, y0_r, t1, ts, tol = simulate_module._prepare(p, None, tj.Model(), tj.SolverOptions(), 0.05, None, 6, None)
+    _, y0_r, t1, ts, tol, _ = simulate_module._prepare(p, None, tj.Model(), tj.SolverOptions(), 0.05, None, 6, None)
     args = lambda model: (model, tj.SolverOptions(), p, tj.Step(1.0), tj.PaperLaw(), y0_r, ts, t1, tol)
     key = lambda model: program_cache._key("simulate", *_split(args(model)))
     # Another modelling switch is another program; the same one, the same key.

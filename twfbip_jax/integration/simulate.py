@@ -447,9 +447,26 @@ def _check_exact(model: Model, ts, t1) -> None:
                          f"{ts_np[-1]:g} s, t1 = {float(t1):g} s")
 
 
+def program_options(options: SolverOptions, model: Model, n_modes: int) -> SolverOptions:
+    """`options` as the compiled solve sees them: `Automatic` resolved at the tolerance, and
+    the values `_solve` takes at runtime (rtol, atol, dt0, the tilt limit, in `tolerances`)
+    set to fixed stand-ins.
+
+    Equinox's `filter_jit` keys its cache on every non-array leaf, so a Python float in
+    `options` would compile one program per tolerance: a fit's grid check ran its adaptive
+    solve and its 1e4 times tighter reference as two programs of the same structure.
+    Whether `dt0` and the tilt limit are given at all stays: it changes the program.
+    """
+    solver = resolve_solver(options.solver, model, n_modes, options.rtol)
+    return dataclasses.replace(options, solver=solver, rtol=1.0, atol=1.0,
+                               dt0=None if options.dt0 is None else 1.0,
+                               tilt_limit=None if options.tilt_limit is None else 1.0)
+
+
 def _prepare(params: Params, motor, model: Model, options: SolverOptions, t1, ts, n_samples, y0):
     """Checked runtime arguments of `_solve`: the motor policy bound to the samples
-    (`AbstractPolicy.bind`), reduced initial state, times, tolerances."""
+    (`AbstractPolicy.bind`), reduced initial state, times, tolerances, and the options'
+    static part (`program_options`)."""
     if not isinstance(model, Model):
         raise TypeError(f"model must be a twfbip_jax.Model, got {type(model).__name__}")
     if not isinstance(options, SolverOptions):
@@ -469,7 +486,7 @@ def _prepare(params: Params, motor, model: Model, options: SolverOptions, t1, ts
     dt0 = None if options.dt0 is None or options.step_ts is not None else f(options.dt0)
     tolerances = (f(options.rtol), f(options.atol), dt0, f(tilt))
     motor = None if motor is None else motor.bind(ts, t1)
-    return motor, y0_r, t1, ts, tolerances
+    return motor, y0_r, t1, ts, tolerances, program_options(options, model, n)
 
 
 def simulate(
@@ -510,8 +527,8 @@ def simulate(
             `lateral_force` and `tip_specific_force` are most of a run's output program.
     """
     fields = output_fields(fields)
-    motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
-    args = (model, options, params, piezo, motor, y0_r, ts, t1, tolerances, fields)
+    motor, y0_r, t1, ts, tolerances, static = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
+    args = (model, static, params, piezo, motor, y0_r, ts, t1, tolerances, fields)
     # A stored program skips the Python tracing of the solve in a new process (program_cache.py).
     stored = program_cache.cached_call("simulate", _solve, args)
     out, valid, fell, t_fall, n_steps, status = _solve(*args) if stored is None else stored
@@ -567,9 +584,9 @@ def simulate_batch(
     in `simulate`.
     """
     fields = output_fields(fields)
-    motor, y0_r, t1, ts, tolerances = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
+    motor, y0_r, t1, ts, tolerances, static = _prepare(params, motor, model, options, t1, ts, n_samples, y0)
     out, valid, fell, t_fall, n_steps, status = _batch(
-        params, piezo, motor, model, options, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs), fields
+        params, piezo, motor, model, static, ts, t1, y0_r, tolerances, int(chunk_size), bool(batched_inputs), fields
     )
     ts_b = jnp.broadcast_to(ts, valid.shape)
     result = Simulation(t=ts_b, valid=valid, fell=fell, t_fall=t_fall, n_steps=n_steps, **_absent(out))
