@@ -35,7 +35,7 @@ import numpy as np
 from sysid.data.logs import Log, LogError, load_log
 from sysid.problem.experiment import Conditions, Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
-from sysid.problem.grid import GridCheck, check_grid
+from sysid.problem.grid import GridCheck, check_grid, check_options
 from sysid.problem.noise import NoiseModel, fit_noise, resolution
 from sysid.problem.robust import Loss
 from sysid.problem.residuals import Problem
@@ -188,7 +188,8 @@ def check_replay(experiments: Sequence[Experiment], free: FreeParameters, z0) ->
         D = free.state_matrix(exp, k)
         y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
         # The fitted columns' fields alone: the program of the grid check's adaptive solve.
-        sim = exp.simulate(free.params(exp.params, values), y0, fields=fields_for(exp.log.output_names))
+        sim = exp.simulate(free.params(exp.params, values), y0, options=check_options(exp.options),
+                           fields=fields_for(exp.log.output_names))
         where = f"{exp.log.path}: replaying the logged inputs open loop from the initial guess, "
         if bool(sim.fell):
             raise FitError(where + f"the simulated robot falls at t = {float(sim.t_fall):.3g} s of "

@@ -35,6 +35,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import diffrax
 import jax.numpy as jnp
 import numpy as np
 
@@ -47,6 +48,7 @@ from twfbip_jax.structure.outputs import fields_for, output_columns
 from sysid.problem.experiment import Experiment
 
 MAX_SUBSTEPS = 64
+FORWARD = diffrax.ForwardMode()
 REFERENCE_FACTOR = 1e-4  # tolerances of the adaptive reference, relative to the fit's
 
 
@@ -70,8 +72,17 @@ class GridCheck:
                 "adaptive_error_ratio": self.adaptive_error_ratio}
 
 
+def check_options(options: SolverOptions) -> SolverOptions:
+    """`options` for the solves a fit makes before it fits (this grid check, the replay check):
+    forward mode, as the fit's Jacobian runs. The solve is the same arithmetic, and the fit's
+    trace then reuses theirs (JAX keys a jitted function's trace on its static arguments,
+    the adjoint among them), and the checks share one program."""
+    return dataclasses.replace(options, adjoint=FORWARD)
+
+
 def _outputs(experiment: Experiment, options: SolverOptions) -> tuple[np.ndarray, int]:
-    sim = experiment.simulate(experiment.params, options=options, fields=fields_for(experiment.log.output_names))
+    sim = experiment.simulate(experiment.params, options=check_options(options),
+                              fields=fields_for(experiment.log.output_names))
     return np.asarray(output_columns(sim, experiment.log.output_names)), int(sim.n_steps)
 
 

@@ -217,7 +217,7 @@ def block_levenberg_marquardt(
     descent = BlockElimination(linearise)
     n, tol_ = jnp.asarray(n_samples), jnp.asarray(tol, dtype=float)
     if start is None:
-        shapes = jax.eval_shape(linearise, s0, z0, args)
+        shapes = eqx.filter_eval_shape(linearise, s0, z0, args)
         b0, aux0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         start = (b0, aux0, jnp.asarray(False))
     else:
