@@ -152,6 +152,13 @@ def _field(t, y, system: System):
     return vector_field(t, y_r, system), forward_speed(E @ y_r[:k], E @ y_r[k:]), jax.tree.map(jnp.zeros_like, held)
 
 
+# What the solver calls: diffrax traces the field at each use (the first stage, the stages'
+# loop, the step-size choice, the event: five traces per solve), and a jitted function's
+# trace is cached on its arguments' shapes and static parts, so the later ones reuse the
+# first. XLA inlines the call: the compiled program is the same.
+_traced_field = eqx.filter_jit(_field)
+
+
 def _sample(system: System, t, y_r, held):
     """What the motor policy holds from `t` on in state `y_r` (`AbstractPolicy.sample`)."""
     E = jnp.asarray(system.embedding)
@@ -287,7 +294,7 @@ def integrate(
         root_finder = optx.Newton(rtol=1e-10, atol=1e-12) if options.locate_fall else None
         event = diffrax.Event(fallen, root_finder=root_finder)
     sol = diffrax.diffeqsolve(
-        modal_split.terms(_field, system, base_solver),
+        modal_split.terms(_traced_field, system, base_solver),
         solver,
         t0=t0,
         t1=t1,
