@@ -217,6 +217,10 @@ def block_levenberg_marquardt(
     descent = BlockElimination(linearise)
     n, tol_ = jnp.asarray(n_samples), jnp.asarray(tol, dtype=float)
     if start is None:
+        # Traced as the loop's `filter_jit` traces it (Python floats in `args` static, not
+        # traced as `jax.eval_shape` would trace them): the loop's own trace of `linearise`
+        # then reuses the jitted solves traced here. On the balancing benchmark the loop's
+        # trace takes 1.4 s after this one's 8.6 s.
         shapes = eqx.filter_eval_shape(linearise, s0, z0, args)
         b0, aux0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         start = (b0, aux0, jnp.asarray(False))
