@@ -1,0 +1,47 @@
+"""Runs that differ only in runtime values share one traced and compiled solve.
+
+Counted, not timed: `simulate_system` is called once per trace of `_solve`, and the vector
+field once per trace of the jitted field. Both are jitted afresh here (empty caches), so
+that the count does not depend on what other tests traced before in this process.
+"""
+
+import importlib
+
+import equinox as eqx
+import numpy as np
+
+import twfbip_jax as tj
+
+simulate_module = importlib.import_module("twfbip_jax.integration.simulate")
+
+
+def test_tolerances_share_one_solve_and_the_field_is_traced_once(monkeypatch):
+    traces = {"solve": 0, "field": 0}
+    solve, field = simulate_module.simulate_system, simulate_module.vector_field
+
+    def counted_solve(*args, **kwargs):
+        traces["solve"] += 1
+        return solve(*args, **kwargs)
+
+    def counted_field(*args, **kwargs):
+        traces["field"] += 1
+        return field(*args, **kwargs)
+
+    monkeypatch.setattr(simulate_module, "simulate_system", counted_solve)
+    monkeypatch.setattr(simulate_module, "vector_field", counted_field)
+    monkeypatch.setattr(simulate_module, "_solve", eqx.filter_jit(simulate_module._solve.__wrapped__))
+    monkeypatch.setattr(simulate_module, "_traced_field", eqx.filter_jit(simulate_module._field))
+    p = tj.Params.paper(1)
+    model = tj.Model(rig=tj.Clamped())
+
+    def run(rtol, atol):
+        sim = tj.simulate(p, tj.LinearChirp(1.0, 5.0, 50.0, 0.0123), None, model=model, t1=0.0123, n_samples=7,
+                          options=tj.SolverOptions(rtol=rtol, atol=atol), fields=("tip_deflection",))
+        return np.asarray(sim.tip_deflection), int(sim.n_steps)
+
+    loose, loose_steps = run(1e-5, 1e-9)
+    tight, tight_steps = run(1e-11, 1e-15)
+    assert traces == {"solve": 1, "field": 1}, traces
+    # The tolerances still reach the step-size controller at runtime.
+    assert tight_steps > loose_steps
+    assert np.max(np.abs(tight)) > 0 and not np.array_equal(loose, tight)
