@@ -36,7 +36,7 @@ from sysid.data.logs import Log, LogError, load_log
 from sysid.problem.experiment import Conditions, Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
 from sysid.problem.grid import GridCheck, check_grid, check_options
-from sysid.problem.noise import NoiseModel, fit_noise, resolution
+from sysid.problem.noise import fit_noise, resolution
 from sysid.problem.robust import Loss
 from sysid.problem.residuals import Problem
 from sysid.problem.start_state import StartMismatch, start_mismatches
