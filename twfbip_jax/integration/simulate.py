@@ -152,10 +152,10 @@ def _field(t, y, system: System):
     return vector_field(t, y_r, system), forward_speed(E @ y_r[:k], E @ y_r[k:]), jax.tree.map(jnp.zeros_like, held)
 
 
-# What the solver calls: diffrax traces the field at each use (the first stage, the stages'
-# loop, the step-size choice, the event: five traces per solve), and a jitted function's
-# trace is cached on its arguments' shapes and static parts, so the later ones reuse the
-# first. XLA inlines the call: the compiled program is the same.
+# What the solver calls: diffrax traces the field at each of its uses (five per solve,
+# counted), and a jitted function's trace is cached on its arguments' shapes and static
+# parts, so the later ones reuse the first. XLA inlines the call: the compiled program has
+# the same operations (tests/test_compile_sharing.py counts the traces).
 _traced_field = eqx.filter_jit(_field)
 
 
