@@ -48,6 +48,8 @@ from twfbip_jax.structure.outputs import fields_for, output_columns
 from sysid.problem.experiment import Experiment
 
 MAX_SUBSTEPS = 64
+# Forward mode for the fit's Jacobian (few parameters, many residuals) and the checks before
+# it (`check_options`); a gradient asks for reverse mode (`diffrax.RecursiveCheckpointAdjoint()`).
 FORWARD = diffrax.ForwardMode()
 REFERENCE_FACTOR = 1e-4  # tolerances of the adaptive reference, relative to the fit's
 

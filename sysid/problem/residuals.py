@@ -43,15 +43,11 @@ from twfbip_jax.inputs.signals import Sampled
 
 from sysid.problem.experiment import Experiment, ExperimentError
 from sysid.problem.free import FreeParameters
-from sysid.problem.grid import fit_options
+from sysid.problem.grid import FORWARD, fit_options
 from sysid.problem.measurement import Measurement, split_name
 from sysid.problem.noise import first_guess
 
 FAILED_RESIDUAL = 1e3  # in units of the output's spread
-# Forward mode for the Jacobian (few parameters, many residuals); a gradient asks for
-# reverse mode (`diffrax.RecursiveCheckpointAdjoint()`) instead.
-FORWARD = diffrax.ForwardMode()
-
 
 def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
     """Standard deviation of each output over all logs' measured samples (1 if flat)."""
