@@ -1,8 +1,9 @@
 """Runs that differ only in runtime values share one traced and compiled solve.
 
 Counted, not timed: `simulate_system` is called once per trace of `_solve`, and the vector
-field once per trace of the jitted field. Both are jitted afresh here (empty caches), so
-that the count does not depend on what other tests traced before in this process.
+field once per trace of the jitted field. Both are jitted afresh here, so that the count
+does not depend on what other tests traced before in this process: equinox keys its compile
+cache on the function object, so each is wrapped in a new function before it is jitted.
 """
 
 import importlib
@@ -13,6 +14,10 @@ import numpy as np
 import twfbip_jax as tj
 
 simulate_module = importlib.import_module("twfbip_jax.integration.simulate")
+
+
+def fresh_jit(fun):
+    return eqx.filter_jit(lambda *args, **kwargs: fun(*args, **kwargs))
 
 
 def test_tolerances_share_one_solve_and_the_field_is_traced_once(monkeypatch):
@@ -29,8 +34,8 @@ def test_tolerances_share_one_solve_and_the_field_is_traced_once(monkeypatch):
 
     monkeypatch.setattr(simulate_module, "simulate_system", counted_solve)
     monkeypatch.setattr(simulate_module, "vector_field", counted_field)
-    monkeypatch.setattr(simulate_module, "_solve", eqx.filter_jit(simulate_module._solve.__wrapped__))
-    monkeypatch.setattr(simulate_module, "_traced_field", eqx.filter_jit(simulate_module._field))
+    monkeypatch.setattr(simulate_module, "_solve", fresh_jit(simulate_module._solve.__wrapped__))
+    monkeypatch.setattr(simulate_module, "_traced_field", fresh_jit(simulate_module._field))
     p = tj.Params.paper(1)
     model = tj.Model(rig=tj.Clamped())
 
