@@ -1,10 +1,16 @@
 """Every failure is one clear line, checked before the work, and nothing is lost (docs/errors.md).
 
-The command-line cases run `twfbip` in a subprocess, as a user does: exit status, at
-most three lines on standard error, no traceback, and an existing result file
-byte-for-byte unchanged. Library cases run in-process.
+The command-line cases check what a user sees: exit status, at most three lines on
+standard error, no traceback, and an existing result file byte-for-byte unchanged. The
+cases about the process itself (a signal, Ctrl-C, the cache folder the console sets up,
+a refusal end to end) run `twfbip` in a subprocess; the refusals of bad input and bad
+outputs run the console's `main` in this process, with the warnings a shell would show
+added to standard error, since a subprocess would spend its time importing JAX. Library
+cases run in-process.
 """
 
+import contextlib
+import io
 import math
 import os
 import signal
@@ -12,6 +18,7 @@ import stat
 import subprocess
 import sys
 import time
+import warnings
 
 import equinox as eqx
 import jax
@@ -24,11 +31,35 @@ from sysid.data.logs import write_log
 OLD = b'{"an": "old result"}\n'
 
 
-def twfbip(*argv, cwd=None, timeout=120):
+def twfbip_process(*argv, timeout=120):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("TWFBIP_DEBUG", None)
     return subprocess.run([sys.executable, "-m", "twfbip_cli.main", *argv], capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd, env=env)
+                          timeout=timeout, env=env)
+
+
+# Python's default filters hide these from a shell; every other warning reaches its stderr.
+HIDDEN_WARNINGS = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
+
+
+def twfbip(*argv):
+    """`twfbip argv` by the console's `main` in this process: its exit status, its standard
+    output, and its standard error with the warnings raised on the way."""
+    from twfbip_cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    debug = os.environ.pop("TWFBIP_DEBUG", None)
+    try:
+        with warnings.catch_warnings(record=True) as caught, contextlib.redirect_stdout(out), \
+                contextlib.redirect_stderr(err):
+            warnings.simplefilter("default")
+            status = main(list(argv))
+    finally:
+        if debug is not None:
+            os.environ["TWFBIP_DEBUG"] = debug
+    shown = "".join(warnings.formatwarning(w.message, w.category, w.filename, w.lineno)
+                    for w in caught if not issubclass(w.category, HIDDEN_WARNINGS))
+    return subprocess.CompletedProcess(list(argv), status, out.getvalue(), err.getvalue() + shown)
 
 
 def assert_clean_failure(proc, status, *fragments):
@@ -99,7 +130,7 @@ def test_unwritable_outputs_fail_before_the_work(tmp_path, old_result):
 def test_binary_file_gives_a_short_line(tmp_path):
     path = tmp_path / "nul.csv"
     path.write_bytes(b"\0" * 8192)
-    proc = twfbip("fit", str(path), "--rig", "clamped", "--free", "gamma")
+    proc = twfbip_process("fit", str(path), "--rig", "clamped", "--free", "gamma")
     assert_clean_failure(proc, 2, "nul.csv")
     # The bad "column name" is quoted by a short prefix; the rest of the line lists the valid columns.
     assert "\\x00" * 41 not in proc.stderr and len(proc.stderr) < 1000
