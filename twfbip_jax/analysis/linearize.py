@@ -81,7 +81,15 @@ def _modal_pencil(params: Params, model: Model):
 
 def _omega_squared(params: Params, model: Model) -> Float[Array, " m"]:
     """Eigenvalues `omega^2` of the pencil `(K, M)`, ascending (negative: unstable)."""
-    M, K = modal_pencil(params, model)
+    params.validate()
+    return _pencil_eigenvalues(params, model)
+
+
+# One program with the pencil: op by op, the factor and the eigenvalues compiled some ten
+# small programs per number of modes.
+@eqx.filter_jit
+def _pencil_eigenvalues(params: Params, model: Model) -> Float[Array, " m"]:
+    M, K = _modal_pencil(params, model)
     Lc = jnp.linalg.cholesky(M)
     Linv = jax.scipy.linalg.solve_triangular(Lc, jnp.eye(M.shape[0]), lower=True)
     return jnp.linalg.eigvalsh(Linv @ K @ Linv.T)
