@@ -191,6 +191,7 @@ class BlockSolution(eqx.Module):
     aux: PyTree
     cost: Float[Array, ""]
     distance: Float[Array, ""]
+    damping: Float[Array, ""]  # the loop's at the end: where a continuation round starts
     steps: Int[Array, ""]
     status: Int[Array, ""]
 
@@ -204,6 +205,7 @@ def block_levenberg_marquardt(
     linearise: Callable[[Array, Array, Any], tuple[Blocks, PyTree]], s0, z0, args: Any = None, *,
     n_samples: int, max_steps: int = 100, tol: float = 0.1, progress: bool | Progress = False,
     desc: str = "fit (multiple shooting)", start: tuple[Blocks, PyTree] | None = None,
+    damping: float | Array = loop.INITIAL_DAMPING,
 ) -> BlockSolution:
     """Levenberg-Marquardt from `(s0, z0)` on `linearise(s, z, args) -> (Blocks, aux)`.
 
@@ -211,7 +213,8 @@ def block_levenberg_marquardt(
     `n_samples - N d - p`). Compiled once per structure: `args`' arrays (the penalty
     among them), the limits and the tolerance are runtime values. `start`: the blocks
     and outputs of `linearise` at `(s0, z0)` with `args` when known (a continuation
-    round re-weights the last round's), which saves evaluating them again.
+    round re-weights the last round's), which saves evaluating them again. `damping`: the
+    first step's (a continuation round takes the last round's final one; a runtime value).
     """
     s0, z0 = jnp.asarray(s0, float), jnp.asarray(z0, float)
     descent = BlockElimination(linearise)
@@ -226,7 +229,7 @@ def block_levenberg_marquardt(
         start = (b0, aux0, jnp.asarray(False))
     else:
         start = (*start, jnp.asarray(True))
-    state, first = loop.initial(descent, (s0, z0), args, n, tol_, start)
+    state, first = loop.initial(descent, (s0, z0), args, n, tol_, start, damping=jnp.asarray(damping, float))
     progress = as_progress(progress)
     progress.start(max_steps, desc)
     try:
@@ -235,7 +238,7 @@ def block_levenberg_marquardt(
     finally:
         progress.close()
     s, z = st.x
-    return BlockSolution(s, z, st.lin, st.aux, st.cost, st.distance, st.steps, st.status)
+    return BlockSolution(s, z, st.lin, st.aux, st.cost, st.distance, st.damping, st.steps, st.status)
 
 
 def parameter_information(b: Blocks) -> Float[np.ndarray, "p p"]:

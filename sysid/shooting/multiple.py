@@ -69,6 +69,7 @@ from sysid.problem.free import FreeParameters
 from sysid.problem.measurement import Measurement, delayed, split_name
 from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
+from sysid.solvers.loop import INITIAL_DAMPING
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
 from sysid.problem.noise import first_guess
 from sysid.problem.residuals import FAILED_RESIDUAL, Problem, output_spreads
@@ -686,12 +687,12 @@ def fit(
                       else segment_grid(problem, s, z, data))
     problem = on_grid if on_grid is not None else dataclasses.replace(
         problem, options=segment_options(problem.options, scale, defect_tol))
-    rounds, start = [], None
+    rounds, start, damping = [], None, INITIAL_DAMPING
     penalties = [float(mu) for mu in penalties]
     for i, mu in enumerate(penalties):
         problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(mu))
         sol = block_levenberg_marquardt(linearise, s, z, problem, n_samples=problem.n_samples, max_steps=max_steps,
-                                        tol=tol, progress=progress, start=start,
+                                        tol=tol, progress=progress, start=start, damping=damping,
                                         desc=f"fit (multiple shooting, penalty {mu:g})")
         status = Status(int(sol.status))
         defect = max_defect(sol.blocks)
@@ -703,6 +704,11 @@ def fit(
         # the defect rows re-weighted (`linearise` only scales them by the penalty).
         if i + 1 < len(penalties):
             start = (eqx.tree_at(lambda b: b.w, sol.blocks, problem.link * penalties[i + 1]), sol.aux)
+            # And with this round's final damping: it starts at the last optimum, where
+            # Gauss-Newton steps are good. From the loop's initial damping, the later rounds
+            # of the balancing benchmark took 4-6 steps each, the damping shrinking each
+            # step's reach (BENCHMARKS.md, "Multiple shooting of a balancing log").
+            damping = sol.damping
     if problem.lead:
         check_delays(problem, z, float(problem.ts[1] - problem.ts[0]))
     return ShootingFit(problem, sol, rounds, float(segment_s), steps)

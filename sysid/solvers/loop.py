@@ -48,6 +48,7 @@ from sysid.solvers.progress import Progress
 from sysid.solvers.status import Status
 
 LAMBDA_MIN, LAMBDA_MAX = 1e-10, 1e12
+INITIAL_DAMPING = 1e-3
 MAX_STEP = 3.0  # largest change of one unknown per iteration (a factor e^3 for log-parametrised values)
 
 
@@ -101,13 +102,15 @@ def _size(x: PyTree) -> int:
 
 
 def _initial(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, tol,
-             start: tuple[PyTree, PyTree, Any] | None = None, shapes: PyTree | None = None) -> tuple[LoopState, Any]:
+             start: tuple[PyTree, PyTree, Any] | None = None, shapes: PyTree | None = None,
+             damping=INITIAL_DAMPING) -> tuple[LoopState, Any]:
     """The loop's state before its first pass at `x0`, and the `first` flag for `run`.
 
     `start`: `(lin, aux, given)` at `x0` when known (`given` a runtime flag); None
     builds a placeholder and the first pass evaluates the start point. `shapes`: the
     `jax.ShapeDtypeStruct`s of `descent.linearise`'s `(lin, aux)` when the caller knows
-    them (else they are traced: for an ODE model, seconds of Python)."""
+    them (else they are traced: for an ODE model, seconds of Python). `damping`: the first
+    step's; pass it as an array to vary it without another compile."""
     if start is None:
         shapes = jax.eval_shape(descent.linearise, x0, args) if shapes is None else shapes
         lin0, aux0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
@@ -121,7 +124,7 @@ def _initial(descent: AbstractDescent, x0: PyTree, args: Any, n_samples, tol,
     # Strong dtypes, as the loop returns them: a weakly typed scalar in the first call's
     # state would compile the loop a second time for the calls after it.
     real = jnp.result_type(float)
-    state = LoopState(x0, lin0, aux0, cost0, dist0, jnp.asarray(1e-3, real), jnp.asarray(2.0, real),
+    state = LoopState(x0, lin0, aux0, cost0, dist0, jnp.asarray(damping, real), jnp.asarray(2.0, real),
                       jnp.asarray(0, jnp.result_type(int)), jnp.asarray(status0, jnp.result_type(int)))
     return state, ~given
 
