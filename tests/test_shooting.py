@@ -306,6 +306,9 @@ def test_multiple_shooting_recovers_the_parameters(balance, balance_fit):
         assert np.isfinite(se) and se > 0, label
         assert abs(value - true) < 3 * se, f"{label}: {value} vs truth {true}, stderr {se}"
     assert all(v > 95 for v in fit["fit_percent"].values()), fit["fit_percent"]
+    # Each later round starts at the last optimum with its final damping: one or two steps
+    # (restarted at the loop's initial damping, the rounds took 3, 3, 4, 6).
+    assert all(iterations <= 2 for _, iterations in fit["rounds"][1:]), fit["rounds"]
     errors = (np.asarray(fit["values"]) - balance["truth"]) / np.asarray(fit["stderr"])
     print(f"balancing fit, 6 s at 200 Hz, 12 x 0.5 s: rounds {fit['rounds']}, errors in stderr "
           f"{dict(zip(fit['labels'], np.round(errors, 2)))}, largest defect {fit['max_defect']:.2g}")
