@@ -49,6 +49,7 @@ from sysid.problem.noise import first_guess
 
 FAILED_RESIDUAL = 1e3  # in units of the output's spread
 
+
 def output_spreads(experiments: Sequence[Experiment]) -> dict[str, float]:
     """Standard deviation of each output over all logs' measured samples (1 if flat)."""
     pooled: dict[str, list[np.ndarray]] = {}
