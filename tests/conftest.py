@@ -6,9 +6,18 @@ whole groups of tests; see `pytest_collection_modifyitems` for what a group is.
 """
 
 import collections
+import gc
 import json
 import os
 import pathlib
+
+# A worker keeps every compiled function and its traces alive for the whole run, and each of
+# Python's full collections scans that heap: 35-37 of them took 28-31 s of each worker's
+# ~520 s in a full run. Collecting the young generation every 20,000 allocations rather than
+# 700 (and the older ones after 20 of those) leaves the long-lived heap alone; on four fit
+# and simulation files in one process, side by side with cold compilation caches, GC time
+# went from 9.9 s to 2.1 s and the run from 208.8 s to 197.8 s of CPU, peak memory the same.
+gc.set_threshold(20_000, 20, 20)
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 # Two host devices, so that the ensemble tests exercise shard_map; set before JAX starts.
