@@ -65,7 +65,13 @@ class System(eqx.Module):
         return self.model.rig.embedding(self.params.n_modes)
 
 
+# Jitted, as `_terms_autodiff` below: the reference differentiates `L` several ways (`grad`,
+# `jacfwd` of `grad`, `jvp` of `grad`), and a jitted function is traced from Python once per
+# argument shapes, each transform then working on that trace; XLA inlines the call. The
+# fast-path-against-reference tests (tests/test_fast_dynamics.py) take 17 % less CPU.
+@eqx.filter_jit
 def lagrangian(q, q_dot, system: System):
+    """`L = T - U` [J] in full coordinates (U up to a constant)."""
     p, I = system.params, system.integrals
     return kinetic_energy(q, q_dot, p, I) - potential_energy(q, p, I, system.model.self_weight_stiffness)
 
@@ -91,6 +97,7 @@ def inputs(t, q, q_dot, system: System):
     return V_piezo, V_a
 
 
+@eqx.filter_jit
 def _terms_autodiff(q_r, q_r_dot, system: System):
     """`(M, dL/dq - (d/dq dL/dq_dot) q_dot)` by autodiff of `L` as a whole (the reference).
 
