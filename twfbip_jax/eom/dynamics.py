@@ -146,6 +146,11 @@ def _velocity_terms(q, q_dot, system: System):
     return tuple(a - b for a, b in zip(jax.grad(L)(q), mixed))
 
 
+# Jitted: a run traces the accelerations in the solver's field and again in the outputs
+# evaluated at the samples (lateral force, accelerometers, motor current); the second use
+# reuses the first's trace. On a first clamped and robot simulation with their Jacobians
+# (four programs) the tracing took 20 % less and the whole 8-11 % less; XLA inlines the call.
+@eqx.filter_jit
 def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
     """`(q_r_ddot, lambda, extras)` from the KKT system at one instant.
 

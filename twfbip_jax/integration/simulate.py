@@ -259,6 +259,10 @@ class Trajectory(eqx.Module):
     n_steps: Int[Array, ""]
 
 
+# Jitted: programs that differ only in the outputs they evaluate (a fit's grid check asks
+# for its columns, its summary for every field) share one trace of the solve, which is
+# most of a program's tracing; XLA inlines the call.
+@eqx.filter_jit
 def integrate(
     system: System, options: SolverOptions, y0_r: Float[Array, " R"], ts: Float[Array, " K"], t1, *,
     tolerances=None, tilt_limit=None,
