@@ -157,7 +157,8 @@ def accelerations(t, q_r, q_r_dot, system: System, *, reference: bool = False):
     `lambda` is the multiplier of `A q_dot = 0` (zero on rigs without the constraint);
     `extras` holds the inputs, motor current and torque at that instant. `reference`:
     the autodiff-of-`L` terms and LAPACK's Cholesky on the full system (for tests),
-    in place of the fast path.
+    in place of the fast path. A Python number `t` is a static argument of the jitted
+    call (one compile per value); an array `t` is not.
     """
     model = system.model
     E = _embedded(system)

@@ -274,7 +274,9 @@ def integrate(
     event). Steps are `options.step_ts` (fixed), else adaptive, stepping exactly to the
     inputs' jumps (`_controller`); a sampled motor policy (`DigitalController`) takes its
     samples at its ticks, which are among those jumps (`resampled.Resampled`). With
-    `options.exact` a linear rig is solved exactly at `ts` instead (`exact.py`).
+    `options.exact` a linear rig is solved exactly at `ts` instead (`exact.py`). Python
+    numbers in `tolerances`, `tilt_limit` and `t1` are static arguments of the jitted call
+    (one trace per value); `_solve` and multiple shooting pass the tolerances as arrays.
     """
     if options.exact:
         return _integrate_exact(system, y0_r, ts)
