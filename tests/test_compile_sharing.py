@@ -2,10 +2,11 @@
 differ only in their outputs share one traced integration; a run's outputs share the field's
 traced accelerations.
 
-Counted, not timed: `simulate_system` is called once per trace of `_solve`, and the vector
-field once per trace of the jitted field (the same for `integrate` and `accelerations`). Both are jitted afresh here, so that the count
-does not depend on what other tests traced before in this process: equinox keys its compile
-cache on the function object, so each is wrapped in a new function before it is jitted.
+Counted, not timed: `simulate_system` is called once per trace of `_solve`, the vector field
+once per trace of the jitted field, and `integrate`'s and `accelerations`' bodies once per
+trace of theirs. Each counted function is jitted afresh here, so that the count does not
+depend on what other tests traced before in this process: equinox keys its compile cache on
+the function object, so each is wrapped in a new function before it is jitted.
 """
 
 import importlib
