@@ -231,7 +231,8 @@ def fit(
         progress.note(f"{log.path}: {len(log)} samples over {log.t[-1] - log.t[0]:g} s, outputs "
                       f"{', '.join(log.output_names)}")
     for k, exp in enumerate(experiments):
-        mismatches = start_mismatches(exp, np.any(free.state_matrix(exp, k) != 0, axis=0))
+        terms = {e.name for e in free.elements if e.is_measurement and e.applies_to(k)}
+        mismatches = start_mismatches(exp, np.any(free.state_matrix(exp, k) != 0, axis=0), terms)
         if mismatches:
             raise StartStateError(mismatches)
     z0 = start_points(len(free), settings.starts, seed=settings.seed)

@@ -61,6 +61,24 @@ def test_a_stated_or_freed_start_is_not_checked(tmp_path):
     assert start_mismatches(exp, freed) == []
 
 
+def test_the_start_is_read_through_the_sensor_chain(tmp_path):
+    """A level robot whose inclinometer reads 0.03 rad of mounting offset: a free offset
+    makes the first sample uninformative (not checked), a fixed one is subtracted, and a
+    fixed one that does not explain the log gives the state the log indicates through it."""
+    path = balancing_log(tmp_path / "bal.csv")
+    assert [m.name for m in start_mismatches(experiment(path), None, {"offset.theta1"})] == ["theta2"]
+    assert [m.name for m in start_mismatches(experiment(path), None, {"offset.theta1", "offset.theta2"})] == []
+    # A free gain scales a zero start to zero: the column is still checked.
+    assert [m.name for m in start_mismatches(experiment(path), None, {"gain.theta1"})] == ["theta1", "theta2"]
+    fixed = experiment(path, measurement={"offset.theta1": 0.03, "offset.theta2": 0.015})
+    assert start_mismatches(fixed) == []
+    wrong = start_mismatches(experiment(path, measurement={"gain.theta1": 2.0, "offset.theta1": -0.01,
+                                                           "offset.theta2": 0.015}))
+    assert [m.name for m in wrong] == ["theta1"]
+    assert wrong[0].logged_state == pytest.approx((0.03 + 0.01) / 2.0, abs=1e-3)
+    assert "fixed sensor terms (gain 2, offset -0.01) log as -0.01" in wrong[0].message()
+
+
 def test_a_log_that_starts_at_rest_passes(tmp_path):
     path = balancing_log(tmp_path / "rest.csv", theta1_start=0.0)
     assert start_mismatches(experiment(path)) == []
@@ -76,6 +94,7 @@ def test_fit_refuses_the_tilted_log_from_rest_before_compiling(tmp_path, capsys)
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "bal.csv" in lines[0] and "starts at theta1 = 0.0299" in lines[0], err
     assert "--y0 theta1=" in lines[0] and "y0.theta1" in lines[0] and "theta2" in lines[0], err
+    assert "offset.theta1" in lines[0], err
     assert not out.exists()
 
 

@@ -260,8 +260,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = fit(experiments, free, settings, progress)
     except StartStateError as e:
-        raise UsageError("; ".join(f"{m.message()}: set --y0 {m.name}={m.logged:.6g}, or estimate it with --free "
-                                   f"...,y0.{m.name}" for m in e.mismatches) + _unstable_hint(experiments)) from None
+        raise UsageError("; ".join(f"{m.message()}: set --y0 {m.name}={m.logged_state:.6g}, or estimate it with --free "
+                                   f"...,y0.{m.name} (or, if the sensor reads an offset, --free ...,offset.{m.name})"
+                                   for m in e.mismatches) + _unstable_hint(experiments)) from None
     except ShootingError as e:
         raise UsageError(f"{e}{SHOOTING_HINTS.get(e.reason, '')}") from None
     except (ExperimentError, LogError) as e:

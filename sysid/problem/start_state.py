@@ -11,11 +11,18 @@ ones that differ by more than `TOLERANCE_SIGMAS` noise sigmas (the differenced-M
 of `sysid.problem.noise`, floored at what the solver resolves).
 
 A state the user gave (the experiment's `y0`) or freed is not checked: it was stated, or is estimated.
+The log is read through its sensor chain (`sysid.problem.measurement`): the expected first
+sample is `gain * y0 + offset` with the experiment's fixed terms (a delay holds the initial
+state, a drift is zero at the first sample), and a column whose offset is free, or whose gain
+is free while its initial value is not zero, is not checked: its first sample says nothing
+about the state until the fit has estimated that term (an inclinometer's mounting offset
+would otherwise read as a tilted start).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Collection
 
 import numpy as np
 from jaxtyping import Float
@@ -43,10 +50,20 @@ class StartMismatch:
     logged: float  # local quadratic fit at the first sample [SI]
     initial: float  # the fit's initial value [SI]
     sigma: float  # the output's noise sigma [SI]
+    gain: float = 1.0  # the column's fixed sensor gain
+    offset: float = 0.0  # the column's fixed sensor offset [SI]
+
+    @property
+    def logged_state(self) -> float:
+        """The initial value the first samples indicate, through the fixed sensor terms."""
+        return (self.logged - self.offset) / self.gain
 
     def message(self) -> str:
+        chain = ("" if (self.gain, self.offset) == (1.0, 0.0) else
+                 f", which its fixed sensor terms (gain {self.gain:g}, offset {self.offset:g}) log as "
+                 f"{self.gain * self.initial + self.offset:.6g}")
         return (f"{self.path}: the log starts at {self.name} = {self.logged:.6g} (quadratic fit of its first samples; "
-                f"noise sigma {self.sigma:.2g}) but the fit's initial state has {self.name} = {self.initial:.6g}")
+                f"noise sigma {self.sigma:.2g}) but the fit's initial state has {self.name} = {self.initial:.6g}{chain}")
 
 
 def logged_start(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"]) -> float:
@@ -57,10 +74,12 @@ def logged_start(t: Float[np.ndarray, " K"], y: Float[np.ndarray, " K"]) -> floa
     return local_quadratic(t, y, 0, m - 1)[0]  # one-sided: the first m samples
 
 
-def start_mismatches(experiment: Experiment, freed: Float[np.ndarray, " S"] | None = None) -> list[StartMismatch]:
+def start_mismatches(experiment: Experiment, freed: Float[np.ndarray, " S"] | None = None,
+                     free_terms: Collection[str] = ()) -> list[StartMismatch]:
     """The defaulted initial states that the log contradicts (empty when it agrees).
 
-    `freed`: a boolean mask over the full state of the entries the fit estimates.
+    `freed`: a boolean mask over the full state of the entries the fit estimates;
+    `free_terms`: the measurement terms the fit estimates for this log (`"offset.theta1"`).
     """
     names = state_names(experiment.params.n_modes)
     y0 = experiment.initial_state()
@@ -71,9 +90,11 @@ def start_mismatches(experiment: Experiment, freed: Float[np.ndarray, " S"] | No
         if name not in names or name in experiment.y0:
             continue
         k = names.index(name)
-        if freed[k]:
+        if freed[k] or f"offset.{name}" in free_terms or (f"gain.{name}" in free_terms and y0[k] != 0.0):
             continue
+        gain = float(experiment.measurement.get(f"gain.{name}", 1.0))
+        offset = float(experiment.measurement.get(f"offset.{name}", 0.0))
         logged = logged_start(experiment.times, np.asarray(y, float))
-        if np.isfinite(logged) and abs(logged - y0[k]) > TOLERANCE_SIGMAS * sigmas[name]:
-            out.append(StartMismatch(experiment.log.path, name, logged, float(y0[k]), sigmas[name]))
+        if np.isfinite(logged) and abs(logged - (gain * y0[k] + offset)) > TOLERANCE_SIGMAS * sigmas[name]:
+            out.append(StartMismatch(experiment.log.path, name, logged, float(y0[k]), sigmas[name], gain, offset))
     return out
