@@ -125,6 +125,24 @@ def test_smooth_reading_of_a_step_warns(step_log):
     assert Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "zoh", "V2": "zoh"}).intersample_warnings() == []
 
 
+def test_a_step_stands_out_from_its_neighbours_a_growing_ramp_does_not():
+    from sysid.data.inputs import largest_step
+
+    t = np.arange(1001) / 500.0
+    rng = np.random.default_rng(0)
+    step = np.where(t >= 0.5, 1.0, 0.0) + 1e-4 * rng.normal(size=t.size)
+    assert largest_step(step)[0] == 249  # the change from sample 249 to 250
+    held = np.repeat(np.sin(np.arange(200) / 7.0), 5)  # a controller's output held over 5 samples
+    assert largest_step(held) is not None
+    # A motor voltage growing as the robot leans: its last change is 25x the median one, but
+    # as large as the changes beside it (read as a step before, from a balancing log).
+    lean = 1e-4 * (np.exp(3.0 * t) - 1.0)
+    d = np.abs(np.diff(lean))
+    assert d.max() > 10 * np.median(d)
+    assert largest_step(lean) is None
+    assert largest_step(np.sin(2 * np.pi * (1.0 + 10.0 * t) * t)) is None  # a chirp
+
+
 def test_fit_with_zoh_recovers_the_truth(step_log, tmp_path, capsys):
     from twfbip_cli.main import main
 

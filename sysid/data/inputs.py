@@ -4,8 +4,8 @@ The signal class is the core's `twfbip_jax.inputs.signals.Sampled` (the same rea
 `twfbip simulate` users get); this module only decides, per input channel
 (`V1, V2, Va1, Va2`), how its samples are read between sample times, as MATLAB's
 `iddata.InterSample`: `zoh`, `foh` or `pchip` (the default). A channel whose
-samples jump by far more than they typically change (a step, a PRBS level
-change) but which is read as `pchip` or `foh` is named by `step_warnings`: a
+samples jump by far more than they typically change, and than they change just before and
+after (a step, a PRBS level change), but which is read as `pchip` or `foh` is named by `step_warnings`: a
 smooth reading puts the step's edge a fraction of a sample early or late and
 rounds it, which biases what the fit sees of the fast dynamics.
 """
@@ -43,9 +43,19 @@ def channel_kinds(intersample: Mapping[str, str], default: str = DEFAULT_INTERSA
     return kinds
 
 
+#: Changes on each side of a candidate step that set its local scale: one, so that a
+#: controller's output held over a few samples (steps between plateaus) still reads as steps.
+NEIGHBOURS = 1
+
+
 def largest_step(values: Float[np.ndarray, " K"]) -> tuple[int, float, float] | None:
-    """`(k, jump, typical)` of the largest change `v_k+1 - v_k` when it is a step
-    (over `STEP_FACTOR` times the median change), None otherwise."""
+    """`(k, jump, typical)` of the largest change `v_k+1 - v_k` when it is a step, None otherwise.
+
+    A step is over `STEP_FACTOR` times both the median change and the changes just
+    before and after it (`NEIGHBOURS` on each side): a smooth signal whose slope grows
+    (a motor voltage ramping up as the robot leans) has its largest change among others
+    nearly as large, where a step or a held level's change stands among small ones.
+    """
     d = np.abs(np.diff(np.asarray(values, dtype=float)))
     if d.size == 0:
         return None
@@ -54,7 +64,9 @@ def largest_step(values: Float[np.ndarray, " K"]) -> tuple[int, float, float] | 
     if d[k] <= 1e-9 * max(float(np.max(np.abs(values))), 1e-300):
         return None
     typical = float(np.median(d))
-    return (k, float(d[k]), typical) if d[k] > STEP_FACTOR * typical else None
+    around = np.concatenate([d[max(k - NEIGHBOURS, 0):k], d[k + 1:k + 1 + NEIGHBOURS]])
+    local = float(np.max(around)) if around.size else 0.0
+    return (k, float(d[k]), typical) if d[k] > STEP_FACTOR * max(typical, local) else None
 
 
 def step_warnings(
