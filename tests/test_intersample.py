@@ -56,6 +56,32 @@ def test_pchip_matches_scipy():
     np.testing.assert_allclose(got, scipy.PchipInterpolator(t, v)(x), atol=1e-12)
 
 
+def test_spline_is_scipys_c2_spline_and_reproduces_a_cubic():
+    from twfbip_jax.inputs.signals import spline_slopes
+
+    scipy = pytest.importorskip("scipy.interpolate")
+    t = np.sort(np.random.default_rng(1).uniform(0, 1, 40))
+    v = np.sin(7 * t)[:, None] * np.array([1.0, -0.5])
+    m = spline_slopes(t, v)
+    x = np.linspace(t[0], t[-1], 333)
+    got = np.asarray(jax.vmap(tj.Sampled(t, v, "spline"))(jnp.asarray(x)))
+    # scipy's C2 cubic spline with the same end slopes: the same curve.
+    ref = scipy.CubicSpline(t, v, bc_type=((1, m[0]), (1, m[-1])))(x)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    cubic = lambda x: 1 + 2 * x - 3 * x**2 + 0.7 * x**3
+    np.testing.assert_allclose(jax.vmap(tj.Sampled(t, cubic(t), "spline"))(jnp.asarray(x))[:, 0], cubic(x), atol=1e-12)
+
+
+def test_spline_error_falls_as_h4_where_pchips_falls_as_h2():
+    f = lambda x: np.sin(2 * np.pi * 5 * x)
+    x = np.linspace(0, 1, 4001)
+    err = {kind: [float(np.max(np.abs(np.asarray(jax.vmap(tj.Sampled(t, f(t), kind))(jnp.asarray(x)))[:, 0] - f(x))))
+                  for t in (np.linspace(0, 1, 101), np.linspace(0, 1, 201))] for kind in ("pchip", "spline")}
+    assert err["spline"][0] / err["spline"][1] > 12, err  # measured 31
+    assert 3 < err["pchip"][0] / err["pchip"][1] < 6, err  # measured 4.0
+    assert err["spline"][0] < err["pchip"][0] / 10, err  # 10 samples per period: 1.5e-4 against 3.6e-3
+
+
 def test_step_grid_steps_to_each_jump_from_just_below():
     g = step_grid(np.array([0.0, 0.25, 0.5]), 2, np.array([0.25, 0.375, 0.75]))
     below = lambda x: np.nextafter(x, 0)

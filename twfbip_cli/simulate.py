@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "in place of the scenario's (default scenario rest; output rows at the file's times)")
     p.add_argument("--intersample", action="append", default=[], metavar="[CHANNEL=]KIND",
                    help="with --input: how the inputs (KIND) or one channel (CHANNEL=KIND) are read between samples, "
-                        "as fit --intersample (zoh, foh, pchip; "
+                        "as fit --intersample (zoh, foh, pchip, spline; "
                         "default pchip; a designed input is held: V1=zoh)")
     add_model_options(p)
     p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")

@@ -3,9 +3,9 @@
 The signal class is the core's `twfbip_jax.inputs.signals.Sampled` (the same reader
 `twfbip simulate` users get); this module only decides, per input channel
 (`V1, V2, Va1, Va2`), how its samples are read between sample times, as MATLAB's
-`iddata.InterSample`: `zoh`, `foh` or `pchip` (the default). A channel whose
+`iddata.InterSample`: `zoh`, `foh`, `pchip` (the default) or `spline`. A channel whose
 samples jump by far more than they typically change, and than they change just before and
-after (a step, a PRBS level change), but which is read as `pchip` or `foh` is named by `step_warnings`: a
+after (a step, a PRBS level change), but which is read as a smooth kind is named by `step_warnings`: a
 smooth reading puts the step's edge a fraction of a sample early or late and
 rounds it, which biases what the fit sees of the fast dynamics.
 """
@@ -72,7 +72,7 @@ def largest_step(values: Float[np.ndarray, " K"]) -> tuple[int, float, float] | 
 def step_warnings(
     t: Float[np.ndarray, " K"], channels: Mapping[str, Float[np.ndarray, " K"]], kinds: Mapping[str, str],
 ) -> list[str]:
-    """One line per channel read as `pchip`/`foh` whose samples contain a step."""
+    """One line per channel read as `pchip`, `spline` or `foh` whose samples contain a step."""
     lines = []
     for name, v in channels.items():
         if kinds[name] == "zoh":

@@ -60,7 +60,7 @@ from twfbip_jax.integration.simulate import simulate_system
 from twfbip_jax.structure.outputs import fields_for, output_columns
 from twfbip_jax.physics.params import Params
 from twfbip_jax.inputs.policies import GivenVoltages
-from twfbip_jax.inputs.signals import Sampled, join_jump_times, pchip_slopes
+from twfbip_jax.inputs.signals import Sampled, intersample_slopes, join_jump_times
 from twfbip_jax.structure.state import from_minimal, minimal_names, minimal_size, to_minimal
 
 from sysid.shooting.block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
@@ -223,14 +223,10 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
     piezo = _pad(exp.log.piezo, L)
     piezo_kinds = tuple(exp.kinds[c] for c in PIEZO_COLUMNS)
     motor_kinds = tuple(exp.kinds[c] for c in MOTOR_COLUMNS)
-    # The whole log's pchip slopes, so that a segment reads its inputs as the whole log does.
-    slopes = pchip_slopes(t, piezo)
-    slopes[:, [j for j in range(2) if piezo_kinds[j] != "pchip"]] = 0.0
+    # The whole log's slopes (pchip, spline), so that a segment reads its inputs as the whole log does.
+    slopes = intersample_slopes(t, piezo, piezo_kinds)
     motor = None if exp.log.motor is None else _pad(exp.log.motor, L)
-    motor_slopes = None
-    if motor is not None:
-        motor_slopes = pchip_slopes(t, motor)
-        motor_slopes[:, [j for j in range(2) if motor_kinds[j] != "pchip"]] = 0.0
+    motor_slopes = None if motor is None else intersample_slopes(t, motor, motor_kinds)
     meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
     local = t[: m + lead + 1]
     out = []

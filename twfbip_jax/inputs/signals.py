@@ -6,7 +6,7 @@ jumps says where (`jump_times`), so that `simulate` steps exactly to each jump
 instead of letting the adaptive solver hunt for it (an exact step, never a
 smoothed one). `Sampled` is the one reader of logged samples, for `twfbip
 simulate` and `sysid` alike, with an intersample behaviour per channel as
-MATLAB's `iddata.InterSample`: `zoh`, `foh` or `pchip`.
+MATLAB's `iddata.InterSample`: `zoh`, `foh` or `pchip`, and `spline` for smooth inputs.
 """
 
 from __future__ import annotations
@@ -120,8 +120,14 @@ class LinearChirp(_AbstractChirp):
 #: `zoh` holds sample k on [t_k, t_k+1); `foh` joins samples by straight lines;
 #: `pchip` is the shape-preserving cubic (Fritsch-Carlson): C1, no overshoot at
 #: steps, and about half the adaptive ODE steps of `foh`, whose kink at every
-#: sample makes the solver shorten its step there.
-INTERSAMPLE = ("zoh", "foh", "pchip")
+#: sample makes the solver shorten its step there; `spline` is the C2 cubic
+#: spline, for a smooth input sampled coarsely (a chirp at under ten samples per
+#: period of its top frequency): its error falls as `h^4`, where pchip's slopes,
+#: zero at every extremum, leave an error of order `h^2` there (BENCHMARKS.md,
+#: "Intersample reading of a coarsely sampled chirp"). Both are cubics between samples.
+INTERSAMPLE = ("zoh", "foh", "pchip", "spline")
+#: The kinds whose samples carry slopes (a cubic Hermite between samples).
+HERMITE = ("pchip", "spline")
 _ALIASES = {"linear": "foh"}  # the former name of the first-order hold
 
 
@@ -147,6 +153,68 @@ def pchip_slopes(t: Float[np.ndarray, " K"], v: Float[np.ndarray, "K m"]) -> Flo
         m[1:-1] = np.where(same_sign, harmonic, 0.0)
     m[0], m[-1] = d[0], d[-1]
     return m
+
+
+def _end_slope(t: Float[np.ndarray, " 4"], v: Float[np.ndarray, "4 m"]) -> Float[np.ndarray, " m"]:
+    """The slope at `t[0]` of the cubic through four samples (exact for a cubic)."""
+    w = np.empty(t.size)
+    for j in range(t.size):
+        others = [t[i] for i in range(t.size) if i != j]
+        if j == 0:
+            w[j] = sum(1.0 / (t[0] - o) for o in others)
+        else:
+            w[j] = np.prod([t[0] - o for o in others if o != t[0]]) / np.prod([t[j] - o for o in others])
+    return w @ v
+
+
+def spline_slopes(t: Float[np.ndarray, " K"], v: Float[np.ndarray, "K m"]) -> Float[np.ndarray, "K m"]:
+    """Slopes of the C2 cubic spline through the samples, its end slopes those of the cubic
+    through the four end samples (so that a cubic is reproduced exactly); pchip's below four samples.
+
+    The continuity of the second derivative at each interior sample gives the tridiagonal
+    system `h_k m_(k-1) + 2 (h_(k-1) + h_k) m_k + h_(k-1) m_(k+1) = 3 (h_k d_(k-1) + h_(k-1) d_k)`
+    (`h` the intervals, `d` the secants), solved by elimination in one sweep each way.
+    """
+    K = v.shape[0]
+    if K < 4:
+        return pchip_slopes(t, v)
+    h = np.diff(t)[:, None]
+    d = np.diff(v, axis=0) / h
+    m = np.zeros_like(v)
+    m[0] = _end_slope(t[:4], v[:4])
+    m[-1] = _end_slope(t[::-1][:4], v[::-1][:4])
+    # Interior unknowns m_1 .. m_(K-2): sub, diag, super diagonals and right side.
+    sub, sup = h[1:], h[:-1]
+    diag = 2.0 * (h[:-1] + h[1:])
+    rhs = 3.0 * (h[1:] * d[:-1] + h[:-1] * d[1:])
+    rhs[0] -= sub[0] * m[0]
+    rhs[-1] -= sup[-1] * m[-1]
+    # Python floats: a sweep over 1e5 samples in a tenth of a second, where numpy's per-element
+    # indexing takes ten times that.
+    sub_l, sup_l, diag_l = sub[:, 0].tolist(), sup[:, 0].tolist(), diag[:, 0].tolist()
+    for j in range(v.shape[1]):
+        b = rhs[:, j].tolist()
+        c, r = [0.0] * len(b), [0.0] * len(b)
+        c[0], r[0] = sup_l[0] / diag_l[0], b[0] / diag_l[0]
+        for i in range(1, len(b)):
+            denom = diag_l[i] - sub_l[i] * c[i - 1]
+            c[i], r[i] = sup_l[i] / denom, (b[i] - sub_l[i] * r[i - 1]) / denom
+        for i in range(len(b) - 2, -1, -1):
+            r[i] -= c[i] * r[i + 1]
+        m[1:-1, j] = r
+    return m
+
+
+def intersample_slopes(t: Float[np.ndarray, " K"], v: Float[np.ndarray, "K 2"],
+                       kinds: tuple[str, str]) -> Float[np.ndarray, "K 2"]:
+    """Each channel's slopes at the samples for its kind (zero for `zoh` and `foh`)."""
+    slopes = np.zeros_like(v)
+    for j, kind in enumerate(kinds):
+        if kind == "pchip":
+            slopes[:, j] = pchip_slopes(t, v[:, j:j + 1])[:, 0]
+        elif kind == "spline":
+            slopes[:, j] = spline_slopes(t, v[:, j:j + 1])[:, 0]
+    return slopes
 
 
 def uniform_samples(ts: Float[np.ndarray, " K"]) -> bool:
@@ -177,8 +245,8 @@ class Sampled(AbstractSignal):
         self.kinds = tuple(intersample_kind(k) for k in kinds)
         if isinstance(ts, jax.core.Tracer) or isinstance(values, jax.core.Tracer):
             # Checked where the concrete arrays came in; slopes only for linear kinds.
-            if "pchip" in self.kinds:
-                raise ValueError("sampled signal: pchip slopes need concrete samples")
+            if set(self.kinds) & set(HERMITE):
+                raise ValueError("sampled signal: pchip and spline slopes need concrete samples")
             self.ts, self.values, self.slopes, self.uniform = ts, values, jnp.zeros_like(values), False
             return
         ts_np, v_np = np.asarray(ts, dtype=float), np.asarray(values, dtype=float)
@@ -193,8 +261,7 @@ class Sampled(AbstractSignal):
             raise ValueError("sampled signal: ts must be strictly increasing")
         if not np.all(np.isfinite(v_np)):
             raise ValueError("sampled signal: values must be finite")
-        slopes = pchip_slopes(ts_np, v_np)
-        slopes[:, [j for j in range(2) if self.kinds[j] != "pchip"]] = 0.0
+        slopes = intersample_slopes(ts_np, v_np, self.kinds)
         # A uniform log finds its interval by arithmetic instead of a search.
         self.uniform = uniform_samples(ts_np)
         self.ts, self.values, self.slopes = jnp.asarray(ts_np), jnp.asarray(v_np), jnp.asarray(slopes)
@@ -217,12 +284,9 @@ class Sampled(AbstractSignal):
         h = t1 - t0
         s = jnp.clip((t - t0) / h, 0.0, 1.0)
         v0, v1 = self.values[k], self.values[k + 1]
-        shapes = {
-            "zoh": jnp.where(t >= t1, v1, v0),
-            "foh": v0 + s * (v1 - v0),
-            "pchip": (1 + 2 * s) * (1 - s) ** 2 * v0 + s * (1 - s) ** 2 * h * self.slopes[k]
-            + s**2 * (3 - 2 * s) * v1 + s**2 * (s - 1) * h * self.slopes[k + 1],
-        }
+        hermite = (1 + 2 * s) * (1 - s) ** 2 * v0 + s * (1 - s) ** 2 * h * self.slopes[k] \
+            + s**2 * (3 - 2 * s) * v1 + s**2 * (s - 1) * h * self.slopes[k + 1]
+        shapes = {"zoh": jnp.where(t >= t1, v1, v0), "foh": v0 + s * (v1 - v0), "pchip": hermite, "spline": hermite}
         return jnp.stack([shapes[kind][j] for j, kind in enumerate(self.kinds)])
 
     def jump_times(self):

@@ -5,7 +5,7 @@ with constant coefficients (`physics.clamped`): in the beam's state `z = (q_j, q
 `z' = A_j z + b_j V_j(t)`, driven by the beam's piezo voltage (docs/model.md;
 `Clamped.linear`, tested by superposition and against the vector field). Between two
 samples of a logged input the voltage is a polynomial of degree at most three (held,
-linear or pchip: `signals.Sampled`), and the state at the next sample is exactly
+linear or a cubic (pchip, spline): `signals.Sampled`), and the state at the next sample is exactly
 
     z(t_k + h) = e^{hA} z(t_k) + sum_m p_m c_mk,
 
@@ -44,7 +44,7 @@ from twfbip_jax.eom.dynamics import System, inputs
 from twfbip_jax.physics.clamped import BeamEquations, beam_equations
 from twfbip_jax.structure.rigs import Clamped
 
-DEGREE = 3  # a pchip segment is a cubic
+DEGREE = 3  # a pchip or spline segment is a cubic
 NODES = (np.arange(DEGREE + 1) + 0.5) / (DEGREE + 1)  # inside the interval, clear of its ends
 # g(s) = sum_j c_j s^j from g at NODES: the inverse Vandermonde matrix.
 FROM_NODES = np.linalg.inv(NODES[:, None] ** np.arange(DEGREE + 1)[None, :])
