@@ -191,7 +191,7 @@ def test_fit_old_input_spellings_are_the_intersample_kinds(tmp_path, capsys):
         return experiments[0], s
 
     exp, s = settings("--intersample", "Va1=zoh", "--intersample", "Va2=zoh")
-    assert s.shooting.hold and exp.kinds["Va1"] == exp.kinds["Va2"] == "zoh" and exp.kinds["V1"] == "pchip"
+    assert s.shooting.hold and exp.kinds["Va1"] == exp.kinds["Va2"] == "zoh" and exp.kinds["V1"] == "spline"
     assert capsys.readouterr().err == ""
     old, s_old = settings("--hold-motor")
     assert s_old.shooting.hold and old.kinds == exp.kinds

@@ -1,9 +1,8 @@
 """`twfbip compare` and the residual analysis of `fit`, on logs made by another path than the fitter.
 
 The logs are simulated with analytic inputs (`tj.LinearChirp`, `tj.Step`) at tight
-tolerance on the clamped rig with the stepped basis at n = 2, sampled at 1 kHz (where
-the fitter's pchip reading of the sampled inputs is off by 1e-4 of each output's
-spread), with 1.5 % noise, and written with `sysid.data.logs.write_log`. One log is
+tolerance on the clamped rig with the stepped basis at n = 2, sampled at 1 kHz (the
+fitter reads the chirp's samples as a spline and the steps' as pchip: `auto`), with 1.5 % noise, and written with `sysid.data.logs.write_log`. One log is
 fitted; `compare` runs the result on the other, made with steps instead of a chirp.
 A fit with n = 1 misses the second mode (43 Hz), which the chirp drives: its
 residuals are not white.
@@ -82,7 +81,8 @@ def test_fit_right_model_residuals_are_white_and_compare_generalises(logs, capsy
     assert "white and independent of the inputs" in cap.out and "warning" not in cap.err
     assert data["model"] == {"rig": "clamped", "basis": "stepped", "n_modes": 2, "motor_reaction": False,
                              "self_weight_stiffness": False}
-    assert data["options"]["solver"] == "tsit5" and data["intersample"] == {"V1": "pchip", "V2": "pchip", "Va1": "pchip", "Va2": "pchip"} and data["motor_policy"] == "none"
+    assert data["options"]["solver"] == "tsit5" and data["intersample"] == {"V1": "auto", "V2": "auto", "Va1": "auto", "Va2": "auto"} and data["motor_policy"] == "none"
+    assert data["intersample_read"] == {"V1": "spline", "V2": "spline", "Va1": "spline", "Va2": "spline"}  # a chirp
     auto = ra["outputs"][0]["autocorrelation"]
     assert auto["lags"][0] == 0 and auto["values"][0] == pytest.approx(1.0) and len(auto["lags"]) == 26
     assert set(ra["outputs"][0]["cross_correlation"]) == {"V1", "V2"}

@@ -169,6 +169,21 @@ def test_a_step_stands_out_from_its_neighbours_a_growing_ramp_does_not():
     assert largest_step(np.sin(2 * np.pi * (1.0 + 10.0 * t) * t)) is None  # a chirp
 
 
+def test_auto_reads_a_chirp_as_a_spline_and_a_step_as_pchip(step_log):
+    import sysid
+
+    assert Experiment(load_log(step_log), model=CLAMPED, n_modes=1).kinds["V1"] == "pchip"
+    t = np.arange(401) / 400.0
+    chirp = np.asarray(jax.vmap(tj.LinearChirp(1.0, 2.0, 60.0, 1.0))(jnp.asarray(t)))
+    log = sysid.Log.from_arrays(t=t, inputs={"V1": chirp[:, 0], "V2": np.where(t >= 0.5, 1.0, 0.0)},
+                                outputs={"w1_tip": np.sin(t)})
+    exp = Experiment(log, model=CLAMPED, n_modes=1)
+    assert (exp.kinds["V1"], exp.kinds["V2"]) == ("spline", "pchip")
+    assert Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "pchip"}).kinds["V1"] == "pchip"
+    with pytest.raises(ValueError, match="auto"):
+        Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "cubic"}).kinds
+
+
 def test_fit_with_zoh_recovers_the_truth(step_log, tmp_path, capsys):
     from twfbip_cli.main import main
 

@@ -50,7 +50,7 @@ def make_truth_runs():
     truth = p.replace(zeta=np.asarray(p.zeta) * 1.3, gamma=np.asarray(p.gamma) * 0.85)
     chirp = tj.LinearChirp([1.0, 0.8], 2.0, 60.0, T[-1])
     V = np.asarray(jax.vmap(chirp)(jnp.asarray(T)))
-    piezo = tj.Sampled(T, V, "pchip")
+    piezo = tj.Sampled(T, V, "spline")  # as the fit reads the logged chirp (`auto`)
 
     def clean(ts):
         sim = tj.simulate(truth, piezo, tj.NoMotor(), model=CLAMPED, options=TIGHT, ts=ts, check=True,

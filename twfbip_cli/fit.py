@@ -27,9 +27,9 @@ import numpy as np
 
 from twfbip_jax.control.digital import load_controller
 from twfbip_jax.physics.params import ParameterError, Params
-from twfbip_jax.inputs.signals import INTERSAMPLE
 from twfbip_jax.structure.state import STATE_NAME_PATTERN
 
+from sysid.data.inputs import DEFAULT_INTERSAMPLE, KINDS
 from sysid.data.logs import OUTPUT_COLUMNS, LogError, load_log
 from sysid.data.sidecar import SidecarError, load_sidecar
 from sysid.problem.robust import Loss, LossError
@@ -121,10 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of the output columns to fit (default: every output column of the log)")
     p.add_argument("--intersample", action="append", default=[], metavar="[CHANNEL=]KIND",
                    help=f"intersample behaviour of the logged inputs, KIND for all of them or CHANNEL=KIND for one "
-                        f"(V1, V2, Va1, Va2): {', '.join(INTERSAMPLE)}, as MATLAB's iddata InterSample; zoh holds each "
+                        f"(V1, V2, Va1, Va2): {', '.join(KINDS)}, as MATLAB's iddata InterSample; zoh holds each "
                         "sample until the next, exactly (Va1=zoh and Va2=zoh: a digital controller's held output, "
-                        "also under --shooting); default pchip, or the sidecar's")
-    deprecated_alias(p, "--interp", "--intersample", says="--intersample KIND", choices=INTERSAMPLE + ("linear",),
+                        "also under --shooting); spline the C2 cubic spline (a smooth input's best reading), pchip the "
+                        "shape-preserving cubic; default auto (spline, or pchip for a channel with a step), or the sidecar's")
+    deprecated_alias(p, "--interp", "--intersample", says="--intersample KIND", choices=KINDS + ("linear",),
                      convert=lambda kind: ["foh" if kind == "linear" else kind])
     deprecated_alias(p, "--hold-motor", "--intersample", says="--intersample Va1=zoh --intersample Va2=zoh",
                      nargs=0, convert=lambda _: ["Va1=zoh", "Va2=zoh"])
@@ -212,7 +213,7 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
             log, side = load_log(path, outputs, allow_slow_sampling=args.allow_slow_sampling), _sidecar(path)
             experiments.append(dataclasses.replace(settings, model=_model(args, log, side), n_modes=base.n_modes,
                                                    fixed={**side_params(side), **sets}, y0=y0, motor=motor,
-                                                   intersample={**_all("pchip"), **side_field(side, "intersample"),
+                                                   intersample={**_all(DEFAULT_INTERSAMPLE), **side_field(side, "intersample"),
                                                                 **_all(every_input), **intersample},
                                                    noise={**side_field(side, "noise"), **noise},
                                                    measurement=side_field(side, "measurement"),
@@ -401,9 +402,9 @@ def _intersample(items: list[str]) -> tuple[str | None, dict[str, str]]:
     for item in items:
         name, sep, kind = (x.strip() for x in item.partition("="))
         if not sep:
-            if name not in INTERSAMPLE:
+            if name not in KINDS:
                 raise UsageError(f"--intersample {item!r}: expected KIND or CHANNEL=KIND, KIND one of "
-                                 f"{', '.join(INTERSAMPLE)}")
+                                 f"{', '.join(KINDS)}")
             every = name
             continue
         if not name:

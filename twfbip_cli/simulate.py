@@ -40,8 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "in place of the scenario's (default scenario rest; output rows at the file's times)")
     p.add_argument("--intersample", action="append", default=[], metavar="[CHANNEL=]KIND",
                    help="with --input: how the inputs (KIND) or one channel (CHANNEL=KIND) are read between samples, "
-                        "as fit --intersample (zoh, foh, pchip, spline; "
-                        "default pchip; a designed input is held: V1=zoh)")
+                        "as fit --intersample (zoh, foh, pchip, spline, auto; "
+                        "default auto: spline, or pchip for a channel with a step; a designed input is held: V1=zoh)")
     add_model_options(p)
     p.add_argument("--t1", type=positive_float, default=None, metavar="SECONDS", help="end time [s] (default: the scenario's)")
     p.add_argument("--samples", type=int_at_least(2), default=None, metavar="K",
@@ -213,7 +213,7 @@ def _played_inputs(a):
     from twfbip_jax.inputs.policies import GivenVoltages
     from twfbip_jax.inputs.signals import Sampled
     from sysid.data.input_file import load_inputs
-    from sysid.data.inputs import channel_kinds
+    from sysid.data.inputs import channel_kinds, resolved_kinds
     from sysid.data.logs import LogError
 
     from .fit import _intersample
@@ -225,7 +225,8 @@ def _played_inputs(a):
     every, named = _intersample(a.intersample)
     # `--intersample KIND` reads every input column of the file so; CHANNEL=KIND one of them.
     named = {**({c: every for c in inputs.columns} if every else {}), **named}
-    kinds = channel_kinds(named)
+    kinds = resolved_kinds(channel_kinds(named), {c: inputs.piezo[:, j] for j, c in enumerate(("V1", "V2"))}
+                           | ({} if inputs.motor is None else {c: inputs.motor[:, j] for j, c in enumerate(("Va1", "Va2"))}))
     unused = [c for c in named if c not in inputs.columns]
     if unused:
         raise UsageError(f"--intersample {unused[0]}: --input {a.input} has no column {unused[0]}")

@@ -3,7 +3,8 @@
 The signal class is the core's `twfbip_jax.inputs.signals.Sampled` (the same reader
 `twfbip simulate` users get); this module only decides, per input channel
 (`V1, V2, Va1, Va2`), how its samples are read between sample times, as MATLAB's
-`iddata.InterSample`: `zoh`, `foh`, `pchip` (the default) or `spline`. A channel whose
+`iddata.InterSample`: `zoh`, `foh`, `pchip` or `spline`, or `auto` (the default: spline unless
+the channel holds a step, `DEFAULT_INTERSAMPLE`). A channel whose
 samples jump by far more than they typically change, and than they change just before and
 after (a step, a PRBS level change), but which is read as a smooth kind is named by `step_warnings`: a
 smooth reading puts the step's edge a fraction of a sample early or late and
@@ -20,27 +21,60 @@ from jaxtyping import Float
 from twfbip_jax.structure.outputs import INPUT_CHANNELS, output_table
 from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
 
-DEFAULT_INTERSAMPLE = "pchip"
+#: `auto`, per channel from its samples: `spline` for a smooth input (a chirp, a motor law's
+#: output), which the C2 spline reconstructs to h^4, and `pchip` for one with a step
+#: (`largest_step`), where the spline would ring on either side of the jump and pchip does
+#: not overshoot; `step_warnings` then suggests `zoh`. pchip everywhere flattens every
+#: extremum of a smooth input (its slopes are zero there): on a 2-60 Hz chirp logged at
+#: 500 Hz with a tip accelerometer it biased the beam's piezo gain by 4.0 standard errors
+#: (spline: 0.3), and by 0.5 at 1 kHz (spline: 0.1), over 40 noise draws each
+#: (BENCHMARKS.md, "Intersample reading of a coarsely sampled chirp").
+AUTO = "auto"
+DEFAULT_INTERSAMPLE = AUTO
+#: What a log's channel may be read as: the core's kinds and `auto`.
+KINDS = INTERSAMPLE + (AUTO,)
 #: A change between samples this many times the channel's median change is a step.
 STEP_FACTOR = 10.0
 
 
+def kind_name(kind: str) -> str:
+    """A checked kind of a log's channel (`KINDS`; `linear` reads as `foh`); ValueError names the valid ones."""
+    if kind == AUTO:
+        return AUTO
+    try:
+        return intersample_kind(kind)
+    except ValueError:
+        raise ValueError(f"unknown intersample behaviour {kind!r}; expected one of {', '.join(KINDS)}") from None
+
+
 def channel_kinds(intersample: Mapping[str, str], default: str = DEFAULT_INTERSAMPLE) -> dict[str, str]:
-    """Each input channel's intersample behaviour; ValueError names a bad channel or kind."""
+    """Each input channel's intersample behaviour as stated (`auto` unresolved); ValueError
+    names a bad channel or kind."""
     unknown = [c for c in intersample if c not in INPUT_CHANNELS]
     if unknown:
         raise ValueError(
             f"intersample of unknown input channel(s) {', '.join(map(repr, unknown))}; expected among {', '.join(INPUT_CHANNELS)}"
         )
-    kinds = {c: intersample_kind(default) for c in INPUT_CHANNELS}
+    kinds = {c: kind_name(default) for c in INPUT_CHANNELS}
     for channel, kind in intersample.items():
         try:
-            kinds[channel] = intersample_kind(kind)
+            kinds[channel] = kind_name(kind)
         except ValueError:
             raise ValueError(
-                f"intersample {channel}={kind!r}: expected one of {', '.join(INTERSAMPLE)}"
+                f"intersample {channel}={kind!r}: expected one of {', '.join(KINDS)}"
             ) from None
     return kinds
+
+
+def resolved_kinds(kinds: Mapping[str, str], channels: Mapping[str, Float[np.ndarray, " K"]]) -> dict[str, str]:
+    """`kinds` with each `auto` channel read from its samples in `channels`: `pchip` where they
+    hold a step (`largest_step`), `spline` elsewhere (and for a channel not logged)."""
+    out = dict(kinds)
+    for name, kind in kinds.items():
+        if kind == AUTO:
+            v = channels.get(name)
+            out[name] = "pchip" if v is not None and largest_step(v) is not None else "spline"
+    return out
 
 
 #: Changes on each side of a candidate step that set its local scale: one, so that a

@@ -28,9 +28,9 @@ from typing import Any
 
 from twfbip_jax.structure.model import RIGS
 from twfbip_jax.structure.outputs import INPUT_CHANNELS, MEASURED_OUTPUTS, output_table
-from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
 
 from sysid.problem.measurement import MeasurementError, check_fixed
+from sysid.data.inputs import KINDS, kind_name
 
 KEYS = ("rig", "params", "channels")
 # The summary `twfbip design` writes beside its `design.csv` carries this mark: it describes
@@ -86,10 +86,10 @@ def _channel(path: str, name: str, entry: Any, out: dict) -> None:
         if name not in INPUT_CHANNELS:
             raise SidecarError(f"{path}: key '{key}.intersample': {name} is an output; intersample is for inputs")
         try:
-            out["intersample"][name] = intersample_kind(str(entry["intersample"]))
+            out["intersample"][name] = kind_name(str(entry["intersample"]))
         except ValueError:
             raise SidecarError(f"{path}: key '{key}.intersample': {entry['intersample']!r}; expected one of "
-                               f"{', '.join(INTERSAMPLE)}") from None
+                               f"{', '.join(KINDS)}") from None
     if "noise" in entry:
         sigma = entry["noise"]
         if name not in MEASURED_OUTPUTS:

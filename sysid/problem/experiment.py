@@ -30,7 +30,7 @@ from twfbip_jax.structure.state import StateError, full_state
 
 from twfbip_jax.inputs.signals import Sampled
 
-from sysid.data.inputs import channel_kinds, step_warnings
+from sysid.data.inputs import channel_kinds, resolved_kinds, step_warnings
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS, Log, LogError
 from sysid.problem.measurement import MeasurementError, check_fixed, split_name
 
@@ -65,7 +65,7 @@ class Conditions:
     `y0`: fixed initial state by name (`theta1`, `q1_1_dot`, ...), zero elsewhere;
     `options`: the solver settings of the fit's simulations; `intersample`: how each
     logged input is read between samples (`{"V1": "zoh"}`; channels not named are
-    `pchip`); `motor`: the motor policy when the log has no `Va1, Va2`, or a sampled
+    `auto`: spline, or pchip where the channel holds a step, `sysid.data.inputs.DEFAULT_INTERSAMPLE`); `motor`: the motor policy when the log has no `Va1, Va2`, or a sampled
     policy (a `DigitalController`) that closes the loop whatever the log's `Va` columns
     say; `noise`: known noise standard deviations of outputs `{name: sigma}` in their SI
     units (the others are estimated); `steps`: "grid" for the fit's fixed steps on the
@@ -167,8 +167,15 @@ class Experiment(Conditions):
 
     @functools.cached_property
     def kinds(self) -> dict[str, str]:
-        """The intersample behaviour of every input channel (ValueError if bad)."""
-        return channel_kinds(self.intersample)
+        """The intersample behaviour of every input channel, `auto` read from this log's
+        samples (`sysid.data.inputs.resolved_kinds`; ValueError if bad)."""
+        return resolved_kinds(channel_kinds(self.intersample), self._input_channels())
+
+    def _input_channels(self) -> dict[str, np.ndarray]:
+        channels = {c: self.log.piezo[:, j] for j, c in enumerate(PIEZO_COLUMNS) if c in self.log.inputs}
+        if self.log.motor is not None:
+            channels.update({c: self.log.motor[:, j] for j, c in enumerate(MOTOR_COLUMNS)})
+        return channels
 
     def piezo(self) -> Sampled:
         return Sampled(self.times, self.log.piezo, tuple(self.kinds[c] for c in PIEZO_COLUMNS))
@@ -190,10 +197,7 @@ class Experiment(Conditions):
 
     def intersample_warnings(self) -> list[str]:
         """One line per logged input with a step that is read smoothly (`inputs.step_warnings`)."""
-        channels = {c: self.log.piezo[:, j] for j, c in enumerate(PIEZO_COLUMNS) if c in self.log.inputs}
-        if self.log.motor is not None:
-            channels.update({c: self.log.motor[:, j] for j, c in enumerate(MOTOR_COLUMNS)})
-        return [f"{self.log.path}: {line}" for line in step_warnings(self.log.t, channels, self.kinds)]
+        return [f"{self.log.path}: {line}" for line in step_warnings(self.log.t, self._input_channels(), self.kinds)]
 
     def simulate(self, params: Params, y0=None, *, options: SolverOptions | None = None, check: bool = False,
                  fields=None) -> Simulation:

@@ -51,6 +51,8 @@ def settings_json(experiment: Experiment) -> dict[str, Any]:
         "options": {"solver": options.solver_name, "rtol": options.rtol, "atol": options.atol,
                     "max_steps": options.max_steps},
         "intersample": channel_kinds(experiment.intersample),
+        # What `auto` read this log's channels as (a rebuild for another log reads that one's).
+        "intersample_read": dict(experiment.kinds),
         "motor_policy": _policy_name(experiment.motor),
     }
 
