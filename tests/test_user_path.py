@@ -68,8 +68,9 @@ def test_simulate_plays_its_own_csv_as_input(chain):
     log, replay = ([row for row in csv.DictReader((d / name).read_text().splitlines())] for name in ("log.csv", "replay.csv"))
     assert [row["t"] for row in replay] == [row["t"] for row in log]
     w_log, w_replay = (np.array([float(row["w1_tip"]) for row in rows]) for rows in (log, replay))
-    # The same chirp, now read between its 500 Hz samples (pchip) instead of evaluated exactly.
-    assert np.max(np.abs(w_replay - w_log)) < 1e-3 * np.max(np.abs(w_log))  # measured 5e-5
+    # The same chirp, now read between its 500 Hz samples (`auto`: the spline) instead of
+    # evaluated exactly.
+    assert np.max(np.abs(w_replay - w_log)) < 1e-4 * np.max(np.abs(w_log))  # measured 4.1e-6 (pchip: 5.2e-5)
 
 
 def test_fit_refuses_the_locked_columns_and_names_the_option(chain):
