@@ -172,7 +172,8 @@ class Experiment(Conditions):
         return resolved_kinds(channel_kinds(self.intersample), self._input_channels())
 
     def _input_channels(self) -> dict[str, np.ndarray]:
-        channels = {c: self.log.piezo[:, j] for j, c in enumerate(PIEZO_COLUMNS) if c in self.log.inputs}
+        logged = PIEZO_COLUMNS if self.log.inputs is None else self.log.inputs  # None: not from a file, V1 and V2
+        channels = {c: self.log.piezo[:, j] for j, c in enumerate(PIEZO_COLUMNS) if c in logged}
         if self.log.motor is not None:
             channels.update({c: self.log.motor[:, j] for j, c in enumerate(MOTOR_COLUMNS)})
         return channels
