@@ -213,7 +213,7 @@ def _played_inputs(a):
     from twfbip_jax.inputs.policies import GivenVoltages
     from twfbip_jax.inputs.signals import Sampled
     from sysid.data.input_file import load_inputs
-    from sysid.data.inputs import channel_kinds, resolved_kinds
+    from sysid.data.inputs import channel_kinds, logged_channels, resolved_kinds
     from sysid.data.logs import LogError
 
     from .fit import _intersample
@@ -225,8 +225,7 @@ def _played_inputs(a):
     every, named = _intersample(a.intersample)
     # `--intersample KIND` reads every input column of the file so; CHANNEL=KIND one of them.
     named = {**({c: every for c in inputs.columns} if every else {}), **named}
-    kinds = resolved_kinds(channel_kinds(named), {c: inputs.piezo[:, j] for j, c in enumerate(("V1", "V2"))}
-                           | ({} if inputs.motor is None else {c: inputs.motor[:, j] for j, c in enumerate(("Va1", "Va2"))}))
+    kinds = resolved_kinds(channel_kinds(named), logged_channels(inputs.piezo, inputs.motor))
     unused = [c for c in named if c not in inputs.columns]
     if unused:
         raise UsageError(f"--intersample {unused[0]}: --input {a.input} has no column {unused[0]}")

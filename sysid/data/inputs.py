@@ -66,6 +66,16 @@ def channel_kinds(intersample: Mapping[str, str], default: str = DEFAULT_INTERSA
     return kinds
 
 
+def logged_channels(piezo: Float[np.ndarray, "K 2"], motor: Float[np.ndarray, "K 2"] | None,
+                    piezo_columns: tuple[str, ...] = ("V1", "V2")) -> dict[str, Float[np.ndarray, " K"]]:
+    """Each logged input channel's samples by name: the piezo columns named (those a file has)
+    and both motor columns when there are any."""
+    channels = {c: piezo[:, j] for j, c in enumerate(("V1", "V2")) if c in piezo_columns}
+    if motor is not None:
+        channels.update({c: motor[:, j] for j, c in enumerate(("Va1", "Va2"))})
+    return channels
+
+
 def resolved_kinds(kinds: Mapping[str, str], channels: Mapping[str, Float[np.ndarray, " K"]]) -> dict[str, str]:
     """`kinds` with each `auto` channel read from its samples in `channels`: `pchip` where they
     hold a step (`largest_step`), `spline` elsewhere (and for a channel not logged)."""

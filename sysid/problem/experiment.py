@@ -30,7 +30,7 @@ from twfbip_jax.structure.state import StateError, full_state
 
 from twfbip_jax.inputs.signals import Sampled
 
-from sysid.data.inputs import channel_kinds, resolved_kinds, step_warnings
+from sysid.data.inputs import channel_kinds, logged_channels, resolved_kinds, step_warnings
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS, Log, LogError
 from sysid.problem.measurement import MeasurementError, check_fixed, split_name
 
@@ -173,10 +173,7 @@ class Experiment(Conditions):
 
     def _input_channels(self) -> dict[str, np.ndarray]:
         logged = PIEZO_COLUMNS if self.log.inputs is None else self.log.inputs  # None: not from a file, V1 and V2
-        channels = {c: self.log.piezo[:, j] for j, c in enumerate(PIEZO_COLUMNS) if c in logged}
-        if self.log.motor is not None:
-            channels.update({c: self.log.motor[:, j] for j, c in enumerate(MOTOR_COLUMNS)})
-        return channels
+        return logged_channels(self.log.piezo, self.log.motor, tuple(logged))
 
     def piezo(self) -> Sampled:
         return Sampled(self.times, self.log.piezo, tuple(self.kinds[c] for c in PIEZO_COLUMNS))
