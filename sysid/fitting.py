@@ -7,7 +7,8 @@
 agree with the fixed initial state (`start_state`) and, on a rig that can fall,
 that the open-loop replay at the initial guess does not diverge (before the step
 grid is checked, which would integrate a diverging replay several times); the
-step grid is chosen (`grid.check_grid`); the solver runs inside the noise-model
+step grid is chosen (`grid.check_grid`); each free delay without an initial guess starts
+at the lag the data put it (`delay_search`); the solver runs inside the noise-model
 rounds (`noise.fit_noise`); the result is summarised, and the residual analysis
 and the adequacy verdict go into it. Multiple shooting (`FitSettings.shooting`)
 replaces the checks, the grid and the noise rounds by its own (`shooting.multiple`)
@@ -33,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sysid.data.logs import Log, LogError, load_log
+from sysid.problem.delay_search import search_delays
 from sysid.problem.experiment import Conditions, Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
 from sysid.problem.grid import GridCheck, check_grid, check_options
@@ -107,7 +109,8 @@ class FitSettings(Conditions):
 
     `solver`: `LevenbergMarquardt(...)` or `Adam(...)`; `starts` initial guesses (the given one
     and `starts - 1` random ones around it, `seed`) in one batch, the best kept; `init`: initial
-    guesses of free parameters `{token: value}`; `shooting`: `ShootingSettings` for multiple
+    guesses of free parameters `{token: value}` (a free delay not named there starts at the lag
+    the data put it, `delay_search`); `shooting`: `ShootingSettings` for multiple
     shooting (Levenberg-Marquardt from one start). For each log: `fixed` parameter values over
     the paper defaults, the `outputs` to fit (default every output column of the log),
     `allow_slow_sampling` (`load_log`'s, for logs given as paths) and the `Conditions` (`model`,
@@ -237,7 +240,6 @@ def fit(
             raise StartStateError(mismatches)
     z0 = start_points(len(free), settings.starts, seed=settings.seed)
     check_replay(experiments, free, z0[0])
-    problem = Problem.build(experiments, free)
     grids = [check_grid(exp)[1] for exp in experiments]
     for exp, grid in zip(experiments, grids):
         progress.note(f"{exp.log.path}: " + (
@@ -245,6 +247,10 @@ def fit(
             f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; off a 1e4 times tighter "
             f"solve by {grid.error_ratio:.2g} tolerances, the adaptive solve by {grid.adaptive_error_ratio:.2g})"
             if grid.substeps else "adaptive steps"))
+    free, delay_starts = search_delays(experiments, free, settings.init)
+    for start in delay_starts:
+        progress.note(start.note())
+    problem = Problem.build(experiments, free)
     solver = settings.solver
     progress.note(f"fitting {len(free)} free values ({', '.join(free.labels)}) with {solver.title}"
                   f"{f', {settings.starts} starts' if settings.starts > 1 else ''}; the first fit of this shape "
@@ -265,6 +271,8 @@ def fit(
     residuals = [np.asarray(_weighted_residuals(d, jnp.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
     noise = noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments])
     extra = {"noise": noise, "iterations_per_round": noise_model.iterations}
+    if delay_starts:
+        extra["delay_search"] = {start.label: start.to_json() for start in delay_starts}
     if noise_model.outliers is not None:
         extra["robust"] = noise_model.outliers.to_json()
     return _finish(result, grids, noise_model.rounds_json(), extra, robust=loss.robust)

@@ -71,14 +71,18 @@ def truth_runs():
 
 
 def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift=False, spikes=False,
-               quantum=False, seed=0):
+               quantum=False, seed=0, lag=0):
     """A log through the named defects (the laser w1_tip: delay, offset, spikes; the strain
-    gauge strain1: gain, bridge offset; the laser w2_tip: drift; both gauges quantised)."""
+    gauge strain1: gain, bridge offset; the laser w2_tip: drift; both gauges quantised).
+    `lag`: instead of `delay`, a latency of that many whole samples (exact: the truth's own
+    samples, shifted)."""
     _, V, y, delayed = truth_runs
     spread = y.std(axis=0)
     logged = y.copy()
     if delay:  # the laser's latency; the other columns are on time
         logged[:, 0] = delayed[:, 0]
+    if lag:
+        logged[:, 0] = np.concatenate([np.full(lag, y[0, 0]), y[:-lag, 0]])
     # The gauge factor scales the strain, not the bridge's imbalance: the gain acts before
     # the offset is added (the measurement model's `gain * y + offset`).
     if gain:
@@ -215,6 +219,46 @@ def test_all_defects_together(truth_runs, tmp_path):
     # follows strain1 and w1_tip shows a gain of 1 / 1.06).
     assert named & {("gain", "w1_tip"), ("gain", "strain1")}, analysis.summary
     assert not analysis.adequate
+
+
+def test_a_long_latency_starts_where_the_data_put_it(truth_runs, tmp_path):
+    """A 16 ms latency on the laser (a period of the chirp's top): `sysid.fit` starts the delay
+    at the lag the data put it (`delay_search`, not the default one sample interval), and
+    every estimate is within 3 standard errors of the truth. (Where the default start fails,
+    on a strain gauge dominated by the second mode: `benchmarks/delay_search.py`.)"""
+    import sysid
+
+    lag = 8
+    truth, delay = truth_runs[0], lag * float(T[1] - T[0])
+    path = sensor_log(tmp_path / "late.csv", truth_runs, offset=True, gain=True, lag=lag, seed=51)
+    terms = {"offset.w1_tip": OFFSET_W1, "offset.strain1": OFFSET_S1, "gain.strain1": GAIN_S1, "delay.w1_tip": delay}
+    result = sysid.fit([path], TERMS_DELAY, sysid.FitSettings(model=CLAMPED, n_modes=1))
+    searched = result.extra["delay_search"]["delay.w1_tip"]
+    err = errors(result, truth, terms)
+    print(f"searched start {searched}; errors in stderr", {k: round(float(v), 2) for k, v in err.items()})
+    assert searched["adopted"] and abs(searched["value"] - delay) < 0.5e-3, searched
+    assert searched["rss_ratio"] < 0.1, searched
+    assert all(abs(v) < 3 for v in err.values()), err
+    assert result.extra["adequate"], result.extra["adequacy"]
+
+
+def test_the_delay_search_finds_a_lag_between_samples():
+    """`lag_scores` on a signal of its own: a two-tone signal 23.4 samples late, scaled, offset and
+    noisy; the parabola's vertex puts the lag within a tenth of a sample."""
+    from sysid.problem.delay_search import _refined, lag_scores
+
+    t = np.arange(2000) / 1000.0
+    signal = lambda s: np.sin(2 * np.pi * 13 * s) + 0.5 * np.sin(2 * np.pi * 71 * s + 1.0)
+    logged = 0.8 * signal(t - 0.0234) + 0.3 + 0.01 * np.random.default_rng(3).normal(size=t.size)
+    logged[::37] = np.nan  # missing samples are left out
+    lags = np.arange(60) / 1000.0
+    rss, slope = lag_scores(t, logged, signal(t), lags)
+    j = int(np.argmin(rss))
+    assert j == 23 and slope[j] == pytest.approx(0.8, rel=0.02)
+    assert abs(_refined(lags, rss, j) - 0.0234) < 1e-4
+    # A negative slope (half a period off) is not a gain: `search_delays` skips such lags.
+    rss, slope = lag_scores(t, -logged, signal(t), lags)
+    assert slope[23] < 0
 
 
 def test_command_line_fit_and_compare_through_the_chain(truth_runs, tmp_path, capsys):

@@ -190,7 +190,7 @@ def parse_free(spec: str | Sequence[str], params: Params, n_experiments: int = 1
     return tuple(elements)
 
 
-def _as_unconstrained(e: FreeElement, value: float) -> float:
+def as_unconstrained(e: FreeElement, value: float) -> float:
     c = e.constraint
     if not np.isfinite(value) or not c.check(np.asarray(value)):
         raise FreeParameterError(f"initial value of {e.label} must be {c.description}, got {value!r}")
@@ -333,7 +333,7 @@ def build_free(
             )
         for e, v in zip(named, arr):
             start[e] = float(v)
-    u0 = np.array([_as_unconstrained(e, start[e]) for e in elements])
+    u0 = np.array([as_unconstrained(e, start[e]) for e in elements])
     scale = np.array([_scale(e, start[e], size.get(e, 1.0)) for e in elements])
     return FreeParameters(elements=elements, u0=jnp.asarray(u0), scale=jnp.asarray(scale))
 
@@ -342,9 +342,10 @@ def _measurement_start(e: FreeElement, experiments: Sequence[Experiment]) -> tup
     """The start of a free measurement term and its step scale, from the logs it acts on.
 
     The ideal sensor's value, except a delay: its log-space coordinate needs a start
-    above zero, one sample interval (a DAQ's latency is rarely much more; `--init`
-    gives another). The step scale of an offset is its column's spread, of a drift
-    the spread per duration of the log.
+    above zero, one sample interval; `delay_search` then moves it to the lag the data
+    put it before a single-shooting fit (`--init` gives another start, not searched).
+    The step scale of an offset is its column's spread, of a drift the spread per
+    duration of the log.
     """
     term, column = measurement.split_name(e.name)
     logs = [exp.log for k, exp in enumerate(experiments) if e.applies_to(k) and column in exp.log.outputs]
