@@ -240,6 +240,13 @@ def test_a_long_latency_starts_where_the_data_put_it(truth_runs, tmp_path):
     assert searched["rss_ratio"] < 0.1, searched
     assert all(abs(v) < 3 for v in err.values()), err
     assert result.extra["adequate"], result.extra["adequacy"]
+    # An initial guess is kept as given: nothing is searched (nor simulated).
+    from sysid.problem.delay_search import search_delays
+
+    exp = Experiment(load_log(path), model=CLAMPED, n_modes=1)
+    free = build_free(TERMS_DELAY, [exp])
+    kept, starts = search_delays([exp], free, {"delay.w1_tip": 0.002})
+    assert starts == [] and kept is free
 
 
 def test_the_delay_search_finds_a_lag_between_samples():
