@@ -48,7 +48,7 @@ def fit_args(path, *extra, free="zeta,gamma", rig="clamped"):
     return (path, "--rig", rig, "--free", free, "--quiet", *extra)
 
 
-# --- the bad inputs of item 7 -----------------------------------------------------------
+# --- bad logs ---------------------------------------------------------------------------
 
 def test_missing_file(tmp_path, capsys):
     path = str(tmp_path / "nope.csv")
@@ -115,6 +115,20 @@ def test_unknown_column(tmp_path, capsys):
     path = write(tmp_path, "t,V1,w1_tip,theta3\n0.0,0,0,0\n0.01,1,1e-6,0\n0.02,1,2e-6,0\n")
     rc, err = run_fit(capsys, *fit_args(path))
     assert_one_line_error(rc, err, path, "row 1", "column 4", "unknown column 'theta3'", "w1_tip")
+
+
+@pytest.mark.parametrize("sep, said", [(";", "separated by ';'"), ("\t", "separated by tabs")])
+def test_another_separator_is_named(tmp_path, capsys, sep, said):
+    path = write(tmp_path, GOOD.replace(",", sep))
+    rc, err = run_fit(capsys, *fit_args(path))
+    assert_one_line_error(rc, err, path, "row 1", "column 1", said, "comma separated")
+
+
+def test_units_in_the_names_are_named(tmp_path, capsys):
+    path = write(tmp_path, GOOD.replace("t,V1,V2,w1_tip", "t [s],V1 (V),V2,w1_tip [mm]", 1))
+    rc, err = run_fit(capsys, *fit_args(path))
+    assert_one_line_error(rc, err, path, "row 1", "'t [s]' (column 1)", "names carry no units", "SI units",
+                          "'w1_tip [mm]' -> 'w1_tip'")
 
 
 def test_unknown_free_parameter(tmp_path, capsys):

@@ -18,6 +18,7 @@ import csv
 import dataclasses
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
@@ -135,6 +136,21 @@ def _short(text: str, length: int = 40) -> str:
     return repr(text) if len(text) <= length else repr(text[:length]) + f"... ({len(text)} characters)"
 
 
+def _hint(names: list[str]) -> str:
+    """What an unknown header most likely is, as a clause for the error: another separator,
+    or names with their units attached."""
+    if len(names) == 1:
+        for sep, title in ((";", "';'"), ("\t", "tabs"), ("|", "'|'")):
+            if sep in names[0]:
+                return f" (the header reads as one column: the file looks separated by {title}; a log is comma separated)"
+    known = KNOWN_COLUMNS + SIMULATED_COLUMNS
+    stripped = {name: re.split(r"\s*[\[(]", name, maxsplit=1)[0].strip() for name in names}
+    with_units = [f"{name!r} -> {bare!r}" for name, bare in stripped.items() if bare != name and bare in known]
+    if with_units:
+        return f" (names carry no units, every column is in SI units: {', '.join(with_units[:4])})"
+    return ""
+
+
 def _check_header(header: list[str], path: str) -> list[str]:
     names = [h.strip() for h in header]
     if not any(names):
@@ -145,7 +161,7 @@ def _check_header(header: list[str], path: str) -> list[str]:
         listed = ", ".join(f"{_short(name)} (column {k})" for k, name in unknown[:20])
         more = f" and {len(unknown) - 20} more" if len(unknown) > 20 else ""
         raise LogError(
-            f"{path}: row 1: unknown columns {listed}{more}; expected {TIME_COLUMN}, "
+            f"{path}: row 1: unknown columns {listed}{more}{_hint(names)}; expected {TIME_COLUMN}, "
             f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
         )
     for k, name in enumerate(names, start=1):
@@ -153,7 +169,7 @@ def _check_header(header: list[str], path: str) -> list[str]:
             raise LogError(f"{path}: row 1, column {k}: empty column name")
         if name not in KNOWN_COLUMNS + SIMULATED_COLUMNS:
             raise LogError(
-                f"{path}: row 1, column {k}: unknown column {_short(name)}; expected {TIME_COLUMN}, "
+                f"{path}: row 1, column {k}: unknown column {_short(name)}{_hint(names)}; expected {TIME_COLUMN}, "
                 f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
             )
         if name in seen:
