@@ -66,3 +66,24 @@ def test_missing_samples_are_left_out():
     result = analyse_output("log.csv", "w1_tip", e, {"V1": CHIRP})
     assert result.n_samples == N - len(range(0, N, 7))
     assert np.isfinite(result.autocorrelation.statistic) and np.isfinite(result.cross["V1"].statistic)
+
+
+def test_a_residual_at_the_quantisation_floor_is_not_counted_and_missed_dynamics_are():
+    """An undithered ADC (step q, noise of q / 20) on a slow signal: the residual of the right
+    model is the rounding error, coloured, at the floor q / sqrt(12): tested, not counted. A
+    missed component of half a step lifts the residual's RMS above the floor: counted, failed."""
+    from sysid.results.residual_analysis import ResidualAnalysis
+
+    q = 1e-3
+    y = 0.01 * np.sin(2 * np.pi * 3 * t)
+    logged = np.round((y + q / 20 * np.random.default_rng(4).normal(size=N)) / q) * q
+    floor = q / np.sqrt(12.0)
+    right = analyse_output("log", "strain1", logged - y, {"V1": CHIRP}, floor=floor)
+    assert right.at_resolution and not right.white
+    assert ResidualAnalysis([right]).passed and right.problems() == []
+    missed = y + 0.5 * q * np.sin(2 * np.pi * 40 * t)
+    wrong = analyse_output("log", "strain1", logged - missed, {"V1": CHIRP}, floor=floor)
+    assert not wrong.at_resolution and not wrong.white
+    assert not ResidualAnalysis([wrong]).passed and wrong.problems()
+    # Without a floor (none known) nothing is set aside.
+    assert not analyse_output("log", "strain1", logged - y, {"V1": CHIRP}).at_resolution

@@ -21,6 +21,12 @@ missing samples left out) is de-meaned and tested two ways at `CONFIDENCE` (99 %
 
 A column whose logged signal and residual both lie below its noise floor (a
 symmetric run's heading, numerically zero) carries no information and is not tested.
+A column whose residual is at its floor (RMS within `AT_RESOLUTION` of it: the
+quantisation's `q / sqrt(12)` of an undithered ADC, or the solver's error) is tested but
+not counted in the verdict: its residual is then the rounding's (or the solver's) error, a
+function of the signal and not white noise (a strain gauge quantised at 7 noise sigmas
+fails whiteness with a right model, `benchmarks/delay_search.py --quantum 1e-7`), and
+missed dynamics would raise its RMS above the floor.
 When a test fails, or even when none does, `sysid.results.diagnosis` measures which
 term of a sensor chain (offset, gain, delay, drift, spikes) would explain the
 residual; each it finds is a line naming the `--free` term (or `--loss`) that fixes
@@ -48,6 +54,9 @@ from sysid.results.diagnosis import Diagnosis, diagnose_logs
 MAX_LAG = 25  # MATLAB resid's default
 CONFIDENCE = 0.99
 Z = statistics.NormalDist().inv_cdf(0.5 + CONFIDENCE / 2)  # 2.576
+# A residual RMS within this factor of the noise floor is the floor's error (rounding, the
+# solver's): missed dynamics of up to 0.46 floor RMS (0.13 of an ADC's step) would hide in it.
+AT_RESOLUTION = 1.1
 RANK_TOL = 1e-10  # relative eigenvalue of the lagged inputs' Gram matrix below which a direction is not tested
 
 
@@ -97,6 +106,8 @@ class OutputResiduals:
     n_samples: int
     autocorrelation: CorrelationTest
     cross: dict[str, CorrelationTest] = field(default_factory=dict)
+    #: The residual is at the column's noise floor: tested, not counted in the verdict.
+    at_resolution: bool = False
 
     @property
     def white(self) -> bool:
@@ -109,6 +120,8 @@ class OutputResiduals:
     def problems(self) -> list[str]:
         a = self.autocorrelation
         found = []
+        if self.at_resolution:
+            return found
         if not a.passed:
             found.append(f"{self.output} in {self.log} is not white (Ljung-Box Q = {a.statistic:.4g} > "
                          f"{a.threshold:.4g}, {a.outside} of {MAX_LAG} lags outside the band)")
@@ -131,9 +144,14 @@ class ResidualAnalysis:
     below_floor: list[tuple[str, str]] = field(default_factory=list)
 
     @property
+    def counted(self) -> list[OutputResiduals]:
+        """The outputs the verdict counts: those whose residual is above their noise floor."""
+        return [o for o in self.outputs if not o.at_resolution]
+
+    @property
     def passed(self) -> bool:
-        """Whether every whiteness and independence test passed."""
-        return all(o.white and o.independent for o in self.outputs)
+        """Whether every counted whiteness and independence test passed."""
+        return all(o.white and o.independent for o in self.counted)
 
     @property
     def adequate(self) -> bool:
@@ -149,12 +167,17 @@ class ResidualAnalysis:
         statistics of each test are in `to_json`, and all of them in `reason`), and which sensor
         term would explain it (`diagnosis`)."""
         level = f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags"
-        if self.adequate:
-            return f"residual analysis: white and independent of the inputs ({level}): no sign of missed dynamics"
         several = len({o.log for o in self.outputs}) > 1
         label = lambda o: f"{o.output} ({o.log})" if several else o.output  # noqa: E731
-        coloured = [label(o) for o in self.outputs if not o.white]
-        correlated = [label(o) for o in self.outputs if not o.independent]
+        rounded = [label(o) for o in self.outputs if o.at_resolution and not (o.white and o.independent)]
+        aside = (f"; {_few(rounded)} at the noise floor (residual RMS within {100 * (AT_RESOLUTION - 1):.0f} % "
+                 "of the quantisation's or the solver's): their rounding error is not white and is not counted"
+                 if rounded else "")
+        if self.adequate:
+            return (f"residual analysis: white and independent of the inputs ({level}): no sign of missed "
+                    f"dynamics{aside}")
+        coloured = [label(o) for o in self.counted if not o.white]
+        correlated = [label(o) for o in self.counted if not o.independent]
         parts = [f"{_few(coloured)} not white" if coloured else "",
                  f"{_few(correlated)} correlated with an input" if correlated else ""]
         tests = "; ".join(p for p in parts if p)
@@ -173,13 +196,13 @@ class ResidualAnalysis:
         return {
             "residual_analysis": {
                 "max_lag": self.max_lag, "confidence": CONFIDENCE,
-                "white": all(o.white for o in self.outputs),
-                "independent": all(o.independent for o in self.outputs),
+                "white": all(o.white for o in self.counted),
+                "independent": all(o.independent for o in self.counted),
                 "summary": self.summary,
                 "diagnosis": [d.to_json() for d in self.diagnoses],
                 "below_noise_floor": [{"log": log, "output": name} for log, name in self.below_floor],
                 "outputs": [
-                    {"log": o.log, "output": o.output, "n_samples": o.n_samples,
+                    {"log": o.log, "output": o.output, "n_samples": o.n_samples, "at_resolution": o.at_resolution,
                      "autocorrelation": o.autocorrelation.to_json("white"),
                      "cross_correlation": {k: c.to_json("independent") for k, c in o.cross.items()}}
                     for o in self.outputs
@@ -259,16 +282,19 @@ def cross_correlation_test(
 
 def analyse_output(
     log: str, output: str, residual: Float[np.ndarray, " K"], inputs: Mapping[str, Float[np.ndarray, " K"]],
-    max_lag: int = MAX_LAG,
+    max_lag: int = MAX_LAG, floor: float = 0.0,
 ) -> OutputResiduals:
-    """Both tests for one output; inputs that stay constant carry no information and are skipped."""
+    """Both tests for one output; inputs that stay constant carry no information and are skipped.
+    `floor`: the column's noise floor, which marks a residual at it (`at_resolution`)."""
     cross = {
         name: cross_correlation_test(residual, u, max_lag)
         for name, u in inputs.items()
         if np.ptp(u[np.isfinite(residual)]) > 0
     }
-    N = int(np.sum(np.isfinite(residual)))
-    return OutputResiduals(log, output, N, autocorrelation_test(residual, max_lag), cross)
+    ok = np.isfinite(residual)
+    N = int(np.sum(ok))
+    at_floor = bool(floor > 0 and np.sqrt(np.mean(residual[ok] ** 2)) <= AT_RESOLUTION * floor)
+    return OutputResiduals(log, output, N, autocorrelation_test(residual, max_lag), cross, at_floor)
 
 
 def log_inputs(log) -> dict[str, Float[np.ndarray, " K"]]:
@@ -292,7 +318,7 @@ def analyse_logs(
     """The analysis of logs against their simulated outputs (columns in each log's output order).
 
     `floors`: per log, each output's noise floor (`sysid.problem.noise.resolution`); a
-    column below it is not tested. `free`: the measurement terms the fit had free, which
+    column below it is not tested, one whose residual is at it is not counted. `free`: the measurement terms the fit had free, which
     the diagnoses do not suggest again; `robust`: the fit used a robust loss (spikes are
     not diagnosed).
     """
@@ -304,6 +330,7 @@ def analyse_logs(
             if floors is not None and below_floor(log.outputs[name], residual, floors[k].get(name, 0.0)):
                 skipped.append((log.name, name))
                 continue
-            outputs.append(analyse_output(log.name, name, residual, inputs, max_lag))
+            floor = floors[k].get(name, 0.0) if floors is not None else 0.0
+            outputs.append(analyse_output(log.name, name, residual, inputs, max_lag, floor))
     diagnoses = diagnose_logs(logs, simulated, floors, free, robust)
     return ResidualAnalysis(outputs, max_lag, diagnoses, skipped)
