@@ -77,13 +77,17 @@ def lag_scores(t: Float[np.ndarray, " K"], logged: Float[np.ndarray, " K"], simu
     if not np.all(finite):
         return rss, slope
     tk, yk = t[keep], logged[keep]
+    # The constant is taken out by centring; the rest is a normal equation of one or two columns.
+    yc = yk - yk.mean()
+    trend = [tk - tk.mean()] if drift else []
     for j, lag in enumerate(lags):
         shifted = np.interp(tk - lag, t, simulated, left=simulated[0])
-        columns = [shifted, np.ones_like(tk)] + ([tk - t[0]] if drift else [])
-        A = np.stack(columns, axis=1)
-        coef, *_ = np.linalg.lstsq(A, yk, rcond=None)
-        r = yk - A @ coef
-        rss[j], slope[j] = float(r @ r), float(coef[0])
+        X = np.stack([shifted - shifted.mean(), *trend], axis=1)
+        gram, b = X.T @ X, X.T @ yc
+        if gram[0, 0] <= 0:
+            continue
+        coef = np.linalg.lstsq(gram, b, rcond=None)[0]
+        rss[j], slope[j] = max(float(yc @ yc - coef @ b), 0.0), float(coef[0])
     return rss, slope
 
 
