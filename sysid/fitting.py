@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sysid.data.logs import Log, LogError, load_log
-from sysid.problem.delay_search import search_delays
+from sysid.problem.delay_search import replayed, search_delays
 from sysid.problem.experiment import Conditions, Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
 from sysid.problem.grid import GridCheck, check_grid, check_options
@@ -290,6 +290,14 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
         raise shooting.ShootingError("a robust loss is solved in single shooting only", "loss")
     if not isinstance(solver, LevenbergMarquardt) or settings.starts > 1:
         raise shooting.ShootingError("multiple shooting runs its own Levenberg-Marquardt from one start")
+    # A log whose open-loop replay holds is searched on it; a balancing one on its segments,
+    # each from its start state (matched to the delayed data: a weaker guide).
+    free, delay_starts = search_delays(
+        experiments, free, settings.init,
+        simulate=(lambda: shooting.start_outputs(experiments, free, sh.segment_s, hold=sh.hold))
+        if unstable_open_loop(experiments) else (lambda: replayed(experiments, free, adaptive=True)))
+    for start in delay_starts:
+        progress.note(start.note())
     progress.note(f"multiple shooting: segments of {sh.segment_s:g} s, {len(free)} free values "
                   f"({', '.join(free.labels)}) and every segment's state; the first call compiles (minutes)")
     started = time.perf_counter()
@@ -304,7 +312,10 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
     rounds = [{"round": k, "penalty": mu, "iterations": it, "cost": c, "max_defect": dmax, "status": st.label}
               for k, (mu, it, dmax, c, st) in enumerate(fitted.rounds)]
     # Every segment of every log runs on the one grid `segment_grid` chose (or adaptively).
-    return _finish(result, [fitted.steps] * len(experiments), rounds, {"shooting": shooting.report(fitted)})
+    extra = {"shooting": shooting.report(fitted)}
+    if delay_starts:
+        extra["delay_search"] = {start.label: start.to_json() for start in delay_starts}
+    return _finish(result, [fitted.steps] * len(experiments), rounds, extra)
 
 
 def _finish(result: FitResult, steps: Sequence[GridCheck], rounds: list[dict], extra: dict,

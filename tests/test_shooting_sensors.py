@@ -118,3 +118,42 @@ def test_segments_shorter_than_a_delays_lead_are_refused():
         shooting.build([fixed], free, 0.02)
     assert info.value.reason == "segment"
     assert shooting.build([Experiment(log, model=MODEL, n_modes=1)], free, 0.02).lead == 0  # no delay: no lead
+
+
+def test_a_delay_past_the_segments_first_reach_is_searched():
+    """A 25 ms latency (10 samples) past the 20 ms the segments reach back by default, under a
+    chirp to 30 Hz whose period the latency is most of: the delay's start is searched on the
+    open-loop replay, the segments reach back 1.5 times it, and every value is within 3
+    standard errors."""
+    delay = 10 / FS
+    truth, log = clamped_log(OFFSET_W1, DRIFT_W2, delay)
+    exp = Experiment(log, model=MODEL, n_modes=1, steps="adaptive")
+    result = sysid.fit([exp], FREE, sysid.FitSettings(shooting=sysid.ShootingSettings(0.2)))
+    lead = result.extra["shooting"]["lead_samples"]
+    assert result.extra["delay_search"]["delay.w1_tip"]["adopted"]
+    assert lead > int(np.ceil(shooting.DELAY_REACH_S * FS)) and (lead - 1) / FS > delay, lead
+    want = {"zeta[0,0]": truth.zeta[0, 0], "gamma[0]": truth.gamma[0], "offset.w1_tip": OFFSET_W1,
+            "delay.w1_tip": delay, "drift.w2_tip": DRIFT_W2}
+    err = {k: (result.estimate(k) - float(v)) / result.standard_error(k) for k, v in want.items()}
+    print(f"lead {lead} samples; errors in stderr", {k: round(v, 2) for k, v in err.items()})
+    assert result.converged and all(abs(v) < 3 for v in err.values()), err
+
+
+def test_a_delay_beyond_the_reach_is_found_and_rebased_past_it():
+    """What `fit` does when a free delay ends beyond the segments' reach: `delays_beyond` names
+    it, and the problem built from the values there (`rebased`) reaches back 1.5 times it."""
+    _, log = clamped_log()
+    exp = Experiment(log, model=MODEL, n_modes=1)
+    free = build_free(FREE, [exp])
+    problem = shooting.build([exp], free, 0.2)
+    i = free.labels.index("delay.w1_tip")
+    z = np.zeros(len(free))
+    z[i] = (np.log(0.025) - float(free.u0[i])) / float(free.scale[i])
+    assert [label for label, _ in shooting.delays_beyond(problem, z)] == ["delay.w1_tip"]
+    assert shooting.delays_beyond(problem, np.zeros(len(free))) == []
+    again = shooting.rebased(free, z)
+    np.testing.assert_allclose(np.asarray(again.values(jnp.zeros(len(free)))), np.asarray(free.values(jnp.asarray(z))),
+                               rtol=1e-12)
+    grown = shooting.build([exp], again, 0.2)
+    assert grown.lead == int(np.ceil(shooting.REACH_MARGIN * 0.025 * FS - 1e-9)) + 2
+    assert shooting.delays_beyond(grown, np.zeros(len(free))) == []

@@ -324,7 +324,8 @@ SHOOTING_HINTS = {
                   "the logged Va1, Va2)",
     "encoders": " (--outputs without them)",
     "hold": " (drop --intersample Va1=zoh / Va2=zoh)",
-    "delay": " (drop --shooting: single shooting applies any delay)",
+    "delay": " (--init delay.COL=S near where it went: the segments reach back 1.5 times a delay's start; or, "
+             "on a log whose open-loop replay holds, drop --shooting)",
     "loss": " (drop --shooting or --loss)",
 }
 

@@ -7,8 +7,9 @@ on a log with a fast component is out of reach, and the fit settles on a wrong, 
 factor at 0.69 for 1.07, the column fitted to 23 %; `benchmarks/delay_search.py`).
 
 So before the fit, each free delay that has no initial guess starts where the data put it.
-The fit's own simulation at the initial guess (its step grid, its program) gives each
-delayed column `y`; for each lag `d` of whole sample intervals from 0 to `MAX_DELAY_S` (at
+A simulation at the initial guess (the open-loop replay: in single shooting on the fit's
+step grid, with its program; in multiple shooting of a balancing log, whose replay diverges,
+the segments from their start states, stitched) gives each delayed column `y`; for each lag `d` of whole sample intervals from 0 to `MAX_DELAY_S` (at
 most a quarter of the log) the log is regressed on `y(t - d)` and a constant (and time,
 where the column's drift is free), each log on its own, since gains and offsets are yet to
 be fitted; the residual sums of squares of the logs the delay acts on are added. The lag of
@@ -21,7 +22,7 @@ whose delay the data do not locate, e.g. a column below its noise).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -103,8 +104,13 @@ def _refined(lags: np.ndarray, rss: np.ndarray, j: int) -> float:
 
 def search_delays(
     experiments: Sequence[Experiment], free: FreeParameters, init: Mapping[str, object] = (),
+    simulate: Callable[[], Sequence[Sequence[np.ndarray]]] | None = None,
 ) -> tuple[FreeParameters, list[DelayStart]]:
-    """`free` with each free delay not named in `init` started at its searched lag, and the search's record."""
+    """`free` with each free delay not named in `init` started at its searched lag, and the search's record.
+
+    `simulate()`: each log's fitted columns at the initial guess through sensors without
+    delay, called only if a delay is searched (default: the open-loop replay on the fit's
+    step grid; multiple shooting passes its segments' stitched outputs)."""
     params = experiments[0].params
     given: set[FreeElement] = set()
     for token in init:
@@ -114,7 +120,7 @@ def search_delays(
     if not targets:
         return free, []
     values = np.asarray(free.values(jnp.zeros(len(free))))
-    simulated = [_simulate(exp, free, values, k) for k, exp in enumerate(experiments)]
+    simulated = simulate() if simulate is not None else replayed(experiments, free)
     u0 = np.asarray(free.u0, dtype=float).copy()
     starts = []
     for i, e in targets:
@@ -149,11 +155,16 @@ def search_delays(
     return eqx.tree_at(lambda f: f.u0, free, jnp.asarray(u0)), starts
 
 
-def _simulate(exp: Experiment, free: FreeParameters, values: np.ndarray, k: int) -> list[np.ndarray]:
-    """The fitted columns of log `k` at the free `values` through ideal sensors (the program of
-    the step grid's check: the same options and fields)."""
-    D = free.state_matrix(exp, k)
-    y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
-    sim = exp.simulate(free.params(exp.params, values), y0, options=check_options(fit_options(exp)),
-                       fields=fields_for(exp.log.output_names))
-    return list(np.asarray(output_columns(sim, exp.log.output_names)).T)
+def replayed(experiments: Sequence[Experiment], free: FreeParameters, adaptive: bool = False) -> list[list[np.ndarray]]:
+    """Each log's fitted columns at `free`'s start through ideal sensors: the open-loop replay on
+    the fit's step grid (the program of the grid's check: the same options and fields), or with
+    the log's adaptive options (`adaptive`: multiple shooting, which checks no grid)."""
+    values = np.asarray(free.values(jnp.zeros(len(free))))
+    logs = []
+    for k, exp in enumerate(experiments):
+        D = free.state_matrix(exp, k)
+        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
+        options = check_options(exp.options if adaptive else fit_options(exp))
+        sim = exp.simulate(free.params(exp.params, values), y0, options=options, fields=fields_for(exp.log.output_names))
+        logs.append(list(np.asarray(output_columns(sim, exp.log.output_names)).T))
+    return logs

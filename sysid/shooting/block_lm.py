@@ -147,10 +147,18 @@ def n_unknowns(b: Blocks) -> int:
     return b.A.shape[0] * b.A.shape[2] + b.B.shape[2]
 
 
+# A whisker of damping (relative to each diagonal entry) where no damping is meant: a
+# segment state the data do not see at all (the lateral position Y of a log without a Y
+# column: nothing else depends on it) makes the states' block singular, and its elimination
+# at zero damping numerical noise (on a balancing log's fit: the parameters' information 3 %
+# asymmetric, its eigenvalues 12-51 % off); at this damping it equals the Schur complement
+# through the dense pseudo-inverse to 1e-3.
+WHISKER = 1e-12
+
+
 def _distance(H: Normal, cost, n_free_dof):
     """Gauss-Newton step length in standard errors over all unknowns: sqrt(g^T H^-1 g) / s."""
-    # A whisker of damping: a state the data see only through the penalty stays solvable.
-    ds, dz = step(H, 1e-12)
+    ds, dz = step(H, WHISKER)
     quad = -(jnp.sum(H.gs * ds) + H.gz @ dz)
     variance = 2 * cost / jnp.maximum(n_free_dof, 1)
     return jnp.sqrt(jnp.maximum(quad, 0.0) / jnp.maximum(variance, 1e-300))
@@ -242,8 +250,8 @@ def block_levenberg_marquardt(
 
 
 def parameter_information(b: Blocks) -> Float[np.ndarray, "p p"]:
-    """The Schur complement `H_zz - H_zs H_ss^-1 H_sz` at zero damping: the parameters'
+    """The Schur complement `H_zz - H_zs H_ss^-1 H_sz` at no damping (`WHISKER`): the parameters'
     information with every segment state a nuisance value (its inverse is their covariance
     up to the residual variance; the diagonal of the full inverse's `zz` block, not of `H_zz^-1`)."""
-    S, _, _ = schur(normal_equations(b), 0.0)
+    S, _, _ = schur(normal_equations(b), WHISKER)
     return np.asarray(S)

@@ -33,8 +33,9 @@ its end. Segments overlap by the lead, each log sample is still the residual of 
 segment, and the blocks stay independent; at zero defects the overlapping spans are one
 trajectory and the fit is single shooting's. A log's first segment starts at the first
 sample, before which the output is held (as in single shooting). A delay must stay
-below the lead less one sample (where the interpolant's slopes are central), which the
-fit checks (docs/shooting.md).
+below the lead less one sample (where the interpolant's slopes are central): a free delay
+that ends beyond it starts the fit again from there with a longer lead (`fit`), and one
+still beyond after `REACH_GROWTHS` such refits is an error (docs/shooting.md).
 """
 
 from __future__ import annotations
@@ -87,6 +88,11 @@ SOLVE_FRACTION = 1e-3
 # apply (less one sample). A DAQ's or a sensor's latency is milliseconds; each segment
 # simulates these extra samples.
 DELAY_REACH_S = 0.02
+# A free delay that goes past the reach starts a new fit from where it went, the segments
+# then reaching back this factor times that delay (a shape of its own: a compile), at most
+# `REACH_GROWTHS` times. A camera's or a filter's latency is tens of ms.
+REACH_MARGIN = 1.5
+REACH_GROWTHS = 3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
 STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
@@ -348,20 +354,28 @@ def delay_lead(experiments: Sequence[Experiment], free: FreeParameters, m: int) 
     if not named:
         return 0
     dt = float(np.mean(np.diff(experiments[0].times)))
-    lead = max(int(np.ceil(DELAY_REACH_S / dt - 1e-9)), int(np.ceil(longest / dt - 1e-9)) + 2)
+    lead = max(int(np.ceil(DELAY_REACH_S / dt - 1e-9)), int(np.ceil(REACH_MARGIN * longest / dt - 1e-9)) + 2)
     if lead >= m:
         raise ShootingError(f"a delay ({', '.join(named)}) in multiple shooting needs segments longer than the "
                             f"{lead * dt:g} s each reaches back ({m * dt:g} s)", "segment")
     return lead
 
 
-def check_delays(problem: ShootingProblem, z, dt: float) -> None:
+def delays_beyond(problem: ShootingProblem, z) -> list[tuple[str, float]]:
+    """The free delays at `z` that reach further back than the segments do (less one sample)."""
+    reach = (problem.lead - 1) * float(problem.ts[1] - problem.ts[0])
+    return [(e.label, float(v)) for e, v in zip(problem.free.elements, np.asarray(problem.free.values(jnp.asarray(z))))
+            if e.is_measurement and split_name(e.name)[0] == "delay" and v > reach]
+
+
+def check_delays(problem: ShootingProblem, z) -> None:
     """`ShootingError` if a free delay at `z` reaches further back than the segments do."""
-    reach = (problem.lead - 1) * dt
-    for e, v in zip(problem.free.elements, np.asarray(problem.free.values(jnp.asarray(z)))):
-        if e.is_measurement and split_name(e.name)[0] == "delay" and v > reach:
-            raise ShootingError(f"{e.label} = {v:g} s: beyond the {reach:g} s that multiple shooting's segments "
-                                "reach back (DELAY_REACH_S); fit it by single shooting", "delay")
+    beyond = delays_beyond(problem, z)
+    if beyond:
+        reach = (problem.lead - 1) * float(problem.ts[1] - problem.ts[0])
+        label, v = beyond[0]
+        raise ShootingError(f"{label} = {v:g} s: beyond the {reach:g} s that multiple shooting's segments reach "
+                            f"back after {REACH_GROWTHS} refits that each reached further", "delay")
 
 
 def _selection(free: FreeParameters, k: int, names: tuple[str, ...]) -> np.ndarray:
@@ -671,7 +685,40 @@ def fit(
     z0=None, max_steps: int = 100, tol: float = 0.1, penalties: Sequence[float] = PENALTIES,
     defect_tol: float = DEFECT_TOL, progress=False,
 ) -> ShootingFit:
-    """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`."""
+    """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`.
+
+    A free delay that ends past the segments' reach starts the fit again from where it
+    ended, its segments reaching back `REACH_MARGIN` times that delay (`REACH_GROWTHS`
+    times at most; then `ShootingError`)."""
+    for growth in range(REACH_GROWTHS + 1):
+        fitted = _fit_rounds(experiments, free, segment_s, hold=hold, z0=z0, max_steps=max_steps, tol=tol,
+                             penalties=penalties, defect_tol=defect_tol, progress=progress)
+        problem, z = fitted.problem, fitted.solution.z
+        beyond = delays_beyond(problem, z) if problem.lead else []
+        if not beyond or growth == REACH_GROWTHS:
+            break
+        free, z0 = rebased(problem.free, z), None
+        dt = float(problem.ts[1] - problem.ts[0])
+        reach = (problem.lead - 1) * dt
+        if hasattr(progress, "note"):
+            progress.note(f"{beyond[0][0]} went to {1e3 * beyond[0][1]:.3g} ms, past the {1e3 * reach:.3g} ms the "
+                          "segments reach back: fitting again from there, the segments reaching back "
+                          f"{1e3 * REACH_MARGIN * max(v for _, v in beyond):.3g} ms")
+    if problem.lead:
+        check_delays(problem, z)
+    return fitted
+
+
+def rebased(free: FreeParameters, z) -> FreeParameters:
+    """`free` parametrised from its values at `z`: `build` then gives segments whose lead covers them."""
+    return eqx.tree_at(lambda f: f.u0, free, free.u0 + free.scale * jnp.asarray(z, float))
+
+
+def _fit_rounds(
+    experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool, z0, max_steps: int,
+    tol: float, penalties: Sequence[float], defect_tol: float, progress,
+) -> ShootingFit:
+    """`fit` with the segments' reach as `free`'s start sets it (`delay_lead`)."""
     problem = build(experiments, free, segment_s, hold=hold)
     z = jnp.zeros(len(free)) if z0 is None else jnp.asarray(z0, float)
     data = sweep_data(problem, experiments, segment_s)
@@ -705,9 +752,32 @@ def fit(
             # of the balancing benchmark took 4-6 steps each, the damping shrinking each
             # step's reach (BENCHMARKS.md, "Multiple shooting of a balancing log").
             damping = sol.damping
-    if problem.lead:
-        check_delays(problem, z, float(problem.ts[1] - problem.ts[0]))
     return ShootingFit(problem, sol, rounds, float(segment_s), steps)
+
+
+def start_outputs(experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *,
+                  hold: bool = False) -> list[list[np.ndarray]]:
+    """Each log's fitted columns at `free`'s start, every segment from its start state (the
+    fit's rule, `start_states`), stitched, with the start's delays taken back out: what a
+    free delay's start is searched on (`sysid.problem.delay_search`)."""
+    problem = build(experiments, free, segment_s, hold=hold)
+    z = jnp.zeros(len(free))
+    data = sweep_data(problem, experiments, segment_s)
+    S = start_states(problem, experiments, segment_s, z, data)
+    scale = state_scales(problem, S)
+    problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
+    out, _ = _forward(problem, jnp.asarray(S / scale), z, data)
+    values = np.asarray(free.values(z))
+    logs = []
+    for k, (exp, y) in enumerate(zip(experiments, stitch(np.asarray(out), experiments, segment_s, problem.lead))):
+        t = np.asarray(exp.times, float)
+        columns = []
+        for j, name in enumerate(problem.outputs):
+            delay = sum(float(v) for e, v in zip(free.elements, values)
+                        if e.is_measurement and e.applies_to(k) and e.name == f"delay.{name}")
+            columns.append(np.interp(t + delay, t, y[:, j]) if delay else y[:, j])
+        logs.append(columns)
+    return logs
 
 
 def stitched(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[np.ndarray]:
