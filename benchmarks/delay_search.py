@@ -7,7 +7,7 @@ strain gauge strain1 behind a latency (each of `--delays`), gauge factors 1.07 a
 offsets on both gauges, the gauges quantised (step `--quantum`, default 1e-8: about two noise sigmas), 1 % Gaussian noise on every
 column and 2 % of the samples missing. The lasers w1_tip, w2_tip are ideal. Fitted: zeta,
 gamma and the gauges' terms, once with the delay's start searched (`sysid.fit`'s default,
-`sysid.problem.delay_search`) and once from the old default start, one sample interval
+`sysid.problem.sensor_starts`) and once from the old default start, one sample interval
 (an initial guess skips the search). Run:
 `python benchmarks/delay_search.py [--fs 2000] [--seconds 3] [--delays 0.008 0.015 0.03 0.06] [--quantum 1e-8] [--seed 1]`.
 """

@@ -8,7 +8,7 @@ agree with the fixed initial state (`start_state`) and, on a rig that can fall,
 that the open-loop replay at the initial guess does not diverge (before the step
 grid is checked, which would integrate a diverging replay several times); the
 step grid is chosen (`grid.check_grid`); each free delay without an initial guess starts
-at the lag the data put it (`delay_search`); the solver runs inside the noise-model
+at the lag the data put it (`sensor_starts`); the solver runs inside the noise-model
 rounds (`noise.fit_noise`); the result is summarised, and the residual analysis
 and the adequacy verdict go into it. Multiple shooting (`FitSettings.shooting`)
 replaces the checks, the grid and the noise rounds by its own (`shooting.multiple`)
@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sysid.data.logs import Log, LogError, load_log
-from sysid.problem.delay_search import replayed, search_delays
+from sysid.problem.sensor_starts import replayed, start_sensor_terms
 from sysid.problem.experiment import Conditions, Experiment, ExperimentError
 from sysid.problem.free import FreeParameters, build_free
 from sysid.problem.grid import GridCheck, check_grid, check_options
@@ -110,7 +110,7 @@ class FitSettings(Conditions):
     `solver`: `LevenbergMarquardt(...)` or `Adam(...)`; `starts` initial guesses (the given one
     and `starts - 1` random ones around it, `seed`) in one batch, the best kept; `init`: initial
     guesses of free parameters `{token: value}` (a free delay not named there starts at the lag
-    the data put it, `delay_search`); `shooting`: `ShootingSettings` for multiple
+    the data put it, `sensor_starts`); `shooting`: `ShootingSettings` for multiple
     shooting (Levenberg-Marquardt from one start). For each log: `fixed` parameter values over
     the paper defaults, the `outputs` to fit (default every output column of the log),
     `allow_slow_sampling` (`load_log`'s, for logs given as paths) and the `Conditions` (`model`,
@@ -247,7 +247,7 @@ def fit(
             f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; off a 1e4 times tighter "
             f"solve by {grid.error_ratio:.2g} tolerances, the adaptive solve by {grid.adaptive_error_ratio:.2g})"
             if grid.substeps else "adaptive steps"))
-    free, delay_starts = search_delays(experiments, free, settings.init)
+    free, delay_starts = start_sensor_terms(experiments, free, settings.init)
     for start in delay_starts:
         progress.note(start.note())
     problem = Problem.build(experiments, free)
@@ -272,7 +272,7 @@ def fit(
     noise = noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments])
     extra = {"noise": noise, "iterations_per_round": noise_model.iterations}
     if delay_starts:
-        extra["delay_search"] = {start.label: start.to_json() for start in delay_starts}
+        extra["sensor_starts"] = {start.label: start.to_json() for start in delay_starts}
     if noise_model.outliers is not None:
         extra["robust"] = noise_model.outliers.to_json()
     return _finish(result, grids, noise_model.rounds_json(), extra, robust=loss.robust)
@@ -292,7 +292,7 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
         raise shooting.ShootingError("multiple shooting runs its own Levenberg-Marquardt from one start")
     # A log whose open-loop replay holds is searched on it; a balancing one on its segments,
     # each from its start state (matched to the delayed data: a weaker guide).
-    free, delay_starts = search_delays(
+    free, delay_starts = start_sensor_terms(
         experiments, free, settings.init,
         simulate=(lambda: shooting.start_outputs(experiments, free, sh.segment_s, hold=sh.hold))
         if unstable_open_loop(experiments) else (lambda: replayed(experiments, free, adaptive=True)))
@@ -314,7 +314,7 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
     # Every segment of every log runs on the one grid `segment_grid` chose (or adaptively).
     extra = {"shooting": shooting.report(fitted)}
     if delay_starts:
-        extra["delay_search"] = {start.label: start.to_json() for start in delay_starts}
+        extra["sensor_starts"] = {start.label: start.to_json() for start in delay_starts}
     return _finish(result, [fitted.steps] * len(experiments), rounds, extra)
 
 

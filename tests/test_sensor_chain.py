@@ -16,6 +16,7 @@ the logs share one shape, and the sigmas and the robust weights are runtime arra
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -71,7 +72,7 @@ def truth_runs():
 
 
 def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift=False, spikes=False,
-               quantum=False, seed=0, lag=0):
+               quantum=False, seed=0, lag=0, offset_scale=1.0):
     """A log through the named defects (the laser w1_tip: delay, offset, spikes; the strain
     gauge strain1: gain, bridge offset; the laser w2_tip: drift; both gauges quantised).
     `lag`: instead of `delay`, a latency of that many whole samples (exact: the truth's own
@@ -88,8 +89,8 @@ def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift
     if gain:
         logged[:, 2] *= GAIN_S1
     if offset:
-        logged[:, 0] += OFFSET_W1
-        logged[:, 2] += OFFSET_S1
+        logged[:, 0] += offset_scale * OFFSET_W1
+        logged[:, 2] += offset_scale * OFFSET_S1
     if drift:
         logged[:, 1] += DRIFT_W2 * (T - T[0])
     rng = np.random.default_rng(seed)
@@ -223,7 +224,7 @@ def test_all_defects_together(truth_runs, tmp_path):
 
 def test_a_long_latency_starts_where_the_data_put_it(truth_runs, tmp_path):
     """A 16 ms latency on the laser (a period of the chirp's top): `sysid.fit` starts the delay
-    at the lag the data put it (`delay_search`, not the default one sample interval), and
+    at the lag the data put it (`sensor_starts`, not the default one sample interval), and
     every estimate is within 3 standard errors of the truth. (Where the default start fails,
     on a strain gauge dominated by the second mode: `benchmarks/delay_search.py`.)"""
     import sysid
@@ -233,26 +234,51 @@ def test_a_long_latency_starts_where_the_data_put_it(truth_runs, tmp_path):
     path = sensor_log(tmp_path / "late.csv", truth_runs, offset=True, gain=True, lag=lag, seed=51)
     terms = {"offset.w1_tip": OFFSET_W1, "offset.strain1": OFFSET_S1, "gain.strain1": GAIN_S1, "delay.w1_tip": delay}
     result = sysid.fit([path], TERMS_DELAY, sysid.FitSettings(model=CLAMPED, n_modes=1))
-    searched = result.extra["delay_search"]["delay.w1_tip"]
+    searched = result.extra["sensor_starts"]["delay.w1_tip"]
     err = errors(result, truth, terms)
     print(f"searched start {searched}; errors in stderr", {k: round(float(v), 2) for k, v in err.items()})
     assert searched["adopted"] and abs(searched["value"] - delay) < 0.5e-3, searched
     assert searched["rss_ratio"] < 0.1, searched
     assert all(abs(v) < 3 for v in err.values()), err
     assert result.extra["adequate"], result.extra["adequacy"]
-    # An initial guess is kept as given: nothing is searched (nor simulated).
-    from sysid.problem.delay_search import search_delays
+    # The offsets start at the log's mean less the simulation's (its least-squares value there).
+    for name in ("offset.w1_tip", "offset.strain1"):
+        start = result.extra["sensor_starts"][name]["value"]
+        print(f"{name} starts at {start:.4g} (truth {terms[name]:.4g}, estimate {result.estimate(name):.4g})")
+        assert abs(start - terms[name]) < 0.2 * abs(terms[name]), (name, start)
+    # An initial guess is kept as given: nothing is started (nor simulated).
+    from sysid.problem.sensor_starts import start_sensor_terms
 
     exp = Experiment(load_log(path), model=CLAMPED, n_modes=1)
     free = build_free(TERMS_DELAY, [exp])
-    kept, starts = search_delays([exp], free, {"delay.w1_tip": 0.002})
+    kept, starts = start_sensor_terms([exp], free, {"delay.w1_tip": 0.002, "offset.w1_tip": 0.0, "offset.strain1": 0.0})
     assert starts == [] and kept is free
+
+
+def test_offsets_far_above_the_signal_start_at_the_data(truth_runs, tmp_path):
+    """Offsets 10,000 times the truth's (a zero error far above the signal): from zero
+    Levenberg-Marquardt, moving an unknown three scales per iteration,
+    runs out of iterations; started at the data's offset (`sensor_starts`) it converges and every
+    value is within 3 standard errors."""
+    import sysid
+
+    truth = truth_runs[0]
+    path = sensor_log(tmp_path / "far.csv", truth_runs, offset=True, gain=True, seed=61, offset_scale=1e4)
+    terms = {"offset.w1_tip": 1e4 * OFFSET_W1, "offset.strain1": 1e4 * OFFSET_S1, "gain.strain1": GAIN_S1}
+    settings = sysid.FitSettings(model=CLAMPED, n_modes=1)
+    result = sysid.fit([path], TERMS, settings)
+    err = errors(result, truth, terms)
+    print("offsets x1e4, started at the data: errors in stderr", {k: round(float(v), 2) for k, v in err.items()},
+          "iterations", result.iterations)
+    assert all(abs(v) < 3 for v in err.values()), err
+    with pytest.raises(sysid.FitError, match="did not converge"):
+        sysid.fit([path], TERMS, dataclasses.replace(settings, init={"offset.w1_tip": 0.0, "offset.strain1": 0.0}))
 
 
 def test_the_delay_search_finds_a_lag_between_samples():
     """`lag_scores` on a signal of its own: a two-tone signal 23.4 samples late, scaled, offset and
     noisy; the parabola's vertex puts the lag within a tenth of a sample."""
-    from sysid.problem.delay_search import _refined, lag_scores
+    from sysid.problem.sensor_starts import _refined, lag_scores
 
     t = np.arange(2000) / 1000.0
     signal = lambda s: np.sin(2 * np.pi * 13 * s) + 0.5 * np.sin(2 * np.pi * 71 * s + 1.0)
@@ -263,7 +289,7 @@ def test_the_delay_search_finds_a_lag_between_samples():
     j = int(np.argmin(rss))
     assert j == 23 and slope[j] == pytest.approx(0.8, rel=0.02)
     assert abs(_refined(lags, rss, j) - 0.0234) < 1e-4
-    # A negative slope (half a period off) is not a gain: `search_delays` skips such lags.
+    # A negative slope (half a period off) is not a gain: `start_sensor_terms` skips such lags.
     rss, slope = lag_scores(t, -logged, signal(t), lags)
     assert slope[23] < 0
 

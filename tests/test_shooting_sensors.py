@@ -130,7 +130,7 @@ def test_a_delay_past_the_segments_first_reach_is_searched():
     exp = Experiment(log, model=MODEL, n_modes=1, steps="adaptive")
     result = sysid.fit([exp], FREE, sysid.FitSettings(shooting=sysid.ShootingSettings(0.2)))
     lead = result.extra["shooting"]["lead_samples"]
-    assert result.extra["delay_search"]["delay.w1_tip"]["adopted"]
+    assert result.extra["sensor_starts"]["delay.w1_tip"]["adopted"]
     assert lead > int(np.ceil(shooting.DELAY_REACH_S * FS)) and (lead - 1) / FS > delay, lead
     want = {"zeta[0,0]": truth.zeta[0, 0], "gamma[0]": truth.gamma[0], "offset.w1_tip": OFFSET_W1,
             "delay.w1_tip": delay, "drift.w2_tip": DRIFT_W2}

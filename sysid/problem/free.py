@@ -342,7 +342,7 @@ def _measurement_start(e: FreeElement, experiments: Sequence[Experiment]) -> tup
     """The start of a free measurement term and its step scale, from the logs it acts on.
 
     The ideal sensor's value, except a delay: its log-space coordinate needs a start
-    above zero, one sample interval; `delay_search` then moves it to the lag the data
+    above zero, one sample interval; `sensor_starts` then moves it to the lag the data
     put it before the fit (`--init` gives another start, not searched).
     The step scale of an offset is its column's spread, of a drift the spread per
     duration of the log.

@@ -759,7 +759,7 @@ def start_outputs(experiments: Sequence[Experiment], free: FreeParameters, segme
                   hold: bool = False) -> list[list[np.ndarray]]:
     """Each log's fitted columns at `free`'s start, every segment from its start state (the
     fit's rule, `start_states`), stitched, with the start's delays taken back out: what a
-    free delay's start is searched on (`sysid.problem.delay_search`)."""
+    free delay's start is searched on (`sysid.problem.sensor_starts`)."""
     problem = build(experiments, free, segment_s, hold=hold)
     z = jnp.zeros(len(free))
     data = sweep_data(problem, experiments, segment_s)

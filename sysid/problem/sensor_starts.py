@@ -1,22 +1,30 @@
-"""A free delay's start, searched: the lag at which the simulation best explains the log.
+"""Where a fit's free sensor terms start: a delay at its searched lag, an offset at the data's.
 
 Levenberg-Marquardt refines a delay only within about a quarter period of the fastest
 component it sees: from the start of one sample interval, a sensor latency of many samples
 on a log with a fast component is out of reach, and the fit settles on a wrong, local answer
 (a strain gauge 30 ms behind under a 3-90 Hz chirp: the delay fitted at 8.8 ms, the gauge
-factor at 0.69 for 1.07, the column fitted to 23 %; `benchmarks/delay_search.py`).
+factor at 0.69 for 1.07, the column fitted to 23 %; `benchmarks/delay_search.py`). And it
+moves an unknown by at most three of its scales per iteration (`solvers.loop.MAX_STEP`; an
+offset's scale is its column's spread): an offset of hundreds of spreads (a current sensor's
+10 mA zero error under a run's 30 uA) takes more iterations than the fit allows.
 
-So before the fit, each free delay that has no initial guess starts where the data put it.
-A simulation at the initial guess (the open-loop replay: in single shooting on the fit's
-step grid, with its program; in multiple shooting of a balancing log, whose replay diverges,
-the segments from their start states, stitched) gives each delayed column `y`; for each lag `d` of whole sample intervals from 0 to `MAX_DELAY_S` (at
-most a quarter of the log) the log is regressed on `y(t - d)` and a constant (and time,
-where the column's drift is free), each log on its own, since gains and offsets are yet to
-be fitted; the residual sums of squares of the logs the delay acts on are added. The lag of
-the smallest sum, refined between samples by the parabola through its neighbours, is the
+So before the fit, each free delay and offset that has no initial guess starts where the
+data put it. A simulation at the initial guess (the open-loop replay: in single shooting on
+the fit's step grid, with its program; in multiple shooting of a balancing log, whose
+replay diverges, the segments from their start states, stitched) gives each column `y`.
+
+A delay: for each lag `d` of whole sample intervals from 0 to `MAX_DELAY_S` (at most a
+quarter of the log) the log is regressed on `y(t - d)` and a constant (and time, where the
+column's drift is free), each log on its own, since gains and offsets are yet to be fitted;
+the residual sums of squares of the logs the delay acts on are added. The lag of the
+smallest sum, refined between samples by the parabola through its neighbours, is the
 start, if the regression's slope there is positive (as a gain must be) and the sum is below
 `ADOPT_RATIO` of the one at the default start; otherwise the default start stays (a log
 whose delay the data do not locate, e.g. a column below its noise).
+
+An offset: the mean over the logs it acts on of `log - gain * y(t - delay)`, at the start's
+gain and delay (the searched one): its least-squares value given the simulation.
 """
 
 from __future__ import annotations
@@ -34,7 +42,7 @@ from twfbip_jax.structure.outputs import fields_for, output_columns
 from sysid.problem.experiment import Experiment
 from sysid.problem.free import FreeElement, FreeParameters, as_unconstrained, parse_name
 from sysid.problem.grid import check_options, fit_options
-from sysid.problem.measurement import split_name
+from sysid.problem.measurement import TERMS, split_name
 
 MAX_DELAY_S = 0.1  # the longest lag searched [s]: a DAQ's, a filter's or a camera's latency
 ADOPT_RATIO = 0.9  # a searched start replaces the default where it explains this much more
@@ -63,6 +71,23 @@ class DelayStart:
         return (f"{self.label} starts at {self.value * 1e3:.3g} ms: the lag at which the simulation at the initial "
                 f"guess best explains the log (residual {100 * self.rss / self.rss_default:.2g} % of that at "
                 f"{self.default * 1e3:.3g} ms)")
+
+
+@dataclass(frozen=True)
+class OffsetStart:
+    """Where one free offset starts: the mean of the log less the simulation, and the ideal
+    sensor's value it replaces."""
+
+    label: str
+    value: float
+    default: float
+
+    def to_json(self) -> dict:
+        return {"value": self.value, "default": self.default, "adopted": True}
+
+    def note(self) -> str:
+        return (f"{self.label} starts at {self.value:.4g}: the mean of the log less the simulation at the "
+                "initial guess")
 
 
 def lag_scores(t: Float[np.ndarray, " K"], logged: Float[np.ndarray, " K"], simulated: Float[np.ndarray, " K"],
@@ -102,22 +127,25 @@ def _refined(lags: np.ndarray, rss: np.ndarray, j: int) -> float:
     return float(lags[j])
 
 
-def search_delays(
+def start_sensor_terms(
     experiments: Sequence[Experiment], free: FreeParameters, init: Mapping[str, object] = (),
     simulate: Callable[[], Sequence[Sequence[np.ndarray]]] | None = None,
-) -> tuple[FreeParameters, list[DelayStart]]:
-    """`free` with each free delay not named in `init` started at its searched lag, and the search's record.
+) -> tuple[FreeParameters, list[DelayStart | OffsetStart]]:
+    """`free` with each free delay and offset not named in `init` started where the data put it,
+    and a record of each start (`DelayStart`, `OffsetStart`).
 
-    `simulate()`: each log's fitted columns at the initial guess through sensors without
-    delay, called only if a delay is searched (default: the open-loop replay on the fit's
-    step grid; multiple shooting passes its segments' stitched outputs)."""
+    `simulate()`: each log's fitted columns at the initial guess through ideal sensors,
+    called only if a term is started (default: the open-loop replay on the fit's step grid;
+    multiple shooting of a balancing log passes its segments' stitched outputs)."""
     params = experiments[0].params
     given: set[FreeElement] = set()
     for token in init:
         given.update(parse_name(token, params, len(experiments)))
     targets = [(i, e) for i, e in enumerate(free.elements)
                if e.is_measurement and split_name(e.name)[0] == "delay" and e not in given]
-    if not targets:
+    offsets = [(i, e) for i, e in enumerate(free.elements)
+               if e.is_measurement and split_name(e.name)[0] == "offset" and e not in given]
+    if not targets and not offsets:
         return free, []
     values = np.asarray(free.values(jnp.zeros(len(free))))
     simulated = simulate() if simulate is not None else replayed(experiments, free)
@@ -152,7 +180,35 @@ def search_delays(
                                  rss_default, adopted))
         if adopted:
             u0[i] = as_unconstrained(e, value)
+    started = eqx.tree_at(lambda f: f.u0, free, jnp.asarray(u0))
+    values = np.asarray(started.values(jnp.zeros(len(free))))
+    for i, e in offsets:
+        column = split_name(e.name)[1]
+        differences = []
+        for k, exp in enumerate(experiments):
+            if not (e.applies_to(k) and column in exp.log.outputs):
+                continue
+            t = np.asarray(exp.times, float)
+            y = np.asarray(simulated[k][exp.log.output_names.index(column)], float)
+            gain, delay = (_term(started, values, exp, k, term, column) for term in ("gain", "delay"))
+            shifted = np.interp(t - delay, t, y, left=y[0]) if delay else y
+            logged = np.asarray(exp.log.outputs[column], float)
+            keep = np.isfinite(logged) & np.isfinite(shifted)
+            differences.append(logged[keep] - gain * shifted[keep])
+        found = np.concatenate(differences) if differences else np.array([])
+        if found.size:
+            value = float(np.mean(found))
+            starts.append(OffsetStart(e.label, value, float(values[i])))
+            u0[i] = as_unconstrained(e, value)
     return eqx.tree_at(lambda f: f.u0, free, jnp.asarray(u0)), starts
+
+
+def _term(free: FreeParameters, values: np.ndarray, exp: Experiment, k: int, term: str, column: str) -> float:
+    """A sensor term of `column` in log `k` at the start: free, else fixed in the log's sidecar, else ideal."""
+    for e, v in zip(free.elements, values):
+        if e.is_measurement and e.name == f"{term}.{column}" and e.applies_to(k):
+            return float(v)
+    return float(exp.measurement.get(f"{term}.{column}", TERMS[term].default))
 
 
 def replayed(experiments: Sequence[Experiment], free: FreeParameters, adaptive: bool = False) -> list[list[np.ndarray]]:
