@@ -188,8 +188,7 @@ def check_replay(experiments: Sequence[Experiment], free: FreeParameters, z0) ->
         return
     values = np.asarray(free.values(z0))
     for k, exp in enumerate(experiments):
-        D = free.state_matrix(exp, k)
-        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
+        y0 = free.initial_state(exp, k, values)
         # The fitted columns' fields alone: the program of the grid check's adaptive solve.
         sim = exp.simulate(free.params(exp.params, values), y0, options=check_options(exp.options),
                            fields=fields_for(exp.log.output_names))
@@ -247,8 +246,8 @@ def fit(
             f"fixed steps, {grid.substeps} per sample interval ({grid.n_steps} in all; off a 1e4 times tighter "
             f"solve by {grid.error_ratio:.2g} tolerances, the adaptive solve by {grid.adaptive_error_ratio:.2g})"
             if grid.substeps else "adaptive steps"))
-    free, delay_starts = start_sensor_terms(experiments, free, settings.init)
-    for start in delay_starts:
+    free, term_starts = start_sensor_terms(experiments, free, settings.init)
+    for start in term_starts:
         progress.note(start.note())
     problem = Problem.build(experiments, free)
     solver = settings.solver
@@ -271,8 +270,8 @@ def fit(
     residuals = [np.asarray(_weighted_residuals(d, jnp.asarray(sim))) for d, sim in zip(problem.experiments, result.simulated)]
     noise = noise_model.to_json(residuals, [np.asarray(d.mask) for d in problem.experiments])
     extra = {"noise": noise, "iterations_per_round": noise_model.iterations}
-    if delay_starts:
-        extra["sensor_starts"] = {start.label: start.to_json() for start in delay_starts}
+    if term_starts:
+        extra["sensor_starts"] = {start.label: start.to_json() for start in term_starts}
     if noise_model.outliers is not None:
         extra["robust"] = noise_model.outliers.to_json()
     return _finish(result, grids, noise_model.rounds_json(), extra, robust=loss.robust)
@@ -292,11 +291,11 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
         raise shooting.ShootingError("multiple shooting runs its own Levenberg-Marquardt from one start")
     # A log whose open-loop replay holds is searched on it; a balancing one on its segments,
     # each from its start state (matched to the delayed data: a weaker guide).
-    free, delay_starts = start_sensor_terms(
+    free, term_starts = start_sensor_terms(
         experiments, free, settings.init,
         simulate=(lambda: shooting.start_outputs(experiments, free, sh.segment_s, hold=sh.hold))
         if unstable_open_loop(experiments) else (lambda: replayed(experiments, free, adaptive=True)))
-    for start in delay_starts:
+    for start in term_starts:
         progress.note(start.note())
     progress.note(f"multiple shooting: segments of {sh.segment_s:g} s, {len(free)} free values "
                   f"({', '.join(free.labels)}) and every segment's state; the first call compiles (minutes)")
@@ -313,8 +312,8 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
               for k, (mu, it, dmax, c, st) in enumerate(fitted.rounds)]
     # Every segment of every log runs on the one grid `segment_grid` chose (or adaptively).
     extra = {"shooting": shooting.report(fitted)}
-    if delay_starts:
-        extra["sensor_starts"] = {start.label: start.to_json() for start in delay_starts}
+    if term_starts:
+        extra["sensor_starts"] = {start.label: start.to_json() for start in term_starts}
     return _finish(result, [fitted.steps] * len(experiments), rounds, extra)
 
 

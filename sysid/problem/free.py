@@ -258,6 +258,11 @@ class FreeParameters(eqx.Module):
                 D[i] = state_direction(experiment.model.rig, n, e.state)
         return D
 
+    def initial_state(self, experiment: Experiment, k: int, values) -> Float[np.ndarray, " S"]:
+        """Log `k`'s full initial state with its free elements at `values` (on the host)."""
+        D = self.state_matrix(experiment, k)
+        return experiment.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), np.asarray(values), 0.0)
+
 
 def build_free(
     spec: str | Sequence[str],

@@ -218,8 +218,7 @@ def replayed(experiments: Sequence[Experiment], free: FreeParameters, adaptive: 
     values = np.asarray(free.values(jnp.zeros(len(free))))
     logs = []
     for k, exp in enumerate(experiments):
-        D = free.state_matrix(exp, k)
-        y0 = exp.initial_state() + D.T @ np.where(np.any(D != 0, axis=1), values, 0.0)
+        y0 = free.initial_state(exp, k, values)
         options = check_options(exp.options if adaptive else fit_options(exp))
         sim = exp.simulate(free.params(exp.params, values), y0, options=options, fields=fields_for(exp.log.output_names))
         logs.append(list(np.asarray(output_columns(sim, exp.log.output_names)).T))
