@@ -143,6 +143,29 @@ def test_block_sparse_step_equals_dense():
     np.testing.assert_allclose(np.linalg.inv(parameter_information(b)), np.linalg.inv(H)[-p:, -p:], rtol=1e-10)
 
 
+def test_parameter_information_with_a_state_no_data_see():
+    """A segment state no residual sees and nothing else depends on (a log without `Y`: the
+    lateral position) leaves the states' block singular; the parameters' information is then
+    the Schur complement through the pseudo-inverse, symmetric, as the dense one is."""
+    rng = np.random.default_rng(1)
+    N, R, d, p = 4, 7, 3, 2
+    A, Phi, G = rng.normal(size=(N, R, d)), rng.normal(size=(N, d, d)), rng.normal(size=(N, d, p))
+    A[:, :, 0] = 0.0  # state 0 is in no measured row,
+    Phi[:, 0, :], Phi[:, :, 0], Phi[:, 0, 0] = 0.0, 0.0, 1.0  # carried on unchanged,
+    G[:, 0, :] = 0.0  # and moved by no parameter
+    arr = lambda *shape: jnp.asarray(rng.normal(size=shape))
+    b = Blocks(r=arr(N, R), A=jnp.asarray(A), B=arr(N, R, p), e=arr(N, d), Phi=jnp.asarray(Phi), G=jnp.asarray(G),
+               w=jnp.asarray([3.0, 2.0, 5.0, 0.0]))
+    J = np.asarray(dense_jacobian(b))
+    H = J.T @ J
+    Hss, Hsz = H[:-p, :-p], H[:-p, -p:]
+    assert np.linalg.matrix_rank(Hss) == N * d - 1
+    dense = H[-p:, -p:] - Hsz.T @ np.linalg.pinv(Hss, rcond=1e-12) @ Hsz
+    S = parameter_information(b)
+    np.testing.assert_allclose(S, S.T, rtol=1e-8, atol=1e-8 * np.max(np.abs(S)))
+    np.testing.assert_allclose(S, dense, rtol=1e-6, atol=1e-8 * np.max(np.abs(dense)))
+
+
 def test_a_round_started_from_reweighted_blocks_equals_a_fresh_one():
     """The next penalty round may start from the last round's blocks with the defect rows
     re-weighted (no new evaluation): the same iterates as evaluating the start again."""
