@@ -24,7 +24,7 @@ symmetric run's heading, numerically zero) carries no information and is not tes
 A column whose residual is at its floor (RMS within `AT_RESOLUTION` of it: the
 quantisation's `q / sqrt(12)` of an undithered ADC, or the solver's error) is tested but
 not counted in the verdict: its residual is then the rounding's (or the solver's) error, a
-function of the signal and not white noise (a strain gauge quantised at 7 noise sigmas
+function of the signal and not white noise (a strain gauge quantised at over 20 noise sigmas
 fails whiteness with a right model, `benchmarks/delay_search.py --quantum 1e-7`), and
 missed dynamics would raise its RMS above the floor.
 When a test fails, or even when none does, `sysid.results.diagnosis` measures which
