@@ -241,6 +241,10 @@ def test_log_from_dataframe_reads_a_frame_like_a_file(tmp_path):
     assert frame.output_names == from_file.output_names and frame.ignored == ("theta1",)
     with pytest.raises(LogError, match="unknown column 'w9'"):
         Log.from_dataframe(Frame({"t": t, "w9": t}))
+    # The lab's own columns beside the log's, as a file's, once the fitted outputs are named.
+    extra = Log.from_dataframe(Frame({"t": t, "V1": t, "w1_tip": w, "sample": np.arange(20)}), fitted=("w1_tip",))
+    assert extra.ignored == ("sample",)
+    np.testing.assert_array_equal(extra.outputs["w1_tip"], from_file.outputs["w1_tip"])
 
 
 def test_cli_failed_fit_writes_nothing(clamped, tmp_path, capsys):

@@ -114,7 +114,44 @@ def test_infinite_input(tmp_path, capsys):
 def test_unknown_column(tmp_path, capsys):
     path = write(tmp_path, "t,V1,w1_tip,theta3\n0.0,0,0,0\n0.01,1,1e-6,0\n0.02,1,2e-6,0\n")
     rc, err = run_fit(capsys, *fit_args(path))
-    assert_one_line_error(rc, err, path, "row 1", "column 4", "unknown column 'theta3'", "w1_tip")
+    assert_one_line_error(rc, err, path, "row 1", "column 4", "unknown column 'theta3'", "w1_tip", "--outputs")
+
+
+def test_the_labs_own_columns_are_ignored_once_the_outputs_are_named(tmp_path):
+    text = "t,sample,V1,w1_tip,temperature\n0.0,0,0,0,21.5\n0.01,1,1,1e-6,21.5\n0.02,2,1,2e-6,21.6\n"
+    with pytest.raises(LogError, match=r"row 1: unknown columns 'sample' \(column 2\), 'temperature' \(column 5\)"):
+        load_log(write(tmp_path, text))
+    log = load_log(write(tmp_path, text), ("w1_tip",))
+    assert log.output_names == ("w1_tip",) and log.ignored == ("sample", "temperature")
+    np.testing.assert_array_equal(log.outputs["w1_tip"], [0, 1e-6, 2e-6])
+    # A misspelt fitted output is still an error, not a column silently left out.
+    with pytest.raises(LogError, match=r"no column 'w1tip' for the fitted outputs"):
+        load_log(write(tmp_path, text), ("w1tip",))
+
+
+def test_the_time_column_under_another_name_is_named(tmp_path, capsys):
+    path = write(tmp_path, GOOD.replace("t,", "time,", 1))
+    rc, err = run_fit(capsys, *fit_args(path))
+    assert_one_line_error(rc, err, path, "row 1", "unknown column 'time'", "the time column is named 't'")
+
+
+def test_comment_lines_and_numpy_savetxt_headers(tmp_path):
+    """A DAQ's `#` preamble and notes are skipped (line numbers kept in messages), and the
+    header NumPy's `savetxt(header=...)` writes as a comment is the header."""
+    t = np.arange(5) / 100.0
+    data = np.stack([t, np.ones_like(t), 1e-6 * t], axis=1)
+    path = str(tmp_path / "savetxt.csv")
+    np.savetxt(path, data, delimiter=",", header="t,V1,w1_tip")
+    log = load_log(path)
+    np.testing.assert_array_equal(log.t, t)
+    np.testing.assert_array_equal(log.outputs["w1_tip"], 1e-6 * t)
+    text = "# rig 3, 1 kHz\n# operator: A\nt,V1,w1_tip\n0.0,0,0\n# paused\n0.01,1,1e-6\n0.02,x,2e-6\n"
+    with pytest.raises(LogError, match=r"row 7, column 'V1': 'x' is not a number"):
+        load_log(write(tmp_path, text))
+    log = load_log(write(tmp_path, text.replace(",x,", ",1,")))
+    np.testing.assert_array_equal(log.t, [0.0, 0.01, 0.02])
+    with pytest.raises(LogError, match=r"row 1: holds numbers, not column names"):
+        load_log(write(tmp_path, "0.0,0,0\n0.01,1,1e-6\n0.02,1,2e-6\n"))
 
 
 @pytest.mark.parametrize("sep, said", [(";", "separated by ';'"), ("\t", "separated by tabs")])

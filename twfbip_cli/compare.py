@@ -25,7 +25,7 @@ from twfbip_jax.integration.simulate import SimulationError
 
 from sysid.problem.experiment import ZeroOutputError
 from sysid.problem.fitted import FittedModel
-from sysid.data.logs import load_log
+from sysid.data.logs import UnknownColumnError, load_log
 from sysid.results.plots import response_figure, save_figure
 from sysid.results.residual_plots import plot_residuals
 from sysid.results.validation import Comparison, compare
@@ -100,6 +100,8 @@ def main(argv: list[str]) -> int:
     except ZeroOutputError as e:  # a `twfbip simulate` CSV carries them: as `twfbip fit`, name the option
         kept = [n for n in log.output_names if n not in e.zero]
         raise UsageError(f"{e}; compare the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
+    except UnknownColumnError as e:
+        raise UsageError(f"{e} (--outputs NAMES)") from None
     except RESULT_ERRORS as e:
         raise UsageError(str(e)) from None
     say(f"simulating {len(logs)} log(s) with the model of {args.result} ({fitted.model.rig.name} rig, "

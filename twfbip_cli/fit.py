@@ -30,7 +30,7 @@ from twfbip_jax.physics.params import ParameterError, Params
 from twfbip_jax.structure.state import STATE_NAME_PATTERN
 
 from sysid.data.inputs import DEFAULT_INTERSAMPLE, KINDS
-from sysid.data.logs import OUTPUT_COLUMNS, LogError, load_log
+from sysid.data.logs import OUTPUT_COLUMNS, LogError, UnknownColumnError, load_log
 from sysid.data.sidecar import SidecarError, load_sidecar
 from sysid.problem.robust import Loss, LossError
 from sysid.fitting import (
@@ -230,6 +230,8 @@ def settings_from_args(args: argparse.Namespace) -> tuple[list, FreeParameters, 
     except ZeroOutputError as e:
         kept = [n for n in log.output_names if n not in e.zero]
         raise UsageError(f"{e}; fit the other columns with --outputs {','.join(kept)}" if kept else str(e)) from None
+    except UnknownColumnError as e:
+        raise UsageError(f"{e} (--outputs NAMES)") from None
     except (LogError, ParameterError, ExperimentError, SidecarError) as e:
         raise UsageError(str(e)) from None
     except FreeParameterError as e:

@@ -7,7 +7,9 @@ NaN output cells are missing samples; in `t` or an input they are an error. Ever
 error names the file, and the row (line number of the file, the header is row 1)
 and column where it applies, with what was expected. The other columns that
 `twfbip simulate` writes (torques, energy, modal coordinates, rates) are known and
-ignored, so its CSV is a log as it stands; `outputs=` picks the fitted columns.
+ignored, so its CSV is a log as it stands; `outputs=` picks the fitted columns, and
+with it named a column the project does not know is ignored too. Lines starting with
+`#` are comments (NumPy's `savetxt` header among them).
 MATLAB `.mat`, Parquet and HDF5 files with the same columns are read by
 `sysid.data.formats` into the same rows, and validated the same way.
 """
@@ -52,6 +54,15 @@ SLOW_SAMPLING_MIN_SAMPLES = 100
 
 class LogError(ValueError):
     """A log file cannot be used; the message names the file, row and column."""
+
+
+class UnknownColumnError(LogError):
+    """A header names columns the project does not know (`unknown`); they are ignored
+    only when the fitted outputs are named (`load_log(..., outputs=...)`)."""
+
+    def __init__(self, message: str, unknown: Sequence[str]):
+        super().__init__(message)
+        self.unknown = tuple(unknown)
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,13 +147,25 @@ def _short(text: str, length: int = 40) -> str:
     return repr(text) if len(text) <= length else repr(text[:length]) + f"... ({len(text)} characters)"
 
 
+# Said after an unknown column: a file that also carries the lab's own columns (a sample
+# counter, a temperature) is read once its fitted outputs are named.
+_NAME_THE_OUTPUTS = "; a file with other columns is read when its fitted outputs are named: the others are then ignored"
+# What a time column is often called instead of `t`.
+_TIME_NAMES = ("time", "times", "t_s", "time_s", "timestamp", "seconds", "sec", "s")
+
+
 def _hint(names: list[str]) -> str:
     """What an unknown header most likely is, as a clause for the error: another separator,
-    or names with their units attached."""
+    names with their units attached, or the time column under another name."""
     if len(names) == 1:
         for sep, title in ((";", "';'"), ("\t", "tabs"), ("|", "'|'")):
             if sep in names[0]:
                 return f" (the header reads as one column: the file looks separated by {title}; a log is comma separated)"
+    if TIME_COLUMN not in names:
+        for name in names:
+            bare = re.split(r"\s*[\[(]", name, maxsplit=1)[0].strip()
+            if bare.lower() in _TIME_NAMES:
+                return f" (the time column is named {TIME_COLUMN!r}, in seconds: {name!r} -> {TIME_COLUMN!r})"
     known = KNOWN_COLUMNS + SIMULATED_COLUMNS
     stripped = {name: re.split(r"\s*[\[(]", name, maxsplit=1)[0].strip() for name in names}
     with_units = [f"{name!r} -> {bare!r}" for name, bare in stripped.items() if bare != name and bare in known]
@@ -151,35 +174,43 @@ def _hint(names: list[str]) -> str:
     return ""
 
 
-def _check_header(header: list[str], path: str) -> list[str]:
+def _check_header(header: list[str], path: str, row: int = 1, *, other_columns: bool = False) -> list[str]:
+    """The header's names; `LogError` naming the row and column of an empty, repeated or unknown
+    one. With `other_columns` (the fitted outputs named) an unknown column is not an error:
+    it is ignored like the known ones that are not fitted."""
     names = [h.strip() for h in header]
     if not any(names):
-        raise LogError(f"{path}: row 1: the header row is empty; expected column names such as t, V1, w1_tip")
+        raise LogError(f"{path}: row {row}: the header row is empty; expected column names such as t, V1, w1_tip")
     seen: set[str] = set()
     unknown = [(k, name) for k, name in enumerate(names, start=1) if name and name not in KNOWN_COLUMNS + SIMULATED_COLUMNS]
+    if other_columns:
+        unknown = []
     if len(unknown) > 1:
         listed = ", ".join(f"{_short(name)} (column {k})" for k, name in unknown[:20])
         more = f" and {len(unknown) - 20} more" if len(unknown) > 20 else ""
-        raise LogError(
-            f"{path}: row 1: unknown columns {listed}{more}{_hint(names)}; expected {TIME_COLUMN}, "
-            f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
+        raise UnknownColumnError(
+            f"{path}: row {row}: unknown columns {listed}{more}{_hint(names)}; expected {TIME_COLUMN}, "
+            f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}{_NAME_THE_OUTPUTS}",
+            [name for _, name in unknown],
         )
     for k, name in enumerate(names, start=1):
         if name == "":
-            raise LogError(f"{path}: row 1, column {k}: empty column name")
-        if name not in KNOWN_COLUMNS + SIMULATED_COLUMNS:
-            raise LogError(
-                f"{path}: row 1, column {k}: unknown column {_short(name)}{_hint(names)}; expected {TIME_COLUMN}, "
-                f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}"
+            raise LogError(f"{path}: row {row}, column {k}: empty column name")
+        if name not in KNOWN_COLUMNS + SIMULATED_COLUMNS and not other_columns:
+            raise UnknownColumnError(
+                f"{path}: row {row}, column {k}: unknown column {_short(name)}{_hint(names)}; expected {TIME_COLUMN}, "
+                f"inputs {', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}{_NAME_THE_OUTPUTS}",
+                [name],
             )
         if name in seen:
-            raise LogError(f"{path}: row 1, column {k}: column {_short(name)} appears twice")
+            raise LogError(f"{path}: row {row}, column {k}: column {_short(name)} appears twice")
         seen.add(name)
     if TIME_COLUMN not in seen:
-        raise LogError(f"{path}: row 1: no column {TIME_COLUMN!r} (time in seconds); header is {_short(', '.join(names), 120)}")
+        raise LogError(f"{path}: row {row}: no column {TIME_COLUMN!r} (time in seconds){_hint(names)}; header is "
+                       f"{_short(', '.join(names), 120)}")
     if not any(name in seen for name in OUTPUT_COLUMNS):
         raise LogError(
-            f"{path}: row 1: no output column; expected at least one of {', '.join(OUTPUT_COLUMNS)}"
+            f"{path}: row {row}: no output column; expected at least one of {', '.join(OUTPUT_COLUMNS)}"
         )
     return names
 
@@ -195,6 +226,41 @@ def _check_time_unit(t: np.ndarray, path: str) -> None:
             f"{SLOWEST_BEAM_HZ:g} Hz, lasts {1 / SLOWEST_BEAM_HZ:.2f} s): is t in milliseconds? t is in seconds "
             "(docs/log_format.md); a log really sampled this slowly: --allow-slow-sampling"
         )
+
+
+def _is_comment(cells: list[str]) -> bool:
+    return bool(cells) and cells[0].lstrip().startswith("#")
+
+
+def _numeric(cells: list[str]) -> bool:
+    try:
+        [float(c) for c in cells if c.strip() not in MISSING_TOKENS]
+    except ValueError:
+        return False
+    return True
+
+
+def _header(numbered: list[tuple[int, list[str]]], path: str) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
+    """The header's line number and cells, and the rows below it without comments.
+
+    Lines whose first cell starts with `#` are comments (a DAQ's preamble, notes between
+    samples). NumPy's `savetxt(..., header="t,V1,w1_tip")` writes the header itself as a
+    comment, `# t,V1,w1_tip`: when the first row that is not a comment holds numbers, the
+    comment just above it is the header."""
+    rows = [(k, r) for k, r in numbered if not _is_comment(r)]
+    if not rows:
+        raise LogError(f"{path}: only comment lines (starting with '#'); expected a header row (t, inputs, outputs) "
+                       "and samples")
+    first, cells = rows[0]
+    if not _numeric(cells):
+        return first, cells, rows[1:]
+    above = [(k, r) for k, r in numbered if k < first]
+    if above:
+        k, comment = above[-1]
+        names = [comment[0].lstrip().lstrip("#").strip(), *comment[1:]]
+        return k, names, rows
+    raise LogError(f"{path}: row {first}: holds numbers, not column names; the first row is the header "
+                   f"(names such as t, V1, w1_tip)")
 
 
 def read_rows(path: str, expected: str) -> list[list[str]]:
@@ -238,18 +304,18 @@ def load_log(
     numbered = [(k, r) for k, r in enumerate(rows, start=1) if any(c.strip() for c in r)]
     if not numbered:
         raise LogError(f"{path}: empty file; expected a header row (t, inputs, outputs) and samples")
-    header_row, header = numbered[0]
-    names = _check_header(header, path)
+    header_row, header, numbered = _header(numbered, path)
+    names = _check_header(header, path, header_row, other_columns=outputs is not None)
     if outputs is not None:
         missing = [name for name in outputs if name not in names]
         if missing:
             present = [n for n in names if n in OUTPUT_COLUMNS]
             raise LogError(
-                f"{path}: row 1: no column {', '.join(map(repr, missing))} for the fitted outputs; "
+                f"{path}: row {header_row}: no column {', '.join(map(repr, missing))} for the fitted outputs; "
                 f"the file has outputs {', '.join(present) or 'none'}"
             )
     fitted = tuple(n for n in names if n in OUTPUT_COLUMNS and (outputs is None or n in outputs))
-    data = numbered[1:]
+    data = numbered
     if len(data) < 2:
         raise LogError(f"{path}: {len(data)} sample row(s); expected at least 2 rows of samples below the header")
     required = {TIME_COLUMN, *INPUT_COLUMNS}
@@ -367,19 +433,21 @@ def log_from_arrays(
 def log_from_dataframe(df, *, name: str = "<DataFrame>", fitted: Sequence[str] | None = None,
                        allow_slow_sampling: bool = False) -> Log:
     """A log from a pandas DataFrame with the columns of a log file (`t`, inputs, outputs),
-    validated as `load_log` validates a file; `df` needs only `.columns` and `df[c].to_numpy()`."""
+    validated as `load_log` validates a file; `df` needs only `.columns` and `df[c].to_numpy()`.
+    With `fitted` named, columns the project does not know are ignored, as in a file."""
     columns = [str(c) for c in df.columns]
     unknown = [c for c in columns if c not in KNOWN_COLUMNS + SIMULATED_COLUMNS]
-    if unknown:
-        raise LogError(f"{name}: unknown column {unknown[0]!r}; expected {TIME_COLUMN}, inputs "
-                       f"{', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}")
+    if unknown and fitted is None:
+        raise UnknownColumnError(f"{name}: unknown column {unknown[0]!r}{_hint(columns)}; expected {TIME_COLUMN}, inputs "
+                                 f"{', '.join(INPUT_COLUMNS)} or outputs {', '.join(OUTPUT_COLUMNS)}{_NAME_THE_OUTPUTS}",
+                                 unknown)
     if TIME_COLUMN not in columns:
-        raise LogError(f"{name}: no column {TIME_COLUMN!r} (time in seconds)")
+        raise LogError(f"{name}: no column {TIME_COLUMN!r} (time in seconds){_hint(columns)}")
     values = {c: df[c].to_numpy(dtype=float) for c in columns if c in KNOWN_COLUMNS}
     log = log_from_arrays(values.pop(TIME_COLUMN), {c: v for c, v in values.items() if c in INPUT_COLUMNS},
                           {c: v for c, v in values.items() if c in OUTPUT_COLUMNS}, name=name, fitted=fitted,
                           allow_slow_sampling=allow_slow_sampling)
-    return dataclasses.replace(log, ignored=log.ignored + tuple(c for c in columns if c in SIMULATED_COLUMNS))
+    return dataclasses.replace(log, ignored=log.ignored + tuple(c for c in columns if c not in KNOWN_COLUMNS))
 
 
 def write_log(
