@@ -150,8 +150,11 @@ def test_comment_lines_and_numpy_savetxt_headers(tmp_path):
         load_log(write(tmp_path, text))
     log = load_log(write(tmp_path, text.replace(",x,", ",1,")))
     np.testing.assert_array_equal(log.t, [0.0, 0.01, 0.02])
+    samples = "0.0,0,0\n0.01,1,1e-6\n0.02,1,2e-6\n"
     with pytest.raises(LogError, match=r"row 1: holds numbers, not column names"):
-        load_log(write(tmp_path, "0.0,0,0\n0.01,1,1e-6\n0.02,1,2e-6\n"))
+        load_log(write(tmp_path, samples))
+    with pytest.raises(LogError, match=r"row 2: holds numbers, not column names"):
+        load_log(write(tmp_path, "# rig 3, 1 kHz\n" + samples))
 
 
 @pytest.mark.parametrize("sep, said", [(";", "separated by ';'"), ("\t", "separated by tabs")])

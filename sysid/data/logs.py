@@ -258,9 +258,10 @@ def _header(numbered: list[tuple[int, list[str]]], path: str) -> tuple[int, list
     if above:
         k, comment = above[-1]
         names = [comment[0].lstrip().lstrip("#").strip(), *comment[1:]]
-        return k, names, rows
-    raise LogError(f"{path}: row {first}: holds numbers, not column names; the first row is the header "
-                   f"(names such as t, V1, w1_tip)")
+        if TIME_COLUMN in (n.strip() for n in names):  # a commented header, not a note
+            return k, names, rows
+    raise LogError(f"{path}: row {first}: holds numbers, not column names; the first row that is not a comment "
+                   f"is the header (names such as t, V1, w1_tip)")
 
 
 def read_rows(path: str, expected: str) -> list[list[str]]:
