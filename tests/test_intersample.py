@@ -143,28 +143,12 @@ def step_log(tmp_path_factory):
 
 def test_smooth_reading_of_a_step_warns(step_log):
     log = load_log(step_log)
-    # The held step is read as held (`auto`); read smoothly, it is named.
-    assert Experiment(log, model=CLAMPED, n_modes=1).intersample_warnings() == []
-    lines = Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "pchip", "V2": "spline"}).intersample_warnings()
-    assert len(lines) == 2 and "input V1" in lines[0] and "input V2" in lines[1] and "spline" in lines[1]
+    lines = Experiment(log, model=CLAMPED, n_modes=1).intersample_warnings()
+    assert len(lines) == 2 and "input V1" in lines[0] and "input V2" in lines[1]
     # The library names the setting (`intersample`), the command line its option.
-    assert "pchip" in lines[0] and all("(intersample V" in line and "zoh" in line and "--" not in line for line in lines)
+    assert all("pchip" in line and "(intersample V" in line and "zoh" in line and "--" not in line for line in lines)
     assert "t = 0.495" in lines[0]
     assert Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "zoh", "V2": "zoh"}).intersample_warnings() == []
-
-
-def test_held_channels_are_told_from_measured_and_coarsely_quantised_ones():
-    from sysid.data.inputs import held
-
-    t = np.arange(1001) / 500.0
-    rng = np.random.default_rng(1)
-    assert held(np.where(t >= 0.5, 2.0, 0.0))  # a step
-    assert held(np.repeat(rng.choice([-1.0, 1.0], size=201), 5)[:t.size])  # a PRBS held 5 samples
-    assert held(np.repeat(np.sin(np.arange(501) / 17.0), 2)[:t.size])  # a controller's output, 2 samples a tick
-    assert not held(np.where(t >= 0.5, 2.0, 0.0) + 1e-4 * rng.normal(size=t.size))  # measured with noise
-    # A slow sweep read by a coarse ADC repeats codes, changing by one code at a time: not held.
-    assert not held(np.round(100 * np.sin(2 * np.pi * 0.5 * t)) / 100)
-    assert not held(np.sin(2 * np.pi * 3.0 * t))
 
 
 def test_a_step_stands_out_from_its_neighbours_a_growing_ramp_does_not():
@@ -185,14 +169,14 @@ def test_a_step_stands_out_from_its_neighbours_a_growing_ramp_does_not():
     assert largest_step(np.sin(2 * np.pi * (1.0 + 10.0 * t) * t)) is None  # a chirp
 
 
-def test_auto_reads_a_chirp_as_a_spline_a_held_step_as_zoh_and_a_measured_step_as_pchip(step_log):
+def test_auto_reads_a_chirp_as_a_spline_and_a_step_as_pchip(step_log):
     import sysid
 
-    assert Experiment(load_log(step_log), model=CLAMPED, n_modes=1).kinds["V1"] == "zoh"
+    assert Experiment(load_log(step_log), model=CLAMPED, n_modes=1).kinds["V1"] == "pchip"
     t = np.arange(401) / 400.0
     chirp = np.asarray(jax.vmap(tj.LinearChirp(1.0, 2.0, 60.0, 1.0))(jnp.asarray(t)))
-    measured = np.where(t >= 0.5, 1.0, 0.0) + 1e-4 * np.random.default_rng(0).normal(size=t.size)
-    log = sysid.Log.from_arrays(t=t, inputs={"V1": chirp[:, 0], "V2": measured}, outputs={"w1_tip": np.sin(t)})
+    log = sysid.Log.from_arrays(t=t, inputs={"V1": chirp[:, 0], "V2": np.where(t >= 0.5, 1.0, 0.0)},
+                                outputs={"w1_tip": np.sin(t)})
     exp = Experiment(log, model=CLAMPED, n_modes=1)
     assert (exp.kinds["V1"], exp.kinds["V2"]) == ("spline", "pchip")
     assert Experiment(log, model=CLAMPED, n_modes=1, intersample={"V1": "pchip"}).kinds["V1"] == "pchip"
@@ -222,11 +206,3 @@ def test_fit_with_zoh_recovers_the_truth(step_log, tmp_path, capsys):
     assert data["steps"][0]["kind"] == "exact"
     assert data["adequacy"]["adequate"] is True
     assert {n["source"] for n in data["noise"][0].values()} == {"estimated"}
-    # The default (`auto`) reads the held step as held: the same fit.
-    default = tmp_path / "default.json"
-    assert main(["fit", step_log, "--rig", "clamped", "--modes", "1", "--free", "zeta,gamma", "--out", str(default),
-                 "--quiet"]) == 0
-    assert "warning" not in capsys.readouterr().err
-    by_default = json.loads(default.read_text())
-    assert by_default["intersample_read"] == data["intersample_read"]
-    assert by_default["estimates"] == data["estimates"]

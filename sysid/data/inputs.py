@@ -3,9 +3,8 @@
 The signal class is the core's `twfbip_jax.inputs.signals.Sampled` (the same reader
 `twfbip simulate` users get); this module only decides, per input channel
 (`V1, V2, Va1, Va2`), how its samples are read between sample times, as MATLAB's
-`iddata.InterSample`: `zoh`, `foh`, `pchip` or `spline`, or `auto` (the default,
-`DEFAULT_INTERSAMPLE`: zoh for a channel held between its changes, as a DAQ's output is,
-pchip for another channel with a step, spline for a smooth one). A channel whose
+`iddata.InterSample`: `zoh`, `foh`, `pchip` or `spline`, or `auto` (the default: spline unless
+the channel holds a step, `DEFAULT_INTERSAMPLE`). A channel whose
 samples jump by far more than they typically change, and than they change just before and
 after (a step, a PRBS level change), but which is read as a smooth kind is named by `step_warnings`: a
 smooth reading puts the step's edge a fraction of a sample early or late and
@@ -23,13 +22,12 @@ from twfbip_jax.structure.outputs import INPUT_CHANNELS, output_table
 from twfbip_jax.inputs.signals import INTERSAMPLE, intersample_kind
 
 #: `auto`, per channel from its samples: `spline` for a smooth input (a chirp, a motor law's
-#: output), which the C2 spline reconstructs to h^4; `zoh` for a channel with a step whose
-#: samples repeat exactly between its changes (`held`: a DAQ's or a digital controller's
-#: output, a step or PRBS test), which a hold reproduces exactly where the log's times are
-#: the output's updates (MATLAB's `iddata` assumes `zoh` for every channel); and `pchip` for
-#: another channel with a step (`largest_step`: a measured, noisy step), where the spline
-#: would ring on either side of the jump and pchip does not overshoot; `step_warnings` then
-#: suggests `zoh`. pchip everywhere flattens every
+#: output), which the C2 spline reconstructs to h^4, and `pchip` for one with a step
+#: (`largest_step`), where the spline would ring on either side of the jump and pchip does
+#: not overshoot; `step_warnings` then suggests `zoh`. Not `zoh` by default: the samples
+#: cannot say where between two of them an edge fell, and `zoh` puts it at the later one
+#: (up to a sample late), pchip within the interval (half a sample off at worst;
+#: docs/log_format.md has the measurements). pchip everywhere flattens every
 #: extremum of a smooth input (its slopes are zero there): on a 2-60 Hz chirp logged at
 #: 500 Hz with a tip accelerometer it biased the beam's piezo gain by 4.0 standard errors
 #: (spline: 0.3), and by 0.5 at 1 kHz (spline: 0.1), over 40 noise draws each
@@ -82,41 +80,14 @@ def logged_channels(piezo: Float[np.ndarray, "K 2"], motor: Float[np.ndarray, "K
 
 
 def resolved_kinds(kinds: Mapping[str, str], channels: Mapping[str, Float[np.ndarray, " K"]]) -> dict[str, str]:
-    """`kinds` with each `auto` channel read from its samples in `channels`: where they hold a
-    step (`largest_step`), `zoh` if the channel is `held` and `pchip` if not; `spline`
-    elsewhere (and for a channel not logged)."""
+    """`kinds` with each `auto` channel read from its samples in `channels`: `pchip` where they
+    hold a step (`largest_step`), `spline` elsewhere (and for a channel not logged)."""
     out = dict(kinds)
     for name, kind in kinds.items():
         if kind == AUTO:
             v = channels.get(name)
-            if v is None or largest_step(v) is None:
-                out[name] = "spline"
-            else:
-                out[name] = "zoh" if held(v) else "pchip"
+            out[name] = "pchip" if v is not None and largest_step(v) is not None else "spline"
     return out
-
-
-#: A channel of at most this many distinct values, repeating between changes, is held
-#: whatever its changes' sizes (a step, a PRBS, a staircase of levels).
-HELD_LEVELS = 16
-#: Over more levels, a held channel's changes vary in size (a controller's output held from
-#: tick to tick), where a smooth input read by a coarse ADC changes by one or two of its
-#: codes: held if its largest change is this many times its smallest.
-HELD_SPREAD = 4.0
-
-
-def held(values: Float[np.ndarray, " K"]) -> bool:
-    """Whether a channel is held between its changes: at least half of its samples repeat the
-    one before exactly, and it is not a smooth input quantised coarsely (one whose changes are
-    all within `HELD_SPREAD` of its smallest, over more than `HELD_LEVELS` values)."""
-    v = np.asarray(values, dtype=float)
-    d = np.abs(np.diff(v))
-    if d.size == 0 or np.count_nonzero(d == 0) < d.size / 2:
-        return False
-    moves = d[d > 0]
-    if moves.size == 0 or np.unique(v).size <= HELD_LEVELS:
-        return True
-    return float(moves.max()) >= HELD_SPREAD * float(moves.min())
 
 
 #: Changes on each side of a candidate step that set its local scale: one, so that a
