@@ -11,6 +11,15 @@ noise model, or the robust loss named), once with the terms free and once withou
 physical `zeta, gamma` only). Wall time from building the problem to the summary; the
 first fit of each free set includes its compile (the order is the tests'). One JSON line
 per fit.
+
+    PYTHONPATH=. python benchmarks/sensor_chain.py --replicates 40
+
+Whether the intervals are honest through the chain: `R` logs of the "all" case (latency,
+offsets, gauge factor, quantised gauges, spikes; fresh noise, quantisation and spikes per
+replicate), each fitted by the library's `sysid.fit` with every term free and the Huber loss,
+as a user fits one (the delay's start searched, the noise model estimated). Per value: the mean
+and the spread of the z-scores `(estimate - truth) / stderr` (0 and 1 when the standard errors
+are right) and how often the 95 % interval holds the truth.
 """
 
 from __future__ import annotations
@@ -36,10 +45,16 @@ def truth_runs():
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", default="offset,gain,drift,delay,spikes,all")
+    ap.add_argument("--replicates", type=int, default=0,
+                    help="instead of the cases: this many replicate logs of the 'all' case, their coverage")
+    ap.add_argument("--quantum-sigmas", type=float, default=2.0,
+                    help="the gauges' ADC step in noise sigmas in the replicates (default 2: dithered by the noise)")
     a = ap.parse_args(argv)
     import test_sensor_chain as sc
 
     runs = truth_runs()
+    if a.replicates:
+        return replicate_coverage(sc, runs, a.replicates, a.quantum_sigmas)
     truth = runs[0]
     folder = tempfile.mkdtemp(prefix="sensor_chain_")
     cases = {name: (defects, spec, terms, 11) for name, (defects, spec, terms, _) in sc.CASES.items()}
@@ -63,6 +78,46 @@ def main(argv=None):
             if noise.outliers is not None:
                 row["outliers"] = noise.outliers.summary
             print(json.dumps(row), flush=True)
+    return 0
+
+
+def replicate_coverage(sc, runs, replicates: int, quantum_sigmas: float) -> int:
+    import time
+
+    import numpy as np
+
+    import sysid
+
+    truth = runs[0]
+    terms = {"offset.w1_tip": sc.OFFSET_W1, "offset.strain1": sc.OFFSET_S1, "gain.strain1": sc.GAIN_S1,
+             "delay.w1_tip": sc.DELAY}
+    settings = sysid.FitSettings(model=sc.CLAMPED, n_modes=1, loss="huber")
+    folder = tempfile.mkdtemp(prefix="sensor_coverage_")
+    z, walls, failed = [], [], 0
+    for r in range(replicates):
+        path = sc.sensor_log(os.path.join(folder, f"r{r}.csv"), runs, seed=1000 + r, delay=True, offset=True,
+                             gain=True, spikes=True, quantum=True, quantum_sigmas=quantum_sigmas)
+        started = time.perf_counter()
+        try:
+            result = sysid.fit(path, sc.TERMS_DELAY, settings)
+        except sysid.FitError as e:
+            failed += 1
+            print(json.dumps(dict(replicate=r, error=str(e))), flush=True)
+            continue
+        walls.append(time.perf_counter() - started)
+        z.append(sc.errors(result, truth, terms))
+        print(json.dumps(dict(replicate=r, wall_s=round(walls[-1], 1), converged=bool(result.converged),
+                              z={k: round(float(v), 2) for k, v in z[-1].items()})), flush=True)
+    labels = list(z[0]) if z else []
+    table = np.array([[row[k] for k in labels] for row in z])
+    print(f"\ngauges quantised at {quantum_sigmas:g} noise sigmas: {len(z)} of {replicates} replicates fitted ({failed} failed); wall per fit: first "
+          f"{walls[0]:.1f} s, median of the rest {np.median(walls[1:]) if len(walls) > 1 else float('nan'):.1f} s\n")
+    print("| value | mean z | spread of z | 95 % intervals holding the truth | largest abs z |")
+    print("|---|---|---|---|---|")
+    for j, label in enumerate(labels):
+        col = table[:, j]
+        print(f"| `{label}` | {col.mean():+.2f} | {col.std(ddof=1):.2f} | {np.mean(np.abs(col) < 1.96):.0%} "
+              f"| {np.max(np.abs(col)):.2f} |")
     return 0
 
 

@@ -72,11 +72,11 @@ def truth_runs():
 
 
 def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift=False, spikes=False,
-               quantum=False, seed=0, lag=0, offset_scale=1.0):
+               quantum=False, seed=0, lag=0, offset_scale=1.0, quantum_sigmas=2.0):
     """A log through the named defects (the laser w1_tip: delay, offset, spikes; the strain
     gauge strain1: gain, bridge offset; the laser w2_tip: drift; both gauges quantised).
     `lag`: instead of `delay`, a latency of that many whole samples (exact: the truth's own
-    samples, shifted)."""
+    samples, shifted); `quantum_sigmas`: the gauges' ADC step in noise sigmas."""
     _, V, y, delayed = truth_runs
     spread = y.std(axis=0)
     logged = y.copy()
@@ -95,8 +95,8 @@ def sensor_log(path, truth_runs, *, delay=False, offset=False, gain=False, drift
         logged[:, 1] += DRIFT_W2 * (T - T[0])
     rng = np.random.default_rng(seed)
     logged += rng.normal(size=y.shape) * NOISE * spread
-    if quantum:  # a coarse ADC on the gauges: a step of 2 noise sigmas (the noise dithers it)
-        q = 2 * NOISE * spread[2:]
+    if quantum:  # a coarse ADC on the gauges: by default a step of 2 noise sigmas (the noise dithers it)
+        q = quantum_sigmas * NOISE * spread[2:]
         logged[:, 2:] = np.round(logged[:, 2:] / q) * q
     if spikes:  # 0.5 % of the laser's samples lose the target, 10-40 sigma out
         idx = rng.choice(len(T), size=len(T) // 200, replace=False)
