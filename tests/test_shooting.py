@@ -383,8 +383,12 @@ def clamped_fits():
                      model=model, n_modes=1, steps="adaptive")
     # Single shooting with the initial state free: what multiple shooting solves once its defects vanish.
     free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
-    problem = Problem.build([exp], free_single)
-    single = summarize(problem, [exp], levenberg_marquardt(problem, np.zeros((1, len(free_single)))))
+    # Both in the noise model's rounds, as `sysid.fit` runs either.
+    from sysid.problem.noise import fit_noise
+
+    problem, out, _ = fit_noise(Problem.build([exp], free_single), [exp], np.zeros((1, len(free_single))),
+                                lambda p, z: levenberg_marquardt(p, z))
+    single = summarize(problem, [exp], out, noise_model=True)
     # Multiple shooting through the library's fit, as `twfbip fit --shooting 0.2` runs it.
     import sysid
 
@@ -401,8 +405,13 @@ def test_clamped_multiple_shooting_equals_single_shooting():
     data = run["json"]
     assert data["status"] == "converged" and data["steps"] == [data["shooting"]["steps"]]
     assert data["steps"][0]["kind"] == "adaptive"
-    assert [r["iterations"] for r in data["rounds"]] == [r["iterations"] for r in data["shooting"]["rounds"]]
-    assert data["iterations"] == data["iterations_total"] == sum(r["iterations"] for r in data["rounds"])
+    last = [r for r in data["rounds"] if r["noise_round"] == data["rounds"][-1]["noise_round"]]
+    assert [r["iterations"] for r in last] == [r["iterations"] for r in data["shooting"]["rounds"]]
+    assert data["iterations"] == data["iterations_total"] == sum(r["iterations"] for r in data["rounds"]) == sum(data["iterations_per_round"])
+    # The noise model's sigmas, re-estimated from the stitched residuals, weigh the outputs.
+    assert data["covariance_from"] == "noise sigmas" and len(data["iterations_per_round"]) >= 2
+    assert {n["source"] for n in data["noise"][0].values()} == {"estimated"}
+    assert all(0.9 < n["rms_ratio"] < 1.1 for n in data["noise"][0].values()), data["noise"]
     for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
         assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
         assert se_m == pytest.approx(se_s, rel=0.05), label

@@ -72,7 +72,7 @@ from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
 from sysid.solvers.loop import INITIAL_DAMPING
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
-from sysid.problem.noise import first_guess
+from sysid.problem.noise import MAX_ROUNDS, SETTLED, NoiseModel, first_guess, resolution
 from sysid.problem.residuals import FAILED_RESIDUAL, Problem, output_spreads
 from sysid.data.smoothing import value_and_rate
 from sysid.solvers.solution import SolverOutput
@@ -683,21 +683,25 @@ def max_defect(b: Blocks) -> float:
 def fit(
     experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False,
     z0=None, max_steps: int = 100, tol: float = 0.1, penalties: Sequence[float] = PENALTIES,
-    defect_tol: float = DEFECT_TOL, progress=False,
+    defect_tol: float = DEFECT_TOL, progress=False, restart: "ShootingFit | None" = None,
 ) -> ShootingFit:
     """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`.
+
+    `z0`: the start of the free values (default: `free`'s start). `restart`: a fit of the
+    same logs and free values whose solution (values and segment states) and step grid
+    this one starts from, where only the weights changed (`fit_with_noise`).
 
     A free delay that ends past the segments' reach starts the fit again from where it
     ended, its segments reaching back `REACH_MARGIN` times that delay (`REACH_GROWTHS`
     times at most; then `ShootingError`)."""
     for growth in range(REACH_GROWTHS + 1):
         fitted = _fit_rounds(experiments, free, segment_s, hold=hold, z0=z0, max_steps=max_steps, tol=tol,
-                             penalties=penalties, defect_tol=defect_tol, progress=progress)
+                             penalties=penalties, defect_tol=defect_tol, progress=progress, restart=restart)
         problem, z = fitted.problem, fitted.solution.z
         beyond = delays_beyond(problem, z) if problem.lead else []
         if not beyond or growth == REACH_GROWTHS:
             break
-        free, z0 = rebased(problem.free, z), None
+        free, z0, restart = rebased(problem.free, z), None, None
         dt = float(problem.ts[1] - problem.ts[0])
         reach = (problem.lead - 1) * dt
         if hasattr(progress, "note"):
@@ -709,6 +713,71 @@ def fit(
     return fitted
 
 
+def fit_with_noise(
+    experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, progress=False, **options,
+) -> tuple[ShootingFit, list[Experiment], NoiseModel, list[tuple]]:
+    """`fit` inside the noise model's rounds, as single shooting's `noise.fit_noise`: each
+    output's sigma not given is re-estimated from its residual (the log less the stitched
+    segments: the maximum-likelihood sigma, floored at its `resolution`) and the fit run again
+    from its estimate until every sigma settles (`SETTLED`, `MAX_ROUNDS` fits at most).
+
+    The first round weighs each output by its differenced MAD (`first_guess`), which a
+    signal that changes much from sample to sample inflates: on a 200 Hz balancing log the
+    beams' tips and the motor currents 7-15 times their noise, so the tilts and the position
+    carried the fit and one variance scale set every standard error (`K_t`'s 95 % interval
+    held the truth in 89 % of replicate logs, `zeta`'s standard errors were 2-5 times the
+    estimates' spread; BENCHMARKS.md, "Multiple shooting through sensors"). Returns the last
+    fit, the experiments with the final sigmas as given noise (what its weights were), the
+    `NoiseModel`, and every fit's penalty rounds as `(noise round, *ShootingFit.rounds[i])`."""
+    given = [{n: n in e.noise for n in e.log.output_names} for e in experiments]
+    floor = [{n: resolution(e, n) for n in e.log.output_names} for e in experiments]
+    fitted = fit(experiments, free, segment_s, progress=progress, **options)
+    fits = [fitted]
+    sigma = [first_guess(e) for e in experiments]
+    while fitted.converged and len(fits) < MAX_ROUNDS and not all(all(g.values()) for g in given):
+        new = [{n: sig[n] if g[n] else max(ml, floor_[n]) for n, ml in residual_sigmas(fitted, [e])[0].items()}
+               for e, sig, g, floor_ in zip(experiments, sigma, given, floor)]
+        change = max(abs(n_[k] / s_[k] - 1.0) for n_, s_ in zip(new, sigma) for k in n_)
+        if change < SETTLED:
+            break
+        sigma = new
+        experiments = [dataclasses.replace(e, noise=dict(sig)) for e, sig in zip(experiments, sigma)]
+        if hasattr(progress, "note"):
+            progress.note(f"noise model: the sigmas moved by up to {100 * change:.0f} %; fitting again with them")
+        # Only the weights changed: from the last solution and its step grid, at its final
+        # penalty (and the higher ones if the defects need them). Should that not converge,
+        # the whole continuation again from the last estimate.
+        mu = fitted.rounds[-1][0]
+        last = dict(options, penalties=tuple(p for p in options.get("penalties", PENALTIES) if p >= mu) or (mu,))
+        again = fit(experiments, fitted.problem.free, segment_s, restart=fitted, progress=progress, **last)
+        if not again.converged:
+            again = fit(experiments, fitted.problem.free, segment_s, z0=fitted.solution.z, progress=progress, **options)
+        fitted = again
+        fits.append(fitted)
+    names = [e.log.output_names for e in experiments]
+    model = NoiseModel(
+        names, [np.array([sig[n] for n in ns]) for sig, ns in zip(sigma, names)],
+        [np.array([g[n] for n in ns]) for g, ns in zip(given, names)],
+        [np.array([f[n] for n in ns]) for f, ns in zip(floor, names)],
+        [f.iterations for f in fits], costs=[f.rounds[-1][3] for f in fits], start_costs=[[] for _ in fits],
+        statuses=[f.rounds[-1][4].label for f in fits],
+    )
+    rounds = [(k, *r) for k, f in enumerate(fits) for r in f.rounds]
+    return fitted, list(experiments), model, rounds
+
+
+def residual_sigmas(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[dict[str, float]]:
+    """Per log, each output's RMS residual (the log less the stitched segments) over its samples."""
+    out = []
+    for exp, sim in zip(experiments, stitched(fit, experiments)):
+        row = {}
+        for j, name in enumerate(exp.log.output_names):
+            r = np.asarray(exp.log.outputs[name]) - sim[:, j]
+            row[name] = float(np.sqrt(np.mean(r[np.isfinite(r)] ** 2)))
+        out.append(row)
+    return out
+
+
 def rebased(free: FreeParameters, z) -> FreeParameters:
     """`free` parametrised from its values at `z`: `build` then gives segments whose lead covers them."""
     return eqx.tree_at(lambda f: f.u0, free, free.u0 + free.scale * jnp.asarray(z, float))
@@ -716,21 +785,26 @@ def rebased(free: FreeParameters, z) -> FreeParameters:
 
 def _fit_rounds(
     experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool, z0, max_steps: int,
-    tol: float, penalties: Sequence[float], defect_tol: float, progress,
+    tol: float, penalties: Sequence[float], defect_tol: float, progress, restart=None,
 ) -> ShootingFit:
     """`fit` with the segments' reach as `free`'s start sets it (`delay_lead`)."""
     problem = build(experiments, free, segment_s, hold=hold)
-    z = jnp.zeros(len(free)) if z0 is None else jnp.asarray(z0, float)
-    data = sweep_data(problem, experiments, segment_s)
-    S = start_states(problem, experiments, segment_s, z, data)
-    scale = state_scales(problem, S)
-    problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
-    s = jnp.asarray(S / scale)
-    on_grid, steps = ((None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive"
-                      else segment_grid(problem, s, z, data))
-    problem = on_grid if on_grid is not None else dataclasses.replace(
-        problem, options=segment_options(problem.options, scale, defect_tol))
-    rounds, start, damping = [], None, INITIAL_DAMPING
+    if restart is not None:  # its states, scales and steps; this problem's weights
+        s, z, steps = restart.solution.s, restart.solution.z, restart.steps
+        problem = dataclasses.replace(problem, options=restart.problem.options, state_scale=restart.problem.state_scale)
+    else:
+        z = jnp.zeros(len(free)) if z0 is None else jnp.asarray(z0, float)
+        data = sweep_data(problem, experiments, segment_s)
+        S = start_states(problem, experiments, segment_s, z, data)
+        scale = state_scales(problem, S)
+        problem = eqx.tree_at(lambda p: p.state_scale, problem, jnp.asarray(scale))
+        s = jnp.asarray(S / scale)
+        on_grid, steps = ((None, GridCheck(0, 0, np.nan)) if experiments[0].steps == "adaptive"
+                          else segment_grid(problem, s, z, data))
+        problem = on_grid if on_grid is not None else dataclasses.replace(
+            problem, options=segment_options(problem.options, scale, defect_tol))
+    # A restart is at an optimum already, where Gauss-Newton steps are good: its final damping.
+    rounds, start, damping = [], None, INITIAL_DAMPING if restart is None else restart.solution.damping
     penalties = [float(mu) for mu in penalties]
     for i, mu in enumerate(penalties):
         problem = eqx.tree_at(lambda p: p.penalty, problem, jnp.asarray(mu))
@@ -839,15 +913,18 @@ def report(fit: ShootingFit) -> dict:
     }
 
 
-def summarize(fit: ShootingFit, experiments: Sequence[Experiment]):
-    """The `FitResult` of a multiple-shooting fit (standard errors with the states as nuisance values)."""
+def summarize(fit: ShootingFit, experiments: Sequence[Experiment], *, noise_model: bool = False):
+    """The `FitResult` of a multiple-shooting fit (standard errors with the states as nuisance values).
+
+    `noise_model`: the weights are the noise model's sigmas (`fit_with_noise`), so the
+    covariance is taken as it stands; else it is scaled by the residual variance."""
     from sysid.results.result import summarize as summarize_fit
 
     out, nuisance = solver_output(fit, experiments)
     # The logs' data, for fit percent and plots; adaptive steps, so that no step grid is
     # checked (the check simulates each whole log three times and is not used here).
     problem = Problem.build([dataclasses.replace(e, steps="adaptive") for e in experiments], fit.problem.free)
-    result = summarize_fit(problem, experiments, out, nuisance=nuisance)
+    result = summarize_fit(problem, experiments, out, nuisance=nuisance, noise_model=noise_model)
     p = fit.problem
     S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
     names = [f"{c}" for c in p.model.rig.free_names(p.n_modes)]
