@@ -725,7 +725,7 @@ def fit_with_noise(
     signal that changes much from sample to sample inflates: on a 200 Hz balancing log the
     beams' tips and the motor currents 7-15 times their noise, so the tilts and the position
     carried the fit and one variance scale set every standard error (`K_t`'s 95 % interval
-    held the truth in 89 % of replicate logs, `zeta`'s standard errors were 2-5 times the
+    held the truth in 90 % of replicate logs, `zeta`'s standard errors were 2-5 times the
     estimates' spread; BENCHMARKS.md, "Multiple shooting through sensors"). Returns the last
     fit, the experiments with the final sigmas as given noise (what its weights were), the
     `NoiseModel`, and every fit's penalty rounds as `(noise round, *ShootingFit.rounds[i])`."""
