@@ -27,3 +27,16 @@ def timed(fn, repeats: int = 3) -> tuple[float, float]:
         jax.block_until_ready(fn())
         best = min(best, time.perf_counter() - t)
     return first, best
+
+
+def z_score_table(rows: list[dict]) -> str:
+    """A Markdown table of replicate fits' z-scores `(estimate - truth) / stderr`, one dict of
+    `{label: z}` per replicate: per value the mean and spread (0 and 1 when the standard
+    errors are right), how often the 95 % interval held the truth, and the largest |z|."""
+    labels = list(rows[0])
+    table = np.array([[row[k] for k in labels] for row in rows])
+    lines = ["| value | mean z | spread of z | 95 % intervals holding the truth | largest abs z |", "|---|---|---|---|---|"]
+    for label, col in zip(labels, table.T):
+        lines.append(f"| `{label}` | {col.mean():+.2f} | {col.std(ddof=1):.2f} | {np.mean(np.abs(col) < 1.96):.0%} "
+                     f"| {np.max(np.abs(col)):.2f} |")
+    return "\n".join(lines)

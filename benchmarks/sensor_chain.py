@@ -108,16 +108,13 @@ def replicate_coverage(sc, runs, replicates: int, quantum_sigmas: float) -> int:
         z.append(sc.errors(result, truth, terms))
         print(json.dumps(dict(replicate=r, wall_s=round(walls[-1], 1), converged=bool(result.converged),
                               z={k: round(float(v), 2) for k, v in z[-1].items()})), flush=True)
-    labels = list(z[0]) if z else []
-    table = np.array([[row[k] for k in labels] for row in z])
+    if not z:
+        return 1
+    from common import z_score_table
+
     print(f"\ngauges quantised at {quantum_sigmas:g} noise sigmas: {len(z)} of {replicates} replicates fitted ({failed} failed); wall per fit: first "
           f"{walls[0]:.1f} s, median of the rest {np.median(walls[1:]) if len(walls) > 1 else float('nan'):.1f} s\n")
-    print("| value | mean z | spread of z | 95 % intervals holding the truth | largest abs z |")
-    print("|---|---|---|---|---|")
-    for j, label in enumerate(labels):
-        col = table[:, j]
-        print(f"| `{label}` | {col.mean():+.2f} | {col.std(ddof=1):.2f} | {np.mean(np.abs(col) < 1.96):.0%} "
-              f"| {np.max(np.abs(col)):.2f} |")
+    print(z_score_table(z))
     return 0
 
 

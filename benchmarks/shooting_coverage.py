@@ -113,17 +113,12 @@ def main(argv=None):
                               z={k: round(float(v), 2) for k, v in rows[-1].items()})), flush=True)
     if not rows:
         return 1
-    labels = list(rows[0])
-    table = np.array([[row[k] for k in labels] for row in rows])
+    from common import z_score_table
+
     rest = f"{np.median(walls[1:]):.1f}" if len(walls) > 1 else "-"
     print(f"\n{len(rows)} of {a.replicates} replicates fitted ({failed} failed); {a.t1:g} s at {a.rate:g} Hz, "
           f"n = {a.modes}, segments of {a.segment:g} s; wall per fit: first {walls[0]:.1f} s, median of the rest {rest} s\n")
-    print("| value | mean z | spread of z | 95 % intervals holding the truth | largest abs z |")
-    print("|---|---|---|---|---|")
-    for j, label in enumerate(labels):
-        col = table[:, j]
-        print(f"| `{label}` | {col.mean():+.2f} | {col.std(ddof=1):.2f} | {np.mean(np.abs(col) < 1.96):.0%} "
-              f"| {np.max(np.abs(col)):.2f} |")
+    print(z_score_table(rows))
     return 0
 
 
