@@ -300,7 +300,7 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
     progress.note(f"multiple shooting: segments of {sh.segment_s:g} s, {len(free)} free values "
                   f"({', '.join(free.labels)}) and every segment's state; the first call compiles (minutes)")
     started = time.perf_counter()
-    fitted, weighted, noise_model, all_rounds = shooting.fit_with_noise(
+    fitted, noise_model, all_rounds = shooting.fit_with_noise(
         experiments, free, sh.segment_s, hold=sh.hold, max_steps=solver.max_steps, tol=solver.tol,
         penalties=sh.penalties, defect_tol=sh.defect_tol, progress=progress)
     progress.note(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
@@ -313,10 +313,9 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
     # `shooting` entry's rounds).
     rounds = [{"round": k, "noise_round": n, "penalty": mu, "iterations": it, "cost": c, "max_defect": dmax,
                "status": st.label} for k, (n, mu, it, dmax, c, st) in enumerate(all_rounds)]
-    residuals = [np.stack([(np.asarray(e.log.outputs[n]) - sim[:, j]) / sigma[j] for j, n in enumerate(e.log.output_names)],
-                          axis=1) for e, sim, sigma in zip(weighted, shooting.stitched(fitted, weighted), noise_model.sigma)]
-    masks = [np.isfinite(r) for r in residuals]
-    noise = noise_model.to_json([np.where(m, r, 0.0) for r, m in zip(residuals, masks)], masks)
+    weighted = [r / sigma for r, sigma in zip(shooting.residuals(fitted, experiments), noise_model.sigma)]
+    masks = [np.isfinite(r) for r in weighted]
+    noise = noise_model.to_json([np.where(m, r, 0.0) for r, m in zip(weighted, masks)], masks)
     # Every segment of every log runs on the one grid `segment_grid` chose (or adaptively).
     extra = {"shooting": shooting.report(fitted), "noise": noise, "iterations_per_round": noise_model.iterations}
     if term_starts:

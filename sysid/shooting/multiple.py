@@ -715,7 +715,7 @@ def fit(
 
 def fit_with_noise(
     experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, progress=False, **options,
-) -> tuple[ShootingFit, list[Experiment], NoiseModel, list[tuple]]:
+) -> tuple[ShootingFit, NoiseModel, list[tuple]]:
     """`fit` inside the noise model's rounds, as single shooting's `noise.fit_noise`: each
     output's sigma not given is re-estimated from its residual (the log less the stitched
     segments: the maximum-likelihood sigma, floored at its `resolution`) and the fit run again
@@ -727,16 +727,17 @@ def fit_with_noise(
     carried the fit and one variance scale set every standard error (`K_t`'s 95 % interval
     held the truth in 90 % of replicate logs, `zeta`'s standard errors were 2-5 times the
     estimates' spread; BENCHMARKS.md, "Multiple shooting through sensors"). Returns the last
-    fit, the experiments with the final sigmas as given noise (what its weights were), the
-    `NoiseModel`, and every fit's penalty rounds as `(noise round, *ShootingFit.rounds[i])`."""
+    fit, the `NoiseModel` (its sigmas are the last fit's weights), and every fit's penalty
+    rounds as `(noise round, *ShootingFit.rounds[i])`."""
     given = [{n: n in e.noise for n in e.log.output_names} for e in experiments]
     floor = [{n: resolution(e, n) for n in e.log.output_names} for e in experiments]
     fitted = fit(experiments, free, segment_s, progress=progress, **options)
     fits = [fitted]
     sigma = [first_guess(e) for e in experiments]
     while fitted.converged and len(fits) < MAX_ROUNDS and not all(all(g.values()) for g in given):
-        new = [{n: sig[n] if g[n] else max(ml, floor_[n]) for n, ml in residual_sigmas(fitted, [e])[0].items()}
-               for e, sig, g, floor_ in zip(experiments, sigma, given, floor)]
+        rms = [np.sqrt(np.nanmean(r**2, axis=0)) for r in residuals(fitted, experiments)]
+        new = [{n: sig[n] if g[n] else max(float(ml), floor_[n]) for n, ml in zip(e.log.output_names, rms_)}
+               for e, sig, g, floor_, rms_ in zip(experiments, sigma, given, floor, rms)]
         change = max(abs(n_[k] / s_[k] - 1.0) for n_, s_ in zip(new, sigma) for k in n_)
         if change < SETTLED:
             break
@@ -763,19 +764,14 @@ def fit_with_noise(
         statuses=[f.rounds[-1][4].label for f in fits],
     )
     rounds = [(k, *r) for k, f in enumerate(fits) for r in f.rounds]
-    return fitted, list(experiments), model, rounds
+    return fitted, model, rounds
 
 
-def residual_sigmas(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[dict[str, float]]:
-    """Per log, each output's RMS residual (the log less the stitched segments) over its samples."""
-    out = []
-    for exp, sim in zip(experiments, stitched(fit, experiments)):
-        row = {}
-        for j, name in enumerate(exp.log.output_names):
-            r = np.asarray(exp.log.outputs[name]) - sim[:, j]
-            row[name] = float(np.sqrt(np.mean(r[np.isfinite(r)] ** 2)))
-        out.append(row)
-    return out
+def residuals(fit: ShootingFit, experiments: Sequence[Experiment]) -> list[Float[np.ndarray, "K m"]]:
+    """Each log's residuals `(K, outputs)` in the outputs' units: the log less the stitched
+    segments, NaN where a sample is missing."""
+    return [np.stack([np.asarray(exp.log.outputs[n], float) for n in exp.log.output_names], axis=1) - sim
+            for exp, sim in zip(experiments, stitched(fit, experiments))]
 
 
 def rebased(free: FreeParameters, z) -> FreeParameters:
