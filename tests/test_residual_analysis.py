@@ -87,3 +87,31 @@ def test_a_residual_at_the_quantisation_floor_is_not_counted_and_missed_dynamics
     assert not ResidualAnalysis([wrong]).passed and wrong.problems()
     # Without a floor (none known) nothing is set aside.
     assert not analyse_output("log", "strain1", logged - y, {"V1": CHIRP}).at_resolution
+
+
+def test_after_a_robust_loss_spikes_do_not_decide_the_tests_and_missed_dynamics_still_do():
+    """0.5 % spikes of 10-40 sigma in white noise: raw, they fail the independence test of a
+    smooth input in a sixth of the draws, not 1 %; clipped at `ROBUST_CLIP` robust sigmas (what a robust
+    fit's residuals are tested as) the tests hold their level, and a residual driven by the
+    input still fails."""
+    from sysid.results.residual_analysis import ROBUST_CLIP, clipped
+
+    rng = np.random.default_rng(5)
+    draws, raw_pass, clipped_white, clipped_independent, missed = 60, 0, 0, 0, 0
+    for _ in range(draws):
+        e = rng.normal(size=N)
+        idx = rng.choice(N, size=N // 200, replace=False)
+        e[idx] += rng.choice([-1, 1], idx.size) * rng.uniform(10, 40, idx.size)
+        raw_pass += cross_correlation_test(e, CHIRP).passed
+        c = clipped(e)
+        assert np.max(np.abs(c - np.median(e))) <= ROBUST_CLIP * 1.5  # the robust sigma is near 1
+        clipped_white += autocorrelation_test(c).passed
+        clipped_independent += cross_correlation_test(c, CHIRP).passed
+        missed += cross_correlation_test(clipped(e + 0.6 * np.roll(CHIRP, 4)), CHIRP).passed
+    print(f"raw independent {raw_pass}/{draws}; clipped white {clipped_white}, independent {clipped_independent}; "
+          f"missed dynamics passed {missed}")
+    assert raw_pass <= draws - 6  # measured: 50 of 60 passed
+    assert clipped_white >= draws - 3 and clipped_independent >= draws - 3
+    assert missed == 0
+    gaps = np.full(N, np.nan)
+    assert np.all(np.isnan(clipped(gaps)))  # nothing measured: nothing to clip

@@ -184,6 +184,9 @@ def test_spikes_robust_loss_and_diagnosis(truth_runs, tmp_path):
         print(f"spikes, {loss} ({TIMES[f'spikes: {loss}']:.1f} s, {noise.rounds} rounds): errors in stderr",
               {k: round(float(v), 2) for k, v in err.items()}, noise.outliers.summary)
         assert all(abs(v) < 3 for v in err.values()), err
+        # The tests see the residual clipped (residual_analysis.ROBUST_CLIP): the spikes the
+        # loss down-weighted do not fail a right model.
+        assert analysis.adequate, analysis.summary
         found = noise.outliers.rows[0][0]
         assert len(found) >= 4 and noise.outliers.rows[0][1].size == 0, noise.outliers.summary
     # Without spikes a robust loss costs little: huber:2.5 within 0.1 stderr of least squares

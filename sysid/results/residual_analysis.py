@@ -27,6 +27,14 @@ not counted in the verdict: its residual is then the rounding's (or the solver's
 function of the signal and not white noise (a strain gauge quantised at over 20 noise sigmas
 fails whiteness with a right model, `benchmarks/delay_search.py --quantum 1e-7`), and
 missed dynamics would raise its RMS above the floor.
+After a robust loss the tests see each residual clipped at `ROBUST_CLIP` robust sigmas
+about its median. The tests' null distributions rest on sums over many comparable
+samples, and a few spikes of tens of sigmas, which the loss has down-weighted, carry
+most of a residual's energy and would decide them alone: on a clamped log with 0.5 %
+spikes of 10-40 sigma the Huber fit's estimates were within 2 standard errors, yet the
+laser's residual failed independence of the chirp (statistic 125 against 77). A
+clipped white residual is still white (clipping acts sample by sample), so the level
+holds; a residual that misses dynamics is barely changed.
 When a test fails, or even when none does, `sysid.results.diagnosis` measures which
 term of a sensor chain (offset, gain, delay, drift, spikes) would explain the
 residual; each it finds is a line naming the `--free` term (or `--loss`) that fixes
@@ -49,9 +57,10 @@ import statistics
 import numpy as np
 from jaxtyping import Float
 
-from sysid.results.diagnosis import Diagnosis, diagnose_logs
+from sysid.results.diagnosis import MAD_TO_SIGMA, Diagnosis, diagnose_logs
 
 MAX_LAG = 25  # MATLAB resid's default
+ROBUST_CLIP = 3.0  # robust sigmas at which a robust fit's residual is clipped for the tests
 CONFIDENCE = 0.99
 Z = statistics.NormalDist().inv_cdf(0.5 + CONFIDENCE / 2)  # 2.576
 # A residual RMS within this factor of the noise floor is the floor's error (rounding, the
@@ -311,6 +320,19 @@ def below_floor(measured: Float[np.ndarray, " K"], residual: Float[np.ndarray, "
     return bool(np.std(measured[ok]) <= floor and np.sqrt(np.mean(residual[ok] ** 2)) <= floor)
 
 
+def clipped(residual: Float[np.ndarray, " K"], floor: float = 0.0) -> Float[np.ndarray, " K"]:
+    """`residual` clipped at `ROBUST_CLIP` robust sigmas (1.4826 MAD, at least `floor`) about
+    its median; missing samples (NaN) stay missing."""
+    ok = np.isfinite(residual)
+    if not np.any(ok):
+        return residual
+    centre = float(np.median(residual[ok]))
+    sigma = max(MAD_TO_SIGMA * float(np.median(np.abs(residual[ok] - centre))), floor)
+    if not sigma > 0:
+        return residual
+    return np.where(ok, np.clip(residual, centre - ROBUST_CLIP * sigma, centre + ROBUST_CLIP * sigma), np.nan)
+
+
 def analyse_logs(
     logs: Sequence, simulated: Sequence[Float[np.ndarray, "K m"]], max_lag: int = MAX_LAG,
     floors: Sequence[Mapping[str, float]] | None = None, free: Sequence[str] = (), robust: bool = False,
@@ -320,7 +342,7 @@ def analyse_logs(
     `floors`: per log, each output's noise floor (`sysid.problem.noise.resolution`); a
     column below it is not tested, one whose residual is at it is not counted. `free`: the measurement terms the fit had free, which
     the diagnoses do not suggest again; `robust`: the fit used a robust loss (spikes are
-    not diagnosed).
+    not diagnosed, and the tests see the residuals `clipped`).
     """
     outputs, skipped = [], []
     for k, (log, sim) in enumerate(zip(logs, simulated)):
@@ -331,6 +353,8 @@ def analyse_logs(
                 skipped.append((log.name, name))
                 continue
             floor = floors[k].get(name, 0.0) if floors is not None else 0.0
+            if robust:
+                residual = clipped(residual, floor)
             outputs.append(analyse_output(log.name, name, residual, inputs, max_lag, floor))
     diagnoses = diagnose_logs(logs, simulated, floors, free, robust)
     return ResidualAnalysis(outputs, max_lag, diagnoses, skipped)
