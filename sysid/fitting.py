@@ -285,8 +285,6 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
                   progress: Progress) -> FitResult:
     solver, sh = settings.solver, settings.shooting
     loss = settings.loss if isinstance(settings.loss, Loss) else Loss.parse(settings.loss)
-    if loss.robust:
-        raise shooting.ShootingError("a robust loss is solved in single shooting only", "loss")
     if not isinstance(solver, LevenbergMarquardt) or settings.starts > 1:
         raise shooting.ShootingError("multiple shooting runs its own Levenberg-Marquardt from one start")
     # A log whose open-loop replay holds is searched on it; a balancing one on its segments,
@@ -302,9 +300,9 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
     started = time.perf_counter()
     fitted, noise_model, all_rounds = shooting.fit_with_noise(
         experiments, free, sh.segment_s, hold=sh.hold, max_steps=solver.max_steps, tol=solver.tol,
-        penalties=sh.penalties, defect_tol=sh.defect_tol, progress=progress)
+        penalties=sh.penalties, defect_tol=sh.defect_tol, progress=progress, loss=loss)
     progress.note(f"solver finished in {time.perf_counter() - started:.1f} s ({noise_model.rounds} noise-model rounds)")
-    result = shooting.summarize(fitted, experiments, noise_model=True)
+    result = shooting.summarize(fitted, experiments, noise_model=True, loss=loss)
     status = fitted.rounds[-1][4]
     if not fitted.converged:
         raise FitError(f"the multiple-shooting fit did not converge: {result.message}", kind="not_converged",
@@ -320,7 +318,9 @@ def _fit_shooting(experiments: Sequence[Experiment], free: FreeParameters, setti
     extra = {"shooting": shooting.report(fitted), "noise": noise, "iterations_per_round": noise_model.iterations}
     if term_starts:
         extra["sensor_starts"] = {start.label: start.to_json() for start in term_starts}
-    return _finish(result, [fitted.steps] * len(experiments), rounds, extra)
+    if noise_model.outliers is not None:
+        extra["robust"] = noise_model.outliers.to_json()
+    return _finish(result, [fitted.steps] * len(experiments), rounds, extra, robust=loss.robust)
 
 
 def _finish(result: FitResult, steps: Sequence[GridCheck], rounds: list[dict], extra: dict,

@@ -358,9 +358,13 @@ def test_continuity_defects_below_tolerance(balance_fit):
 # --- a stable clamped log: the same estimate as single shooting --------------------------------
 
 
-def clamped_fits():
+SPIKES = {37: 18.0, 90: -25.0, 151: 30.0, 203: -15.0}  # sample: size in noise sigmas (a laser losing its target)
+
+
+def clamped_fits(loss="squared", spikes=False):
     """A noisy clamped-rig chirp log (0.6 s at 400 Hz) fitted by single shooting with the
-    initial state free and by multiple shooting in 3 segments of 0.2 s."""
+    initial state free and by multiple shooting in 3 segments of 0.2 s, both with `loss`;
+    `spikes`: the laser `w1_tip` with `SPIKES`."""
     from sysid.problem.experiment import Experiment
     from sysid.problem.free import build_free
     from sysid.solvers.lm import levenberg_marquardt
@@ -378,6 +382,9 @@ def clamped_fits():
     sim = Experiment(blank, model=model, n_modes=1, options=TIGHT, steps="adaptive").simulate(truth, fields=("tip_deflection",))
     clean = np.asarray(tj.output_columns(sim, ("w1_tip", "w2_tip")))
     noisy = clean + np.random.default_rng(3).normal(size=clean.shape) * 0.015 * clean.std(axis=0)
+    if spikes:
+        for k, size in SPIKES.items():
+            noisy[k, 0] += size * 0.015 * clean[:, 0].std()
     # Adaptive steps in both fits: the comparison is of the two formulations, not of step rules.
     exp = Experiment(Log("clamped.csv", t, piezo, None, {"w1_tip": noisy[:, 0], "w2_tip": noisy[:, 1]}),
                      model=model, n_modes=1, steps="adaptive")
@@ -385,17 +392,21 @@ def clamped_fits():
     free_single = build_free("zeta,gamma,y0.q1_1,y0.q2_1,y0.q1_1_dot,y0.q2_1_dot", [exp])
     # Both in the noise model's rounds, as `sysid.fit` runs either.
     from sysid.problem.noise import fit_noise
+    from sysid.problem.robust import Loss
 
     problem, out, _ = fit_noise(Problem.build([exp], free_single), [exp], np.zeros((1, len(free_single))),
-                                lambda p, z: levenberg_marquardt(p, z))
-    single = summarize(problem, [exp], out, noise_model=True)
+                                lambda p, z: levenberg_marquardt(p, z), Loss.parse(loss))
+    single = summarize(problem, [exp], out, noise_model=True, loss=Loss.parse(loss))
     # Multiple shooting through the library's fit, as `twfbip fit --shooting 0.2` runs it.
     import sysid
 
-    multi = sysid.fit([exp], "zeta,gamma", sysid.FitSettings(shooting=sysid.ShootingSettings(0.2)))
+    multi = sysid.fit([exp], "zeta,gamma", sysid.FitSettings(shooting=sysid.ShootingSettings(0.2), loss=loss))
     return dict(labels=multi.labels, multi=multi.values.tolist(), multi_se=multi.stderr.tolist(),
                 single=[single.estimate(k) for k in multi.labels], single_se=[single.standard_error(k) for k in multi.labels],
-                converged=multi.converged, segments=multi.extra["shooting"]["segments"], json=multi.to_json())
+                truth=[float(np.asarray(getattr(truth, k.split("[")[0]))[tuple(int(i) for i in k[k.index("[") + 1:-1].split(","))])
+                       for k in multi.labels],
+                converged=multi.converged, segments=multi.extra["shooting"]["segments"], json=multi.to_json(),
+                adequate=multi.analysis.adequate)
 
 
 def test_clamped_multiple_shooting_equals_single_shooting():
@@ -415,6 +426,31 @@ def test_clamped_multiple_shooting_equals_single_shooting():
     for label, m, s, se_m, se_s in zip(run["labels"], run["multi"], run["single"], run["multi_se"], run["single_se"]):
         assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
         assert se_m == pytest.approx(se_s, rel=0.05), label
+
+
+def test_robust_multiple_shooting_equals_robust_single_shooting():
+    """Four spikes of 15-30 sigma on the laser: the Huber fit by multiple shooting is the Huber
+    fit by single shooting with the initial state free (the same M-estimate once the defects
+    vanish), its sandwich standard errors with the segment states eliminated are that fit's
+    with the initial state among the unknowns, it finds the spikes, and it holds the truth."""
+    run = clamped_fits("huber", spikes=True)
+    assert run["converged"]
+    data = run["json"]
+    outliers = data["robust"]["logs"][0]
+    assert data["robust"]["loss"] == "huber:1.345"
+    t = np.arange(241) / 400.0
+    np.testing.assert_allclose(sorted(outliers["w1_tip"]["outlier_times"]), t[sorted(SPIKES)], atol=1e-12)
+    assert outliers["w2_tip"]["outliers"] == 0
+    # The reweighting rounds ran until the weights settled.
+    assert len(data["iterations_per_round"]) >= 3
+    for label, m, s, se_m, se_s, true in zip(run["labels"], run["multi"], run["single"], run["multi_se"],
+                                             run["single_se"], run["truth"]):
+        print(f"robust {label}: multiple {m:.6g} +- {se_m:.3g}, single {s:.6g} +- {se_s:.3g}, truth {true:.6g}")
+        assert abs(m - s) / se_s < 0.1, (label, m, s, se_s)
+        assert se_m == pytest.approx(se_s, rel=0.05), label
+        assert abs(m - true) < 3 * se_m, (label, m, true, se_m)
+    # The residual analysis tests the clipped residuals: the down-weighted spikes do not fail it.
+    assert run["adequate"], data["residual_analysis"]["summary"]
 
 
 # --- closed loop: the known controller in the simulation -----------------------------------------

@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss", default="squared", metavar="{squared,huber[:K],cauchy[:K]}",
                    help="loss on the residuals (default squared: least squares); huber or cauchy down-weight spikes "
                         "(K in noise sigmas, default 1.345 and 2.385), by iteratively reweighted least squares with "
-                        "standard errors from the robust (sandwich) covariance; single shooting only")
+                        "standard errors from the robust (sandwich) covariance; single and multiple shooting")
     p.add_argument("--ode-steps", choices=STEPS, default="grid",
                    help="ODE steps of the fit: fixed on the sample grid, checked against the adaptive solve (default; "
                         "a cost smooth in the parameters), or adaptive")
@@ -328,7 +328,6 @@ SHOOTING_HINTS = {
     "hold": " (drop --intersample Va1=zoh / Va2=zoh)",
     "delay": " (--init delay.COL=S near where it went: the segments reach back 1.5 times a delay's start; or, "
              "on a log whose open-loop replay holds, drop --shooting)",
-    "loss": " (drop --shooting or --loss)",
 }
 
 

@@ -64,7 +64,8 @@ from twfbip_jax.inputs.policies import GivenVoltages
 from twfbip_jax.inputs.signals import Sampled, intersample_slopes, join_jump_times
 from twfbip_jax.structure.state import from_minimal, minimal_names, minimal_size, to_minimal
 
-from sysid.shooting.block_lm import BlockSolution, Blocks, block_levenberg_marquardt, parameter_information
+from sysid.shooting.block_lm import (WHISKER, BlockSolution, Blocks, block_levenberg_marquardt, normal_equations,
+                                     parameter_information, schur)
 from sysid.problem.experiment import Experiment
 from sysid.problem.free import FreeParameters
 from sysid.problem.measurement import Measurement, delayed, split_name
@@ -72,7 +73,8 @@ from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
 from sysid.solvers.loop import INITIAL_DAMPING
 from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
-from sysid.problem.noise import MAX_ROUNDS, SETTLED, NoiseModel, first_guess, resolution
+from sysid.problem.noise import MAX_ROUNDS, ROBUST_ROUNDS, SETTLED, WEIGHTS_SETTLED, NoiseModel, first_guess, resolution
+from sysid.problem.robust import Loss, Outliers, robust_sigma
 from sysid.problem.residuals import FAILED_RESIDUAL, Problem, output_spreads
 from sysid.data.smoothing import value_and_rate
 from sysid.solvers.solution import SolverOutput
@@ -119,6 +121,7 @@ class Segments(eqx.Module):
     measured: Float[Array, "N K m"]
     mask: Bool[Array, "N K m"]
     scale: Float[Array, "N m"]  # each output's noise sigma in the segment's log (`noise.first_guess`)
+    root_weight: Float[Array, "N K m"]  # square roots of a robust loss's sample weights (1 for least squares)
     failed: Float[Array, "N m"]  # the residual of a sample that was not simulated
     t0: Float[Array, " N"]  # the segment's start time from its log's first sample
     end: Int[Array, " N"]  # the sample (local) whose state meets the next segment's start
@@ -220,9 +223,11 @@ def held_segment(local: np.ndarray, values: np.ndarray, n_ticks: int) -> Sampled
     return signal
 
 
-def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool, lead: int = 0) -> list[dict]:
+def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: bool, lead: int = 0,
+                 weights: np.ndarray | None = None) -> list[dict]:
     """Per segment: its parameters, inputs and measured samples (local times from 0, `m + lead + 1`
-    of them); samples that are not the segment's own are NaN in `measured`."""
+    of them); samples that are not the segment's own are NaN in `measured`. `weights`: the log's
+    robust sample weights `(K, outputs)` (default 1)."""
     L, m = lay.padded + lead, lay.m
     dt = float(np.mean(np.diff(exp.times)))
     t = np.arange(L) * dt
@@ -234,6 +239,7 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
     motor = None if exp.log.motor is None else _pad(exp.log.motor, L)
     motor_slopes = None if motor is None else intersample_slopes(t, motor, motor_kinds)
     meas = _pad(np.stack([exp.log.outputs[n] for n in names], axis=1), L, np.nan)
+    weights = _pad(np.ones(meas.shape) if weights is None else np.asarray(weights, float), L, 1.0)
     local = t[: m + lead + 1]
     out = []
     # Jump times: the samples where a held voltage changes (every one of them at most);
@@ -260,12 +266,14 @@ def _segments_of(exp: Experiment, lay: Layout, names: tuple[str, ...], hold: boo
         own[r0: r0 + m + (k == lay.n - 1)] = True  # the shared end sample belongs to the next segment
         y[~own] = np.nan
         end = m if k else m - lead  # the next segment's start, local
-        out.append(dict(params=exp.params, piezo=pz, motor=mo, measured=y, t0=g * dt, end=end))
+        out.append(dict(params=exp.params, piezo=pz, motor=mo, measured=y, weight=weights[sl], t0=g * dt, end=end))
     return out
 
 
-def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False) -> ShootingProblem:
-    """The multiple-shooting problem of `experiments` (same model, options, outputs, sample rate)."""
+def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False,
+          weights: Sequence[np.ndarray] | None = None) -> ShootingProblem:
+    """The multiple-shooting problem of `experiments` (same model, options, outputs, sample rate).
+    `weights`: per log, a robust loss's sample weights `(K, outputs)` (`fit_with_noise`; default 1)."""
     if any(e.is_state for e in free.elements):
         raise ShootingError("multiple shooting estimates every segment's state: drop the free initial states (y0.*)",
                             "free_state")
@@ -296,7 +304,7 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     lead = delay_lead(experiments, free, layouts[0].m)
     rows, link, sigma, sensors, select = [], [], [], [], []
     for k, (exp, lay) in enumerate(zip(experiments, layouts)):
-        rows += _segments_of(exp, lay, names, hold, lead)
+        rows += _segments_of(exp, lay, names, hold, lead, None if weights is None else weights[k])
         link += [1.0] * (lay.n - 1) + [0.0]
         noise = first_guess(exp)
         sigma += [[noise[n] for n in names]] * lay.n
@@ -311,6 +319,7 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         piezo=jax.tree.map(stack, *[r["piezo"] for r in rows]),
         motor=jax.tree.map(stack, *[r["motor"] for r in rows]),
         measured=jnp.asarray(np.where(mask, measured, 0.0)), mask=jnp.asarray(mask), scale=jnp.asarray(sigma),
+        root_weight=jnp.asarray(np.sqrt(np.stack([r["weight"] for r in rows]))),
         failed=jnp.asarray(FAILED_RESIDUAL * np.array([spreads[n] for n in names]) / sigma),
         t0=jnp.asarray([r["t0"] for r in rows]), end=jnp.asarray([r["end"] for r in rows]),
         sensors=jax.tree.map(stack, *sensors), select=jnp.asarray(np.array(select)),
@@ -423,7 +432,7 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments, tolerances=None):
         if problem.lead:
             out = delayed(problem.ts, out, sensors.delay)
         out = sensors.gain * out + sensors.offset + sensors.drift * (seg.t0 + problem.ts)[:, None]
-    r = (out - seg.measured) / seg.scale
+    r = (out - seg.measured) / seg.scale * seg.root_weight
     r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
     return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out
 
@@ -684,19 +693,22 @@ def fit(
     experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool = False,
     z0=None, max_steps: int = 100, tol: float = 0.1, penalties: Sequence[float] = PENALTIES,
     defect_tol: float = DEFECT_TOL, progress=False, restart: "ShootingFit | None" = None,
+    weights: Sequence[np.ndarray] | None = None,
 ) -> ShootingFit:
     """Multiple-shooting Levenberg-Marquardt, the penalty raised until the defects are below `defect_tol`.
 
     `z0`: the start of the free values (default: `free`'s start). `restart`: a fit of the
     same logs and free values whose solution (values and segment states) and step grid
-    this one starts from, where only the weights changed (`fit_with_noise`).
+    this one starts from, where only the weights changed (`fit_with_noise`). `weights`: per log,
+    a robust loss's sample weights (`build`).
 
     A free delay that ends past the segments' reach starts the fit again from where it
     ended, its segments reaching back `REACH_MARGIN` times that delay (`REACH_GROWTHS`
     times at most; then `ShootingError`)."""
     for growth in range(REACH_GROWTHS + 1):
         fitted = _fit_rounds(experiments, free, segment_s, hold=hold, z0=z0, max_steps=max_steps, tol=tol,
-                             penalties=penalties, defect_tol=defect_tol, progress=progress, restart=restart)
+                             penalties=penalties, defect_tol=defect_tol, progress=progress, restart=restart,
+                             weights=weights)
         problem, z = fitted.problem, fitted.solution.z
         beyond = delays_beyond(problem, z) if problem.lead else []
         if not beyond or growth == REACH_GROWTHS:
@@ -714,12 +726,17 @@ def fit(
 
 
 def fit_with_noise(
-    experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, progress=False, **options,
+    experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, progress=False,
+    loss: Loss | None = None, **options,
 ) -> tuple[ShootingFit, NoiseModel, list[tuple]]:
     """`fit` inside the noise model's rounds, as single shooting's `noise.fit_noise`: each
     output's sigma not given is re-estimated from its residual (the log less the stitched
     segments: the maximum-likelihood sigma, floored at its `resolution`) and the fit run again
     from its estimate until every sigma settles (`SETTLED`, `MAX_ROUNDS` fits at most).
+    With a robust `loss` (`sysid.problem.robust`) each round also recomputes every sample's
+    weight from the stitched residuals, and an estimated sigma is their robust scale
+    (iteratively reweighted least squares, until the weights settle too: `WEIGHTS_SETTLED`,
+    `ROBUST_ROUNDS` fits at most).
 
     The first round weighs each output by its differenced MAD (`first_guess`), which a
     signal that changes much from sample to sample inflates: on a 200 Hz balancing log the
@@ -727,41 +744,62 @@ def fit_with_noise(
     carried the fit and one variance scale set every standard error (`K_t`'s 95 % interval
     held the truth in 90 % of replicate logs, `zeta`'s standard errors were 2-5 times the
     estimates' spread; BENCHMARKS.md, "Multiple shooting through sensors"). Returns the last
-    fit, the `NoiseModel` (its sigmas are the last fit's weights), and every fit's penalty
-    rounds as `(noise round, *ShootingFit.rounds[i])`."""
+    fit, the `NoiseModel` (its sigmas are the last fit's weights; its `outliers` with a robust
+    loss), and every fit's penalty rounds as `(noise round, *ShootingFit.rounds[i])`."""
+    loss = loss or Loss()
     given = [{n: n in e.noise for n in e.log.output_names} for e in experiments]
     floor = [{n: resolution(e, n) for n in e.log.output_names} for e in experiments]
     fitted = fit(experiments, free, segment_s, progress=progress, **options)
     fits = [fitted]
     sigma = [first_guess(e) for e in experiments]
-    while fitted.converged and len(fits) < MAX_ROUNDS and not all(all(g.values()) for g in given):
-        rms = [np.sqrt(np.nanmean(r**2, axis=0)) for r in residuals(fitted, experiments)]
-        new = [{n: sig[n] if g[n] else max(float(ml), floor_[n]) for n, ml in zip(e.log.output_names, rms_)}
-               for e, sig, g, floor_, rms_ in zip(experiments, sigma, given, floor, rms)]
+    weights = [np.ones((e.log.t.size, len(e.log.output_names))) for e in experiments]
+    max_rounds = ROBUST_ROUNDS if loss.robust else MAX_ROUNDS
+    while (fitted.converged and len(fits) < max_rounds
+           and (loss.robust or not all(all(g.values()) for g in given))):
+        raw = residuals(fitted, experiments)
+        spread = [np.array([robust_sigma(r[np.isfinite(r[:, j]), j]) for j in range(r.shape[1])]) if loss.robust
+                  else np.sqrt(np.nanmean(r**2, axis=0)) for r in raw]
+        new = [{n: sig[n] if g[n] else max(float(ml), floor_[n]) for n, ml in zip(e.log.output_names, spread_)}
+               for e, sig, g, floor_, spread_ in zip(experiments, sigma, given, floor, spread)]
         change = max(abs(n_[k] / s_[k] - 1.0) for n_, s_ in zip(new, sigma) for k in n_)
-        if change < SETTLED:
+        new_weights = weights
+        if loss.robust:
+            new_weights = [np.where(np.isfinite(r), loss.weights(np.nan_to_num(r) / np.array([sig[n] for n in e.log.output_names])), 1.0)
+                           for r, sig, e in zip(raw, new, experiments)]
+        moved = max(float(np.max(np.abs(a - b))) for a, b in zip(new_weights, weights))
+        if change < SETTLED and moved < WEIGHTS_SETTLED:
             break
-        sigma = new
+        sigma, weights = new, new_weights
         experiments = [dataclasses.replace(e, noise=dict(sig)) for e, sig in zip(experiments, sigma)]
         if hasattr(progress, "note"):
-            progress.note(f"noise model: the sigmas moved by up to {100 * change:.0f} %; fitting again with them")
+            what = f"the sigmas moved by up to {100 * change:.0f} %"
+            if loss.robust:
+                what += f", the sample weights by up to {moved:.2f}"
+            progress.note(f"noise model: {what}; fitting again with them")
         # Only the weights changed: from the last solution and its step grid, at its final
         # penalty (and the higher ones if the defects need them). Should that not converge,
         # the whole continuation again from the last estimate.
         mu = fitted.rounds[-1][0]
         last = dict(options, penalties=tuple(p for p in options.get("penalties", PENALTIES) if p >= mu) or (mu,))
-        again = fit(experiments, fitted.problem.free, segment_s, restart=fitted, progress=progress, **last)
+        robust = dict(weights=weights) if loss.robust else {}
+        again = fit(experiments, fitted.problem.free, segment_s, restart=fitted, progress=progress, **robust, **last)
         if not again.converged:
-            again = fit(experiments, fitted.problem.free, segment_s, z0=fitted.solution.z, progress=progress, **options)
+            again = fit(experiments, fitted.problem.free, segment_s, z0=fitted.solution.z, progress=progress,
+                        **robust, **options)
         fitted = again
         fits.append(fitted)
     names = [e.log.output_names for e in experiments]
+    outliers = None
+    if loss.robust:
+        outliers = Outliers.find(loss, names, [e.log.t for e in experiments], weights,
+                                 [np.stack([np.isfinite(e.log.outputs[n]) for n in e.log.output_names], axis=1)
+                                  for e in experiments])
     model = NoiseModel(
         names, [np.array([sig[n] for n in ns]) for sig, ns in zip(sigma, names)],
         [np.array([g[n] for n in ns]) for g, ns in zip(given, names)],
         [np.array([f[n] for n in ns]) for f, ns in zip(floor, names)],
         [f.iterations for f in fits], costs=[f.rounds[-1][3] for f in fits], start_costs=[[] for _ in fits],
-        statuses=[f.rounds[-1][4].label for f in fits],
+        statuses=[f.rounds[-1][4].label for f in fits], outliers=outliers,
     )
     rounds = [(k, *r) for k, f in enumerate(fits) for r in f.rounds]
     return fitted, model, rounds
@@ -781,10 +819,10 @@ def rebased(free: FreeParameters, z) -> FreeParameters:
 
 def _fit_rounds(
     experiments: Sequence[Experiment], free: FreeParameters, segment_s: float, *, hold: bool, z0, max_steps: int,
-    tol: float, penalties: Sequence[float], defect_tol: float, progress, restart=None,
+    tol: float, penalties: Sequence[float], defect_tol: float, progress, restart=None, weights=None,
 ) -> ShootingFit:
     """`fit` with the segments' reach as `free`'s start sets it (`delay_lead`)."""
-    problem = build(experiments, free, segment_s, hold=hold)
+    problem = build(experiments, free, segment_s, hold=hold, weights=weights)
     if restart is not None:  # its states, scales and steps; this problem's weights
         s, z, steps = restart.solution.s, restart.solution.z, restart.steps
         problem = dataclasses.replace(problem, options=restart.problem.options, state_scale=restart.problem.state_scale)
@@ -868,14 +906,54 @@ def stitch(out: np.ndarray, experiments: Sequence[Experiment], segment_s: float,
     return logs
 
 
-def solver_output(fit: ShootingFit, experiments: Sequence[Experiment]) -> tuple[SolverOutput, int]:
+def robust_covariance(fit: ShootingFit, loss: Loss) -> Float[np.ndarray, "p p"]:
+    """The sandwich covariance `[A^-1 B A^-1]_zz` of the free values (the fit's coordinates) of
+    an M-estimate by multiple shooting, every segment state a nuisance value.
+
+    `A` is the Hessian of the loss (`J^T diag(psi'(u)) J` over the measurement rows, `u` the
+    residuals in noise sigmas without the robust weights, plus the defect rows as the fit
+    weighs them: continuity is a constraint, not data) and `B = J^T diag(psi(u)^2) J`
+    (`sysid.problem.robust.sandwich`, single shooting's). The states are eliminated as in
+    `parameter_information`: `A^-1`'s columns for `z` are `[-A_ss^-1 A_sz; I] S^-1` with
+    `S` the Schur complement, so `[A^-1 B A^-1]_zz = S^-1 Jz^T diag(psi^2) Jz S^-1` with
+    `Jz = J_z - J_s A_ss^-1 A_sz`, the measurement rows' Jacobian along the states' response.
+    """
+    b = fit.solution.blocks
+    root = np.asarray(fit.problem.segments.root_weight).reshape(b.r.shape)
+    kept = root > 0
+    root = np.where(kept, root, 1.0)
+    u = np.where(kept, np.asarray(b.r) / root, 0.0)
+    A_rows, B_rows = np.asarray(b.A) / root[..., None], np.asarray(b.B) / root[..., None]
+    for curvature in (loss.dpsi(u), loss.weights(u)):
+        # Cauchy's psi' is negative beyond K: if that leaves A indefinite, the IRLS weights'
+        # Hessian (as single shooting's `sandwich`).
+        c = np.sqrt(np.maximum(curvature, 0.0)) * kept
+        hessian = Blocks(r=jnp.asarray(u), A=jnp.asarray(A_rows * c[..., None]), B=jnp.asarray(B_rows * c[..., None]),
+                         e=b.e, Phi=b.Phi, G=b.G, w=b.w)
+        S, Xz, _ = schur(normal_equations(hessian), WHISKER)
+        S, Xz = np.asarray(S), np.asarray(Xz)
+        if np.all(curvature >= 0) or np.min(np.linalg.eigvalsh((S + S.T) / 2)) > 0:
+            break
+    Jz = B_rows - np.einsum("nrd,ndp->nrp", A_rows, Xz)
+    psi2 = loss.psi(u) ** 2 * kept
+    middle = np.einsum("nrp,nr,nrq->pq", Jz, psi2, Jz)
+    S_inv = np.linalg.pinv((S + S.T) / 2)
+    return S_inv @ middle @ S_inv
+
+
+def solver_output(fit: ShootingFit, experiments: Sequence[Experiment],
+                  loss: Loss | None = None) -> tuple[SolverOutput, int]:
     """A `SolverOutput` for `sysid.results.result.summarize` and the nuisance count (segment states).
 
     Its `J` is a square root of the parameters' Schur complement (`J^T J = S`), so the
-    covariance `summarize` forms is that of the parameters with the states eliminated.
+    covariance `summarize` forms is that of the parameters with the states eliminated;
+    with a robust `loss`, of the inverse of the sandwich covariance (`robust_covariance`).
     """
     sol = fit.solution
-    S = parameter_information(sol.blocks)
+    if loss is not None and loss.robust:
+        S = np.linalg.pinv(robust_covariance(fit, loss))
+    else:
+        S = parameter_information(sol.blocks)
     lam, Q = np.linalg.eigh((S + S.T) / 2)
     J = np.sqrt(np.maximum(lam, 0.0))[:, None] * Q.T
     status = Status(int(sol.status))
@@ -909,14 +987,16 @@ def report(fit: ShootingFit) -> dict:
     }
 
 
-def summarize(fit: ShootingFit, experiments: Sequence[Experiment], *, noise_model: bool = False):
+def summarize(fit: ShootingFit, experiments: Sequence[Experiment], *, noise_model: bool = False,
+              loss: Loss | None = None):
     """The `FitResult` of a multiple-shooting fit (standard errors with the states as nuisance values).
 
     `noise_model`: the weights are the noise model's sigmas (`fit_with_noise`), so the
-    covariance is taken as it stands; else it is scaled by the residual variance."""
+    covariance is taken as it stands; else it is scaled by the residual variance. `loss`: a
+    robust loss the fit used: the covariance is the sandwich's (`robust_covariance`)."""
     from sysid.results.result import summarize as summarize_fit
 
-    out, nuisance = solver_output(fit, experiments)
+    out, nuisance = solver_output(fit, experiments, loss)
     # The logs' data, for fit percent and plots; adaptive steps, so that no step grid is
     # checked (the check simulates each whole log three times and is not used here).
     problem = Problem.build([dataclasses.replace(e, steps="adaptive") for e in experiments], fit.problem.free)
