@@ -128,7 +128,8 @@ def main(argv=None):
                               rounds=len(result.extra["iterations_per_round"]),
                               adequate=bool(result.analysis.adequate),
                               **({} if result.analysis.adequate else {"why": result.analysis.summary[:240]}),
-                              z={k: round(float(v), 2) for k, v in rows[-1].items()})), flush=True)
+                              z={k: round(float(v), 2) for k, v in rows[-1].items()},
+                              stderr={k: float(f"{v:.4g}") for k, v in zip(result.labels, result.stderr)})), flush=True)
         adequate.append(bool(result.analysis.adequate))
     if not rows:
         return 1
