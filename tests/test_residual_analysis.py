@@ -115,3 +115,32 @@ def test_after_a_robust_loss_spikes_do_not_decide_the_tests_and_missed_dynamics_
     assert missed == 0
     gaps = np.full(N, np.nan)
     assert np.all(np.isnan(clipped(gaps)))  # nothing measured: nothing to clip
+
+
+def test_the_verdict_holds_its_level_for_all_tests_together():
+    """Four white residuals against two chirps: 12 tests. Each at 99 % (`resid`'s per-plot
+    level) some test fails a right model in about 11 % of the logs; taken at 0.99^(1/12)
+    (what `analyse_logs` counts and sets) the verdict fails it in about 1 %."""
+    from sysid.data.logs import Log
+    from sysid.results.residual_analysis import CONFIDENCE, _chi2_quantile, analyse_logs, test_confidence
+
+    rng = np.random.default_rng(6)
+    piezo = np.stack([CHIRP, np.roll(CHIRP, 37)], axis=1)
+    names = ("w1_tip", "w2_tip", "strain1", "strain2")
+    noise = 1e-6 * rng.normal(size=(N, len(names)))  # within each column's physical range
+    log = Log("right.csv", t, piezo, None, {n: noise[:, j] for j, n in enumerate(names)})
+    analysis = analyse_logs([log], [np.zeros((N, len(names)))])
+    each = CONFIDENCE ** (1 / 12)
+    assert analysis.n_tests == 12 and analysis.each_confidence == pytest.approx(each)
+    assert analysis.outputs[0].autocorrelation.threshold == pytest.approx(_chi2_quantile(MAX_LAG, each))
+    assert "for its 12 tests together" in analysis.summary and analysis.to_json()["residual_analysis"]["tests"] == 12
+    assert test_confidence(1) == CONFIDENCE
+    draws, per_test_failed, verdict_failed = 100, 0, 0
+    inputs = {"V1": piezo[:, 0], "V2": piezo[:, 1]}
+    for _ in range(draws):
+        tests = [analyse_output("right.csv", n, e, inputs, confidence=each) for n, e in zip(names, rng.normal(size=(len(names), N)))]
+        verdict_failed += not all(o.white and o.independent for o in tests)
+        per_test_failed += any(c.statistic > _chi2_quantile(c.dof) for o in tests
+                               for c in [o.autocorrelation, *o.cross.values()])
+    print(f"right model failed: each test at 99 % {per_test_failed}/{draws}, the 12 together at 99 % {verdict_failed}/{draws}")
+    assert verdict_failed <= 4 and per_test_failed >= 5

@@ -1,7 +1,7 @@
 """Residual analysis as MATLAB's `resid`: are the residuals white and independent of the inputs?
 
 For each output of each log, the residual `e = y - y_hat` (measured minus simulated,
-missing samples left out) is de-meaned and tested two ways at `CONFIDENCE` (99 %):
+missing samples left out) is de-meaned and tested two ways (the level below):
 
 - whiteness: the normalised autocorrelation `rho_ee(k)`, `k = 0..M`, with the band
   `+- z / sqrt(N)`, and the Ljung-Box statistic `Q = N (N + 2) sum_k rho_ee(k)^2 / (N - k)`
@@ -42,8 +42,12 @@ it, and makes the fit inadequate (an offset leaves the de-meaned residual white)
 
 The model is judged adequate when every test passes and no sensor defect is found. A model that misses dynamics
 leaves them in the residual: coloured, and correlated with the input that drives them.
-With `m` outputs and `k` inputs there are `m (k + 1)` tests, each wrong 1 % of the
-time for a right model. Missing samples are set to zero after de-meaning (they add
+The level `CONFIDENCE` (99 %) is the verdict's: with `m` outputs and `k` varying inputs
+there are `T = m (k + 1)` tests, each taken at `0.99^(1/T)` (Sidak's correction), so a
+right model passes all of them together 99 % of the time. At 99 % per test, as MATLAB's
+`resid` draws each plot, a balancing log's 35 tests (7 outputs, 4 inputs) failed a right
+model in 14 of 60 replicate logs (0.99^35 = 70 % pass); the bands in the JSON and the plots
+stay `resid`'s per-lag 99 %. Missing samples are set to zero after de-meaning (they add
 nothing to the sums) and `N` counts the measured ones.
 """
 
@@ -69,12 +73,18 @@ AT_RESOLUTION = 1.1
 RANK_TOL = 1e-10  # relative eigenvalue of the lagged inputs' Gram matrix below which a direction is not tested
 
 
-def _chi2_quantile(dof: int) -> float:
-    """The chi-square quantile at `CONFIDENCE` with `dof` degrees of freedom: the tests' threshold."""
+def _chi2_quantile(dof: int, confidence: float = CONFIDENCE) -> float:
+    """The chi-square quantile at `confidence` with `dof` degrees of freedom: a test's threshold."""
     # scipy.special, not scipy.stats: the latter's import is seconds of every fit's start.
     from scipy.special import chdtri
 
-    return float(chdtri(dof, 1 - CONFIDENCE))
+    return float(chdtri(dof, 1 - confidence))
+
+
+def test_confidence(n_tests: int, confidence: float = CONFIDENCE) -> float:
+    """The level of each of `n_tests` independent tests that a right model passes together with
+    probability `confidence` (Sidak's: `confidence ** (1 / n_tests)`)."""
+    return float(confidence ** (1.0 / max(n_tests, 1)))
 
 
 @dataclass(frozen=True)
@@ -151,6 +161,13 @@ class ResidualAnalysis:
     diagnoses: list[Diagnosis] = field(default_factory=list)
     #: `(log, output)` of the columns below their noise floor, not tested.
     below_floor: list[tuple[str, str]] = field(default_factory=list)
+    #: How many tests `CONFIDENCE` holds for together (`analyse_logs`); 1: each test at it.
+    n_tests: int = 1
+
+    @property
+    def each_confidence(self) -> float:
+        """The level of each test (`test_confidence`)."""
+        return test_confidence(self.n_tests)
 
     @property
     def counted(self) -> list[OutputResiduals]:
@@ -175,7 +192,8 @@ class ResidualAnalysis:
         """One short line: white and independent of the inputs, or which outputs are not (the
         statistics of each test are in `to_json`, and all of them in `reason`), and which sensor
         term would explain it (`diagnosis`)."""
-        level = f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags"
+        level = (f"at {100 * CONFIDENCE:g} % for its {self.n_tests} tests together, {self.max_lag} lags"
+                 if self.n_tests > 1 else f"at {100 * CONFIDENCE:g} %, {self.max_lag} lags")
         several = len({o.log for o in self.outputs}) > 1
         label = lambda o: f"{o.output} ({o.log})" if several else o.output  # noqa: E731
         rounded = [label(o) for o in self.outputs if o.at_resolution and not (o.white and o.independent)]
@@ -204,7 +222,8 @@ class ResidualAnalysis:
     def to_json(self) -> dict:
         return {
             "residual_analysis": {
-                "max_lag": self.max_lag, "confidence": CONFIDENCE,
+                "max_lag": self.max_lag, "confidence": CONFIDENCE, "tests": self.n_tests,
+                "test_confidence": self.each_confidence,
                 "white": all(o.white for o in self.counted),
                 "independent": all(o.independent for o in self.counted),
                 "summary": self.summary,
@@ -243,20 +262,21 @@ def _correlation(a, b, lags) -> Float[np.ndarray, " L"]:
     return out / denom
 
 
-def autocorrelation_test(e: Float[np.ndarray, " K"], max_lag: int = MAX_LAG) -> CorrelationTest:
-    """Whiteness of one residual (NaN for a missing sample)."""
+def autocorrelation_test(e: Float[np.ndarray, " K"], max_lag: int = MAX_LAG,
+                         confidence: float = CONFIDENCE) -> CorrelationTest:
+    """Whiteness of one residual (NaN for a missing sample), its threshold at `confidence`."""
     e, N = _centred(e)
     lags = np.arange(max_lag + 1)
     rho = _correlation(e, e, lags)
     k = lags[1:]
     Q = float(N * (N + 2) * np.sum(rho[1:] ** 2 / (N - k)))
-    return CorrelationTest(lags, rho, Z / np.sqrt(N), Q, _chi2_quantile(max_lag), max_lag)
+    return CorrelationTest(lags, rho, Z / np.sqrt(N), Q, _chi2_quantile(max_lag, confidence), max_lag)
 
 
 def cross_correlation_test(
-    e: Float[np.ndarray, " K"], u: Float[np.ndarray, " K"], max_lag: int = MAX_LAG
+    e: Float[np.ndarray, " K"], u: Float[np.ndarray, " K"], max_lag: int = MAX_LAG, confidence: float = CONFIDENCE,
 ) -> CorrelationTest:
-    """Independence of one residual from one input (the input must vary)."""
+    """Independence of one residual from one input (the input must vary), its threshold at `confidence`."""
     mask = np.isfinite(e)
     e, N = _centred(e)
     u = np.where(mask, u - np.mean(u[mask]), 0.0)
@@ -286,24 +306,28 @@ def cross_correlation_test(
     b = V[:, keep].T @ (U.T @ e)
     S = float(np.sum(b**2 / w[keep]) / (np.sum(e**2) / N))
     dof = int(np.sum(keep))
-    return CorrelationTest(lags, rho, Z * np.sqrt(max(P, 0.0) / N), S, _chi2_quantile(dof), dof)
+    return CorrelationTest(lags, rho, Z * np.sqrt(max(P, 0.0) / N), S, _chi2_quantile(dof, confidence), dof)
+
+
+def varying(inputs: Mapping[str, Float[np.ndarray, " K"]], residual: Float[np.ndarray, " K"]) -> list[str]:
+    """The inputs that vary over the residual's measured samples (a constant one carries no information)."""
+    ok = np.isfinite(residual)
+    return [name for name, u in inputs.items() if np.ptp(u[ok]) > 0]
 
 
 def analyse_output(
     log: str, output: str, residual: Float[np.ndarray, " K"], inputs: Mapping[str, Float[np.ndarray, " K"]],
-    max_lag: int = MAX_LAG, floor: float = 0.0,
+    max_lag: int = MAX_LAG, floor: float = 0.0, confidence: float = CONFIDENCE,
 ) -> OutputResiduals:
-    """Both tests for one output; inputs that stay constant carry no information and are skipped.
-    `floor`: the column's noise floor, which marks a residual at it (`at_resolution`)."""
-    cross = {
-        name: cross_correlation_test(residual, u, max_lag)
-        for name, u in inputs.items()
-        if np.ptp(u[np.isfinite(residual)]) > 0
-    }
+    """Both tests for one output, each at `confidence`; inputs that stay constant carry no
+    information and are skipped. `floor`: the column's noise floor, which marks a residual at
+    it (`at_resolution`)."""
+    cross = {name: cross_correlation_test(residual, inputs[name], max_lag, confidence)
+             for name in varying(inputs, residual)}
     ok = np.isfinite(residual)
     N = int(np.sum(ok))
     at_floor = bool(floor > 0 and np.sqrt(np.mean(residual[ok] ** 2)) <= AT_RESOLUTION * floor)
-    return OutputResiduals(log, output, N, autocorrelation_test(residual, max_lag), cross, at_floor)
+    return OutputResiduals(log, output, N, autocorrelation_test(residual, max_lag, confidence), cross, at_floor)
 
 
 def log_inputs(log) -> dict[str, Float[np.ndarray, " K"]]:
@@ -344,7 +368,7 @@ def analyse_logs(
     the diagnoses do not suggest again; `robust`: the fit used a robust loss (spikes are
     not diagnosed, and the tests see the residuals `clipped`).
     """
-    outputs, skipped = [], []
+    tested, skipped = [], []
     for k, (log, sim) in enumerate(zip(logs, simulated)):
         inputs = log_inputs(log)
         for j, name in enumerate(log.output_names):
@@ -355,6 +379,12 @@ def analyse_logs(
             floor = floors[k].get(name, 0.0) if floors is not None else 0.0
             if robust:
                 residual = clipped(residual, floor)
-            outputs.append(analyse_output(log.name, name, residual, inputs, max_lag, floor))
+            tested.append((log.name, name, residual, inputs, floor))
+    # Every output's whiteness and each varying input's independence: the verdict's level
+    # holds for all of them together.
+    n_tests = sum(1 + len(varying(inputs, residual)) for _, _, residual, inputs, _ in tested)
+    each = test_confidence(n_tests)
+    outputs = [analyse_output(log, name, residual, inputs, max_lag, floor, each)
+               for log, name, residual, inputs, floor in tested]
     diagnoses = diagnose_logs(logs, simulated, floors, free, robust)
-    return ResidualAnalysis(outputs, max_lag, diagnoses, skipped)
+    return ResidualAnalysis(outputs, max_lag, diagnoses, skipped, max(n_tests, 1))
