@@ -117,7 +117,7 @@ class FitSettings(Conditions):
     `n_modes`, `y0`, `options`, `intersample`, `motor`, known `noise` sigmas by output, `steps`,
     fixed `measurement` terms, `quantum`), each log taking those of its own outputs; free
     measurement terms are named in `free`. `loss`: "squared" (least squares), "huber[:K]" or
-    "cauchy[:K]" or a `Loss` (`sysid.problem.robust`, single shooting).
+    "cauchy[:K]" or a `Loss` (`sysid.problem.robust`; single and multiple shooting).
     """
 
     solver: LevenbergMarquardt | Adam = field(default_factory=LevenbergMarquardt)
