@@ -44,7 +44,8 @@ The model is judged adequate when every test passes and no sensor defect is foun
 leaves them in the residual: coloured, and correlated with the input that drives them.
 The level `CONFIDENCE` (99 %) is the verdict's: with `m` outputs and `k` varying inputs
 there are `T = m (k + 1)` tests, each taken at `0.99^(1/T)` (Sidak's correction), so a
-right model passes all of them together 99 % of the time. At 99 % per test, as MATLAB's
+right model passes all of them together at least 99 % of the time (exactly, were the tests
+independent; one residual's tests against related inputs are not). At 99 % per test, as MATLAB's
 `resid` draws each plot, a balancing log's 50 tests (10 outputs, 4 inputs) failed a right
 model in 14 of 60 replicate logs; the bands in the JSON and the plots
 stay `resid`'s per-lag 99 %. Missing samples are set to zero after de-meaning (they add
