@@ -138,9 +138,11 @@ def test_the_verdict_holds_its_level_for_all_tests_together():
     draws, per_test_failed, verdict_failed = 100, 0, 0
     inputs = {"V1": piezo[:, 0], "V2": piezo[:, 1]}
     for _ in range(draws):
-        tests = [analyse_output("right.csv", n, e, inputs, confidence=each) for n, e in zip(names, rng.normal(size=(len(names), N)))]
+        residuals = rng.normal(size=(len(names), N))
+        tests = [analyse_output("right.csv", n, e, inputs, confidence=each) for n, e in zip(names, residuals)]
         verdict_failed += not all(o.white and o.independent for o in tests)
         per_test_failed += any(c.statistic > _chi2_quantile(c.dof) for o in tests
                                for c in [o.autocorrelation, *o.cross.values()])
-    print(f"right model failed: each test at 99 % {per_test_failed}/{draws}, the 12 together at 99 % {verdict_failed}/{draws}")
+    print(f"right model failed: each test at 99 % {per_test_failed}/{draws}, "
+          f"the 12 together at 99 % {verdict_failed}/{draws}")
     assert verdict_failed <= 4 and per_test_failed >= 5

@@ -361,6 +361,11 @@ def test_continuity_defects_below_tolerance(balance_fit):
 SPIKES = {37: 18.0, 90: -25.0, 151: 30.0, 203: -15.0}  # sample: size in noise sigmas (a laser losing its target)
 
 
+def _index(label: str) -> tuple[int, ...]:
+    """`(1, 0)` of `zeta[1,0]`."""
+    return tuple(int(i) for i in label[label.index("[") + 1:-1].split(","))
+
+
 def clamped_fits(loss="squared", spikes=False):
     """A noisy clamped-rig chirp log (0.6 s at 400 Hz) fitted by single shooting with the
     initial state free and by multiple shooting in 3 segments of 0.2 s, both with `loss`;
@@ -403,8 +408,7 @@ def clamped_fits(loss="squared", spikes=False):
     multi = sysid.fit([exp], "zeta,gamma", sysid.FitSettings(shooting=sysid.ShootingSettings(0.2), loss=loss))
     return dict(labels=multi.labels, multi=multi.values.tolist(), multi_se=multi.stderr.tolist(),
                 single=[single.estimate(k) for k in multi.labels], single_se=[single.standard_error(k) for k in multi.labels],
-                truth=[float(np.asarray(getattr(truth, k.split("[")[0]))[tuple(int(i) for i in k[k.index("[") + 1:-1].split(","))])
-                       for k in multi.labels],
+                truth=[float(np.asarray(getattr(truth, k.split("[")[0]))[_index(k)]) for k in multi.labels],
                 converged=multi.converged, segments=multi.extra["shooting"]["segments"], json=multi.to_json(),
                 adequate=multi.analysis.adequate)
 

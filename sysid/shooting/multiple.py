@@ -36,6 +36,11 @@ sample, before which the output is held (as in single shooting). A delay must st
 below the lead less one sample (where the interpolant's slopes are central): a free delay
 that ends beyond it starts the fit again from there with a longer lead (`fit`), and one
 still beyond after `REACH_GROWTHS` such refits is an error (docs/shooting.md).
+
+A robust loss (`sysid.problem.robust`) weighs each sample: the square roots of the weights
+multiply the segments' residual rows (`Segments.root_weight`, runtime arrays), the noise
+model's rounds recompute them from the stitched residuals (`fit_with_noise`), and the
+covariance is the sandwich's with the segment states eliminated (`robust_covariance`).
 """
 
 from __future__ import annotations
@@ -764,8 +769,10 @@ def fit_with_noise(
         change = max(abs(n_[k] / s_[k] - 1.0) for n_, s_ in zip(new, sigma) for k in n_)
         new_weights = weights
         if loss.robust:
-            new_weights = [np.where(np.isfinite(r), loss.weights(np.nan_to_num(r) / np.array([sig[n] for n in e.log.output_names])), 1.0)
-                           for r, sig, e in zip(raw, new, experiments)]
+            new_weights = []
+            for r, sig, e in zip(raw, new, experiments):
+                u = np.nan_to_num(r) / np.array([sig[n] for n in e.log.output_names])
+                new_weights.append(np.where(np.isfinite(r), loss.weights(u), 1.0))
         moved = max(float(np.max(np.abs(a - b))) for a, b in zip(new_weights, weights))
         if change < SETTLED and moved < WEIGHTS_SETTLED:
             break
