@@ -494,3 +494,22 @@ def test_simulate_balance_writes_held_voltages_and_gains(tmp_path):
     assert log.motor is not None and np.all(log.motor[0:-1:2] == log.motor[1::2])  # two samples per tick
     assert load_controller(gains, 1).rate == 200.0
     assert main(["simulate", "--scenario", "balance", "--modes", "1", "--t1", "0.05", "--samples", "12"]) == 2
+
+
+def test_timestamps_rounded_as_daqs_write_them_are_uniform():
+    """Times stored in float32 or written with six decimals lie within rounding of a uniform grid
+    and are cut as one; a jittered clock (1 % of an interval) is refused with how far off it is."""
+    from sysid.data.logs import Log
+    from sysid.problem.experiment import Experiment
+
+    def cut(t):
+        log = Log("times.csv", t, np.zeros((t.size, 2)), None, {"w1_tip": np.zeros(t.size)})
+        return shooting.layout(Experiment(log, model=tj.Model(rig=tj.Clamped()), n_modes=1), 0.1)
+
+    exact = np.arange(3001) / 1000.0
+    assert cut(exact) == cut(exact.astype(np.float32).astype(float)) == shooting.Layout(100, 30, 3001)
+    assert cut(np.round(np.arange(901) / 300.0, 6)) == shooting.Layout(30, 30, 901)
+    jittered = exact + np.random.default_rng(0).uniform(-1e-5, 1e-5, exact.size)
+    with pytest.raises(shooting.ShootingError, match=r"up to 1\.\d+ % of the mean interval.*resample") as info:
+        cut(jittered)
+    assert info.value.reason == "uniform"

@@ -101,6 +101,11 @@ DELAY_REACH_S = 0.02
 REACH_MARGIN = 1.5
 REACH_GROWTHS = 3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
+# Sample times off a uniform grid by at most this fraction of the interval are read as on it:
+# timestamps written with six decimals (300 Hz: 2e-4) or stored in float32 (1 kHz over 10 s:
+# 5e-4). An output's error from reading them so is below 2 pi f / fs times this, 3e-4 of its
+# amplitude at 20 samples per period: far under a sensor's noise.
+UNIFORM_RTOL = 1e-3
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
 STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
 
@@ -191,10 +196,21 @@ class Layout:
 
 
 def layout(experiment: Experiment, segment_s: float) -> Layout:
+    """How `experiment`'s log is cut into segments of `segment_s` seconds (`ShootingError` if it
+    cannot be: too few samples, or sample times off a uniform grid by more than `UNIFORM_RTOL`
+    of the interval)."""
     t = experiment.times
+    if t.size < 3:
+        raise ShootingError(f"{experiment.log.path}: multiple shooting needs at least 3 samples, got {t.size}")
     dt = np.diff(t)
-    if t.size < 3 or not np.allclose(dt, dt.mean(), rtol=1e-6):
-        raise ShootingError(f"{experiment.log.path}: multiple shooting needs uniformly sampled logs")
+    # Segments share one grid of local sample times: a log's times must lie on a uniform grid,
+    # to the rounding of timestamps written with a few decimals or stored in float32.
+    off = float(np.max(np.abs(t - (t[0] + np.arange(t.size) * dt.mean()))) / dt.mean())
+    if off > UNIFORM_RTOL:
+        raise ShootingError(f"{experiment.log.path}: multiple shooting needs uniformly sampled logs; these sample "
+                            f"times are up to {100 * off:.3g} % of the mean interval ({dt.mean():.6g} s) off a uniform "
+                            f"grid (at most {100 * UNIFORM_RTOL:g} % is read as uniform): resample the log onto a "
+                            "uniform grid, or fit it by single shooting", "uniform")
     m = int(round(segment_s / dt.mean()))
     if m < 2:
         raise ShootingError(f"{experiment.log.path}: segments of {segment_s:g} s: a segment needs at least 2 sample "
