@@ -296,6 +296,30 @@ def test_load_good_log(tmp_path):
     assert log.outputs["w2_tip"][3] == 3e-6
 
 
+def test_rounded_timestamps_are_read_on_their_uniform_grid(tmp_path):
+    """float32 or six-decimal times of a uniform clock are read on the grid through their ends
+    (`retimed` says how far off they were); times as logged stay bitwise, and a clock that is
+    really uneven stays as it is."""
+    exact = np.arange(3001) / 1000.0
+    for stored, bound in ((exact.astype(np.float32).astype(float), 1e-3), (np.round(np.arange(901) / 300.0, 6), 3e-4)):
+        path = tmp_path / "rounded.csv"
+        path.write_text("t,V1,w1_tip\n" + "".join(f"{float(tk)!r},0.5,1e-6\n" for tk in stored))
+        log = load_log(path)
+        steps = np.diff(log.t)
+        assert np.max(np.abs(steps - steps.mean())) < 1e-12 and log.t[0] == stored[0] and log.t[-1] == stored[-1]
+        assert 1e-9 < log.retimed <= bound, log.retimed
+    path = tmp_path / "exact.csv"
+    path.write_text("t,V1,w1_tip\n" + "".join(f"{float(tk)!r},0.5,1e-6\n" for tk in exact))
+    log = load_log(path)
+    np.testing.assert_array_equal(log.t, exact)
+    assert log.retimed == 0.0
+    uneven = exact + 1e-5 * np.sin(np.arange(exact.size))  # 1 % of an interval: a clock's jitter, not rounding
+    path.write_text("t,V1,w1_tip\n" + "".join(f"{float(tk)!r},0.5,1e-6\n" for tk in uneven))
+    log = load_log(path)
+    np.testing.assert_array_equal(log.t, uneven)
+    assert log.retimed == 0.0
+
+
 def test_missing_piezo_column_is_zero_volts_and_motor_columns_are_read(tmp_path):
     text = "t,Va1,Va2,V1,theta1\n0.0,0,0,1,0\n0.5,2,3,1,1e-3\n1.0,2,3,1,2e-3\n"
     log = load_log(write(tmp_path, text))

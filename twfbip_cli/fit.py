@@ -251,6 +251,12 @@ def run(args: argparse.Namespace) -> int:
             Priors.build(args.prior, free.labels)
         except PriorError as e:
             raise UsageError(f"--{e}") from None
+    for exp in experiments:
+        if exp.log.retimed:
+            dt = float(exp.log.t[1] - exp.log.t[0])
+            print(f"twfbip fit: note: {exp.log.path}: sample times read on a uniform grid of {dt:.6g} s (the logged "
+                  f"ones are up to {100 * exp.log.retimed:.2g} % of an interval off it: rounded timestamps)",
+                  file=sys.stderr)
     if settings.shooting is None:
         for exp in experiments:
             if exp.log.ignored:

@@ -50,6 +50,9 @@ MISSING_TOKENS = ("", "nan", "NaN", "NAN", "na", "NA")
 SLOWEST_BEAM_HZ = 7.0
 MAX_SAMPLE_INTERVAL_S = 0.25
 SLOW_SAMPLING_MIN_SAMPLES = 100
+# Times within this fraction of a sample interval of a uniform grid are rounded timestamps of a
+# uniform clock, read on the grid (`uniform_times`).
+ROUNDED_TIMES = 1e-3
 
 
 class LogError(ValueError):
@@ -73,7 +76,9 @@ class Log:
     column); `motor` `(K, 2)` [V] or None when the log has no `Va` columns;
     `outputs` maps each fitted output column to `(K,)` values, NaN where missing;
     `inputs`: the input columns the file has (None: not from a file, V1 and V2);
-    `ignored`: known columns of the file that are not used.
+    `ignored`: known columns of the file that are not used; `retimed`: how far (a fraction of
+    the sample interval) the logged times were from the uniform grid `t` holds instead, 0 for
+    times as logged (`uniform_times`).
     """
 
     path: str
@@ -83,6 +88,7 @@ class Log:
     outputs: dict[str, Float[np.ndarray, " K"]] = field(default_factory=dict)
     inputs: tuple[str, ...] | None = None
     ignored: tuple[str, ...] = ()
+    retimed: float = 0.0
 
     @property
     def name(self) -> str:
@@ -362,12 +368,34 @@ def _check_columns(path: str, col: dict[str, np.ndarray], row, allow_slow_sampli
             )
 
 
+def uniform_times(t: Float[np.ndarray, " K"]) -> tuple[Float[np.ndarray, " K"], float]:
+    """`(times, retimed)`: the uniform grid through `t`'s ends and the largest distance of `t` from
+    it in sample intervals, when that is at most `ROUNDED_TIMES` but more than round-off;
+    else `(t, 0.0)`.
+
+    A DAQ samples on a uniform clock; timestamps written with a few decimals, or stored in
+    float32, put the samples up to half a unit of the last digit off it (six decimals at
+    300 Hz: 1.5e-4 of an interval; float32 at 1 kHz over 10 s: 4.8e-4). Read on the grid, the
+    fit takes the exact solution of the linear rig, reads the inputs by index and can cut
+    the log into multiple shooting's segments; an output's error from the change is below
+    `2 pi f / fs` times it, 3e-4 of its amplitude at 20 samples per period.
+    """
+    t = np.asarray(t, float)
+    if t.size < 3:
+        return t, 0.0
+    grid = t[0] + np.arange(t.size) * ((t[-1] - t[0]) / (t.size - 1))
+    grid[-1] = t[-1]
+    off = float(np.max(np.abs(t - grid)) / ((t[-1] - t[0]) / (t.size - 1)))
+    return (grid, off) if 1e-9 < off <= ROUNDED_TIMES else (t, 0.0)
+
+
 def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ...], ignored: tuple[str, ...],
                allow_slow_sampling: bool = False) -> Log:
     """The checks on the values that every log passes, read from a file or given as arrays:
-    `col` maps column names to `(K,)` values; `row(i)` names sample `i` in a message."""
+    `col` maps column names to `(K,)` values; `row(i)` names sample `i` in a message. Times
+    within rounding of a uniform grid are read on it (`uniform_times`)."""
     _check_columns(path, col, row, allow_slow_sampling)
-    t = col[TIME_COLUMN]
+    t, retimed = uniform_times(col[TIME_COLUMN])
     piezo = np.stack([col.get(c, np.zeros_like(t)) for c in PIEZO_COLUMNS], axis=1)
     if any(c in col for c in MOTOR_COLUMNS):
         missing = [c for c in MOTOR_COLUMNS if c not in col]
@@ -380,7 +408,8 @@ def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ..
         motor = None
     outputs = {name: col[name] for name in OUTPUT_COLUMNS if name in fitted}
     inputs = tuple(c for c in INPUT_COLUMNS if c in col)
-    return Log(path=path, t=t, piezo=piezo, motor=motor, outputs=outputs, inputs=inputs, ignored=ignored)
+    return Log(path=path, t=t, piezo=piezo, motor=motor, outputs=outputs, inputs=inputs, ignored=ignored,
+               retimed=retimed)
 
 
 def log_from_arrays(
