@@ -102,7 +102,7 @@ REACH_MARGIN = 1.5
 REACH_GROWTHS = 3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
 # Sample times off a uniform grid by at most this fraction of the interval are read as on it:
-# timestamps written with six decimals (300 Hz: 2e-4) or stored in float32 (1 kHz over 10 s:
+# timestamps written with six decimals (300 Hz: up to 1.5e-4) or stored in float32 (1 kHz over 10 s:
 # 5e-4). An output's error from reading them so is below 2 pi f / fs times this, 3e-4 of its
 # amplitude at 20 samples per period: far under a sensor's noise.
 UNIFORM_RTOL = 1e-3
