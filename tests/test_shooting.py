@@ -31,7 +31,9 @@ BALANCE_FS = 200.0  # the balancing log: one sample per tick
 BALANCE_FREE = "K_t,K_B,zeta[0,0],gamma[0]"
 NOISE = 0.015
 TIGHT = tj.SolverOptions.from_names("tsit5", rtol=1e-9, atol=1e-13)
-OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2")
+# The wheel encoders count from the log's first sample: multiple shooting carries their readings
+# in each segment's state.
+OUTPUTS = ("X", "Y", "phi", "theta1", "theta2", "w1_tip", "w2_tip", "Fs", "i1", "i2", "enc1", "enc2")
 TRUTH = dict(K_t=0.024, K_B=0.023)
 SEGMENT_S = 0.5
 BALANCE_T1 = 6.0  # the benchmark's balancing log: 6 s (at 200 Hz and one mode, so that CI can fit it)

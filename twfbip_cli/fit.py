@@ -330,7 +330,6 @@ SHOOTING_HINTS = {
     "free_state": " (drop the y0.* entries of --free)",
     "controller": " (drop --policy GAINS.json, or drop --shooting; --intersample Va1=zoh --intersample Va2=zoh holds "
                   "the logged Va1, Va2)",
-    "encoders": " (--outputs without them)",
     "hold": " (drop --intersample Va1=zoh / Va2=zoh)",
     "delay": " (--init delay.COL=S near where it went: the segments reach back 1.5 times a delay's start; or, "
              "on a log whose open-loop replay holds, drop --shooting)",

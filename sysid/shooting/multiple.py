@@ -101,6 +101,7 @@ DELAY_REACH_S = 0.02
 REACH_MARGIN = 1.5
 REACH_GROWTHS = 3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
+ENCODER_COLUMNS = ("enc1", "enc2")
 # Sample times off a uniform grid by at most this fraction of the interval are read as on it:
 # timestamps written with six decimals (300 Hz: up to 1.5e-4) or stored in float32 (1 kHz over 10 s:
 # 5e-4). An output's error from reading them so is below 2 pi f / fs times this, 3e-4 of its
@@ -114,7 +115,7 @@ class ShootingError(ValueError):
     """The logs or settings do not allow multiple shooting; the message says why.
 
     `reason`: a short key of what is wrong ("segment", "free_state", "controller",
-    "encoders", "hold", "logs"), for a caller that words its own advice.
+    "hold", "delay", "uniform", "logs"), for a caller that words its own advice.
     """
 
     def __init__(self, message: str, reason: str = "logs"):
@@ -149,6 +150,9 @@ class ShootingProblem(eqx.Module):
     hold: bool = eqx.field(static=True)
     lead: int = eqx.field(static=True)  # samples a segment (not a log's first) starts before its own (a delay's reach)
     observed: bool = eqx.field(static=True)  # whether any log's sensor is not ideal (else the terms are skipped)
+    # The fitted encoder columns: each segment's state carries their readings at its start
+    # (`ENCODER_COLUMNS`: they count from the log's first sample, not the segment's).
+    encoders: tuple[str, ...] = eqx.field(static=True)
     free: FreeParameters
     segments: Segments
     ts: Float[Array, " K"]  # local sample times of one segment, 0 .. segment length (+ lead)
@@ -165,8 +169,18 @@ class ShootingProblem(eqx.Module):
         return int(self.link.shape[0])
 
     @property
-    def state_size(self) -> int:
+    def minimal_size(self) -> int:
+        """The rig's minimal state (`structure.state.to_minimal`): a segment state's first entries."""
         return minimal_size(self.model.rig, self.n_modes)
+
+    @property
+    def state_size(self) -> int:
+        """A segment's state: the minimal state and the encoders' readings at its start."""
+        return self.minimal_size + len(self.encoders)
+
+    @property
+    def state_names(self) -> list[str]:
+        return minimal_names(self.model.rig, self.n_modes) + list(self.encoders)
 
     @property
     def n_samples(self) -> int:
@@ -308,11 +322,6 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
         raise ShootingError("multiple shooting replays the logged Va1, Va2 (held from sample to sample for a digital "
                             "controller's output), it does not close the loop with a digital controller: fit the closed "
                             "loop by single shooting", "controller")
-    encoders = [n for n in first.log.output_names if n.startswith("enc")]
-    if encoders:
-        raise ShootingError(f"multiple shooting cannot fit the encoder columns ({', '.join(encoders)}): they count "
-                            "from t = 0 and a segment starts from its own state; leave them out of the fitted outputs",
-                            "encoders")
     if hold and any(e.log.motor is None for e in experiments):
         raise ShootingError("holding the motor voltages needs the logged Va1, Va2, but a log has no such columns", "hold")
     if not isinstance(segment_s, (int, float)) or not segment_s > 0:
@@ -347,11 +356,12 @@ def build(experiments: Sequence[Experiment], free: FreeParameters, segment_s: fl
     )
     m = layouts[0].m
     dt = float(np.mean(np.diff(first.times)))
-    d = minimal_size(first.model.rig, first.params.n_modes)
+    encoders = tuple(n for n in names if n in ENCODER_COLUMNS)
+    d = minimal_size(first.model.rig, first.params.n_modes) + len(encoders)
     return ShootingProblem(
         model=first.model, options=dataclasses.replace(first.options, adjoint=diffrax.ForwardMode()),
         outputs=names, hold=hold, lead=lead,
-        observed=bool(np.any(select) or any(e.measurement for e in experiments)),
+        observed=bool(np.any(select) or any(e.measurement for e in experiments)), encoders=encoders,
         free=free, segments=segments, ts=jnp.asarray(np.arange(m + lead + 1) * dt),
         state_scale=jnp.ones(d), link=jnp.asarray(link),
         penalty=jnp.asarray(PENALTIES[0]),
@@ -432,11 +442,12 @@ def _sensors(problem: ShootingProblem, seg: Segments, values) -> Measurement:
 def _segment(problem: ShootingProblem, s, z, seg: Segments, tolerances=None):
     """One segment from scaled minimal state `s`: scaled residual rows, scaled end state, outputs.
     `tolerances`: `(rtol, atol, dt0)` as runtime values for an adaptive solve (default the options')."""
-    rig, n = problem.model.rig, problem.n_modes
+    rig, n, d0 = problem.model.rig, problem.n_modes, problem.minimal_size
     values = problem.free.values(z)
     params = problem.free.params(seg.params, values)
     system = System.build(problem.model, params, seg.piezo, seg.motor)
-    y0 = from_minimal(rig, n, s * problem.state_scale)
+    state = s * problem.state_scale
+    y0 = from_minimal(rig, n, state[:d0])
     # Held voltages jump where the log's change (zoh inputs at every sample): the solver
     # stops exactly there (`integrate` reads the inputs' jump times).
     sim, trajectory = simulate_system(system, problem.options, y0, problem.ts, problem.ts[-1],
@@ -446,6 +457,15 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments, tolerances=None):
         # The next segment starts `lead` samples before this one's end (`Layout.first`).
         y_end = jnp.where(trajectory.valid[seg.end], trajectory.ys[seg.end], jnp.nan)
     out = output_columns(sim, problem.outputs)
+    end = to_minimal(rig, n, y_end)
+    if problem.encoders:
+        # The simulation's encoders count from the segment's start; the log's from its first
+        # sample: the readings at the segment's start are part of its state, carried to the
+        # next segment's start through the defect.
+        cols = np.array([problem.outputs.index(c) for c in problem.encoders])
+        at_start = state[d0:]
+        end = jnp.concatenate([end, at_start + out[seg.end, cols]])
+        out = out.at[:, cols].add(at_start)
     if problem.observed:
         # The drift runs from the log's first sample; a delay reads the segment's own
         # samples (its lead covers the delay, `delay_lead`).
@@ -455,7 +475,7 @@ def _segment(problem: ShootingProblem, s, z, seg: Segments, tolerances=None):
         out = sensors.gain * out + sensors.offset + sensors.drift * (seg.t0 + problem.ts)[:, None]
     r = (out - seg.measured) / seg.scale * seg.root_weight
     r = jnp.where(seg.mask, jnp.where(jnp.isfinite(out), r, seg.failed), 0.0)
-    return r.reshape(-1), to_minimal(rig, n, y_end) / problem.state_scale, out
+    return r.reshape(-1), end / problem.state_scale, out
 
 
 def linearise(s: Float[Array, "N d"], z: Float[Array, " p"], problem: ShootingProblem) -> tuple[Blocks, Array]:
@@ -508,12 +528,13 @@ def measurement_rows(model: Model, params: Params, names: tuple[str, ...]) -> tu
 class SweepData(eqx.Module):
     """What `_sweep` needs to propagate start states from the data: per segment the smoothed
     data `targets` of the outputs linear in the state, their rows `C` on the state and `C`'s
-    pseudo-inverse, and whether the segment is its log's first."""
+    pseudo-inverse, whether the segment is its log's first, and the encoders' readings at its start."""
 
     targets: Float[Array, "N c"]
     C: Float[Array, "N c R"]
     C_pinv: Float[Array, "N R c"]
     first: Bool[Array, " N"]
+    encoders: Float[Array, "N e"]
 
 
 @eqx.filter_jit
@@ -526,18 +547,19 @@ def _sweep(problem: ShootingProblem, z, s_given, given, data: SweepData, toleran
     (the tolerances are runtime values), and a scan traces one segment's solve where a
     `vmap` over segments batches diffrax's nested loops while tracing (BENCHMARKS.md,
     "Multiple shooting of a balancing log")."""
-    rig, n = problem.model.rig, problem.n_modes
+    rig, n, d0 = problem.model.rig, problem.n_modes, problem.minimal_size
     rest = jnp.zeros(data.C.shape[-1])
 
     def body(y_end_prev, xs):
-        seg, s_k, given_k, target, Ck, Pk, first_k = xs
+        seg, s_k, given_k, target, Ck, Pk, first_k, encoders = xs
         y = jnp.where(first_k, rest, y_end_prev)
         y = y + Pk @ (target - Ck @ y)  # minimal-norm change that matches the smoothed data
-        s = jnp.where(given_k, s_k, to_minimal(rig, n, y) / problem.state_scale)
+        found = jnp.concatenate([to_minimal(rig, n, y), encoders]) / problem.state_scale
+        s = jnp.where(given_k, s_k, found)
         _, end, out = _segment(problem, s, z, seg, tolerances)
-        return from_minimal(rig, n, end * problem.state_scale), (s, end, out)
+        return from_minimal(rig, n, end[:d0] * problem.state_scale[:d0]), (s, end, out)
 
-    xs = (problem.segments, s_given, given, data.targets, data.C, data.C_pinv, data.first)
+    xs = (problem.segments, s_given, given, data.targets, data.C, data.C_pinv, data.first, data.encoders)
     _, (S, ends, out) = jax.lax.scan(body, rest, xs)
     return S, ends, out
 
@@ -559,13 +581,15 @@ def sweep_data(problem: ShootingProblem, experiments: Sequence[Experiment], segm
     """The smoothed data each segment's start state is matched to (`start_states`)."""
     names = problem.outputs
     used, rows = measurement_rows(problem.model, experiments[0].params, names)
-    targets, Cs, Ps, first = [], [], [], []
+    targets, Cs, Ps, first, encoders = [], [], [], [], []
     for exp in experiments:
         lay = layout(exp, segment_s)
         t = exp.times
         sigma = first_guess(exp)
+        readings = {name: _sensor_input(exp, name) for name in problem.encoders}
         for k in range(lay.n):
             i = min(lay.first(k, problem.lead), t.size - 1)
+            encoders.append([_reading_at(t, readings[name], i, sigma[name]) for name in problem.encoders])
             vals = []
             for name in used:
                 vals += list(value_and_rate(t, _sensor_input(exp, name), i, sigma[name]))
@@ -580,7 +604,17 @@ def sweep_data(problem: ShootingProblem, experiments: Sequence[Experiment], segm
     if not used:
         targets, Cs, Ps = [np.zeros(1)] * len(first), [np.zeros((1, R))] * len(first), [np.zeros((R, 1))] * len(first)
     return SweepData(jnp.asarray(np.array(targets)), jnp.asarray(np.array(Cs)), jnp.asarray(np.array(Ps)),
-                     jnp.asarray(first))
+                     jnp.asarray(first), jnp.asarray(np.array(encoders, float).reshape(len(first), -1)))
+
+
+def _reading_at(t: np.ndarray, y: np.ndarray, i: int, sigma: float) -> float:
+    """The smoothed reading of column `y` at sample `i` (`smoothing.value_and_rate`), or the
+    nearest measured sample's where that has no value."""
+    value = value_and_rate(t, y, i, sigma)[0]
+    if np.isfinite(value):
+        return float(value)
+    ok = np.flatnonzero(np.isfinite(y))
+    return float(y[ok[np.argmin(np.abs(ok - i))]]) if ok.size else 0.0
 
 
 def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], segment_s: float, z,
@@ -602,8 +636,9 @@ def start_states(problem: ShootingProblem, experiments: Sequence[Experiment], se
 
 
 def state_scales(problem: ShootingProblem, S: np.ndarray) -> np.ndarray:
-    """Typical size of each minimal state (RMS over segments, with `STATE_FLOORS`)."""
-    names = minimal_names(problem.model.rig, problem.n_modes)
+    """Typical size of each segment state (RMS over segments, with `STATE_FLOORS`; an encoder
+    reading is a rigid coordinate's)."""
+    names = problem.state_names
     floors = []
     for name in names:
         modal = name.startswith("q")
@@ -653,7 +688,8 @@ def _forward(problem: ShootingProblem, s, z, data: SweepData | None = None, tole
     N = problem.n_segments
     if data is None:
         R = 2 * problem.model.rig.embedding(problem.n_modes).shape[1]
-        data = SweepData(jnp.zeros((N, 1)), jnp.zeros((N, 1, R)), jnp.zeros((N, R, 1)), jnp.zeros(N, bool))
+        data = SweepData(jnp.zeros((N, 1)), jnp.zeros((N, 1, R)), jnp.zeros((N, R, 1)), jnp.zeros(N, bool),
+                         jnp.zeros((N, len(problem.encoders))))
     tolerances = _tolerances(problem.options) if tolerances is None else tolerances
     _, end, out = _sweep(problem, jnp.asarray(z, float), jnp.asarray(s, float), jnp.ones(N, bool), data, tolerances)
     return out, end
@@ -994,7 +1030,7 @@ def report(fit: ShootingFit) -> dict:
     """The `shooting` entry of a result file (docs/shooting.md)."""
     p = fit.problem
     S = np.asarray(fit.solution.s) * np.asarray(p.state_scale)
-    names = minimal_names(p.model.rig, p.n_modes)
+    names = p.state_names
     return {
         "segment_s": fit.segment_s,
         "segments": p.n_segments,
@@ -1029,7 +1065,7 @@ def summarize(fit: ShootingFit, experiments: Sequence[Experiment], *, noise_mode
     names = [f"{c}" for c in p.model.rig.free_names(p.n_modes)]
     starts, k0 = [], 0
     for exp in experiments:
-        y = np.asarray(from_minimal(p.model.rig, p.n_modes, jnp.asarray(S[k0])))
+        y = np.asarray(from_minimal(p.model.rig, p.n_modes, jnp.asarray(S[k0][:p.minimal_size])))
         k = len(names)
         starts.append({**{c: float(v) for c, v in zip(names, y[:k])}, **{f"{c}_dot": float(v) for c, v in zip(names, y[k:])}})
         k0 += layout(exp, fit.segment_s).n
