@@ -383,10 +383,17 @@ def uniform_times(t: Float[np.ndarray, " K"]) -> tuple[Float[np.ndarray, " K"], 
     t = np.asarray(t, float)
     if t.size < 3:
         return t, 0.0
-    grid = t[0] + np.arange(t.size) * ((t[-1] - t[0]) / (t.size - 1))
-    grid[-1] = t[-1]
-    off = float(np.max(np.abs(t - grid)) / ((t[-1] - t[0]) / (t.size - 1)))
+    grid, off = uniform_grid(t)
     return (grid, off) if 1e-9 < off <= ROUNDED_TIMES else (t, 0.0)
+
+
+def uniform_grid(t: Float[np.ndarray, " K"]) -> tuple[Float[np.ndarray, " K"], float]:
+    """The uniform grid through the first and last of the times `t` (at least 2), and the
+    largest distance of `t` from it in sample intervals."""
+    dt = (t[-1] - t[0]) / (t.size - 1)
+    grid = t[0] + np.arange(t.size) * dt
+    grid[-1] = t[-1]
+    return grid, float(np.max(np.abs(t - grid)) / dt)
 
 
 def _validated(path: str, col: dict[str, np.ndarray], row, fitted: tuple[str, ...], ignored: tuple[str, ...],

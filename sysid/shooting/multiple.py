@@ -77,7 +77,7 @@ from sysid.problem.measurement import Measurement, delayed, split_name
 from sysid.problem.grid import MAX_SUBSTEPS, REFERENCE_FACTOR, GridCheck
 from sysid.solvers.status import Status
 from sysid.solvers.loop import INITIAL_DAMPING
-from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS
+from sysid.data.logs import MOTOR_COLUMNS, PIEZO_COLUMNS, ROUNDED_TIMES, uniform_grid
 from sysid.problem.noise import MAX_ROUNDS, ROBUST_ROUNDS, SETTLED, WEIGHTS_SETTLED, NoiseModel, first_guess, resolution
 from sysid.problem.robust import Loss, Outliers, robust_sigma
 from sysid.problem.residuals import FAILED_RESIDUAL, Problem, output_spreads
@@ -102,11 +102,6 @@ REACH_MARGIN = 1.5
 REACH_GROWTHS = 3
 PENALTIES = (1e2, 1e3, 1e4, 1e5, 1e6)  # defect weights tried in turn (measured: BENCHMARKS.md)
 ENCODER_COLUMNS = ("enc1", "enc2")
-# Sample times off a uniform grid by at most this fraction of the interval are read as on it:
-# timestamps written with six decimals (300 Hz: up to 1.5e-4) or stored in float32 (1 kHz over 10 s:
-# 5e-4). An output's error from reading them so is below 2 pi f / fs times this, 3e-4 of its
-# amplitude at 20 samples per period: far under a sensor's noise.
-UNIFORM_RTOL = 1e-3
 # Floors of a state's typical size (rigid coordinates [m, rad], their rates, modal ones [m], rates).
 STATE_FLOORS = {"rigid": 1e-3, "rigid_rate": 1e-2, "modal": 1e-7, "modal_rate": 1e-5}
 
@@ -211,19 +206,20 @@ class Layout:
 
 def layout(experiment: Experiment, segment_s: float) -> Layout:
     """How `experiment`'s log is cut into segments of `segment_s` seconds (`ShootingError` if it
-    cannot be: too few samples, or sample times off a uniform grid by more than `UNIFORM_RTOL`
-    of the interval)."""
+    cannot be: too few samples, or sample times off a uniform grid by more than the rounding
+    the log reader reads on it, `logs.ROUNDED_TIMES` of an interval)."""
     t = experiment.times
     if t.size < 3:
         raise ShootingError(f"{experiment.log.path}: multiple shooting needs at least 3 samples, got {t.size}")
     dt = np.diff(t)
     # Segments share one grid of local sample times: a log's times must lie on a uniform grid,
-    # to the rounding of timestamps written with a few decimals or stored in float32.
-    off = float(np.max(np.abs(t - (t[0] + np.arange(t.size) * dt.mean()))) / dt.mean())
-    if off > UNIFORM_RTOL:
+    # to the rounding of timestamps written with a few decimals or stored in float32 (a log
+    # built from arrays as `Log(...)` is not read onto it, `logs.uniform_times`).
+    _, off = uniform_grid(t)
+    if off > ROUNDED_TIMES:
         raise ShootingError(f"{experiment.log.path}: multiple shooting needs uniformly sampled logs; these sample "
                             f"times are up to {100 * off:.3g} % of the mean interval ({dt.mean():.6g} s) off a uniform "
-                            f"grid (at most {100 * UNIFORM_RTOL:g} % is read as uniform): resample the log onto a "
+                            f"grid (at most {100 * ROUNDED_TIMES:g} % is read as uniform): resample the log onto a "
                             "uniform grid, or fit it by single shooting", "uniform")
     m = int(round(segment_s / dt.mean()))
     if m < 2:
